@@ -1,0 +1,26 @@
+"""torch_sfa: slow feature analysis and hierarchical SFA as PyTorch modules."""
+
+from .expansion import QuadraticExpansion, expanded_features
+from .hsfa import HSFA
+from .layer import HSFALayer, LayerConfig
+from .metrics import delta_values
+from .pca import PrincipalComponents
+from .receptive_field import output_grid, receptive_field
+from .sfa import NotFittedError, SlowFeatureAnalysis, solve_sfa
+from .statistics import SlownessStatistics
+
+__all__ = [
+    "HSFA",
+    "HSFALayer",
+    "LayerConfig",
+    "NotFittedError",
+    "PrincipalComponents",
+    "QuadraticExpansion",
+    "SlowFeatureAnalysis",
+    "SlownessStatistics",
+    "delta_values",
+    "expanded_features",
+    "output_grid",
+    "receptive_field",
+    "solve_sfa",
+]

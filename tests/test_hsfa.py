@@ -1,0 +1,162 @@
+"""Hierarchical SFA: fitting, invariances, persistence and error messages."""
+
+import numpy as np
+import pytest
+import torch
+
+from torch_sfa import HSFA, LayerConfig, NotFittedError
+
+SHAPE = (3, 20, 30)
+
+
+def small_network(**kw) -> HSFA:
+    """Two layers with receptive fields and a fully connected top, on 20 x 30 frames."""
+    layers = [
+        LayerConfig(8, field=(10, 10), stride=(5, 5)),  # -> 8 x 3 x 5
+        LayerConfig(8, field=(3, 3), stride=(1, 2)),  # -> 8 x 1 x 2
+        LayerConfig(4),
+    ]
+    return HSFA(SHAPE, layers, **kw)
+
+
+def moving_blob_video(t: int = 2500, seed: int = 0):
+    """uint8 (T, H, W, C) frames of a blob drifting slowly left and right, and its position."""
+    rng = np.random.default_rng(seed)
+    steps = np.cumsum(rng.normal(0, 0.02, t))
+    position = 15 + 11 * np.sin(0.004 * np.arange(t) * 2 * np.pi + steps)
+    cols = np.arange(SHAPE[2])
+    rows = np.arange(SHAPE[1])[:, None]
+    blob = np.exp(-((cols[None, None] - position[:, None, None]) ** 2) / 8 - (rows - 10) ** 2 / 30)
+    colour = np.array([1.0, 0.6, 0.2])
+    frames = 30 + 200 * blob[..., None] * colour + rng.normal(0, 8, (t, *SHAPE[1:], 3))
+    return np.clip(frames, 0, 255).astype(np.uint8), position
+
+
+@pytest.fixture(scope="module")
+def blob():
+    return moving_blob_video()
+
+
+@pytest.fixture(scope="module")
+def fitted(blob):
+    frames, _ = blob
+    return small_network().fit(frames, progress=False)
+
+
+def features(model, frames):
+    with torch.no_grad():
+        return model(torch.from_numpy(frames).permute(0, 3, 1, 2)).numpy()
+
+
+def test_paper_architecture_shapes():
+    model = HSFA.paper()
+    assert [layer.out_shape for layer in model.layers] == [(32, 11, 15), (32, 5, 5), (32,)]
+    assert [layer.reduce.in_features for layer in model.layers] == [300, 288, 800]
+    assert model.layers[0].extract.in_features == 560
+    assert not model.is_fitted
+
+
+def test_recovers_position_of_moving_pattern(fitted, blob):
+    frames, position = blob
+    held_out, pos = moving_blob_video(t=800, seed=1)
+    y = features(fitted, held_out)
+    best = max(abs(np.corrcoef(y[:, k], pos)[0, 1]) for k in range(y.shape[1]))
+    assert best > 0.9
+    assert torch.all(fitted.delta_values[1:] >= fitted.delta_values[:-1])
+
+
+def test_channels_last_view_and_chunks_give_the_same_fit(blob, fitted):
+    frames, _ = blob
+    chw = torch.from_numpy(frames).permute(0, 3, 1, 2)  # a strided view, never copied whole
+    again = small_network().fit(chw, progress=False, batch_size=300)
+    chunks = small_network().fit([frames[:1000], frames[1000:]], progress=False)
+    x = chw[:64]
+    with torch.no_grad():
+        torch.testing.assert_close(again(x), fitted(x), atol=1e-3, rtol=0)
+        torch.testing.assert_close(chunks(x), fitted(x), atol=1e-3, rtol=0)
+
+
+def test_sampled_noise_agrees_with_its_expectation(blob, fitted):
+    frames, _ = blob
+    sampled = small_network().fit(frames, sampled_noise=True, seed=3, progress=False)
+    a, b = features(fitted, frames[:500]), features(sampled, frames[:500])
+    assert abs(np.corrcoef(a[:, 0], b[:, 0])[0, 1]) > 0.99
+
+
+def test_batch_size_invariance_and_gradients(fitted, blob):
+    frames, _ = blob
+    x = torch.from_numpy(frames[:37]).permute(0, 3, 1, 2)
+    with torch.no_grad():
+        whole = fitted(x)
+        for bs in (1, 5, 16):
+            parts = torch.cat([fitted(x[i : i + bs]) for i in range(0, len(x), bs)])
+            torch.testing.assert_close(parts, whole, atol=1e-4, rtol=0)
+    assert whole.dtype == torch.float32 and whole.shape == (37, 4)
+    # uint8 pixels and floats in [0, 1] are the same input
+    torch.testing.assert_close(fitted(x.float() / 255).detach(), whole)
+    # differentiable: by input, and by the fitted weights once they are made trainable
+    xf = (x.float() / 255).requires_grad_()
+    fitted(xf).pow(2).sum().backward()
+    assert xf.grad is not None and xf.grad.abs().sum() > 0
+    assert not any(p.requires_grad for p in fitted.parameters())
+
+
+def test_save_load_round_trip(fitted, blob, tmp_path):
+    frames, _ = blob
+    path = tmp_path / "model.pt"
+    fitted.save(path)
+    payload = torch.load(path, weights_only=True)  # tensors and plain data only
+    assert payload["config"]["layers"][0]["field"] == [10, 10]
+    loaded = HSFA.load(path)
+    assert loaded.config() == fitted.config()
+    x = torch.from_numpy(frames[:10]).permute(0, 3, 1, 2)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(x), fitted(x), atol=0, rtol=0)
+    assert not list(tmp_path.glob(".*tmp"))  # the atomic write left no temporary file
+
+
+def test_load_rejects_other_files(tmp_path, fitted):
+    text = tmp_path / "notes.pt"
+    text.write_text("not a model")
+    with pytest.raises(ValueError, match="not a torch-sfa model file"):
+        HSFA.load(text)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(ValueError, match="not a torch-sfa HSFA file"):
+        HSFA.load(other)
+    newer = tmp_path / "newer.pt"
+    fitted.save(newer)
+    payload = torch.load(newer, weights_only=True)
+    payload["version"] = 99
+    torch.save(payload, newer)
+    with pytest.raises(ValueError, match="version 99.*upgrade"):
+        HSFA.load(newer)
+    with pytest.raises(FileNotFoundError):
+        HSFA.load(tmp_path / "missing.pt")
+
+
+def test_bad_input_errors(fitted, blob):
+    frames, _ = blob
+    with pytest.raises(ValueError, match=r"layer 1: .*\(20 - 10\) / 4 \+ 1 = 3.5"):
+        HSFA(SHAPE, [LayerConfig(8, field=(10, 10), stride=(4, 5)), LayerConfig(4)])
+    with pytest.raises(ValueError, match="last layer must be fully connected"):
+        HSFA(SHAPE, [LayerConfig(8, field=(10, 10), stride=(5, 5))])
+    with pytest.raises(NotFittedError, match="not fitted"):
+        small_network()(torch.zeros(1, *SHAPE))
+    with pytest.raises(ValueError, match=r"input of shape \(N, 3, 20, 30\).*channels-last"):
+        fitted(torch.zeros(2, 20, 30, 3))
+    with pytest.raises(ValueError, match="batch axis"):
+        fitted(torch.zeros(*SHAPE))
+    with pytest.raises(ValueError, match=r"do not fit this network.*\(T, 3, 20, 30\)"):
+        small_network().fit(np.zeros((100, 1, 20, 30), np.uint8), progress=False)
+    nan = frames[:2000].astype(np.float32) / 255
+    nan[1234, 3, 4, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN or inf.*frame 1234"):
+        small_network().fit(nan, progress=False)
+    with pytest.raises(ValueError, match=r"too few frames: got 12, .* at least 37"):
+        small_network().fit(frames[:12], progress=False)
+    assert HSFA.paper().min_frames() == 801  # the top layer's 800-dimensional input
+    with pytest.raises(TypeError, match="one-shot iterator"):
+        small_network().fit(iter([frames]), progress=False)
+    with pytest.raises(ValueError, match="episode_starts must be"):
+        small_network().fit(frames, np.zeros(3, bool), progress=False)

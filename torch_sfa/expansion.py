@@ -1,0 +1,59 @@
+"""Polynomial expansion: all monomials of degree 1 to ``degree`` of the input features."""
+
+from __future__ import annotations
+
+from itertools import combinations_with_replacement
+from math import comb
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["QuadraticExpansion", "expanded_features"]
+
+
+def expanded_features(in_features: int, degree: int) -> int:
+    """Number of monomials of degree 1..``degree`` in ``in_features`` variables."""
+    return sum(comb(in_features + k - 1, k) for k in range(1, degree + 1))
+
+
+class QuadraticExpansion(nn.Module):
+    """All monomials of degree 1 and 2 (or up to ``degree``) of the last axis.
+
+    Output order: the inputs themselves, then the products ``x_i x_j`` for ``i <= j`` in
+    lexicographic order, then the degree-3 monomials, and so on. For 32 inputs and degree 2
+    that is 32 + 528 = 560 outputs.
+
+    Shape:
+        input (*, n) -> output (*, expanded_features(n, degree)).
+    """
+
+    def __init__(self, in_features: int, degree: int = 2) -> None:
+        super().__init__()
+        if degree < 1:
+            raise ValueError(f"degree must be at least 1, got {degree}")
+        self.in_features, self.degree = in_features, degree
+        self.out_features = expanded_features(in_features, degree)
+        i, j = torch.triu_indices(in_features, in_features)
+        self.register_buffer("pairs", i * in_features + j, persistent=False)
+        for k in range(3, degree + 1):
+            index = torch.tensor(list(combinations_with_replacement(range(in_features), k)))
+            self.register_buffer(f"index{k}", index.reshape(-1, k), persistent=False)
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.shape[-1] != self.in_features:
+            raise ValueError(f"expected {self.in_features} features, got {x.shape[-1]}")
+        terms = [x]
+        if self.degree >= 2:
+            if x[..., 0].numel() > 4096:
+                # big batches: x_i * (x_i, ..., x_n) for each i, contiguous slices, ~3x faster
+                terms += [x[..., i : i + 1] * x[..., i:] for i in range(self.in_features)]
+            else:
+                # small batches: one outer product and one gather, fewer kernel launches
+                outer = (x[..., :, None] * x[..., None, :]).flatten(-2)
+                terms.append(outer[..., self.pairs])
+        for k in range(3, self.degree + 1):
+            terms.append(x[..., getattr(self, f"index{k}")].prod(-1))
+        return torch.cat(terms, dim=-1)
+
+    def extra_repr(self) -> str:
+        return f"in_features={self.in_features}, degree={self.degree}"

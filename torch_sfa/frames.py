@@ -1,0 +1,152 @@
+"""Input handling for fitting on video: layouts, dtypes, chunking and streaming."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+__all__ = ["Chunk", "FrameSource", "to_network_input"]
+
+
+@dataclass
+class Chunk:
+    """A time-ordered piece of the training signal.
+
+    Attributes:
+        x: (n, C, H, W) float32 on the fitting device.
+        episode_starts: (n,) bool; None when the chunk simply continues the previous one.
+        sample_weights: (n,) float, or None.
+        offset: index of the chunk's first frame in the whole signal (for messages).
+    """
+
+    x: Tensor
+    episode_starts: Tensor | None
+    sample_weights: Tensor | None
+    offset: int
+
+
+def to_network_input(frames: Tensor) -> Tensor:
+    """uint8 pixels are scaled to [0, 1]; other dtypes are used as they are, in float32."""
+    if frames.dtype == torch.uint8:
+        return frames.float().div_(255.0)
+    return frames.float()
+
+
+def _as_tensor(a: Any) -> Tensor:
+    if isinstance(a, Tensor):
+        return a
+    a = np.asarray(a)
+    if a.dtype == np.bool_:
+        return torch.from_numpy(a)
+    if not a.flags.writeable:  # e.g. a memory-mapped npz member; torch warns otherwise
+        a = a.copy()
+    return torch.from_numpy(a)
+
+
+class FrameSource:
+    """Re-iterable chunks of (T, C, H, W) frames, accepting the forms ``HSFA.fit`` takes.
+
+    ``frames`` is an array or tensor of shape (T, C, H, W) or channels-last (T, H, W, C) (a
+    view; nothing is copied whole), or a re-iterable of such chunks, each optionally a
+    ``(frames, episode_starts[, sample_weights])`` tuple. Chunks continue each other unless a
+    chunk's ``episode_starts`` marks its first frame.
+    """
+
+    def __init__(
+        self,
+        frames: Any,
+        input_shape: tuple[int, int, int],
+        episode_starts: Any = None,
+        sample_weights: Any = None,
+        batch_size: int = 256,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        self.input_shape = tuple(input_shape)
+        self.batch_size, self.device = batch_size, torch.device(device)
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be positive, got {batch_size}")
+        self._single = isinstance(frames, Tensor) or hasattr(frames, "__array__")
+        if self._single:
+            self._parts = [self._validate(frames, episode_starts, sample_weights)]
+            self.n_frames: int | None = self._parts[0][0].shape[0]
+        else:
+            if episode_starts is not None or sample_weights is not None:
+                raise ValueError(
+                    "with an iterable of chunks, give episode starts and weights inside each "
+                    "chunk as (frames, episode_starts[, sample_weights]) tuples"
+                )
+            if iter(frames) is frames:
+                raise TypeError(
+                    "frames is a one-shot iterator (e.g. a generator), but fitting reads the "
+                    "data several times; pass a list of chunks or an object whose __iter__ "
+                    "starts over"
+                )
+            self._parts, self.n_frames = frames, None
+
+    def _layout(self, shape: tuple[int, ...]) -> str:
+        c, h, w = self.input_shape
+        if len(shape) == 4 and tuple(shape[1:]) == (c, h, w):
+            return "chw"
+        if len(shape) == 4 and tuple(shape[1:]) == (h, w, c):
+            return "hwc"
+        raise ValueError(
+            f"frames of shape {tuple(shape)} do not fit this network: expected (T, {c}, {h}, {w}) "
+            f"or channels-last (T, {h}, {w}, {c})"
+        )
+
+    def _validate(self, frames: Any, starts: Any, weights: Any) -> tuple:
+        frames = _as_tensor(frames)
+        layout = self._layout(frames.shape)
+        if layout == "hwc":
+            frames = frames.permute(0, 3, 1, 2)  # a view, copied chunk by chunk
+        if not (frames.dtype == torch.uint8 or frames.is_floating_point()):
+            raise ValueError(f"frames must be uint8 pixels or floats, got {frames.dtype}")
+        t = frames.shape[0]
+        if starts is not None:
+            starts = _as_tensor(starts)
+            if starts.shape != (t,):
+                raise ValueError(
+                    f"episode_starts must be a ({t},) bool array, got shape {tuple(starts.shape)}"
+                )
+            starts = starts.bool()
+        if weights is not None:
+            weights = _as_tensor(weights).double()
+            if weights.shape != (t,):
+                raise ValueError(
+                    f"sample_weights must have shape ({t},), got {tuple(weights.shape)}"
+                )
+            if not torch.isfinite(weights).all() or (weights < 0).any():
+                raise ValueError("sample_weights must be finite and non-negative")
+        return frames, starts, weights
+
+    def __iter__(self) -> Iterator[Chunk]:
+        offset = 0
+        for part in self._parts:
+            if self._single:
+                frames, starts, weights = part
+            elif isinstance(part, tuple):
+                frames, starts, weights = self._validate(*part)
+            else:
+                frames, starts, weights = self._validate(part, None, None)
+            for i in range(0, frames.shape[0], self.batch_size):
+                j = i + self.batch_size
+                x = to_network_input(frames[i:j].to(self.device, non_blocking=True))
+                if x.is_floating_point() and not torch.isfinite(x).all():
+                    bad = (~torch.isfinite(x)).flatten(1).any(1).nonzero()[0, 0].item()
+                    raise ValueError(
+                        f"frames contain NaN or inf (first at frame {offset + i + bad}); "
+                        "clean or drop those frames before fitting"
+                    )
+                yield Chunk(
+                    x.contiguous(),
+                    None if starts is None else starts[i:j].to(self.device),
+                    None if weights is None else weights[i:j].to(self.device),
+                    offset + i,
+                )
+            offset += frames.shape[0]
+        self.n_frames = offset

@@ -1,0 +1,285 @@
+"""Hierarchical SFA: a stack of quadratic SFA layers fitted bottom-up in closed form."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+from tqdm.auto import tqdm
+
+from .frames import Chunk, FrameSource, to_network_input
+from .layer import HSFALayer, LayerConfig
+from .sfa import NotFittedError
+from .statistics import SlownessStatistics
+
+__all__ = ["HSFA", "FILE_FORMAT", "FILE_VERSION"]
+
+FILE_FORMAT = "torch-sfa/HSFA"
+FILE_VERSION = 1
+
+
+class HSFA(nn.Module):
+    """Hierarchical slow feature analysis on images.
+
+    Layers with receptive fields, then a fully connected top layer, each a quadratic SFA
+    step (see :class:`HSFALayer`). Fitted layer by layer with :meth:`fit`; afterwards an
+    ordinary differentiable module.
+
+    Args:
+        input_shape: (C, H, W) of the frames.
+        layers: the layers bottom-up; the last must be fully connected (``field=None``).
+        noise_std: noise added to each expansion while fitting.
+        clip: outputs of every layer are clipped to ``[-clip, clip]``.
+
+    Shape:
+        input (N, C, H, W), float in [0, 1] or uint8 pixels (divided by 255) ->
+        output (N, out_features) float32.
+    """
+
+    def __init__(
+        self,
+        input_shape: Sequence[int],
+        layers: Sequence[LayerConfig],
+        noise_std: float = 0.01,
+        clip: float = 4.0,
+    ) -> None:
+        super().__init__()
+        if len(input_shape) != 3 or min(input_shape) < 1:
+            raise ValueError(f"input_shape must be (C, H, W), got {tuple(input_shape)}")
+        if not layers or layers[-1].field is not None:
+            raise ValueError("the last layer must be fully connected (field=None)")
+        if any(cfg.field is None for cfg in layers[:-1]):
+            raise ValueError("only the last layer can be fully connected")
+        self.input_shape = tuple(int(s) for s in input_shape)
+        self.layer_configs = tuple(layers)
+        self.noise_std, self.clip = float(noise_std), float(clip)
+        shape: tuple[int, ...] = self.input_shape
+        modules = []
+        for i, cfg in enumerate(layers):
+            layer = HSFALayer(shape, cfg, noise_std, clip, name=f"layer {i + 1}")
+            modules.append(layer)
+            shape = layer.out_shape
+        self.layers = nn.ModuleList(modules)
+        self.out_features = layers[-1].n_components
+
+    @classmethod
+    def paper(cls, input_shape: Sequence[int] = (3, 60, 80), n_components: int = 32) -> HSFA:
+        """The unfitted network of Lange et al.: (10,10)/(5,5), (3,3)/(2,3), fully connected.
+
+        On 60 x 80 x 3 frames its layers output 11 x 15 x 32, 5 x 5 x 32 and 32 features.
+        """
+        return cls(
+            input_shape,
+            [
+                LayerConfig(32, field=(10, 10), stride=(5, 5)),
+                LayerConfig(32, field=(3, 3), stride=(2, 3)),
+                LayerConfig(n_components),
+            ],
+            noise_std=0.01,
+        )
+
+    @property
+    def is_fitted(self) -> bool:
+        return all(layer.extract.is_fitted for layer in self.layers)
+
+    @property
+    def delta_values(self) -> Tensor:
+        """(out_features,) delta values of the outputs on the training data, ascending."""
+        return self.layers[-1].extract.delta
+
+    def config(self) -> dict[str, Any]:
+        """Plain-data description from which :meth:`from_config` rebuilds the network."""
+        return {
+            "input_shape": list(self.input_shape),
+            "layers": [cfg.to_dict() for cfg in self.layer_configs],
+            "noise_std": self.noise_std,
+            "clip": self.clip,
+        }
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> HSFA:
+        return cls(
+            config["input_shape"],
+            [LayerConfig.from_dict(d) for d in config["layers"]],
+            noise_std=config["noise_std"],
+            clip=config["clip"],
+        )
+
+    def check_input(self, x: Tensor) -> None:
+        """Raise a ValueError naming the problem if ``x`` is not a (N, C, H, W) batch."""
+        if not isinstance(x, Tensor):
+            raise TypeError(f"expected a torch.Tensor, got {type(x).__name__}")
+        if x.ndim != 4 or tuple(x.shape[1:]) != self.input_shape:
+            c, h, w = self.input_shape
+            hint = ""
+            if x.ndim == 4 and tuple(x.shape[1:]) == (h, w, c):
+                hint = "; the batch looks channels-last: pass x.permute(0, 3, 1, 2)"
+            elif x.ndim == 3 and tuple(x.shape) == self.input_shape:
+                hint = "; a single frame needs a batch axis: x[None]"
+            raise ValueError(
+                f"expected input of shape (N, {c}, {h}, {w}), got {tuple(x.shape)}{hint}"
+            )
+
+    def forward(self, x: Tensor) -> Tensor:
+        self.check_input(x)
+        if not self.is_fitted:
+            raise NotFittedError("HSFA is not fitted: call fit() or HSFA.load() first")
+        y = to_network_input(x)
+        for layer in self.layers:
+            y = layer(y)
+        return y
+
+    @torch.no_grad()
+    def fit(
+        self,
+        frames: Any,
+        episode_starts: Any = None,
+        sample_weights: Any = None,
+        *,
+        batch_size: int = 256,
+        seed: int = 0,
+        sampled_noise: bool = False,
+        progress: bool = True,
+    ) -> HSFA:
+        """Fit all layers bottom-up on a time-ordered video.
+
+        Each layer is fitted on the outputs of the fitted layers below; those outputs are
+        computed once per layer and kept (about 21 KB per frame for the paper's first layer),
+        so the raw frames are read three times in all.
+
+        Args:
+            frames: (T, C, H, W) or channels-last (T, H, W, C) array or tensor, uint8 pixels or
+                floats, any strides; or a re-iterable of chunks (each an array or a
+                ``(frames, episode_starts[, sample_weights])`` tuple) for data that streams.
+            episode_starts: (T,) bool, True at the first frame of each episode.
+            sample_weights: (T,) non-negative per-frame weights of the temporal differences
+                (learning-rate adaptation; a difference gets the geometric mean).
+            batch_size: frames per chunk.
+            seed: seed of the fitting noise when it is sampled.
+            sampled_noise: draw the Gaussian noise that regularises each layer's second SFA.
+                By default its expectation is added to the statistics instead (``noise_std**2``
+                on the covariance's diagonal, twice that on the differences'), which is what
+                the noise does on average, costs nothing and is deterministic.
+            progress: show a progress bar.
+
+        Returns:
+            self
+        """
+        device = self.layers[0].reduce.mean.device
+        source: Any = FrameSource(
+            frames, self.input_shape, episode_starts, sample_weights, batch_size, device
+        )
+        if source.n_frames is not None:
+            self._check_enough_frames(source.n_frames)
+        generator = torch.Generator(device).manual_seed(seed)
+        n_passes = 3 * len(self.layers) - 1
+        total = None if source.n_frames is None else source.n_frames * n_passes
+        was_training = self.training
+        self.eval()
+        with tqdm(total=total, unit="frame", disable=not progress, desc="hSFA fit") as bar:
+            for i, layer in enumerate(self.layers):
+                where = f"layer {i + 1}/{len(self.layers)}"
+                bar.set_description(f"hSFA {where} reduce")
+                stats = self._accumulate(source, layer.reduce.in_features, layer.patches, bar)
+                layer.reduce.fit_statistics(stats, name=f"{layer.name} reduction SFA")
+                if bar.total is None and source.n_frames is not None:
+                    bar.total = source.n_frames * n_passes
+                bar.set_description(f"hSFA {where} extract")
+                noise = generator if sampled_noise else None
+                stats = self._accumulate(
+                    source,
+                    layer.extract.in_features,
+                    lambda x, layer=layer, noise=noise: layer.expanded(x, noise),
+                    bar,
+                )
+                if not sampled_noise:
+                    stats.add_noise(layer.noise_std)
+                layer.extract.fit_statistics(stats, name=f"{layer.name} SFA")
+                if i + 1 < len(self.layers):
+                    bar.set_description(f"hSFA {where} output")
+                    source = self._cache_outputs(source, layer, bar)
+        self.train(was_training)
+        return self
+
+    def min_frames(self) -> int:
+        """Fewest frames for which every SFA of the network sees more samples than dimensions."""
+        return max(
+            sfa.in_features // layer.n_positions + 1
+            for layer in self.layers
+            for sfa in (layer.reduce, layer.extract)
+        )
+
+    def _check_enough_frames(self, n_frames: int) -> None:
+        need = self.min_frames()
+        if n_frames < need:
+            raise ValueError(
+                f"too few frames: got {n_frames}, this network needs at least {need} (each SFA "
+                "must see more samples than its input has dimensions); fit on more frames"
+            )
+
+    @staticmethod
+    def _accumulate(source, dim: int, transform, bar) -> SlownessStatistics:
+        stats = SlownessStatistics(dim)
+        for chunk in source:
+            stats.update(transform(chunk.x), chunk.episode_starts, chunk.sample_weights)
+            bar.update(chunk.x.shape[0])
+        return stats
+
+    @staticmethod
+    def _cache_outputs(source, layer: HSFALayer, bar) -> list[Chunk]:
+        cached = []
+        for chunk in source:
+            cached.append(Chunk(layer(chunk.x), chunk.episode_starts, chunk.sample_weights, 0))
+            bar.update(chunk.x.shape[0])
+        return cached
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the network (plain config + tensors, no pickled code) atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {
+            "format": FILE_FORMAT,
+            "version": FILE_VERSION,
+            "config": self.config(),
+            "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
+        }
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+        try:
+            torch.save(payload, tmp)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, map_location: Any = None) -> HSFA:
+        """Read a network written by :meth:`save`; no code from the file is executed."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no hSFA model file at {path}")
+        try:
+            payload = torch.load(path, map_location=map_location, weights_only=True)
+        except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as err:
+            raise ValueError(
+                f"{path} is not a torch-sfa model file (could not read it as one: {err})"
+            ) from None
+        if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
+            raise ValueError(f"{path} is not a torch-sfa HSFA file (format {FILE_FORMAT!r})")
+        version = payload.get("version")
+        if not isinstance(version, int) or version > FILE_VERSION:
+            raise ValueError(
+                f"{path} has HSFA file version {version}; this torch-sfa reads up to version "
+                f"{FILE_VERSION}: upgrade torch-sfa"
+            )
+        model = cls.from_config(payload["config"])
+        model.load_state_dict(payload["state_dict"])
+        if map_location is not None:
+            model.to(map_location)
+        return model

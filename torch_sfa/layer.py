@@ -1,0 +1,144 @@
+"""One hSFA layer ("a step of quadratic SFA"): patches -> SFA -> expansion -> SFA -> clip."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from einops import rearrange
+from torch import Tensor, nn
+
+from .expansion import QuadraticExpansion
+from .receptive_field import output_grid, receptive_field
+from .sfa import SlowFeatureAnalysis
+
+__all__ = ["HSFALayer", "LayerConfig"]
+
+
+@dataclass(frozen=True)
+class LayerConfig:
+    """Geometry of one layer. ``field=None`` makes a fully connected (top) layer.
+
+    Attributes:
+        n_components: output channels (the reduction keeps as many).
+        field: receptive field (rows, cols), or None for the whole input.
+        stride: (rows, cols) between fields; defaults to ``field``.
+        degree: degree of the polynomial expansion.
+    """
+
+    n_components: int = 32
+    field: tuple[int, int] | None = None
+    stride: tuple[int, int] | None = None
+    degree: int = 2
+
+    def to_dict(self) -> dict:
+        return {
+            "n_components": self.n_components,
+            "field": None if self.field is None else list(self.field),
+            "stride": None if self.stride is None else list(self.stride),
+            "degree": self.degree,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LayerConfig:
+        return cls(
+            n_components=int(d["n_components"]),
+            field=None if d.get("field") is None else tuple(d["field"]),
+            stride=None if d.get("stride") is None else tuple(d["stride"]),
+            degree=int(d.get("degree", 2)),
+        )
+
+
+class HSFALayer(nn.Module):
+    """A quadratic SFA step over receptive fields, with weights shared by all positions.
+
+    For each patch: linear SFA down to ``n_components``, all monomials up to ``degree``,
+    Gaussian noise (while fitting only), linear SFA to ``n_components``, clipping to
+    ``[-clip, clip]``. Statistics of all patch positions are pooled.
+
+    Args:
+        in_shape: (C, H, W) of the input feature map.
+        config: the layer's geometry.
+        noise_std: standard deviation of the noise added to the expansion while fitting.
+        clip: bound of the output clipping.
+        name: used in error messages ("layer 2").
+
+    Shape:
+        input (N, C, H, W) -> output (N, n_components, rows, cols) for a layer with receptive
+        fields, (N, n_components) for a fully connected layer.
+    """
+
+    def __init__(
+        self,
+        in_shape: tuple[int, int, int],
+        config: LayerConfig,
+        noise_std: float = 0.01,
+        clip: float = 4.0,
+        name: str = "layer",
+    ) -> None:
+        super().__init__()
+        c, h, w = in_shape
+        self.in_shape, self.config, self.name = tuple(in_shape), config, name
+        self.noise_std, self.clip = noise_std, clip
+        n = config.n_components
+        if config.field is None:
+            self.field = self.stride = None
+            self.grid = (1, 1)
+            in_features = c * h * w
+            self.out_shape: tuple[int, ...] = (n,)
+        else:
+            self.field = tuple(config.field)
+            self.stride = tuple(config.stride or config.field)
+            self.grid = output_grid((h, w), self.field, self.stride, where=name)
+            in_features = c * self.field[0] * self.field[1]
+            self.out_shape = (n, *self.grid)
+        if n > in_features:
+            raise ValueError(
+                f"{name}: {n} components from {in_features}-dimensional patches is impossible; "
+                "use a larger receptive field or fewer components"
+            )
+        self.reduce = SlowFeatureAnalysis(in_features, n)
+        self.expand = QuadraticExpansion(n, config.degree)
+        self.extract = SlowFeatureAnalysis(self.expand.out_features, n)
+
+    @property
+    def n_positions(self) -> int:
+        return self.grid[0] * self.grid[1]
+
+    def patches(self, x: Tensor) -> Tensor:
+        """(N, C, H, W) -> (N, L, D) flattened receptive fields (L = 1 when fully connected)."""
+        if self.field is None:
+            return x.reshape(x.shape[0], 1, -1)
+        return receptive_field(x, self.field, self.stride)
+
+    def reduced(self, x: Tensor) -> Tensor:
+        """(N, C, H, W) -> (N, L, n_components): the first SFA applied to every patch."""
+        if self.field is None:
+            return self.reduce(x.reshape(x.shape[0], 1, -1))
+        if not self.reduce.is_fitted:
+            self.reduce(x)  # raises NotFittedError
+        # a shared linear map over all patches is a strided convolution
+        kernel = self.reduce.weight.view(-1, self.in_shape[0], *self.field)
+        y = F.conv2d(x, kernel, self.reduce.bias, stride=self.stride)
+        return rearrange(y, "n c h w -> n (h w) c")
+
+    def expanded(self, x: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """(N, C, H, W) -> (N, L, expanded): with noise when a generator is given (fitting)."""
+        e = self.expand(self.reduced(x))
+        if generator is not None and self.noise_std > 0:
+            noise = torch.randn(e.shape, generator=generator, device=e.device, dtype=e.dtype)
+            e = e + self.noise_std * noise
+        return e
+
+    def forward(self, x: Tensor) -> Tensor:
+        y = self.extract(self.expand(self.reduced(x))).clamp(-self.clip, self.clip)
+        if self.field is None:
+            return y[:, 0]
+        return rearrange(y, "n (h w) c -> n c h w", h=self.grid[0], w=self.grid[1])
+
+    def extra_repr(self) -> str:
+        return (
+            f"name={self.name!r}, in_shape={self.in_shape}, field={self.field}, "
+            f"stride={self.stride}, out_shape={self.out_shape}"
+        )

@@ -1,0 +1,32 @@
+"""Measures of slowness."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["delta_values"]
+
+
+def delta_values(y: Tensor, episode_starts: Tensor | None = None, normalize: bool = True) -> Tensor:
+    """Delta value of each feature: the mean squared one-step difference.
+
+    Args:
+        y: (T, F) time-ordered features.
+        episode_starts: (T,) bool; differences ending at an episode start are left out.
+        normalize: divide by each feature's variance, so that features of any scale compare
+            (on an SFA's training data the outputs have unit variance and this changes nothing).
+
+    Returns:
+        (F,) float64 delta values; smaller is slower.
+    """
+    y = torch.as_tensor(y).double()
+    if y.ndim != 2 or y.shape[0] < 2:
+        raise ValueError(f"expected (T, F) features with T >= 2, got shape {tuple(y.shape)}")
+    d = y[1:] - y[:-1]
+    if episode_starts is not None:
+        d = d[~torch.as_tensor(episode_starts, dtype=torch.bool, device=y.device)[1:]]
+    delta = d.pow(2).mean(0)
+    if normalize:
+        delta = delta / y.var(0, unbiased=False).clamp_min(torch.finfo(y.dtype).tiny)
+    return delta

@@ -1,0 +1,40 @@
+"""Receptive fields: patches of a feature map, taken with ``unfold``."""
+
+from __future__ import annotations
+
+import torch.nn.functional as F
+from einops import rearrange
+from torch import Tensor
+
+__all__ = ["receptive_field", "output_grid"]
+
+
+def output_grid(
+    size: tuple[int, int], field: tuple[int, int], stride: tuple[int, int], where: str = "layer"
+) -> tuple[int, int]:
+    """Grid of patch positions, checking that the fields tile the input exactly.
+
+    Along each axis, ``(size - field) / stride + 1`` must be a whole number >= 1.
+    """
+    grid = []
+    for axis, n, f, s in zip(("rows", "cols"), size, field, stride, strict=True):
+        if f < 1 or s < 1:
+            raise ValueError(f"{where}: field and stride must be positive, got {field}, {stride}")
+        if f > n or (n - f) % s:
+            raise ValueError(
+                f"{where}: receptive field {f} with stride {s} does not tile {n} {axis}: "
+                f"({n} - {f}) / {s} + 1 = {(n - f) / s + 1:g} is not a whole number >= 1; "
+                "choose a field and stride with (size - field) divisible by stride"
+            )
+        grid.append((n - f) // s + 1)
+    return grid[0], grid[1]
+
+
+def receptive_field(x: Tensor, field: tuple[int, int], stride: tuple[int, int]) -> Tensor:
+    """Flattened patches of ``x``.
+
+    Shape:
+        x (N, C, H, W) -> (N, L, C * field_h * field_w), L = number of patch positions
+        (row-major), each patch flattened channel-major like a ``conv2d`` weight.
+    """
+    return rearrange(F.unfold(x, field, stride=stride), "n d l -> n l d")

@@ -1,0 +1,183 @@
+"""Linear slow feature analysis, fitted in closed form."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .statistics import SlownessStatistics
+
+__all__ = ["SlowFeatureAnalysis", "solve_sfa", "NotFittedError"]
+
+
+class NotFittedError(RuntimeError):
+    """Raised when a module is used before it was fitted."""
+
+
+def solve_sfa(
+    stats: SlownessStatistics, n_components: int, rank_tol: float = 1e-10, name: str = "SFA"
+) -> tuple[Tensor, Tensor]:
+    """Solve ``C_dot w = lambda C w`` for the ``n_components`` smallest ``lambda``.
+
+    Whitens with the eigendecomposition of the covariance ``C``, dropping directions whose
+    eigenvalue is below ``rank_tol`` times the largest, then diagonalises the whitened
+    difference covariance. Features are oriented so that each correlates positively with time.
+
+    Returns:
+        projection: (D, n_components) float64, ``y = (x - mean) @ projection``.
+        delta: (n_components,) float64 delta values (mean squared one-step difference of each
+            unit-variance output), ascending.
+    """
+    if stats.count <= stats.dim:
+        raise ValueError(
+            f"{name}: too few samples for {stats.dim}-dimensional input: got {stats.count} "
+            f"({stats.n_frames} frames x {stats.n_positions} positions); fitting needs more "
+            f"than {stats.dim}. Fit on more frames."
+        )
+    cov, diff_cov = stats.covariance, stats.difference_covariance
+    evals, evecs = torch.linalg.eigh(cov)
+    keep = evals > rank_tol * evals[-1].clamp_min(torch.finfo(evals.dtype).tiny)
+    rank = int(keep.sum())
+    if rank < n_components:
+        raise ValueError(
+            f"{name}: the input spans only {rank} non-degenerate directions but "
+            f"{n_components} slow features were asked for; fit on more varied data, add "
+            f"noise, or ask for fewer components"
+        )
+    whitening = evecs[:, keep] / evals[keep].sqrt()
+    delta, rotation = torch.linalg.eigh(whitening.T @ diff_cov @ whitening)
+    projection = whitening @ rotation[:, :n_components]
+    sign = torch.sign(stats.time_covariance @ projection)
+    sign[sign == 0] = 1
+    return projection * sign, delta[:n_components]
+
+
+def as_signal_chunks(
+    x: Any, episode_starts: Any = None, sample_weights: Any = None
+) -> Iterable[tuple[Tensor, Tensor | None, Tensor | None]]:
+    """Normalise the accepted inputs of :meth:`SlowFeatureAnalysis.fit` to (x, starts, w) chunks."""
+    if isinstance(x, Tensor) or hasattr(x, "__array__"):
+        yield (
+            torch.as_tensor(x),
+            None if episode_starts is None else torch.as_tensor(episode_starts),
+            None if sample_weights is None else torch.as_tensor(sample_weights),
+        )
+        return
+    if episode_starts is not None or sample_weights is not None:
+        raise ValueError(
+            "with an iterable of chunks, pass episode starts and weights inside the chunks "
+            "as (x, episode_starts[, sample_weights]) tuples"
+        )
+    for chunk in x:
+        if isinstance(chunk, tuple):
+            yield from as_signal_chunks(*chunk)
+        else:
+            yield from as_signal_chunks(chunk)
+
+
+class SlowFeatureAnalysis(nn.Module):
+    """Linear SFA: ``y = (x - mean) @ W``, the slowest decorrelated unit-variance projections.
+
+    Fitted state: ``weight`` (n_components, in_features) and ``bias`` (n_components,) as
+    parameters, created with ``requires_grad=False`` since they are fitted in closed form;
+    ``requires_grad_(True)`` makes them fine-tunable by gradient. ``mean`` and ``delta`` (the
+    delta values, ascending) are buffers.
+
+    Args:
+        in_features: D, the input dimension.
+        n_components: number of slow features to keep.
+        rank_tol: relative eigenvalue below which input directions count as degenerate.
+
+    Shape:
+        input (N, *, D) -> output (N, *, n_components).
+    """
+
+    def __init__(self, in_features: int, n_components: int, rank_tol: float = 1e-10) -> None:
+        super().__init__()
+        if n_components > in_features:
+            raise ValueError(
+                f"n_components={n_components} exceeds in_features={in_features}: SFA cannot "
+                "extract more features than its input has dimensions"
+            )
+        self.in_features, self.n_components, self.rank_tol = in_features, n_components, rank_tol
+        self.weight = nn.Parameter(torch.zeros(n_components, in_features), requires_grad=False)
+        self.bias = nn.Parameter(torch.zeros(n_components), requires_grad=False)
+        self.register_buffer("mean", torch.zeros(in_features))
+        self.register_buffer("delta", torch.zeros(n_components))
+        self.register_buffer("fitted", torch.tensor(False))
+
+    @property
+    def is_fitted(self) -> bool:
+        return bool(self.fitted)
+
+    @torch.no_grad()
+    def fit_statistics(self, stats: SlownessStatistics, name: str = "SFA") -> SlowFeatureAnalysis:
+        """Set the fitted state from accumulated statistics."""
+        if stats.dim != self.in_features:
+            raise ValueError(f"{name}: statistics of dim {stats.dim}, expected {self.in_features}")
+        projection, delta = solve_sfa(stats, self.n_components, self.rank_tol, name)
+        mean = stats.mean
+        self.weight.copy_(projection.T)
+        self.bias.copy_(-(mean @ projection))
+        self.mean.copy_(mean)
+        self.delta.copy_(delta)
+        self.fitted.fill_(True)
+        return self
+
+    def fit(
+        self,
+        x: Any,
+        episode_starts: Any = None,
+        sample_weights: Any = None,
+    ) -> SlowFeatureAnalysis:
+        """Fit on a time-ordered signal.
+
+        Args:
+            x: (T, D) array or tensor, or an iterable of such chunks (or of
+                ``(x, episode_starts[, sample_weights])`` tuples) that continue each other.
+            episode_starts: (T,) bool, True at the first sample of each episode; no
+                difference is taken across it.
+            sample_weights: (T,) non-negative weights of the samples; each difference is
+                weighted by the geometric mean of its two samples' weights.
+        """
+        stats = SlownessStatistics(self.in_features)
+        device = self.mean.device
+        for chunk, starts, weights in as_signal_chunks(x, episode_starts, sample_weights):
+            if chunk.ndim != 2 or chunk.shape[1] != self.in_features:
+                raise ValueError(
+                    f"expected a (T, {self.in_features}) signal, got shape {tuple(chunk.shape)}"
+                )
+            chunk = chunk.to(device=device, dtype=torch.float32)
+            _check_finite(chunk, "signal")
+            if starts is not None and starts.shape != (chunk.shape[0],):
+                raise ValueError(
+                    f"episode_starts must have shape ({chunk.shape[0]},), got {tuple(starts.shape)}"
+                )
+            if weights is not None:
+                if weights.shape != (chunk.shape[0],):
+                    raise ValueError(
+                        f"sample_weights must have shape ({chunk.shape[0]},), "
+                        f"got {tuple(weights.shape)}"
+                    )
+                if not torch.isfinite(weights).all() or (weights < 0).any():
+                    raise ValueError("sample_weights must be finite and non-negative")
+            stats.update(chunk, starts, weights)
+        return self.fit_statistics(stats)
+
+    def forward(self, x: Tensor) -> Tensor:
+        if not self.is_fitted:
+            raise NotFittedError(f"{type(self).__name__} is not fitted: call fit() first")
+        return F.linear(x, self.weight, self.bias)
+
+    def extra_repr(self) -> str:
+        return f"in_features={self.in_features}, n_components={self.n_components}"
+
+
+def _check_finite(x: Tensor, what: str) -> None:
+    if x.is_floating_point() and not torch.isfinite(x).all():
+        bad = (~torch.isfinite(x)).reshape(x.shape[0], -1).any(1).nonzero()[0, 0].item()
+        raise ValueError(f"{what} contains NaN or inf (first at index {bad}); clean the data")

@@ -1,0 +1,183 @@
+"""Streamed sufficient statistics of a signal and of its one-step differences.
+
+Slow feature analysis needs three sums: of ``x``, of ``x x^T`` and of ``d d^T`` for the
+one-step differences ``d = x(t+1) - x(t)``. They are accumulated here in float64 from float32
+batches, so a fit can stream any number of chunks (and could add up chunks from several
+devices). Differences are never taken across an episode start.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["SlownessStatistics", "symmetric_gram"]
+
+
+def symmetric_gram(x: Tensor, block: int = 192) -> Tensor:
+    """``x.T @ x`` for ``x`` of shape (M, D), computing only the upper block triangle.
+
+    A Gram matrix is symmetric, so for wide ``x`` it is cheaper to compute the blocks on and
+    above the diagonal and mirror them (about ``(1 + 1/b) / 2`` of the work for ``b`` blocks).
+    """
+    d = x.shape[1]
+    if d <= block * 3 // 2:
+        return x.T @ x
+    out = x.new_empty(d, d)
+    edges = list(range(0, d, block)) + [d]
+    for a0, a1 in zip(edges[:-1], edges[1:], strict=True):
+        left = x[:, a0:a1]
+        # one product for the diagonal block and everything to its right
+        right = left.T @ x[:, a0:]
+        out[a0:a1, a0:] = right
+        out[a1:, a0:a1] = right[:, a1 - a0 :].T
+    return out
+
+
+class SlownessStatistics:
+    """Accumulates mean, covariance and difference second moments of a (T, ..., D) signal.
+
+    Every middle axis (for example patch positions of a receptive field) is pooled: the
+    statistics treat each position as another sample, and a difference is taken between the
+    same position in consecutive frames. Consecutive :meth:`update` calls continue one time
+    series unless the new chunk starts an episode.
+
+    Args:
+        dim: D, the feature dimension.
+    """
+
+    def __init__(self, dim: int) -> None:
+        self.dim = dim
+        self.count = 0  # samples (frames x positions)
+        self.n_frames = 0
+        self.n_positions: int | None = None
+        self.diff_count = 0  # differences (frame pairs x positions)
+        self._shift: Tensor | None = None  # first chunk's mean, for numerically stable sums
+        self._sum: Tensor | None = None
+        self._gram: Tensor | None = None
+        self._diff_gram: Tensor | None = None
+        self._diff_weight = 0.0
+        self._time_sum: Tensor | None = None  # sum of t * x, to orient features in time
+        self._last: Tensor | None = None
+        self._last_weight: Tensor | None = None
+        self.noise_variance = 0.0
+
+    def update(
+        self,
+        x: Tensor,
+        episode_starts: Tensor | None = None,
+        sample_weights: Tensor | None = None,
+    ) -> None:
+        """Add a chunk.
+
+        Args:
+            x: (T, ..., D) float tensor, time-ordered.
+            episode_starts: (T,) bool, True where a frame begins a new episode; no difference
+                ends at such a frame. None: the chunk continues the previous one.
+            sample_weights: (T,) non-negative weights; a difference is weighted by the
+                geometric mean of the weights of its two frames (learning-rate adaptation).
+        """
+        t = x.shape[0]
+        if t == 0:
+            return
+        x = x.reshape(t, -1, self.dim)
+        if self.n_positions is None:
+            self.n_positions = x.shape[1]
+        elif x.shape[1] != self.n_positions:
+            raise ValueError(
+                f"chunk has {x.shape[1]} positions per frame, earlier chunks had {self.n_positions}"
+            )
+        x = x.float()
+        device = x.device
+        if self._shift is None:
+            self._shift = x.reshape(-1, self.dim).mean(0, dtype=torch.float64)
+            zeros = torch.zeros(self.dim, self.dim, dtype=torch.float64, device=device)
+            self._sum = torch.zeros(self.dim, dtype=torch.float64, device=device)
+            self._gram, self._diff_gram = zeros, zeros.clone()
+            self._time_sum = torch.zeros(self.dim, dtype=torch.float64, device=device)
+        xs = x - self._shift.to(x.dtype)
+        self._gram += symmetric_gram(xs.reshape(-1, self.dim)).double()
+        frame_sums = xs.sum(1).double()  # (T, D)
+        self._sum += frame_sums.sum(0)
+        times = torch.arange(self.n_frames, self.n_frames + t, device=device, dtype=torch.float64)
+        self._time_sum += times @ frame_sums
+
+        # differences inside the chunk, and the one from the previous chunk's last frame
+        starts = None if episode_starts is None else episode_starts.to(device, torch.bool)
+        weights = None if sample_weights is None else sample_weights.to(device, torch.float64)
+        if t > 1:
+            self._add_differences(
+                xs[1:] - xs[:-1],
+                None if starts is None else ~starts[1:],
+                None if weights is None else torch.sqrt(weights[1:] * weights[:-1]),
+            )
+        if self._last is not None and (starts is None or not starts[0]):
+            last_w = 1.0 if self._last_weight is None else self._last_weight
+            w = None if weights is None else torch.sqrt(last_w * weights[:1])
+            self._add_differences(xs[:1] - self._last[None], None, w)
+        self._last = xs[-1].clone()
+        if weights is not None:
+            self._last_weight = weights[-1:]
+        self.count += t * self.n_positions
+        self.n_frames += t
+
+    def _add_differences(self, diffs: Tensor, valid: Tensor | None, w: Tensor | None) -> None:
+        """Accumulate (m, L, D) differences; ``valid`` (m,) masks those across episode starts."""
+        if valid is not None and not valid.all():
+            diffs, w = diffs[valid], None if w is None else w[valid]
+        m = diffs.shape[0]
+        if m == 0:
+            return
+        if w is not None:
+            diffs = diffs * w.sqrt().to(diffs.dtype)[:, None, None]
+            self._diff_weight += float(w.sum()) * self.n_positions
+        else:
+            self._diff_weight += float(m * self.n_positions)
+        self._diff_gram += symmetric_gram(diffs.reshape(-1, self.dim)).double()
+        self.diff_count += m * self.n_positions
+
+    def add_noise(self, std: float) -> None:
+        """Add, in expectation, white Gaussian noise of ``std`` to every sample.
+
+        Noise of variance s^2 independent across samples raises the covariance by s^2 I and
+        the difference second moment by 2 s^2 I; adding that directly gives the statistics the
+        noise would give on average, without drawing it.
+        """
+        self.noise_variance += std**2
+
+    def _check(self) -> None:
+        if self.count == 0:
+            raise ValueError("no data was accumulated")
+
+    @property
+    def mean(self) -> Tensor:
+        """(D,) float64 sample mean."""
+        self._check()
+        return self._shift + self._sum / self.count
+
+    @property
+    def covariance(self) -> Tensor:
+        """(D, D) float64 covariance (normalised by the number of samples)."""
+        self._check()
+        m = self._sum / self.count
+        cov = self._gram / self.count - torch.outer(m, m)
+        return cov + self.noise_variance * torch.eye(self.dim, dtype=cov.dtype, device=cov.device)
+
+    @property
+    def difference_covariance(self) -> Tensor:
+        """(D, D) float64 (weighted) mean of ``d d^T`` over the one-step differences."""
+        if self.diff_count == 0 or self._diff_weight <= 0:
+            raise ValueError(
+                "no one-step differences: every frame starts an episode or the signal has a "
+                "single frame; slow feature analysis needs consecutive frames of one episode"
+            )
+        diff_cov = self._diff_gram / self._diff_weight
+        eye = torch.eye(self.dim, dtype=diff_cov.dtype, device=diff_cov.device)
+        return diff_cov + 2 * self.noise_variance * eye
+
+    @property
+    def time_covariance(self) -> Tensor:
+        """(D,) float64 covariance of x with the frame index, used to orient features."""
+        self._check()
+        t_mean = (self.n_frames - 1) / 2
+        return (self._time_sum - t_mean * self._sum) / self.count
