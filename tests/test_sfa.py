@@ -156,10 +156,11 @@ def test_quadratic_expansion_all_monomials():
     pairs = [x[:, i] * x[:, j] for i in range(4) for j in range(i, 4)]
     torch.testing.assert_close(e, torch.cat([x, torch.stack(pairs, 1)], 1))
     assert expanded_features(32, 2) == 560
-    big = torch.randn(5000, 4)  # the large-batch code path gives the same monomials
-    torch.testing.assert_close(
-        QuadraticExpansion(4)(big)[:7], QuadraticExpansion(4)(big[:7]), rtol=0, atol=0
-    )
+    big = torch.randn(5000, 4)  # the large-batch code paths give the same monomials
+    small = QuadraticExpansion(4)(big[:7])
+    torch.testing.assert_close(QuadraticExpansion(4)(big)[:7], small, rtol=0, atol=0)
+    with_grad = QuadraticExpansion(4)(big.clone().requires_grad_())
+    torch.testing.assert_close(with_grad[:7].detach(), small, rtol=0, atol=0)
     cubic = QuadraticExpansion(3, degree=3)(x[:, :3])
     assert cubic.shape[1] == 3 + 6 + 10
     torch.testing.assert_close(cubic[:, -1], x[:, 2] ** 3)

@@ -42,15 +42,23 @@ class QuadraticExpansion(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         if x.shape[-1] != self.in_features:
             raise ValueError(f"expected {self.in_features} features, got {x.shape[-1]}")
+        n = self.in_features
+        if self.degree == 2 and x[..., 0].numel() > 4096:
+            # big batches: x_i * (x_i, ..., x_n) for each i, written as contiguous slices
+            # (about 3x faster than a gather of all pairs)
+            if torch.is_grad_enabled() and x.requires_grad:
+                return torch.cat([x] + [x[..., i : i + 1] * x[..., i:] for i in range(n)], -1)
+            out = x.new_empty(*x.shape[:-1], self.out_features)
+            out[..., :n] = x
+            start = n
+            for i in range(n):
+                torch.mul(x[..., i : i + 1], x[..., i:], out=out[..., start : start + n - i])
+                start += n - i
+            return out
+        # small batches: one outer product and one gather, few kernel launches
         terms = [x]
         if self.degree >= 2:
-            if x[..., 0].numel() > 4096:
-                # big batches: x_i * (x_i, ..., x_n) for each i, contiguous slices, ~3x faster
-                terms += [x[..., i : i + 1] * x[..., i:] for i in range(self.in_features)]
-            else:
-                # small batches: one outer product and one gather, fewer kernel launches
-                outer = (x[..., :, None] * x[..., None, :]).flatten(-2)
-                terms.append(outer[..., self.pairs])
+            terms.append((x[..., :, None] * x[..., None, :]).flatten(-2)[..., self.pairs])
         for k in range(3, self.degree + 1):
             terms.append(x[..., getattr(self, f"index{k}")].prod(-1))
         return torch.cat(terms, dim=-1)

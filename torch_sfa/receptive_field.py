@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import torch.nn.functional as F
 from einops import rearrange
 from torch import Tensor
 
@@ -37,4 +36,7 @@ def receptive_field(x: Tensor, field: tuple[int, int], stride: tuple[int, int]) 
         x (N, C, H, W) -> (N, L, C * field_h * field_w), L = number of patch positions
         (row-major), each patch flattened channel-major like a ``conv2d`` weight.
     """
-    return rearrange(F.unfold(x, field, stride=stride), "n d l -> n l d")
+    # Tensor.unfold makes strided views (one copy at the end); it is several times faster on
+    # CPU than nn.functional.unfold's im2col followed by the transpose to (N, L, D)
+    patches = x.unfold(2, field[0], stride[0]).unfold(3, field[1], stride[1])
+    return rearrange(patches, "n c h w fh fw -> n (h w) (c fh fw)")

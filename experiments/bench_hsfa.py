@@ -1,0 +1,221 @@
+"""Benchmark: torch_sfa's hSFA beside sklearn-sfa 0.1.6 and SB3's NatureCNN, in one process.
+
+On the same Miniworld frames it measures, for the paper's network on 60 x 80 x 3 images:
+fit throughput, transform throughput at batch 1 and 256, the fraction of this machine's
+matrix-multiply rate the fit reaches, and the slowness (mean delta value) of the 32 outputs on
+held-out frames. A second process fits 80,000 frames and reports its peak memory.
+
+    python -m experiments.bench_hsfa [--data data/starmaze_train.npz] [--memory-frames 80000]
+
+sklearn-sfa is an optional extra (``pip install -e '.[bench]'``, or ``make bench``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from torch_sfa import HSFA, delta_values
+
+PAPER_LAYERS_SKSFA = [(10, 10, 5, 5, 32, 2), (3, 3, 2, 3, 32, 2)]
+
+
+def load_frames(path: Path | None, n: int, env_id: str, seed: int) -> dict[str, np.ndarray]:
+    """The first ``n`` rows of a collected ``.npz``, or ``n`` freshly collected rows."""
+    if path is not None:
+        with np.load(path) as data:
+            return {k: data[k][:n] for k in ("observations", "episode_starts")}
+    from envs.collect import collect
+
+    arrays, _ = collect(env_id, n, seed=seed, progress=False)
+    return arrays
+
+
+def timed(fn: Callable[[], object], repeat: int = 1) -> float:
+    """Best wall time of ``repeat`` calls, in seconds."""
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def matmul_rate() -> float:
+    """FLOP/s of a float32 Gram product shaped like the fit's largest ones."""
+    x = torch.randn(256 * 165, 560)
+    x.T @ x
+    seconds = timed(lambda: x.T @ x, repeat=3)
+    return 2 * x.shape[0] * x.shape[1] ** 2 / seconds
+
+
+def nominal_fit_flops(model: HSFA) -> float:
+    """Dense multiply-adds per frame of the fit's Gram products (C and C_dot of every SFA)."""
+    total = 0
+    for layer in model.layers:
+        for sfa in (layer.reduce, layer.extract):
+            total += 2 * 2 * layer.n_positions * sfa.in_features**2
+    return float(total)
+
+
+def per_frame_rate(fn: Callable[[np.ndarray], object], frames: np.ndarray, batch: int) -> float:
+    """Frames per second of ``fn`` applied to consecutive batches of ``frames``."""
+    batches = [frames[i : i + batch] for i in range(0, len(frames), batch)]
+    fn(batches[0])
+    seconds = timed(lambda: [fn(b) for b in batches])
+    return len(frames) / seconds
+
+
+def memory_run(path: Path | None, frames: int, env_id: str) -> None:
+    """In this process: fit ``frames`` frames and print peak RSS as JSON (used via --_memory)."""
+    if path is not None:
+        with np.load(path) as data:
+            obs, starts = data["observations"][:frames], data["episode_starts"][:frames]
+    else:
+        sample = load_frames(None, 5000, env_id, seed=1)
+        reps = -(-frames // 5000)
+        obs = np.concatenate([sample["observations"]] * reps)[:frames]
+        starts = np.zeros(frames, bool)
+        starts[::5000] = True
+    start = time.perf_counter()
+    HSFA.paper().fit(obs, starts, progress=False)
+    seconds = time.perf_counter() - start
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    print(json.dumps({"frames": frames, "seconds": seconds, "peak_bytes": peak}))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--data", type=Path, help="collected .npz (default: collect frames now)")
+    parser.add_argument("--env", default="MiniWorld-StarMaze-v0", help="env to collect from")
+    parser.add_argument("--fit-frames", type=int, default=2000, help="frames both fits use")
+    parser.add_argument("--test-frames", type=int, default=1500, help="held-out frames")
+    parser.add_argument(
+        "--memory-frames", type=int, default=80000, help="frames of the peak-memory fit (0: skip)"
+    )
+    parser.add_argument("--skip-sksfa", action="store_true", help="torch_sfa and NatureCNN only")
+    parser.add_argument("--json", type=Path, help="also write the figures here")
+    parser.add_argument("--_memory", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args._memory:
+        memory_run(args.data, args.memory_frames, args.env)
+        return
+
+    torch.manual_seed(0)
+    n_fit, n_test = args.fit_frames, args.test_frames
+    data = load_frames(args.data, n_fit + n_test, args.env, seed=0)
+    obs, starts = data["observations"], data["episode_starts"]
+    train, test = obs[:n_fit], obs[n_fit:]
+    test_starts = starts[n_fit:].copy()
+    test_starts[0] = True
+    print(f"frames: {n_fit} to fit, {len(test)} held out, shape {obs.shape[1:]} {obs.dtype}")
+    figures: dict[str, float] = {}
+
+    model = HSFA.paper()
+    fit_s = timed(lambda: model.fit(train, starts[:n_fit], progress=False))
+    figures["torch_fit_fps"] = n_fit / fit_s
+    gemm = matmul_rate()
+    figures["matmul_gflops"] = gemm / 1e9
+    figures["fit_gflops_nominal"] = nominal_fit_flops(model) * n_fit / fit_s / 1e9
+
+    def torch_transform(batch: np.ndarray) -> torch.Tensor:
+        with torch.no_grad():
+            return model(torch.from_numpy(batch).permute(0, 3, 1, 2))
+
+    figures["torch_fps_b1"] = per_frame_rate(torch_transform, test[:300], 1)
+    figures["torch_fps_b256"] = per_frame_rate(torch_transform, test, 256)
+    torch_delta = delta_values(torch_transform(test), test_starts).mean().item()
+    figures["torch_test_delta"] = torch_delta
+
+    from gymnasium import spaces
+    from stable_baselines3.common.torch_layers import NatureCNN
+
+    cnn = NatureCNN(spaces.Box(0, 255, (3, 60, 80), np.uint8), features_dim=512).eval()
+
+    def cnn_forward(batch: np.ndarray) -> torch.Tensor:
+        with torch.no_grad():
+            return cnn(torch.from_numpy(batch).permute(0, 3, 1, 2).float() / 255)
+
+    figures["cnn_fps_b1"] = per_frame_rate(cnn_forward, test[:300], 1)
+    figures["cnn_fps_b256"] = per_frame_rate(cnn_forward, test, 256)
+
+    if not args.skip_sksfa:
+        if not hasattr(np, "product"):
+            np.product = np.prod  # sklearn-sfa 0.1.6 calls np.product, removed in numpy 2
+        try:
+            from sksfa import HSFA as SkHSFA
+        except ImportError:
+            sys.exit("sklearn-sfa is not installed: pip install -e '.[bench]' (or make bench)")
+        sk = SkHSFA(32, train.shape[1:], PAPER_LAYERS_SKSFA, noise_std=0.01)
+        train_f = train.astype(np.float64) / 255
+        fit_sk = timed(lambda: sk.fit(train_f))
+        figures["sksfa_fit_fps"] = n_fit / fit_sk
+
+        def sk_transform(batch: np.ndarray) -> np.ndarray:
+            return sk.transform(batch.astype(np.float64) / 255)
+
+        figures["sksfa_fps_b1"] = per_frame_rate(sk_transform, test[:100], 1)
+        figures["sksfa_fps_b256"] = per_frame_rate(sk_transform, test, 256)
+        sk_out = torch.from_numpy(sk_transform(test))
+        figures["sksfa_test_delta"] = delta_values(sk_out, test_starts).mean().item()
+
+    report(figures, args)
+    if args.memory_frames:
+        cmd = [sys.executable, "-m", "experiments.bench_hsfa", "--_memory"]
+        cmd += ["--memory-frames", str(args.memory_frames), "--env", args.env]
+        if args.data is not None:
+            cmd += ["--data", str(args.data)]
+        print(f"\nfitting {args.memory_frames} frames in a fresh process for peak memory ...")
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        mem = json.loads(out.strip().splitlines()[-1])
+        figures["memory_frames"] = mem["frames"]
+        figures["memory_peak_gib"] = mem["peak_bytes"] / 2**30
+        figures["memory_fit_seconds"] = mem["seconds"]
+        print(
+            f"| fit of {mem['frames']} frames | {mem['seconds']:.0f} s | peak memory "
+            f"{mem['peak_bytes'] / 2**30:.2f} GiB (target <= 4 GiB, uint8 frames included) |"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=2))
+
+
+def report(f: dict[str, float], args: argparse.Namespace) -> None:
+    """Print the figures as a markdown table, ratios against the reference beside them."""
+
+    def ratio(a: str, b: str) -> str:
+        return f"{f[a] / f[b]:.1f}x" if a in f and b in f else "-"
+
+    def val(key: str, fmt: str = "{:.0f}") -> str:
+        return fmt.format(f[key]) if key in f else "-"
+
+    print(f"\nmachine: {platform.processor() or platform.machine()}, "
+          f"{torch.get_num_threads()} torch threads, torch {torch.__version__}")
+    print("\n| measure | torch_sfa | sklearn-sfa 0.1.6 | ratio | NatureCNN | ratio |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    print(f"| fit, frames/s | {val('torch_fit_fps')} | {val('sksfa_fit_fps')} | "
+          f"{ratio('torch_fit_fps', 'sksfa_fit_fps')} | | |")
+    for b in ("b1", "b256"):
+        print(f"| transform batch {b[1:]}, frames/s | {val('torch_fps_' + b)} | "
+              f"{val('sksfa_fps_' + b)} | {ratio('torch_fps_' + b, 'sksfa_fps_' + b)} | "
+              f"{val('cnn_fps_' + b)} | {ratio('torch_fps_' + b, 'cnn_fps_' + b)} |")
+    print(f"| held-out mean delta of 32 outputs | {val('torch_test_delta', '{:.4f}')} | "
+          f"{val('sksfa_test_delta', '{:.4f}')} | {ratio('torch_test_delta', 'sksfa_test_delta')}"
+          " | | |")
+    print(f"\nfit: {val('fit_gflops_nominal', '{:.1f}')} GFLOP/s of nominal dense Gram work vs "
+          f"{val('matmul_gflops', '{:.1f}')} GFLOP/s float32 matmul here "
+          f"({f['fit_gflops_nominal'] / f['matmul_gflops']:.0%}; above 100% is possible since "
+          "only the upper triangle of each symmetric product is computed)")
+
+
+if __name__ == "__main__":
+    main()
