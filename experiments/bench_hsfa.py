@@ -95,7 +95,9 @@ def memory_run(path: Path | None, frames: int, env_id: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
     parser.add_argument("--data", type=Path, help="collected .npz (default: collect frames now)")
     parser.add_argument("--env", default="MiniWorld-StarMaze-v0", help="env to collect from")
     parser.add_argument("--fit-frames", type=int, default=2000, help="frames both fits use")
@@ -198,23 +200,33 @@ def report(f: dict[str, float], args: argparse.Namespace) -> None:
     def val(key: str, fmt: str = "{:.0f}") -> str:
         return fmt.format(f[key]) if key in f else "-"
 
-    print(f"\nmachine: {platform.processor() or platform.machine()}, "
-          f"{torch.get_num_threads()} torch threads, torch {torch.__version__}")
+    print(
+        f"\nmachine: {platform.processor() or platform.machine()}, "
+        f"{torch.get_num_threads()} torch threads, torch {torch.__version__}"
+    )
     print("\n| measure | torch_sfa | sklearn-sfa 0.1.6 | ratio | NatureCNN | ratio |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
-    print(f"| fit, frames/s | {val('torch_fit_fps')} | {val('sksfa_fit_fps')} | "
-          f"{ratio('torch_fit_fps', 'sksfa_fit_fps')} | | |")
+    print(
+        f"| fit, frames/s | {val('torch_fit_fps')} | {val('sksfa_fit_fps')} | "
+        f"{ratio('torch_fit_fps', 'sksfa_fit_fps')} | | |"
+    )
     for b in ("b1", "b256"):
-        print(f"| transform batch {b[1:]}, frames/s | {val('torch_fps_' + b)} | "
-              f"{val('sksfa_fps_' + b)} | {ratio('torch_fps_' + b, 'sksfa_fps_' + b)} | "
-              f"{val('cnn_fps_' + b)} | {ratio('torch_fps_' + b, 'cnn_fps_' + b)} |")
-    print(f"| held-out mean delta of 32 outputs | {val('torch_test_delta', '{:.4f}')} | "
-          f"{val('sksfa_test_delta', '{:.4f}')} | {ratio('torch_test_delta', 'sksfa_test_delta')}"
-          " | | |")
-    print(f"\nfit: {val('fit_gflops_nominal', '{:.1f}')} GFLOP/s of nominal dense Gram work vs "
-          f"{val('matmul_gflops', '{:.1f}')} GFLOP/s float32 matmul here "
-          f"({f['fit_gflops_nominal'] / f['matmul_gflops']:.0%}; above 100% is possible since "
-          "only the upper triangle of each symmetric product is computed)")
+        print(
+            f"| transform batch {b[1:]}, frames/s | {val('torch_fps_' + b)} | "
+            f"{val('sksfa_fps_' + b)} | {ratio('torch_fps_' + b, 'sksfa_fps_' + b)} | "
+            f"{val('cnn_fps_' + b)} | {ratio('torch_fps_' + b, 'cnn_fps_' + b)} |"
+        )
+    print(
+        f"| held-out mean delta of 32 outputs | {val('torch_test_delta', '{:.4f}')} | "
+        f"{val('sksfa_test_delta', '{:.4f}')} | {ratio('torch_test_delta', 'sksfa_test_delta')}"
+        " | | |"
+    )
+    print(
+        f"\nfit: {val('fit_gflops_nominal', '{:.1f}')} GFLOP/s of nominal dense Gram work vs "
+        f"{val('matmul_gflops', '{:.1f}')} GFLOP/s float32 matmul here "
+        f"({f['fit_gflops_nominal'] / f['matmul_gflops']:.0%}; above 100% is possible since "
+        "only the upper triangle of each symmetric product is computed)"
+    )
 
 
 if __name__ == "__main__":

@@ -29,7 +29,9 @@ def test_matches_numpy_svd(exact_max_dim):
         pca.explained_variance_ratio.numpy(), s[:4] ** 2 / len(x) / total, rtol=1e-3
     )
     y = pca(torch.from_numpy(x)).double()
-    torch.testing.assert_close(torch.cov(y.T, correction=0), torch.eye(4).double(), atol=1e-3, rtol=0)
+    torch.testing.assert_close(
+        torch.cov(y.T, correction=0), torch.eye(4).double(), atol=1e-3, rtol=0
+    )
 
 
 def test_errors_and_state_dict():

@@ -195,3 +195,27 @@ def test_bad_input_errors():
         sfa.fit(np.random.default_rng(0).normal(size=(20, 3)), np.ones(20, bool))
     with pytest.raises(ValueError, match="exceeds in_features"):
         SlowFeatureAnalysis(3, 4)
+
+
+def test_gradient_sfa_loss():
+    from torch_sfa import slowness_loss
+
+    x, _ = mixed_sinusoids(t=2000, dim=4, seed=8)
+    x = torch.from_numpy((x - x.mean(0)) / x.std(0))
+    closed = SlowFeatureAnalysis(4, 2).fit(x)
+    optimum = slowness_loss(closed(x)).item()
+    # for white, decorrelated outputs the loss is their mean delta value
+    assert optimum == pytest.approx(closed.delta.mean().item(), rel=1e-3)
+    torch.manual_seed(0)
+    layer = torch.nn.Linear(4, 2)
+    opt = torch.optim.Adam(layer.parameters(), lr=0.05)
+    start = slowness_loss(layer(x)).item()
+    for _ in range(200):
+        opt.zero_grad()
+        loss = slowness_loss(layer(x))
+        loss.backward()
+        opt.step()
+    # gradient steps approach the closed-form solution, which no linear map beats
+    assert optimum <= loss.item() < 0.3 * start
+    with pytest.raises(ValueError, match=r"\(T, F\)"):
+        slowness_loss(torch.zeros(5))

@@ -3,6 +3,7 @@
 from .expansion import QuadraticExpansion, expanded_features
 from .hsfa import HSFA
 from .layer import HSFALayer, LayerConfig
+from .loss import slowness_loss
 from .metrics import delta_values
 from .pca import PrincipalComponents
 from .receptive_field import output_grid, receptive_field
@@ -22,5 +23,6 @@ __all__ = [
     "expanded_features",
     "output_grid",
     "receptive_field",
+    "slowness_loss",
     "solve_sfa",
 ]

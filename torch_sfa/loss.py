@@ -1,0 +1,38 @@
+"""A differentiable SFA objective, for fine-tuning fitted layers (or any network) by gradient."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["slowness_loss"]
+
+
+def slowness_loss(
+    y: Tensor, episode_starts: Tensor | None = None, decorrelation: float = 1.0
+) -> Tensor:
+    """Mean delta value of the outputs plus a penalty on their correlations.
+
+    ``loss = mean_j <(dy_j/dt)^2> / Var(y_j) + decorrelation * ||Corr(y) - I||_F^2 / F``.
+    The first term is SFA's objective made scale-free (it replaces the unit-variance
+    constraint); the second replaces the decorrelation constraint. Unlike closed-form SFA it
+    does not order the features by slowness.
+
+    Args:
+        y: (T, F) time-ordered outputs of a batch.
+        episode_starts: (T,) bool; no difference is taken into a frame that starts an episode.
+        decorrelation: weight of the correlation penalty.
+
+    Returns:
+        A scalar tensor.
+    """
+    if y.ndim != 2 or y.shape[0] < 2:
+        raise ValueError(f"expected (T, F) outputs with T >= 2, got shape {tuple(y.shape)}")
+    yc = y - y.mean(0)
+    var = yc.pow(2).mean(0).clamp_min(torch.finfo(y.dtype).tiny)
+    d = yc[1:] - yc[:-1]
+    if episode_starts is not None:
+        d = d[~episode_starts.to(torch.bool)[1:]]
+    corr = (yc.T @ yc / y.shape[0]) / torch.sqrt(var[:, None] * var[None, :])
+    eye = torch.eye(y.shape[1], dtype=y.dtype, device=y.device)
+    return (d.pow(2).mean(0) / var).mean() + decorrelation * (corr - eye).pow(2).sum() / y.shape[1]
