@@ -126,20 +126,25 @@ def test_sample_weights_downweight_differences():
     assert ((unweighted.delta - weighted.delta).abs() / weighted.delta).max() > 0.05
 
 
-def test_statistics_match_numpy_with_positions_pooled():
+@pytest.mark.parametrize("weighted", [False, True])
+def test_statistics_match_numpy_with_positions_pooled(weighted):
     rng = np.random.default_rng(7)
-    x = rng.normal(size=(50, 3, 4)).astype(np.float32) + 5  # (T, positions, D)
+    x = rng.normal(size=(51, 3, 4)).astype(np.float32) + 5  # (T, positions, D)
+    starts = np.zeros(51, bool)
+    starts[[9, 24, 25, 40]] = True  # episode starts at odd and even frames, back to back
     stats = SlownessStatistics(4)
-    stats.update(torch.from_numpy(x[:20]))
-    stats.update(torch.from_numpy(x[20:]))
+    for a, b in [(0, 20), (20, 21), (21, 51)]:  # chunks of even, single and odd length
+        w = torch.ones(b - a, dtype=torch.float64) if weighted else None
+        stats.update(torch.from_numpy(x[a:b]), torch.from_numpy(starts[a:b]), w)
     flat = x.reshape(-1, 4).astype(np.float64)
     np.testing.assert_allclose(stats.mean.numpy(), flat.mean(0), rtol=1e-6)
-    np.testing.assert_allclose(stats.covariance.numpy(), np.cov(flat.T, bias=True), atol=1e-6)
-    d = np.diff(x.astype(np.float64), axis=0).reshape(-1, 4)  # same position, next frame
-    np.testing.assert_allclose(stats.difference_covariance.numpy(), d.T @ d / len(d), atol=1e-6)
+    np.testing.assert_allclose(stats.covariance.numpy(), np.cov(flat.T, bias=True), atol=1e-5)
+    d = np.diff(x.astype(np.float64), axis=0)[~starts[1:]].reshape(-1, 4)  # same position
+    assert stats.diff_count == len(d)
+    np.testing.assert_allclose(stats.difference_covariance.numpy(), d.T @ d / len(d), atol=1e-5)
     stats.add_noise(0.5)
     np.testing.assert_allclose(
-        stats.covariance.numpy(), np.cov(flat.T, bias=True) + 0.25 * np.eye(4), atol=1e-6
+        stats.covariance.numpy(), np.cov(flat.T, bias=True) + 0.25 * np.eye(4), atol=1e-5
     )
 
 

@@ -96,21 +96,24 @@ class SlownessStatistics:
             self._gram, self._diff_gram = zeros, zeros.clone()
             self._time_sum = torch.zeros(self.dim, dtype=torch.float64, device=device)
         xs = x - self._shift.to(x.dtype)
-        self._gram += symmetric_gram(xs.reshape(-1, self.dim)).double()
         frame_sums = xs.sum(1).double()  # (T, D)
         self._sum += frame_sums.sum(0)
         times = torch.arange(self.n_frames, self.n_frames + t, device=device, dtype=torch.float64)
         self._time_sum += times @ frame_sums
 
-        # differences inside the chunk, and the one from the previous chunk's last frame
         starts = None if episode_starts is None else episode_starts.to(device, torch.bool)
         weights = None if sample_weights is None else sample_weights.to(device, torch.float64)
-        if t > 1:
-            self._add_differences(
-                xs[1:] - xs[:-1],
-                None if starts is None else ~starts[1:],
-                None if weights is None else torch.sqrt(weights[1:] * weights[:-1]),
-            )
+        if weights is None and t > 1:
+            self._add_paired(xs, starts)
+        else:
+            self._gram += symmetric_gram(xs.reshape(-1, self.dim)).double()
+            if t > 1:
+                self._add_differences(
+                    xs[1:] - xs[:-1],
+                    None if starts is None else ~starts[1:],
+                    None if weights is None else torch.sqrt(weights[1:] * weights[:-1]),
+                )
+        # the difference from the previous chunk's last frame
         if self._last is not None and (starts is None or not starts[0]):
             last_w = 1.0 if self._last_weight is None else self._last_weight
             w = None if weights is None else torch.sqrt(last_w * weights[:1])
@@ -120,6 +123,43 @@ class SlownessStatistics:
             self._last_weight = weights[-1:]
         self.count += t * self.n_positions
         self.n_frames += t
+
+    def _add_paired(self, xs: Tensor, starts: Tensor | None) -> None:
+        """Gram of the samples and of their differences with a quarter fewer products.
+
+        For consecutive frames a, b: ``a a^T + b b^T = ((a + b)(a + b)^T + (b - a)(b - a)^T) / 2``
+        and ``b - a`` is itself a one-step difference. Pairing frames (0, 1), (2, 3), ... gives
+        the samples' Gram and the even differences' Gram from 2 products of T/2 rows; the odd
+        differences need a third. That is 1.5 T rows of products instead of 2 T.
+        """
+        t, dim = xs.shape[0], self.dim
+        m = t // 2
+        first, second = xs[0 : 2 * m : 2], xs[1 : 2 * m : 2]
+        steps = second - first  # the differences ending at frames 1, 3, 5, ...
+        invalid = None if starts is None else starts[1 : 2 * m : 2]
+        if invalid is not None and invalid.any():
+            across = symmetric_gram(steps[invalid].reshape(-1, dim))
+            steps[invalid] = 0
+        else:
+            across, invalid = None, None
+        step_gram = symmetric_gram(steps.reshape(-1, dim))
+        gram = symmetric_gram((first + second).reshape(-1, dim)) + step_gram
+        if across is not None:
+            gram += across
+        self._gram += gram.double() / 2
+        if t % 2:
+            self._gram += symmetric_gram(xs[-1]).double()
+        n_steps = m if invalid is None else m - int(invalid.sum())
+        self._diff_gram += step_gram.double()
+        self._diff_weight += float(n_steps * self.n_positions)
+        self.diff_count += n_steps * self.n_positions
+        n_odd = (t - 1) // 2  # the differences ending at frames 2, 4, ...
+        if n_odd:
+            self._add_differences(
+                xs[2 : 2 * n_odd + 1 : 2] - xs[1 : 2 * n_odd : 2],
+                None if starts is None else ~starts[2 : 2 * n_odd + 1 : 2],
+                None,
+            )
 
     def _add_differences(self, diffs: Tensor, valid: Tensor | None, w: Tensor | None) -> None:
         """Accumulate (m, L, D) differences; ``valid`` (m,) masks those across episode starts."""
