@@ -1,0 +1,189 @@
+"""What the paper's environments share, on top of Miniworld's ``MiniWorldEnv``.
+
+- three actions: 0 turn left, 1 turn right, 2 move forward (Miniworld's 15 degree turn and
+  fixed forward step);
+- an optional red box target: reaching it (Miniworld's ``near``) ends the episode with reward
+  ``1 - 0.2 * step_count / max_episode_steps``; without a box the episode only ends at the limit;
+- ground truth in ``info`` after every ``reset`` and ``step``: ``info["pos"]``, the agent's
+  (x, z) as a float64 array of shape (2,), and ``info["heading"]``, its heading in [0, 2 pi)
+  (Miniworld's ``agent.dir``: the agent faces the (x, z) direction (cos h, -sin h));
+- a per-environment OpenGL display list, so several environments in one process (e.g. a
+  vectorised SB3 env) each render their own world (upstream compiles every world into list 1);
+- a faster observation frame buffer (:mod:`envs.rendering`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import sys
+
+import numpy as np
+from gymnasium import spaces
+from miniworld.entity import Box, Entity
+from miniworld.miniworld import MiniWorldEnv
+from pyglet.gl import (
+    GL_AMBIENT,
+    GL_AMBIENT_AND_DIFFUSE,
+    GL_COLOR_MATERIAL,
+    GL_COMPILE,
+    GL_DIFFUSE,
+    GL_FRONT_AND_BACK,
+    GL_LIGHT0,
+    GL_LIGHTING,
+    GL_POSITION,
+    GL_SMOOTH,
+    GL_TEXTURE_2D,
+    GLfloat,
+    glCallList,
+    glColorMaterial,
+    glDeleteLists,
+    glEnable,
+    glEndList,
+    glGenLists,
+    glLightfv,
+    glNewList,
+    glShadeModel,
+)
+
+from envs.rendering import ColorFrameBuffer
+from envs.textures import preload_texture
+
+TWO_PI = 2.0 * math.pi
+
+
+@contextlib.contextmanager
+def _quiet_multisample_fallback():
+    """Drop Miniworld's "Falling back to num_samples=..." prints, keep any other output."""
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured):
+        yield
+    for line in captured.getvalue().splitlines():
+        if not line.startswith("Falling back to"):
+            print(line, file=sys.stdout)
+
+
+class NavigationEnv(MiniWorldEnv):
+    """Base class: subclasses build rooms in ``_gen_world`` and set ``self.box`` (or None).
+
+    Args:
+        max_episode_steps: episode limit (truncation).
+        **kwargs: Miniworld options (``obs_width``, ``obs_height``, ``render_mode``,
+            ``domain_rand``, ``params``, ...).
+    """
+
+    def __init__(self, max_episode_steps: int, **kwargs):
+        self.box: Box | None = None
+        self._static_list = 0
+        with _quiet_multisample_fallback():
+            MiniWorldEnv.__init__(self, max_episode_steps=max_episode_steps, **kwargs)
+        self.action_space = spaces.Discrete(self.actions.move_forward + 1)
+        height, width, _ = self.observation_space.shape
+        self.obs_fb = ColorFrameBuffer(width, height)
+
+    # ----- ground truth and the task -----------------------------------------------------------
+
+    def ground_truth(self) -> dict:
+        """The agent's ``pos`` (x, z) and ``heading`` in [0, 2 pi)."""
+        return {
+            "pos": self.agent.pos[[0, 2]].astype(np.float64),
+            "heading": float(np.mod(self.agent.dir, TWO_PI)),
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        return obs, {**info, **self.ground_truth()}
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise ValueError(
+                f"invalid action {action!r}: expected 0 (turn left), 1 (turn right) "
+                "or 2 (move forward)"
+            )
+        obs, reward, terminated, truncated, info = super().step(action)
+        if self.box is not None and self.near(self.box):
+            reward, terminated, truncated = self._reward(), True, False
+        return obs, reward, terminated, truncated, {**info, **self.ground_truth()}
+
+    # ----- placement ----------------------------------------------------------------------------
+
+    def random_heading(self, low: float = -math.pi, high: float = math.pi) -> float:
+        """A heading drawn uniformly from [low, high) with the environment's generator."""
+        return float(self.np_random.uniform(low, high))
+
+    def place_anywhere(self, ent: Entity, dir: float | None = None) -> Entity:
+        """Place ``ent`` uniformly over the free floor of the whole layout.
+
+        Miniworld's ``place_entity`` first picks a room by bounding-box area, which is not
+        uniform over the floor when rooms are rotated or overlap; this samples the layout's
+        bounding box and rejects points outside every room or too close to a wall or entity.
+        """
+        if len(self.wall_segs) == 0:
+            self._gen_static_data()
+        low = np.min([[r.min_x, r.min_z] for r in self.rooms], axis=0)
+        high = np.max([[r.max_x, r.max_z] for r in self.rooms], axis=0)
+        while True:
+            x, z = self.np_random.uniform(low, high)
+            pos = np.array([x, 0.0, z])
+            if not any(room.point_inside(pos) for room in self.rooms):
+                continue
+            if self.intersect(ent, pos, ent.radius):
+                continue
+            break
+        heading = self.random_heading() if dir is None else dir
+        return self.place_entity(ent, pos=pos, dir=heading)
+
+    # ----- rendering ----------------------------------------------------------------------------
+
+    def _gen_static_data(self):
+        for room in self.rooms:
+            names = {room.floor_tex_name, room.ceil_tex_name, room.wall_tex_name}
+            for name in names | set(getattr(room, "wall_tex_names", ())):
+                preload_texture(name)
+        super()._gen_static_data()
+
+    def _render_static(self):
+        """Compile rooms, lights and static entities into this environment's display list."""
+        if self._static_list:
+            glDeleteLists(self._static_list, 1)
+        self._static_list = glGenLists(1)
+        if self._static_list == 1:  # leave list 1 to upstream Miniworld envs, which always use it
+            self._static_list = glGenLists(1)
+        glNewList(self._static_list, GL_COMPILE)
+
+        # Same light set-up as upstream, including its light position: Miniworld passes
+        # `light_pos + [1]` (numpy adds 1 to each coordinate) as three floats, so w = 0 and
+        # the light is directional. Kept so that images match Miniworld's.
+        glLightfv(GL_LIGHT0, GL_POSITION, (GLfloat * 4)(*(self.light_pos + [1])))
+        glLightfv(GL_LIGHT0, GL_AMBIENT, (GLfloat * 4)(*self.light_ambient))
+        glLightfv(GL_LIGHT0, GL_DIFFUSE, (GLfloat * 4)(*self.light_color))
+        glEnable(GL_LIGHTING)
+        glEnable(GL_LIGHT0)
+        glShadeModel(GL_SMOOTH)
+        glEnable(GL_COLOR_MATERIAL)
+        glColorMaterial(GL_FRONT_AND_BACK, GL_AMBIENT_AND_DIFFUSE)
+
+        glEnable(GL_TEXTURE_2D)
+        for room in self.rooms:
+            room._render()
+        for ent in self.entities:
+            if ent.is_static:
+                ent.render()
+        glEndList()
+
+    def _render_world(self, frame_buffer, render_agent):
+        glCallList(self._static_list)
+        for ent in self.entities:
+            if not ent.is_static and ent is not self.agent:
+                ent.render()
+        if render_agent:
+            self.agent.render()
+        return frame_buffer.resolve()
+
+    def close(self):
+        if self._static_list:
+            self.shadow_window.switch_to()
+            glDeleteLists(self._static_list, 1)
+            self._static_list = 0
+        super().close()

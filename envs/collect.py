@@ -1,0 +1,340 @@
+"""Collect random-walk training data for hSFA / PCA (paper, "Feature Extractors").
+
+A uniformly random policy acts in one environment; an episode is reset whenever it ends (in
+the target-free variants only at the episode limit). Row ``t`` of the result holds the
+observation the agent saw before acting, its ground-truth position and heading at that moment,
+the action it then took, and whether that observation opened an episode (the reset
+observation), so temporal differences must not be taken from row ``t - 1`` to row ``t`` where
+``episode_starts[t]`` is True. The observation returned by the step that ends an episode is not
+recorded, so every complete episode contributes ``max_episode_steps`` rows.
+
+Command line::
+
+    python -m envs.collect --env MiniWorld-StarMaze-v0 --steps 80000 --seed 0 \\
+        --out data/starmaze_train.npz [--workers N] [--overwrite]
+
+The ``.npz`` holds ``observations`` (T, 60, 80, 3) uint8, ``positions`` (T, 2) float64
+(x, z), ``headings`` (T,) float64 in [0, 2 pi), ``actions`` (T,) int64 and
+``episode_starts`` (T,) bool. With ``--workers N`` the steps are split into N consecutive
+blocks, each collected by its own process with its own episodes and seed ``seed + i``; block
+``i`` starts a new episode at its first row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import shutil
+import sys
+import tempfile
+import time
+import uuid
+import zipfile
+from collections.abc import Callable
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+KEYS = ("observations", "positions", "headings", "actions", "episode_starts")
+
+
+@dataclass(frozen=True)
+class WorkerTiming:
+    """How long one worker's stepping took (environment start-up excluded)."""
+
+    steps: int
+    wall_s: float
+    cpu_s: float
+
+    @property
+    def steps_per_s(self) -> float:
+        return self.steps / self.wall_s
+
+    @property
+    def steps_per_cpu_s(self) -> float:
+        """Steps per second of this process's own CPU time: what a free core would give."""
+        return self.steps / self.cpu_s
+
+
+def _allocate(
+    steps: int, obs_shape: tuple[int, ...], scratch: Path | None
+) -> dict[str, np.ndarray]:
+    """Output arrays of length ``steps``; memory-mapped .npy files in ``scratch`` if given."""
+    specs = {
+        "observations": ((steps, *obs_shape), np.uint8),
+        "positions": ((steps, 2), np.float64),
+        "headings": ((steps,), np.float64),
+        "actions": ((steps,), np.int64),
+        "episode_starts": ((steps,), np.bool_),
+    }
+    if scratch is None:
+        return {key: np.empty(shape, dtype) for key, (shape, dtype) in specs.items()}
+    return {
+        key: np.lib.format.open_memmap(scratch / f"{key}.npy", "w+", dtype, shape)
+        for key, (shape, dtype) in specs.items()
+    }
+
+
+def action_rng(seed: int) -> np.random.Generator:
+    """The policy's generator: independent of the environment's, which ``seed`` also seeds."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+
+
+def run_random_policy(
+    env_id: str,
+    seed: int,
+    out: dict[str, np.ndarray],
+    start: int,
+    stop: int,
+    report: Callable[[int], None] | None = None,
+) -> WorkerTiming:
+    """Fill rows ``start:stop`` of ``out`` with a random walk; returns how long stepping took.
+
+    The environment is reset with ``seed`` at the first row and then whenever an episode
+    ends; actions are uniform over the action space, drawn from :func:`action_rng` (seed).
+    ``report(n)`` is called now and then with the number of rows written since the last call.
+    """
+    import gymnasium as gym
+
+    import envs  # noqa: F401  (registers the ids; must run in worker processes too)
+
+    env = gym.make(env_id)
+    try:
+        steps = stop - start
+        actions = action_rng(seed).integers(0, env.action_space.n, size=steps)
+        out["actions"][start:stop] = actions
+        obs_rows = out["observations"]
+        pos_rows, heading_rows, start_rows = (
+            out["positions"],
+            out["headings"],
+            out["episode_starts"],
+        )
+        obs, info = env.reset(seed=seed)
+        new_episode = True
+        reported = 0
+        began, began_cpu = time.perf_counter(), time.process_time()
+        for t in range(steps):
+            row = start + t
+            obs_rows[row] = obs
+            pos_rows[row] = info["pos"]
+            heading_rows[row] = info["heading"]
+            start_rows[row] = new_episode
+            obs, _, terminated, truncated, info = env.step(actions[t])
+            new_episode = terminated or truncated
+            if new_episode:
+                obs, info = env.reset()
+            if report is not None and (t + 1) % 200 == 0:
+                report(t + 1 - reported)
+                reported = t + 1
+        timing = WorkerTiming(steps, time.perf_counter() - began, time.process_time() - began_cpu)
+        if report is not None:
+            report(steps - reported)
+    finally:
+        env.close()
+    return timing
+
+
+_progress = None  # the worker processes' shared step counter, set by _init_worker
+
+
+def _init_worker(counter) -> None:
+    global _progress
+    _progress = counter
+
+
+def _report_shared(n: int) -> None:
+    with _progress.get_lock():
+        _progress.value += n
+
+
+def _worker(env_id: str, seed: int, scratch: str, start: int, stop: int) -> WorkerTiming:
+    out = {key: np.lib.format.open_memmap(Path(scratch) / f"{key}.npy", "r+") for key in KEYS}
+    timing = run_random_policy(env_id, seed, out, start, stop, report=_report_shared)
+    for array in out.values():
+        array.flush()
+    return timing
+
+
+def collect(
+    env_id: str,
+    steps: int,
+    seed: int = 0,
+    workers: int = 1,
+    scratch_dir: Path | None = None,
+    progress: bool = True,
+) -> tuple[dict[str, np.ndarray], list[WorkerTiming]]:
+    """Collect ``steps`` rows of a random walk in ``env_id``.
+
+    Args:
+        env_id: a registered gymnasium id (see ``envs.ENV_IDS``).
+        steps: total number of rows.
+        seed: worker ``i`` uses ``seed + i``.
+        workers: processes; each collects one consecutive block of rows.
+        scratch_dir: where workers > 1 keep their shared memory-mapped arrays (a temporary
+            folder is made inside it and removed on return; the arrays returned then live in
+            memory). Defaults to the system temp folder.
+        progress: show a tqdm bar.
+
+    Returns:
+        ``(arrays, timings)``: the five arrays documented in the module docstring, and each
+        worker's :class:`WorkerTiming`.
+    """
+    from tqdm import tqdm
+
+    if steps < 1:
+        raise ValueError(f"steps must be positive, got {steps}")
+    if not 1 <= workers <= steps:
+        raise ValueError(f"workers must be between 1 and steps ({steps}), got {workers}")
+    obs_shape = _observation_shape(env_id)
+    bounds = np.linspace(0, steps, workers + 1).round().astype(int)
+    bar = tqdm(total=steps, desc=env_id, unit="step", disable=not progress, smoothing=0.1)
+
+    if workers == 1:
+        out = _allocate(steps, obs_shape, None)
+        with bar:
+            timing = run_random_policy(env_id, seed, out, 0, steps, report=bar.update)
+        return out, [timing]
+
+    scratch = Path(tempfile.mkdtemp(prefix=".collect-", dir=scratch_dir))
+    try:
+        shared = _allocate(steps, obs_shape, scratch)
+        del shared  # created on disk; workers open them by path
+        ctx = mp.get_context("spawn")  # fork: inherited GL contexts, unsafe on some drivers
+        counter = ctx.Value("q", 0)
+        with (
+            bar,
+            ProcessPoolExecutor(
+                workers, mp_context=ctx, initializer=_init_worker, initargs=(counter,)
+            ) as pool,
+        ):
+            futures = [
+                pool.submit(_worker, env_id, seed + i, str(scratch), bounds[i], bounds[i + 1])
+                for i in range(workers)
+            ]
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, timeout=0.25, return_when=FIRST_EXCEPTION)
+                bar.update(counter.value - bar.n)
+                for future in done:
+                    future.result()  # re-raise a worker's exception here
+            bar.update(counter.value - bar.n)
+            timings = [f.result() for f in futures]
+        out = {
+            key: np.array(np.lib.format.open_memmap(scratch / f"{key}.npy", "r")) for key in KEYS
+        }
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return out, timings
+
+
+def _observation_shape(env_id: str) -> tuple[int, ...]:
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+
+    if env_id not in gym.envs.registry:
+        raise ValueError(f"unknown environment {env_id!r}; known: {', '.join(envs.ENV_IDS)}")
+    env = gym.make(env_id)
+    try:
+        return tuple(env.observation_space.shape)
+    finally:
+        env.close()
+
+
+def save_npz_atomic(
+    path: Path, arrays: dict[str, np.ndarray], overwrite: bool = False, compresslevel: int = 1
+) -> None:
+    """Write ``arrays`` to a deflate-compressed ``.npz`` via a temporary file and a rename.
+
+    The file reads with ``np.load`` like one from ``np.savez_compressed`` (which always uses
+    zlib level 6: four times slower here for a third smaller files). An interrupted write
+    leaves no partial ``path`` behind. Raises FileExistsError if ``path`` exists and
+    ``overwrite`` is False.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True (--overwrite) to replace it")
+    if not 0 <= compresslevel <= 9:
+        raise ValueError(f"compresslevel must be in 0..9, got {compresslevel}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # A hidden name next to the target, so that the rename stays on one file system.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=compresslevel) as zf:
+            for key, array in arrays.items():
+                with zf.open(f"{key}.npy", "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python -m envs.collect",
+        description="Collect a random-walk data set (observations, positions, headings, "
+        "actions, episode starts) into a compressed .npz.",
+    )
+    parser.add_argument("--env", default="MiniWorld-StarMaze-v0", help="gymnasium id")
+    parser.add_argument("--steps", type=int, default=80_000, help="rows to collect")
+    parser.add_argument("--seed", type=int, default=0, help="worker i uses seed + i")
+    parser.add_argument("--out", type=Path, required=True, help="output file, *.npz")
+    parser.add_argument("--workers", type=int, default=1, help="processes to split steps over")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    parser.add_argument(
+        "--compress-level",
+        type=int,
+        default=1,
+        choices=range(10),
+        metavar="0-9",
+        help="zlib level of the .npz (default 1: fast; 6 is np.savez_compressed's)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    args = parser.parse_args(argv)
+    if args.out.suffix != ".npz":
+        parser.error(f"--out must end in .npz, got {args.out}")
+    if args.out.exists() and not args.overwrite:
+        parser.error(f"{args.out} exists; pass --overwrite to replace it")
+    if args.steps < 1:
+        parser.error(f"--steps must be positive, got {args.steps}")
+    if not 1 <= args.workers <= args.steps:
+        parser.error(f"--workers must be between 1 and --steps, got {args.workers}")
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = _parse_args(argv)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    began = time.perf_counter()
+    try:
+        arrays, timings = collect(
+            args.env,
+            args.steps,
+            seed=args.seed,
+            workers=args.workers,
+            scratch_dir=args.out.parent,
+            progress=not args.no_progress,
+        )
+    except ValueError as err:
+        sys.exit(f"error: {err}")
+    collected = time.perf_counter() - began
+    save_npz_atomic(args.out, arrays, overwrite=args.overwrite, compresslevel=args.compress_level)
+    total = time.perf_counter() - began
+    episodes = int(arrays["episode_starts"].sum())
+    per_worker = np.mean([t.steps_per_s for t in timings])
+    per_cpu = np.mean([t.steps_per_cpu_s for t in timings])
+    print(
+        f"{args.steps} steps ({episodes} episodes) of {args.env}, {args.workers} worker(s): "
+        f"{per_worker:.0f} steps/s per worker ({per_cpu:.0f} per CPU-second), "
+        f"{args.steps / collected:.0f} steps/s overall with start-up"
+    )
+    size = args.out.stat().st_size / 2**20
+    print(f"wrote {args.out} ({size:.1f} MiB) in {total - collected:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,60 @@
+"""The paper's gymnasium ids and what each builds."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+
+
+@dataclass(frozen=True)
+class EnvInfo:
+    """One registered environment."""
+
+    id: str
+    entry_point: str
+    kwargs: dict = field(default_factory=dict)
+    max_episode_steps: int = 0
+    has_target: bool = True
+
+
+ENVS = (
+    EnvInfo("MiniWorld-StarMaze-v0", "envs.starmaze:StarMaze", {"target": None}, 1500, False),
+    EnvInfo("MiniWorld-StarMazeArm-v0", "envs.starmaze:StarMaze", {"target": "arm"}, 1500),
+    EnvInfo("MiniWorld-StarMazeRandom-v0", "envs.starmaze:StarMaze", {"target": "random"}, 1500),
+    EnvInfo("MiniWorld-WallGap-v0", "envs.wallgap:WallGap", {"target": True}, 300),
+    EnvInfo("MiniWorld-WallGapEmpty-v0", "envs.wallgap:WallGap", {"target": False}, 300, False),
+    EnvInfo(
+        "MiniWorld-FourColoredRooms-v0",
+        "envs.four_colored_rooms:FourColoredRooms",
+        {"target": True},
+        250,
+    ),
+    EnvInfo(
+        "MiniWorld-FourColoredRoomsEmpty-v0",
+        "envs.four_colored_rooms:FourColoredRooms",
+        {"target": False},
+        250,
+        False,
+    ),
+)
+ENV_IDS = tuple(e.id for e in ENVS)
+# The four tasks of the paper's results table, in its column order.
+TASK_ENV_IDS = (
+    "MiniWorld-StarMazeArm-v0",
+    "MiniWorld-StarMazeRandom-v0",
+    "MiniWorld-WallGap-v0",
+    "MiniWorld-FourColoredRooms-v0",
+)
+
+
+def register_envs() -> None:
+    """Register every id in :data:`ENVS` with gymnasium.
+
+    ``MiniWorld-WallGap-v0`` is also registered by PyPI ``miniworld`` with the same layout; it
+    is replaced by this package's version (same layout, ground truth in ``info``), which
+    ``MiniWorld-WallGapEmpty-v0`` shares.
+    """
+    for env in ENVS:
+        gym.envs.registry.pop(env.id, None)  # replace silently instead of gymnasium's warning
+        gym.register(id=env.id, entry_point=env.entry_point, kwargs=dict(env.kwargs))
