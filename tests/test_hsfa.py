@@ -112,7 +112,7 @@ def test_save_load_round_trip(fitted, blob, tmp_path):
     x = torch.from_numpy(frames[:10]).permute(0, 3, 1, 2)
     with torch.no_grad():
         torch.testing.assert_close(loaded(x), fitted(x), atol=0, rtol=0)
-    assert not list(tmp_path.glob(".*tmp"))  # the atomic write left no temporary file
+    assert [p.name for p in tmp_path.iterdir()] == ["model.pt"]  # no temporary file left
 
 
 def test_load_rejects_other_files(tmp_path, fitted):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,7 @@ from torch import Tensor, nn
 from tqdm.auto import tqdm
 
 from .frames import Chunk, FrameSource, to_network_input
+from .io import atomic_path
 from .layer import HSFALayer, LayerConfig
 from .sfa import NotFittedError
 from .statistics import SlownessStatistics
@@ -241,22 +241,14 @@ class HSFA(nn.Module):
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the network (plain config + tensors, no pickled code) atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         payload = {
             "format": FILE_FORMAT,
             "version": FILE_VERSION,
             "config": self.config(),
             "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
         }
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
+        with atomic_path(path) as tmp:
             torch.save(payload, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
 
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: Any = None) -> HSFA:
