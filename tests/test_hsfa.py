@@ -92,6 +92,10 @@ def test_batch_size_invariance_and_gradients(fitted, blob):
             parts = torch.cat([fitted(x[i : i + bs]) for i in range(0, len(x), bs)])
             torch.testing.assert_close(parts, whole, atol=1e-4, rtol=0)
     assert whole.dtype == torch.float32 and whole.shape == (37, 4)
+    many = torch.from_numpy(frames[:700]).permute(0, 3, 1, 2)  # large-batch code paths
+    with torch.no_grad():
+        parts = torch.cat([fitted(many[i : i + 16]) for i in range(0, len(many), 16)])
+        torch.testing.assert_close(fitted(many), parts, atol=1e-4, rtol=0)
     # uint8 pixels and floats in [0, 1] are the same input
     torch.testing.assert_close(fitted(x.float() / 255).detach(), whole)
     # differentiable: by input, and by the fitted weights once they are made trainable

@@ -166,6 +166,11 @@ def test_quadratic_expansion_all_monomials():
     torch.testing.assert_close(QuadraticExpansion(4)(big)[:7], small, rtol=0, atol=0)
     with_grad = QuadraticExpansion(4)(big.clone().requires_grad_())
     torch.testing.assert_close(with_grad[:7].detach(), small, rtol=0, atol=0)
+    # the fused expand-then-linear agrees with expanding first, small and large batches
+    w, b = torch.randn(3, 14), torch.randn(3)
+    for inputs in (x, big):
+        fused = QuadraticExpansion(4).linear(inputs, w, b)
+        torch.testing.assert_close(fused, QuadraticExpansion(4)(inputs) @ w.T + b)
     cubic = QuadraticExpansion(3, degree=3)(x[:, :3])
     assert cubic.shape[1] == 3 + 6 + 10
     torch.testing.assert_close(cubic[:, -1], x[:, 2] ** 3)

@@ -132,10 +132,15 @@ class HSFALayer(nn.Module):
         return e
 
     def forward(self, x: Tensor) -> Tensor:
-        y = self.extract(self.expand(self.reduced(x))).clamp(-self.clip, self.clip)
+        if not self.extract.is_fitted:
+            self.extract(x)  # raises NotFittedError
+        # extract(expand(...)), computed without the wide expanded tensor
+        e = self.expand.linear(self.reduced(x), self.extract.weight, self.extract.bias)
+        y = e.clamp(-self.clip, self.clip)
         if self.field is None:
             return y[:, 0]
-        return rearrange(y, "n (h w) c -> n c h w", h=self.grid[0], w=self.grid[1])
+        y = rearrange(y, "n (h w) c -> n c h w", h=self.grid[0], w=self.grid[1])
+        return y.contiguous()  # the next layer's convolution is much faster on it
 
     def extra_repr(self) -> str:
         return (
