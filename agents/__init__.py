@@ -1,0 +1,36 @@
+"""agents: Stable-Baselines3 features extractors and PPO glue for torch-sfa.
+
+Extractors: :class:`HSFAExtractor` and :class:`PCAExtractor` (fitted offline, frozen),
+:class:`CustomCNN` and SB3's own :class:`NatureCNN` (trained end to end).
+:class:`FeatureVecEnv` is the fast path that computes frozen features once per step.
+"""
+
+from stable_baselines3.common.torch_layers import NatureCNN
+
+from .callbacks import AtomicCheckpoint, ProgressBar
+from .cnn import CustomCNN
+from .extractors import N_FEATURES, FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
+from .feature_env import FeatureVecEnv
+from .image_pca import ImagePCA
+from .io import atomic_path
+from .pixels import PixelInput
+from .ppo import EXTRACTORS, FITTED_EXTRACTORS, PAPER_PPO_KWARGS, make_ppo
+
+__all__ = [
+    "EXTRACTORS",
+    "FITTED_EXTRACTORS",
+    "N_FEATURES",
+    "PAPER_PPO_KWARGS",
+    "AtomicCheckpoint",
+    "CustomCNN",
+    "FeatureVecEnv",
+    "FittedFeaturesExtractor",
+    "HSFAExtractor",
+    "ImagePCA",
+    "NatureCNN",
+    "PCAExtractor",
+    "PixelInput",
+    "ProgressBar",
+    "atomic_path",
+    "make_ppo",
+]

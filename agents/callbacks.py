@@ -1,0 +1,59 @@
+"""Training callbacks: a tqdm progress bar and atomic periodic checkpoints."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from stable_baselines3.common.callbacks import BaseCallback
+from tqdm.auto import tqdm
+
+from .io import atomic_path
+
+__all__ = ["AtomicCheckpoint", "ProgressBar"]
+
+
+class ProgressBar(BaseCallback):
+    """Environment steps done out of the run's total, counting from a resumed step."""
+
+    def _on_training_start(self) -> None:
+        # learn() has already added the steps done before to total_timesteps
+        self.bar = tqdm(
+            total=self.locals["total_timesteps"],
+            initial=self.model.num_timesteps,
+            unit="step",
+            dynamic_ncols=True,
+        )
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
+class AtomicCheckpoint(BaseCallback):
+    """Save the model to ``path`` every ``every`` environment steps, atomically.
+
+    Saves happen between a training update and the next rollout, so a resumed run loses no
+    collected experience. The file at ``path`` is always a complete SB3 zip.
+    """
+
+    def __init__(self, path: str | os.PathLike, every: int) -> None:
+        super().__init__()
+        if every < 1:
+            raise ValueError(f"checkpoint interval must be positive, got {every}")
+        self.path, self.every = Path(path), every
+
+    def _on_training_start(self) -> None:
+        self.next_save = (self.model.num_timesteps // self.every + 1) * self.every
+
+    def _on_rollout_start(self) -> None:
+        if self.model.num_timesteps >= self.next_save:
+            with atomic_path(self.path) as tmp:
+                self.model.save(tmp)
+            self.next_save = (self.model.num_timesteps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        return True

@@ -1,0 +1,478 @@
+"""What the features of hSFA, PCA or a trained agent's CNN encode: the paper's analysis.
+
+    python -m experiments.analyze --extractor hsfa --model models/starmaze_hsfa.pt \\
+        --data data/starmaze_test.npz --out reports/starmaze_hsfa
+    python -m experiments.analyze --extractor pca --model models/starmaze_pca.pt \\
+        --data data/starmaze_test.npz --out reports/starmaze_pca
+    python -m experiments.analyze --extractor naturecnn --model runs/StarMazeArm_naturecnn_s0 \\
+        --data data/starmaze_test.npz --out reports/starmaze_naturecnn
+
+The test set is an ``envs.collect`` file, collected like the training set with another seed.
+For a trained agent (``naturecnn`` or ``customcnn``; ``--model`` is its run directory or SB3
+zip), the CNN's outputs are reduced by PCA to 32 ordered components, fitted on the first half
+of the test set, as the paper does to order and display NatureCNN's 512 features.
+
+Writes into ``--out``: ``feature_maps.png`` (the first 6 features over the layout's top
+view), ``heading_maps.png`` (one feature split into 6 heading sectors), ``heading.png`` (true
+against reconstructed heading), ``delta_values.png``, ``features.npz`` (the features with
+positions and headings) and ``summary.json``. Heading and position are read out by regressions
+fitted on the first half of the test set and scored on the second (:mod:`experiments.decoding`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm.auto import tqdm
+
+from experiments import figures
+from experiments.decoding import (
+    decode_position,
+    heading_feature_r2,
+    reconstruct_heading,
+    split_index,
+)
+from torch_sfa import PrincipalComponents, delta_values
+from torch_sfa.io import atomic_path
+
+__all__ = [
+    "AGENT_EXTRACTORS",
+    "EXTRACTORS",
+    "EXTRACTOR_NAMES",
+    "LAYOUT_ENVS",
+    "LAYOUT_NAMES",
+    "TestSet",
+    "agent_features_extractor",
+    "analyze",
+    "compute_features",
+    "load_test_set",
+    "main",
+    "reduce_by_pca",
+]
+
+FITTED_EXTRACTORS = ("hsfa", "pca")
+AGENT_EXTRACTORS = ("naturecnn", "customcnn")
+EXTRACTORS = FITTED_EXTRACTORS + AGENT_EXTRACTORS
+N_COMPONENTS = 32  # features analysed; a trained CNN's outputs are reduced to this many
+N_MAPPED = 6  # features drawn over the top view
+
+# The target-free environment of each layout: the one the data sets are collected in.
+LAYOUT_ENVS = {
+    "starmaze": "MiniWorld-StarMaze-v0",
+    "wallgap": "MiniWorld-WallGapEmpty-v0",
+    "fourcoloredrooms": "MiniWorld-FourColoredRoomsEmpty-v0",
+}
+LAYOUT_NAMES = {
+    "starmaze": "StarMaze",
+    "wallgap": "WallGap",
+    "fourcoloredrooms": "FourColoredRooms",
+}
+EXTRACTOR_NAMES = {"hsfa": "hSFA", "pca": "PCA", "naturecnn": "NatureCNN", "customcnn": "CustomCNN"}
+
+Extract = Callable[[Tensor], Tensor]  # (N, C, H, W) uint8 -> (N, F)
+
+
+@dataclass(frozen=True)
+class TestSet:
+    """A time-ordered random walk from ``envs.collect``.
+
+    Attributes:
+        observations: (T, H, W, C) uint8.
+        positions: (T, 2) (x, z).
+        headings: (T,) radians in [0, 2 pi).
+        episode_starts: (T,) bool.
+    """
+
+    observations: np.ndarray
+    positions: np.ndarray
+    headings: np.ndarray
+    episode_starts: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.headings)
+
+
+def load_test_set(path: str | Path, max_frames: int | None = None) -> TestSet:
+    """Read an ``envs.collect`` file, optionally only its first ``max_frames`` rows."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no test set at {path}: collect one with another seed than the training set, e.g. "
+            f"python -m envs.collect --env MiniWorld-StarMaze-v0 --seed 1 --out {path}"
+        )
+    keys = ("observations", "positions", "headings", "episode_starts")
+    with np.load(path) as data:
+        missing = set(keys) - set(data.files)
+        if missing:
+            raise ValueError(f"{path} lacks {sorted(missing)}; it is not an envs.collect file")
+        rows = slice(None, max_frames)
+        arrays = {key: data[key][rows] for key in keys}
+    if arrays["observations"].ndim != 4 or arrays["observations"].dtype != np.uint8:
+        raise ValueError(f"{path}: observations must be (T, H, W, C) uint8")
+    return TestSet(**arrays)
+
+
+def layout_of(*names: str | None) -> str | None:
+    """The layout a file or environment name refers to ("starmaze", ...), or None."""
+    for name in names:
+        if name is None:
+            continue
+        key = re.sub(r"[^a-z]", "", Path(name).name.lower().removeprefix("miniworld-"))
+        for layout in LAYOUT_ENVS:
+            if key.startswith(layout):
+                return layout
+    return None
+
+
+@torch.no_grad()
+def compute_features(
+    extract: Extract,
+    observations: np.ndarray,
+    batch_size: int = 512,
+    device: torch.device | str = "cpu",
+    desc: str = "features",
+) -> np.ndarray:
+    """Apply ``extract`` to (T, H, W, C) uint8 frames in batches; returns (T, F) float64."""
+    out = []
+    for start in tqdm(range(0, len(observations), batch_size), desc=desc, unit="batch"):
+        batch = torch.from_numpy(observations[start : start + batch_size]).to(device)
+        out.append(extract(batch.permute(0, 3, 1, 2)).double().cpu())
+    return torch.cat(out).numpy()
+
+
+def fitted_model(extractor: str, path: Path) -> torch.nn.Module:
+    """The fitted hSFA or image PCA saved at ``path``."""
+    from agents import ImagePCA
+    from torch_sfa import HSFA
+
+    if not path.is_file():
+        fit = "fit_hsfa" if extractor == "hsfa" else "fit_pca"
+        raise FileNotFoundError(
+            f"no {extractor} model at {path}: fit one with "
+            f"python -m experiments.{fit} --data TRAIN.npz --out {path}"
+        )
+    return (HSFA if extractor == "hsfa" else ImagePCA).load(path).eval()
+
+
+def agent_features_extractor(target: Path, device: str = "cpu") -> tuple[Extract, dict[str, Any]]:
+    """The features extractor of a trained PPO agent, as a function of uint8 (N, C, H, W).
+
+    Args:
+        target: a run directory of ``experiments.train`` (its final model, else its
+            checkpoint) or an SB3 PPO zip.
+
+    Returns:
+        ``(extract, info)``: the extractor applied after SB3's own preprocessing, and
+        ``{"model": zip path, "env": the run's env id or None, "extractor_class": its class,
+        "agent_steps": environment steps the agent was trained for}``.
+    """
+    from stable_baselines3 import PPO
+
+    from experiments.train import RunFiles
+
+    run = RunFiles(target if target.is_dir() else target.parent)
+    if target.is_dir():
+        zip_path = run.latest_model()
+        if zip_path is None:
+            raise FileNotFoundError(f"{target} holds no model.zip or checkpoint.zip")
+    elif target.is_file():
+        zip_path = target
+    else:
+        raise FileNotFoundError(f"no run directory or SB3 model at {target}")
+    settings = run.read_settings() if run.settings.is_file() else {}
+    if settings.get("precompute_features"):
+        raise ValueError(
+            f"{target} was trained on precomputed {settings.get('extractor')} features; its "
+            "policy has no image features extractor. Analyse the fitted model instead: "
+            f"--extractor {settings.get('extractor')} --model {settings.get('model')}"
+        )
+    agent = PPO.load(zip_path, device=device)
+    policy = agent.policy.eval()
+    extractor = policy.features_extractor
+
+    def extract(x: Tensor) -> Tensor:
+        return policy.extract_features(x, extractor)
+
+    return extract, {
+        "model": str(zip_path),
+        "env": settings.get("env"),
+        "extractor_class": type(extractor).__name__,
+        "agent_steps": int(agent.num_timesteps),
+    }
+
+
+def reduce_by_pca(
+    raw: np.ndarray, fit_rows: int, n_components: int = N_COMPONENTS
+) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened principal components of ``raw`` (T, D), fitted on its first ``fit_rows`` rows.
+
+    Returns ``(components (T, n_components), explained_variance_ratio (n_components,))``;
+    ``n_components`` is capped at D.
+    """
+    k = min(n_components, raw.shape[1])
+    pca = PrincipalComponents(raw.shape[1], k, whiten=True)
+    x = torch.as_tensor(raw, dtype=torch.float32)
+    pca.fit(x[:fit_rows])
+    with torch.no_grad():
+        reduced = pca(x).double().numpy()
+    return reduced, pca.explained_variance_ratio.double().numpy()
+
+
+def analyze(
+    features: np.ndarray,
+    test_set: TestSet,
+    out: Path,
+    top_view: figures.TopView,
+    name: str,
+    heading_feature: int | None = None,
+    fit_fraction: float = 0.5,
+    knn_neighbors: int = 10,
+) -> dict[str, Any]:
+    """All read-outs and figures of one set of features; returns the summary (no model info).
+
+    Args:
+        features: (T, F) features of ``test_set``'s frames.
+        out: folder for the figures (created).
+        name: what the features are, for the figure titles ("hSFA, StarMaze").
+        heading_feature: 1-based feature shown split by heading; None picks the feature
+            whose variance sin and cos of the heading explain best.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    n_features = features.shape[1]
+    heading = reconstruct_heading(features, test_set.headings, fit_fraction)
+    heading_knn = reconstruct_heading(features, test_set.headings, fit_fraction, knn_neighbors)
+    position = decode_position(features, test_set.positions, fit_fraction, knn_neighbors)
+    r2_heading = heading_feature_r2(features, test_set.headings)
+    if heading_feature is None:
+        heading_feature = int(np.argmax(r2_heading)) + 1
+    elif not 1 <= heading_feature <= n_features:
+        raise ValueError(f"heading_feature must be in 1..{n_features}, got {heading_feature}")
+    deltas = delta_values(torch.from_numpy(features), torch.from_numpy(test_set.episode_starts))
+
+    figures.plot_feature_maps(
+        out / "feature_maps.png",
+        test_set.positions,
+        features,
+        top_view,
+        f"{name}: first {min(N_MAPPED, n_features)} features ({len(test_set)} test frames)",
+        N_MAPPED,
+    )
+    figures.plot_heading_maps(
+        out / "heading_maps.png",
+        test_set.positions,
+        test_set.headings,
+        features[:, heading_feature - 1],
+        top_view,
+        f"{name}: feature {heading_feature} by heading sector (green arrow: sector centre)",
+    )
+    figures.plot_heading_scatter(
+        out / "heading.png",
+        heading.true,
+        heading.predicted,
+        f"{name}: heading from {n_features} features\nmean error "
+        f"{heading.mean_error_deg:.1f}\u00b0, median {heading.median_error_deg:.1f}\u00b0",
+    )
+    figures.plot_delta_values(out / "delta_values.png", deltas.numpy(), f"{name}: slowness")
+    return {
+        "frames": len(test_set),
+        "fit_frames": heading.n_fit,
+        "n_features": n_features,
+        "heading": {
+            "mean_error_deg": heading.mean_error_deg,
+            "median_error_deg": heading.median_error_deg,
+            "knn_mean_error_deg": heading_knn.mean_error_deg,
+            "knn_median_error_deg": heading_knn.median_error_deg,
+        },
+        "position": {
+            "r2_linear": position.r2_linear,
+            "r2_knn": position.r2_knn,
+            "mean_error_linear": position.mean_error_linear,
+            "mean_error_knn": position.mean_error_knn,
+            "mean_error_constant": position.mean_error_constant,
+            "knn_neighbors": position.k,
+        },
+        "heading_feature": {
+            "feature": heading_feature,
+            "r2": float(r2_heading[heading_feature - 1]),
+        },
+        "heading_r2_per_feature": [round(float(v), 4) for v in r2_heading],
+        "delta_values": [round(float(v), 6) for v in deltas],
+        "figures": {
+            "feature_maps": "feature_maps.png",
+            "heading_maps": "heading_maps.png",
+            "heading": "heading.png",
+            "delta_values": "delta_values.png",
+        },
+    }
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments.analyze",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--extractor", required=True, choices=EXTRACTORS)
+    parser.add_argument(
+        "--model",
+        required=True,
+        type=Path,
+        help="hsfa/pca: the fitted model (.pt); naturecnn/customcnn: a run directory or SB3 zip",
+    )
+    parser.add_argument("--data", required=True, type=Path, help="test set from envs.collect")
+    parser.add_argument("--out", required=True, type=Path, help="folder for figures and summary")
+    parser.add_argument(
+        "--env",
+        default=None,
+        help="gymnasium id of the layout for the top view (default: from the --data file name, "
+        "e.g. starmaze_test.npz -> MiniWorld-StarMaze-v0, or from the agent's run)",
+    )
+    parser.add_argument("--frames", type=int, default=None, help="use the first N test frames")
+    parser.add_argument(
+        "--heading-feature",
+        type=int,
+        default=None,
+        help="1-based feature to split by heading (default: the one heading explains best)",
+    )
+    parser.add_argument("--knn-neighbors", type=int, default=10, help="k of the kNN decoder")
+    parser.add_argument("--batch-size", type=int, default=512, help="frames per forward pass")
+    parser.add_argument("--device", default="cpu", help="torch device for the features")
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    return parser
+
+
+def _resolve_env(args: argparse.Namespace, run_env: str | None) -> str | None:
+    if args.env is not None:
+        return args.env
+    layout = layout_of(args.data.name, run_env)
+    return None if layout is None else LAYOUT_ENVS[layout]
+
+
+def _top_view(env_id: str | None, positions: np.ndarray) -> figures.TopView:
+    if env_id is None:
+        print("no layout known (pass --env): drawing positions without a top view")
+        return figures.TopView.around(positions)
+    try:
+        return figures.TopView.of(env_id)
+    except Exception as err:  # any rendering failure: the numbers matter more than the image
+        print(f"could not render the top view of {env_id} ({err}); drawing positions only")
+        return figures.TopView.around(positions)
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    h, p = summary["heading"], summary["position"]
+    d = np.asarray(summary["delta_values"])
+    print(
+        f"{summary['extractor']} on {summary['data']} ({summary['frames']} frames, regressions "
+        f"fitted on the first {summary['fit_frames']}):\n"
+        f"  heading error      mean {h['mean_error_deg']:6.2f} deg, "
+        f"median {h['median_error_deg']:6.2f} deg (kNN instead of linear: mean "
+        f"{h['knn_mean_error_deg']:.2f}, median {h['knn_median_error_deg']:.2f})\n"
+        f"  position, linear   R^2 {p['r2_linear']:.3f}, mean error {p['mean_error_linear']:.2f}\n"
+        f"  position, {p['knn_neighbors']}-NN    R^2 {p['r2_knn']:.3f}, "
+        f"mean error {p['mean_error_knn']:.2f} (guessing the mean: {p['mean_error_constant']:.2f})"
+        f"\n  delta values       {d[0]:.4f} (feature 1) .. {d[-1]:.4f} (feature {len(d)}), "
+        f"median {np.median(d):.4f}\n"
+        f"  heading maps       feature {summary['heading_feature']['feature']} "
+        f"(heading explains {summary['heading_feature']['r2']:.0%} of its variance)"
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.frames is not None and args.frames < 4:
+        parser.error("--frames must be at least 4")
+    began = time.perf_counter()
+    try:
+        test_set = load_test_set(args.data, args.frames)
+        fit_rows = split_index(len(test_set))
+        model_info: dict[str, Any] = {"model": str(args.model)}
+        run_env = None
+        if args.extractor in FITTED_EXTRACTORS:
+            model = fitted_model(args.extractor, args.model).to(args.device)
+            extract: Extract = model
+        else:
+            extract, model_info = agent_features_extractor(args.model, args.device)
+            run_env = model_info.pop("env")
+            found = model_info["extractor_class"]
+            if found.lower() != args.extractor:
+                raise ValueError(
+                    f"{args.model} has a {found} features extractor, not {args.extractor}"
+                    + (f"; pass --extractor {found.lower()}" if found.lower() in EXTRACTORS else "")
+                )
+        features = compute_features(
+            extract, test_set.observations, args.batch_size, args.device, desc=args.extractor
+        )
+    except (FileNotFoundError, ValueError) as err:
+        parser.error(str(err))
+    computed = time.perf_counter() - began
+    if not np.isfinite(features).all():
+        sys.exit(f"error: the {args.extractor} features contain NaN or inf")
+
+    extra: dict[str, Any] = {}
+    if args.extractor in AGENT_EXTRACTORS:
+        extra["raw_features"] = features.shape[1]
+        features, ratio = reduce_by_pca(features, fit_rows)
+        extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
+    elif args.extractor == "pca":
+        ratio = model.pca.explained_variance_ratio.double().cpu().numpy()
+        extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
+
+    env_id = _resolve_env(args, run_env)
+    layout = layout_of(env_id)
+    name = EXTRACTOR_NAMES[args.extractor]
+    if layout is not None:
+        name += f", {LAYOUT_NAMES[layout]}"
+    try:
+        results = analyze(
+            features,
+            test_set,
+            args.out,
+            _top_view(env_id, test_set.positions),
+            name,
+            heading_feature=args.heading_feature,
+            knn_neighbors=args.knn_neighbors,
+        )
+    except ValueError as err:
+        parser.error(str(err))
+    summary = {
+        "extractor": args.extractor,
+        **model_info,
+        "data": str(args.data),
+        "env": env_id,
+        "layout": layout,
+        **results,
+        **extra,
+        "seconds": {"features": round(computed, 1), "total": round(time.perf_counter() - began, 1)},
+    }
+    with atomic_path(args.out / "features.npz") as tmp:
+        np.savez(
+            tmp,
+            features=features.astype(np.float32),
+            positions=test_set.positions,
+            headings=test_set.headings,
+            episode_starts=test_set.episode_starts,
+        )
+    with atomic_path(args.out / "summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    print_summary(summary)
+    print(f"wrote {args.out}/summary.json and figures in {summary['seconds']['total']:.0f} s")
+    return summary
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

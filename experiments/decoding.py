@@ -1,0 +1,209 @@
+"""What a set of features says about the agent: heading and position read out by regression.
+
+Pure functions on arrays (no environment, no model), so that they can be checked on synthetic
+features with known answers. Both read-outs follow the paper's protocol: the regressions are
+fitted on the first part of a time-ordered test set and evaluated on the rest, so neighbouring
+(highly correlated) frames never fall on both sides of the split.
+
+    heading = reconstruct_heading(features, headings)    # features (T, F), headings (T,)
+    heading.mean_error_deg, heading.median_error_deg
+    position = decode_position(features, positions)      # positions (T, 2)
+    position.r2_linear, position.r2_knn, position.mean_error_knn
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.linear_model import LinearRegression
+from sklearn.metrics import r2_score
+from sklearn.neighbors import KNeighborsRegressor
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import StandardScaler
+
+__all__ = [
+    "HeadingReconstruction",
+    "PositionDecoding",
+    "angular_error_deg",
+    "decode_position",
+    "heading_feature_r2",
+    "reconstruct_heading",
+    "split_index",
+]
+
+
+def split_index(n: int, fit_fraction: float = 0.5) -> int:
+    """Number of leading rows of an ``n``-row time series used for fitting.
+
+    Raises:
+        ValueError: ``fit_fraction`` is not in (0, 1), or either part would hold fewer than
+            two rows.
+    """
+    if not 0.0 < fit_fraction < 1.0:
+        raise ValueError(f"fit_fraction must be in (0, 1), got {fit_fraction}")
+    cut = int(round(n * fit_fraction))
+    if cut < 2 or n - cut < 2:
+        raise ValueError(
+            f"{n} rows are too few to split {fit_fraction:.0%} / {1 - fit_fraction:.0%}: "
+            "each part needs at least 2"
+        )
+    return cut
+
+
+def angular_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Absolute difference of two angles in radians, wrapped to [0, 180] degrees."""
+    d = np.mod(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64), 2 * np.pi)
+    return np.degrees(np.minimum(d, 2 * np.pi - d))
+
+
+def _check(features: np.ndarray, target: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
+    features = np.asarray(features, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    if features.ndim != 2:
+        raise ValueError(f"features must be (T, F), got shape {features.shape}")
+    if len(target) != len(features):
+        raise ValueError(
+            f"{what} has {len(target)} rows but features have {len(features)}; "
+            "they must come from the same frames"
+        )
+    if not (np.isfinite(features).all() and np.isfinite(target).all()):
+        raise ValueError(f"features or {what} contain NaN or inf")
+    return features, target
+
+
+@dataclass(frozen=True)
+class HeadingReconstruction:
+    """Heading read out linearly from features, on the evaluation part of the data.
+
+    Attributes:
+        true: (M,) the true headings in [0, 2 pi).
+        predicted: (M,) the reconstructed headings in [0, 2 pi).
+        errors_deg: (M,) absolute angular errors in degrees, in [0, 180].
+        n_fit: rows the two regressions were fitted on.
+    """
+
+    true: np.ndarray
+    predicted: np.ndarray
+    errors_deg: np.ndarray
+    n_fit: int
+
+    @property
+    def mean_error_deg(self) -> float:
+        return float(self.errors_deg.mean())
+
+    @property
+    def median_error_deg(self) -> float:
+        return float(np.median(self.errors_deg))
+
+
+def _knn(k: int):
+    """kNN regression on features standardised with the fitting rows' mean and std."""
+    return make_pipeline(StandardScaler(), KNeighborsRegressor(n_neighbors=k))
+
+
+def reconstruct_heading(
+    features: np.ndarray, headings: np.ndarray, fit_fraction: float = 0.5, k: int | None = None
+) -> HeadingReconstruction:
+    """Fit sin and cos of the heading on the first rows, evaluate on the rest.
+
+    As in the paper: two linear regressions from all features to sin(phi - pi) and
+    cos(phi - pi); the heading is their atan2, shifted back by pi. A circular variable has to be
+    regressed through its sine and cosine, which (unlike phi itself) have no jump at 2 pi.
+
+    Args:
+        features: (T, F) features of a time-ordered test set.
+        headings: (T,) headings in radians.
+        fit_fraction: share of leading rows to fit on (the paper: half).
+        k: None for the paper's linear regressions; a number of neighbours for a kNN
+            regressor instead, which shows how much heading information a linear read-out
+            leaves unused.
+    """
+    features, headings = _check(features, headings, "headings")
+    cut = split_index(len(features), fit_fraction)
+    if k is not None and not 1 <= k <= cut:
+        raise ValueError(f"k must be between 1 and the {cut} fitting rows, got {k}")
+    shifted = headings - np.pi
+    targets = np.stack([np.sin(shifted), np.cos(shifted)], axis=1)  # (T, 2)
+    regression = LinearRegression() if k is None else _knn(k)
+    regression.fit(features[:cut], targets[:cut])
+    sin_cos = regression.predict(features[cut:])
+    predicted = np.mod(np.arctan2(sin_cos[:, 0], sin_cos[:, 1]) + np.pi, 2 * np.pi)
+    true = np.mod(headings[cut:], 2 * np.pi)
+    return HeadingReconstruction(true, predicted, angular_error_deg(predicted, true), cut)
+
+
+def heading_feature_r2(features: np.ndarray, headings: np.ndarray) -> np.ndarray:
+    """(F,) how much of each feature's variance sin and cos of the heading explain (R^2).
+
+    A feature that depends on the heading alone as a*sin + b*cos scores 1; one that ignores the
+    heading scores 0. Used to pick the feature shown split by heading.
+    """
+    features, headings = _check(features, headings, "headings")
+    basis = np.stack([np.sin(headings), np.cos(headings)], axis=1)
+    fitted = LinearRegression().fit(basis, features).predict(basis)
+    residual = ((features - fitted) ** 2).sum(0)
+    total = ((features - features.mean(0)) ** 2).sum(0)
+    return 1.0 - residual / np.maximum(total, np.finfo(np.float64).tiny)
+
+
+@dataclass(frozen=True)
+class PositionDecoding:
+    """Position (x, z) decoded from features, scored on the evaluation part of the data.
+
+    Attributes:
+        r2_linear, r2_knn: coefficient of determination of a linear map and of k-nearest
+            neighbours, averaged over x and z (1 is perfect, 0 is no better than the mean).
+        mean_error_linear, mean_error_knn: mean Euclidean position error in world units.
+        mean_error_constant: the same for always guessing the fitting rows' mean position,
+            the error of features that carry no position information.
+        predicted_linear, predicted_knn: (M, 2) the decoded positions.
+        k: neighbours of the kNN regressor.
+        n_fit: rows the decoders were fitted on.
+    """
+
+    r2_linear: float
+    r2_knn: float
+    mean_error_linear: float
+    mean_error_knn: float
+    mean_error_constant: float
+    predicted_linear: np.ndarray
+    predicted_knn: np.ndarray
+    k: int
+    n_fit: int
+
+
+def decode_position(
+    features: np.ndarray, positions: np.ndarray, fit_fraction: float = 0.5, k: int = 10
+) -> PositionDecoding:
+    """Fit linear and kNN position decoders on the first rows, evaluate on the rest.
+
+    The kNN regressor measures distances on features standardised with the fitting rows'
+    mean and standard deviation, so that no feature dominates by its scale alone.
+
+    Args:
+        features: (T, F) features of a time-ordered test set.
+        positions: (T, 2) agent positions (x, z).
+        fit_fraction: share of leading rows to fit on.
+        k: neighbours of the kNN regressor.
+    """
+    features, positions = _check(features, positions, "positions")
+    if positions.ndim != 2 or positions.shape[1] != 2:
+        raise ValueError(f"positions must be (T, 2) (x, z), got shape {positions.shape}")
+    cut = split_index(len(features), fit_fraction)
+    if not 1 <= k <= cut:
+        raise ValueError(f"k must be between 1 and the {cut} fitting rows, got {k}")
+    fit_x, fit_y, eval_x, eval_y = features[:cut], positions[:cut], features[cut:], positions[cut:]
+    linear = LinearRegression().fit(fit_x, fit_y).predict(eval_x)
+    knn_predicted = _knn(k).fit(fit_x, fit_y).predict(eval_x)
+    return PositionDecoding(
+        r2_linear=float(r2_score(eval_y, linear)),
+        r2_knn=float(r2_score(eval_y, knn_predicted)),
+        mean_error_linear=float(np.linalg.norm(linear - eval_y, axis=1).mean()),
+        mean_error_knn=float(np.linalg.norm(knn_predicted - eval_y, axis=1).mean()),
+        mean_error_constant=float(np.linalg.norm(fit_y.mean(0) - eval_y, axis=1).mean()),
+        predicted_linear=linear,
+        predicted_knn=knn_predicted,
+        k=k,
+        n_fit=cut,
+    )

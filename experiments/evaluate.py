@@ -1,0 +1,148 @@
+"""Evaluate a trained agent beside a random policy: mean, min and max episode length.
+
+    python -m experiments.evaluate runs/StarMazeArm_hsfa_s0 --episodes 100
+    python -m experiments.evaluate path/to/model.zip --env MiniWorld-StarMazeArm-v0
+
+RUN_OR_MODEL is a run directory of experiments.train (its latest saved model) or an SB3
+zip; a zip outside a run directory needs --env. The agent samples its actions as in
+training (the paper's numbers are training-time episode lengths); --deterministic takes the
+most likely action instead. Both policies play the same sequence of start states.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3 import PPO
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv
+
+from agents import FITTED_EXTRACTORS, FeatureVecEnv, atomic_path
+from experiments.train import RunFiles, make_env, task_ids
+
+__all__ = ["RandomPolicy", "episode_lengths", "main"]
+
+
+class RandomPolicy:
+    """Uniformly random actions, with SB3's ``predict`` signature."""
+
+    def __init__(self, env: VecEnv, seed: int = 0) -> None:
+        self.action_space, self.n_envs = env.action_space, env.num_envs
+        self.action_space.seed(seed)
+
+    def predict(self, observation: Any, *args: Any, **kwargs: Any) -> tuple[np.ndarray, None]:
+        return np.array([self.action_space.sample() for _ in range(self.n_envs)]), None
+
+
+def episode_lengths(policy: Any, env: VecEnv, episodes: int, deterministic: bool) -> np.ndarray:
+    """Lengths of ``episodes`` complete episodes of ``policy`` (anything with SB3's predict)."""
+    _, lengths = evaluate_policy(
+        policy,
+        env,
+        n_eval_episodes=episodes,
+        deterministic=deterministic,
+        return_episode_rewards=True,
+        warn=False,
+    )
+    return np.asarray(lengths)
+
+
+def _resolve(target: Path, env_id: str | None) -> tuple[Path, dict[str, Any], RunFiles | None]:
+    """The model zip, the run settings and the run (if any) that RUN_OR_MODEL names."""
+    run = RunFiles(target) if target.is_dir() else RunFiles(target.parent)
+    if target.is_dir():
+        model = run.latest_model()
+        if model is None:
+            raise FileNotFoundError(f"{target} holds no model.zip or checkpoint.zip")
+    elif target.is_file():
+        model = target
+    else:
+        raise FileNotFoundError(f"no run directory or model file at {target}")
+    settings = run.read_settings() if run.settings.is_file() else None
+    if settings is None:
+        if env_id is None:
+            raise ValueError(f"{model} is not in a run directory: pass --env")
+        settings, run = {"env": env_id, "precompute_features": False}, None
+    elif env_id is not None:
+        settings = {**settings, "env": env_id}
+    return model, settings, run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments.evaluate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("target", metavar="RUN_OR_MODEL", type=Path)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--env", default=None, help="gymnasium id (default: the run's)")
+    parser.add_argument("--seed", type=int, default=1000, help="seed of the evaluation episodes")
+    parser.add_argument("--deterministic", action="store_true", help="most likely actions")
+    parser.add_argument("--no-random", action="store_true", help="skip the random baseline")
+    parser.add_argument("--device", default="auto")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error("--episodes must be positive")
+    try:
+        model_path, settings, run = _resolve(args.target, args.env)
+        if settings["env"] not in task_ids():
+            raise ValueError(
+                f"unknown env {settings['env']!r}; choose one of: {', '.join(task_ids())}"
+            )
+        env = make_env(settings["env"], seed=args.seed)
+        agent_env: VecEnv = env
+        if settings["precompute_features"]:
+            extractor = FITTED_EXTRACTORS[settings["extractor"]]
+            agent_env = FeatureVecEnv(env, extractor, device=args.device, model=run.feature_model)
+        agent = PPO.load(model_path, env=agent_env, device=args.device)
+    except (ValueError, FileNotFoundError) as err:
+        parser.error(str(err))
+
+    policy = "deterministic" if args.deterministic else "stochastic"
+    print(f"{settings['env']}: {args.episodes} episodes per policy, seed {args.seed}, {model_path}")
+    results = {"agent": episode_lengths(agent, agent_env, args.episodes, args.deterministic)}
+    if not args.no_random:
+        random_env = make_env(settings["env"], seed=args.seed)
+        results["random"] = episode_lengths(
+            RandomPolicy(random_env, args.seed), random_env, args.episodes, deterministic=False
+        )
+        random_env.close()
+    agent_env.close()
+
+    print(f"{'policy':<22}{'mean':>8}{'min':>7}{'max':>7}   (episode length)")
+    names = {"agent": f"agent ({policy})", "random": "random"}
+    summary: dict[str, Any] = {
+        "env": settings["env"],
+        "model": str(model_path),
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "policy": policy,
+    }
+    for key, lengths in results.items():
+        print(f"{names[key]:<22}{lengths.mean():8.1f}{lengths.min():7d}{lengths.max():7d}")
+        summary[key] = {
+            "mean": float(lengths.mean()),
+            "min": int(lengths.min()),
+            "max": int(lengths.max()),
+            "lengths": lengths.tolist(),
+        }
+    if run is not None:
+        with atomic_path(run.root / "evaluation.json") as tmp:
+            tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,49 @@
+"""Fit the PCA baseline (32 whitened components of whole frames) and save it.
+
+python -m experiments.fit_pca --data data/starmaze_train.npz --out models/starmaze_pca.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+
+from stable_baselines3.common.utils import get_device
+
+from agents import ImagePCA
+from experiments.fit_hsfa import input_shape_of, load_frames
+
+__all__ = ["main"]
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--data", required=True, help="npz written by envs.collect")
+    parser.add_argument("--out", required=True, help="where to save the fitted model (.pt)")
+    parser.add_argument("--frames", type=int, default=None, help="use only the first N frames")
+    parser.add_argument("--components", type=int, default=32, help="number of components")
+    parser.add_argument("--device", default="auto", help="torch device (auto: CUDA if available)")
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parse_args(argv)
+    frames, _ = load_frames(args.data, args.frames)
+    device = get_device(args.device)
+    model = ImagePCA(input_shape_of(frames), args.components).to(device)
+    start = time.perf_counter()
+    model.fit(frames)
+    seconds = time.perf_counter() - start
+    model.cpu().save(args.out)  # atomic
+    explained = float(model.pca.explained_variance_ratio.sum())
+    print(
+        f"fitted PCA on {len(frames)} frames in {seconds:.0f} s ({device}); {args.components} "
+        f"components explain {explained:.1%} of the variance; saved {args.out}"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,143 @@
+"""How the heading and position read-outs of hSFA depend on how it was fitted.
+
+    python -m experiments.hsfa_variants --train data/starmaze_train.npz \\
+        --test data/starmaze_test.npz --frames 40000 80000 --noise-std 0.01 0.05 \\
+        --episodes marked ignored --out reports/starmaze_variants.json
+
+Fits the paper's hSFA network once for every combination of the listed settings and scores each
+on the test set as ``experiments.analyze`` does (regressions fitted on the first half of the
+test set, scored on the second):
+
+- ``--frames``: training frames used (the first N of ``--train``);
+- ``--noise-std``: the noise that regularises each layer's SFA (the paper's network: 0.01);
+- ``--episodes``: ``marked`` takes no temporal difference across an episode reset (the default
+  of ``experiments.fit_hsfa``), ``ignored`` fits as if the random walk never restarted;
+- ``--components``: output features of the top layer, all of which the read-outs use (the
+  paper: 32).
+
+Results are appended to ``--out`` (JSON) as each variant finishes; variants already there are
+skipped, so the command resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from experiments.analyze import compute_features, load_test_set
+from experiments.decoding import decode_position, reconstruct_heading
+from torch_sfa import HSFA, delta_values
+from torch_sfa.io import atomic_path
+
+__all__ = ["fit_variant", "main", "score"]
+
+
+def fit_variant(
+    frames: np.ndarray,
+    starts: np.ndarray | None,
+    noise_std: float,
+    components: int = 32,
+    seed: int = 0,
+) -> HSFA:
+    """The paper's hSFA network with another noise level and number of output features,
+    fitted on (T, H, W, C) frames."""
+    _, h, w, c = frames.shape
+    paper = HSFA.paper(input_shape=(c, h, w), n_components=components)
+    model = HSFA(paper.input_shape, paper.layer_configs, noise_std=noise_std, clip=paper.clip)
+    return model.fit(frames, starts, seed=seed).eval()
+
+
+def score(features: np.ndarray, test_set: Any, knn_neighbors: int = 10) -> dict[str, float]:
+    """The analysis read-outs of (T, F) test-set features, as plain numbers."""
+    heading = reconstruct_heading(features, test_set.headings)
+    heading_knn = reconstruct_heading(features, test_set.headings, k=knn_neighbors)
+    position = decode_position(features, test_set.positions, k=knn_neighbors)
+    deltas = delta_values(torch.from_numpy(features), torch.from_numpy(test_set.episode_starts))
+    return {
+        "heading_mean_error_deg": heading.mean_error_deg,
+        "heading_median_error_deg": heading.median_error_deg,
+        "heading_knn_mean_error_deg": heading_knn.mean_error_deg,
+        "position_r2_linear": position.r2_linear,
+        "position_r2_knn": position.r2_knn,
+        "position_mean_error_knn": position.mean_error_knn,
+        "test_delta_median": float(deltas.median()),
+    }
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments.hsfa_variants",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--train", required=True, type=Path, help="training set (envs.collect)")
+    parser.add_argument("--test", required=True, type=Path, help="test set (envs.collect)")
+    parser.add_argument("--out", required=True, type=Path, help="results file (.json)")
+    parser.add_argument("--frames", type=int, nargs="+", default=[None], help="training frames")
+    parser.add_argument("--noise-std", type=float, nargs="+", default=[0.01])
+    parser.add_argument("--episodes", nargs="+", choices=("marked", "ignored"), default=["marked"])
+    parser.add_argument("--components", type=int, nargs="+", default=[32])
+    parser.add_argument("--test-frames", type=int, default=None, help="first N test frames")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        test_set = load_test_set(args.test, args.test_frames)
+        train = load_test_set(args.train)
+    except (FileNotFoundError, ValueError) as err:
+        parser.error(str(err))
+    results = json.loads(args.out.read_text()) if args.out.is_file() else []
+    grid = itertools.product(args.frames, args.noise_std, args.episodes, args.components)
+    for frames, noise, episodes, components in grid:
+        n = len(train) if frames is None else min(frames, len(train))
+        variant = {
+            "train": str(args.train),
+            "frames": n,
+            "noise_std": noise,
+            "episodes": episodes,
+            "components": components,
+        }
+        if any({k: {"components": 32, **r}.get(k) for k in variant} == variant for r in results):
+            print(f"done already: {variant}")
+            continue
+        print(f"fitting {variant}", flush=True)
+        began = time.perf_counter()
+        starts = train.episode_starts[:n] if episodes == "marked" else None
+        model = fit_variant(train.observations[:n], starts, noise, components, args.seed)
+        fitted = time.perf_counter() - began
+        features = compute_features(model, test_set.observations, desc="test features")
+        row = {**variant, "test": str(args.test), "test_frames": len(test_set)}
+        row.update(score(features, test_set))
+        row["fit_seconds"] = round(fitted, 1)
+        results.append(row)
+        with atomic_path(args.out) as tmp:
+            tmp.write_text(json.dumps(results, indent=2) + "\n")
+        print(
+            f"  heading {row['heading_mean_error_deg']:.1f} deg mean "
+            f"({row['heading_median_error_deg']:.1f} median, kNN "
+            f"{row['heading_knn_mean_error_deg']:.1f}); position R^2 linear "
+            f"{row['position_r2_linear']:.3f}, kNN {row['position_r2_knn']:.3f}; "
+            f"fit {fitted:.0f} s",
+            flush=True,
+        )
+    return results
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,546 @@
+"""The paper's results table and training curves, from the TensorBoard logs of every run.
+
+    python -m experiments.report runs/ --out docs/results.md
+    python -m experiments.report runs/ --analyses reports/ --out docs/results.md
+    python -m experiments.report runs/ runs/reduced/ --out docs/results.md   # several folders
+
+Finds every run in each RUNS folder (a subfolder holding TensorBoard event files, named
+``<Env>_<extractor>_s<seed>`` by ``experiments.train``, whose ``run.json`` is read when
+present) and reports the last logged value of ``rollout/ep_len_mean`` (SB3's mean length of
+the last 100 episodes) per run, aggregated over seeds as mean (min, max), beside the paper's
+random and optimal rows. One training-curve plot per environment shows the mean over seeds
+with min-max shading.
+
+Only the part of ``--out`` between ``<!-- results-table:start -->`` and
+``<!-- results-table:end -->`` is replaced (the section is appended if the markers are missing),
+so hand-written text around it survives. With ``--analyses``, the ``summary.json`` files of
+``experiments.analyze`` under that folder fill a second marked section, ``representations``,
+with heading and position read-outs side by side, and their feature maps are copied beside the
+curves.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.analyze import EXTRACTOR_NAMES, LAYOUT_NAMES
+from torch_sfa.io import atomic_path
+
+__all__ = [
+    "PAPER_TABLE",
+    "Run",
+    "find_runs",
+    "read_scalars",
+    "replace_section",
+    "results_table",
+    "main",
+]
+
+TAG = "rollout/ep_len_mean"
+TASKS = ("StarMazeArm", "StarMazeRandom", "WallGap", "FourColoredRooms")
+AGENT_ORDER = ("hsfa", "naturecnn", "customcnn", "pca")
+NAMES = EXTRACTOR_NAMES
+
+# Lange et al., Table "results" (tab:results; also /work/shared/specs/environments.md): mean
+# episode length at the end of training as (mean, min, max) over 5 seeds; "random" is 100
+# random agents, "optimal" the mean of 10 human trials with a top view (no min/max given).
+PAPER_TABLE: dict[str, dict[str, tuple[float, float | None, float | None]]] = {
+    "hsfa": {
+        "StarMazeArm": (69, 52, 82),
+        "StarMazeRandom": (147, 92, 227),
+        "WallGap": (277, 184, 300),
+        "FourColoredRooms": (232, 225, 239),
+    },
+    "naturecnn": {
+        "StarMazeArm": (415, 270, 592),
+        "StarMazeRandom": (309, 226, 430),
+        "WallGap": (266, 233, 300),
+        "FourColoredRooms": (187, 178, 201),
+    },
+    "customcnn": {
+        "StarMazeArm": (652, 288, 1487),
+        "StarMazeRandom": (364, 194, 443),
+        "WallGap": (300, 299, 300),
+        "FourColoredRooms": (237, 211, 250),
+    },
+    "pca": {
+        "StarMazeArm": (773, 621, 1069),
+        "StarMazeRandom": (1005, 911, 1099),
+        "WallGap": (179, 168, 191),
+        "FourColoredRooms": (222, 212, 233),
+    },
+    "random": {
+        "StarMazeArm": (1134, 53, 1500),
+        "StarMazeRandom": (1073, 1, 1500),
+        "WallGap": (300, 300, 300),
+        "FourColoredRooms": (231, 9, 250),
+    },
+    "optimal": {
+        "StarMazeArm": (36, None, None),
+        "StarMazeRandom": (16, None, None),
+        "WallGap": (76, None, None),
+        "FourColoredRooms": (53, None, None),
+    },
+}
+REFERENCE_ROWS = (("random", "Random"), ("optimal", "Optimal"))
+
+_RUN_NAME = re.compile(r"^(?P<env>.+)_(?P<extractor>[a-z0-9]+)_s(?P<seed>\d+)$")
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run and its logged curve.
+
+    Attributes:
+        env: short environment name ("StarMazeArm").
+        extractor: "hsfa", "pca", "naturecnn", ...
+        seed: the run's seed.
+        path: the run directory.
+        steps: (P,) environment steps at which ``TAG`` was logged, ascending.
+        values: (P,) the logged mean episode lengths.
+    """
+
+    env: str
+    extractor: str
+    seed: int
+    path: Path
+    steps: np.ndarray
+    values: np.ndarray
+
+    @property
+    def final(self) -> float:
+        return float(self.values[-1])
+
+
+def short_env_name(env_id: str) -> str:
+    """ "MiniWorld-StarMazeArm-v0" -> "StarMazeArm"; a short name is returned as it is."""
+    return re.sub(r"-v\d+$", "", env_id.removeprefix("MiniWorld-"))
+
+
+def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, values) of one scalar tag from all event files in ``tb_dir``, by step.
+
+    Several event files (a resumed run) are merged; where a step was logged twice the later
+    value wins. Returns empty arrays if the tag was never logged.
+    """
+    from tensorboard.backend.event_processing.event_accumulator import (
+        SCALARS,
+        EventAccumulator,
+    )
+
+    accumulator = EventAccumulator(str(tb_dir), size_guidance={SCALARS: 0})
+    accumulator.Reload()
+    if tag not in accumulator.Tags()[SCALARS]:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    by_step = {event.step: event.value for event in accumulator.Scalars(tag)}
+    steps = np.array(sorted(by_step), dtype=np.int64)
+    return steps, np.array([by_step[s] for s in steps], dtype=np.float64)
+
+
+def _identify(run_dir: Path) -> tuple[str, str, int] | None:
+    settings = run_dir / "run.json"
+    if settings.is_file():
+        saved = json.loads(settings.read_text())
+        return short_env_name(saved["env"]), saved["extractor"], int(saved["seed"])
+    match = _RUN_NAME.match(run_dir.name)
+    if match is None:
+        return None
+    return short_env_name(match["env"]), match["extractor"], int(match["seed"])
+
+
+def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
+    """Every run in ``root`` that logged ``tag``; returns ``(runs, skipped)``.
+
+    A run is a folder directly inside ``root`` with TensorBoard event files in it or in its
+    ``tb/`` (where ``experiments.train`` logs); deeper folders (``runs/small/...``) are other
+    studies and are not read. ``skipped`` explains each folder with event files that could not
+    be used.
+    """
+    if not root.is_dir():
+        raise FileNotFoundError(f"no run folder at {root}: train with python -m experiments.train")
+    events = [*root.glob("*/events.out.tfevents.*"), *root.glob("*/tb/events.out.tfevents.*")]
+    tb_dirs = sorted({p.parent for p in events})
+    runs, skipped = [], []
+    for tb_dir in tb_dirs:
+        in_run = tb_dir.name == "tb" or (tb_dir.parent / "run.json").is_file()
+        run_dir = tb_dir.parent if in_run else tb_dir
+        identity = _identify(run_dir)
+        if identity is None:
+            skipped.append(f"{run_dir}: name is not <Env>_<extractor>_s<seed> and no run.json")
+            continue
+        steps, values = read_scalars(tb_dir, tag)
+        if len(steps) == 0:
+            skipped.append(f"{run_dir}: no {tag} logged yet")
+            continue
+        runs.append(Run(*identity, run_dir, steps, values))
+    return runs, skipped
+
+
+def _group(runs: Iterable[Run]) -> dict[tuple[str, str], list[Run]]:
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for run in runs:
+        groups.setdefault((run.env, run.extractor), []).append(run)
+    for members in groups.values():
+        members.sort(key=lambda r: r.seed)
+    return groups
+
+
+def _columns(runs: Sequence[Run]) -> list[str]:
+    extra = sorted({r.env for r in runs} - set(TASKS))
+    return [*TASKS, *extra]
+
+
+def _agents(runs: Sequence[Run]) -> list[str]:
+    found = {r.extractor for r in runs}
+    return [a for a in AGENT_ORDER if a in found] + sorted(found - set(AGENT_ORDER))
+
+
+def _cell(mean: float, low: float | None, high: float | None, bold: bool = False) -> str:
+    text = f"**{mean:.0f}**" if bold else f"{mean:.0f}"
+    return text if low is None else f"{text} ({low:.0f}, {high:.0f})"
+
+
+def _markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def results_table(runs: Sequence[Run]) -> list[str]:
+    """The paper's table for ``runs``: final mean episode length, mean (min, max) over seeds.
+
+    The lowest mean of each column among the agents is bold, as in the paper. The random and
+    optimal rows are the paper's (:data:`PAPER_TABLE`).
+    """
+    groups = _group(runs)
+    columns = _columns(runs)
+    finals = {key: np.array([r.final for r in members]) for key, members in groups.items()}
+    best = {
+        env: min((v.mean() for (e, _), v in finals.items() if e == env), default=None)
+        for env in columns
+    }
+    rows = []
+    for agent in _agents(runs):
+        row = [NAMES.get(agent, agent)]
+        for env in columns:
+            v = finals.get((env, agent))
+            row.append(
+                "–" if v is None else _cell(v.mean(), v.min(), v.max(), v.mean() == best[env])
+            )
+        rows.append(row)
+    for key, label in REFERENCE_ROWS:
+        rows.append(
+            [f"{label} (paper)"]
+            + [_cell(*PAPER_TABLE[key][env]) if env in PAPER_TABLE[key] else "–" for env in columns]
+        )
+    return _markdown_table(["agent", *columns], rows)
+
+
+def paper_table() -> list[str]:
+    """The paper's whole table, for comparison."""
+    rows = [
+        [NAMES.get(agent, agent.capitalize())] + [_cell(*PAPER_TABLE[agent][env]) for env in TASKS]
+        for agent in (*AGENT_ORDER, "random", "optimal")
+    ]
+    return _markdown_table(["agent", *TASKS], rows)
+
+
+def runs_table(runs: Sequence[Run], tag: str = TAG) -> list[str]:
+    """One line per run: where it is, how far it trained, its final value."""
+    rows = [
+        [
+            run.env,
+            NAMES.get(run.extractor, run.extractor),
+            str(run.seed),
+            f"{int(run.steps[-1]):,}",
+            f"{run.final:.1f}",
+            f"`{run.path}`",
+        ]
+        for members in _group(runs).values()
+        for run in members
+    ]
+    rows.sort(key=lambda r: (_columns(runs).index(r[0]), r[1], int(r[2])))
+    header = ["env", "agent", "seed", "steps", f"final {tag}", "run"]
+    return _markdown_table(header, rows)
+
+
+def seed_band(
+    runs: Sequence[Run], points: int = 200
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean, min and max over seeds of the curves, on a common step grid.
+
+    Each curve is interpolated linearly inside its own logged range only; a grid point counts
+    the seeds that reached it. Returns ``(steps, mean, low, high)``, grid points without any
+    seed dropped.
+    """
+    grid = np.linspace(0, max(int(r.steps[-1]) for r in runs), points)
+    curves = np.full((len(runs), points), np.nan)
+    for i, run in enumerate(runs):
+        inside = (grid >= run.steps[0]) & (grid <= run.steps[-1])
+        curves[i, inside] = np.interp(grid[inside], run.steps, run.values)
+    seen = ~np.isnan(curves).all(0)
+    curves = curves[:, seen]
+    return grid[seen], np.nanmean(curves, 0), np.nanmin(curves, 0), np.nanmax(curves, 0)
+
+
+def plot_curves(path: Path, env: str, runs: Sequence[Run]) -> None:
+    """Training curves of every agent on ``env``: mean over seeds, min-max shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    groups = _group(runs)
+    for agent in _agents(runs):
+        members = groups.get((env, agent))
+        if not members:
+            continue
+        steps, mean, low, high = seed_band(members)
+        line = ax.plot(steps, mean, lw=1.4, label=f"{NAMES.get(agent, agent)} ({len(members)})")[0]
+        ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+    for key, label in REFERENCE_ROWS:
+        if env in PAPER_TABLE[key]:
+            ax.axhline(
+                PAPER_TABLE[key][env][0],
+                color="0.4",
+                lw=0.9,
+                ls="--" if key == "random" else ":",
+                label=f"{label} (paper)",
+            )
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("mean episode length")
+    ax.set_title(f"{env}: mean over seeds (number in brackets), min-max shaded", fontsize=9)
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
+
+
+def replace_section(text: str, name: str, body: str) -> str:
+    """``text`` with the lines between ``<!-- name:start -->`` and ``<!-- name:end -->``
+    replaced by ``body``; the marked section is appended when the markers are missing.
+
+    Raises:
+        ValueError: only one of the markers is present, or they are out of order.
+    """
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    i, j = text.find(start), text.find(end)
+    section = f"{start}\n{body.rstrip()}\n{end}"
+    if i < 0 and j < 0:
+        return (text.rstrip() + "\n\n" if text.strip() else "") + section + "\n"
+    if i < 0 or j < i:
+        raise ValueError(f"the markers {start} and {end} are missing or out of order; fix them")
+    return text[:i] + section + text[j + len(end) :]
+
+
+def results_section(
+    runs: Sequence[Run],
+    skipped: Sequence[str],
+    curves: dict[str, Path],
+    out: Path,
+    tag: str = TAG,
+) -> str:
+    lines = [
+        "<!-- written by python -m experiments.report; edits inside the markers are lost -->",
+        "## Mean episode length at the end of training (`python -m experiments.report`)",
+        "",
+        f"Last logged `{tag}` (SB3: mean length of the last 100 training episodes) of each "
+        "run; mean over seeds with (min, max). Random and optimal rows: the paper's numbers.",
+        "",
+        *results_table(runs),
+        "",
+        "### Runs",
+        "",
+        *runs_table(runs, tag),
+    ]
+    if skipped:
+        lines += ["", "Not included:", "", *[f"- {s}" for s in skipped]]
+    lines += ["", "### Training curves", ""]
+    for env, path in curves.items():
+        lines += [f"![{env} training curves]({_relative(path, out)})", ""]
+    lines += ['### The paper\'s table (Lange et al., Table "results"), for comparison', ""]
+    lines += paper_table()
+    return "\n".join(lines)
+
+
+def _relative(path: Path, out: Path) -> str:
+    try:
+        return path.resolve().relative_to(out.resolve().parent).as_posix()
+    except ValueError:
+        return path.resolve().as_posix()
+
+
+def read_analyses(root: Path) -> list[dict[str, Any]]:
+    """The ``summary.json`` of every ``experiments.analyze`` output folder directly in ``root``."""
+    summaries = []
+    for path in sorted(root.glob("*/summary.json")):
+        summary = json.loads(path.read_text())
+        if "heading" in summary and "position" in summary:
+            summaries.append({**summary, "_dir": path.parent})
+    return summaries
+
+
+def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, out: Path) -> str:
+    """Heading and position read-outs side by side; copies each feature map into ``img_dir``."""
+    layouts = list(LAYOUT_NAMES) + sorted(
+        {s.get("layout") or "unknown" for s in summaries} - set(LAYOUT_NAMES)
+    )
+    # the order of the paper's representation figures: hSFA, then the baselines
+    known = ("hsfa", "pca", "naturecnn", "customcnn")
+    extractor_order = [*known, *sorted({s["extractor"] for s in summaries} - set(known))]
+
+    def key(s: dict[str, Any]) -> tuple[int, int, str]:
+        return (
+            layouts.index(s.get("layout") or "unknown"),
+            extractor_order.index(s["extractor"]),
+            str(s["_dir"]),
+        )
+
+    rows, images, commands = [], [], []
+    for s in sorted(summaries, key=key):
+        if "model" in s and "data" in s:
+            commands.append(
+                f"python -m experiments.analyze --extractor {s['extractor']} --model {s['model']} "
+                f"--data {s['data']} --out {s['_dir']}"
+            )
+        h, p = s["heading"], s["position"]
+        layout = LAYOUT_NAMES.get(s.get("layout"), s.get("layout") or "?")
+        features = NAMES.get(s["extractor"], s["extractor"])
+        if "agent_steps" in s:
+            features += f" (agent of {s['agent_steps']:,} steps)"
+        rows.append(
+            [
+                layout,
+                features,
+                f"{s['frames']:,}",
+                f"{h['mean_error_deg']:.1f}",
+                f"{h['median_error_deg']:.1f}",
+                f"{h['knn_mean_error_deg']:.1f}" if "knn_mean_error_deg" in h else "–",
+                f"{p['r2_linear']:.3f}",
+                f"{p['r2_knn']:.3f}",
+                f"{p['mean_error_linear']:.2f}",
+                f"{p['mean_error_knn']:.2f}",
+                f"{p['mean_error_constant']:.2f}",
+            ]
+        )
+        source = s["_dir"] / s["figures"]["feature_maps"]
+        if source.is_file():
+            target = img_dir / f"{s['_dir'].name}_feature_maps.png"
+            with atomic_path(target) as tmp:
+                shutil.copyfile(source, tmp)
+            images.append((f"{NAMES.get(s['extractor'], s['extractor'])}, {layout}", target))
+    header = [
+        "layout",
+        "features",
+        "test frames",
+        "heading error, mean (deg)",
+        "median (deg)",
+        "mean, kNN (deg)",
+        "position R², linear",
+        "R², kNN",
+        "error, linear",
+        "error, kNN",
+        "error, guessing the mean",
+    ]
+    lines = [
+        "<!-- written by python -m experiments.report --analyses; edits inside are lost -->",
+        "## What the features encode (`python -m experiments.analyze`)",
+        "",
+        "Regressions fitted on the first half of each test set, scored on the second "
+        "(`python -m experiments.analyze`). Heading: the paper's two linear regressions to sin "
+        "and cos (mean, median absolute error), and a k-nearest-neighbour regressor instead "
+        "(how much heading information a linear read-out leaves unused). Position: R² and mean "
+        "error in world units of a linear map and of kNN, beside guessing the mean position.",
+        "",
+        *_markdown_table(header, rows),
+        "",
+    ]
+    if commands:
+        lines += ["Made with:", "", "```bash", *commands, "```", ""]
+    for caption, path in images:
+        lines += [f"**{caption}**: first 6 features over the top view", ""]
+        lines += [f"![{caption}]({_relative(path, out)})", ""]
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m experiments.report",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "runs", type=Path, nargs="+", metavar="RUNS", help="folder(s) of training runs"
+    )
+    parser.add_argument("--out", type=Path, default=Path("docs/results.md"))
+    parser.add_argument(
+        "--img-dir", type=Path, default=None, help="where plots go (default: img/ beside --out)"
+    )
+    parser.add_argument(
+        "--analyses", type=Path, default=None, help="folder of experiments.analyze outputs"
+    )
+    parser.add_argument("--tag", default=TAG, help=f"scalar to report (default {TAG})")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> str:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    img_dir = args.img_dir or args.out.parent / "img"
+    runs, skipped = [], []
+    for root in args.runs:
+        try:
+            found, passed_over = find_runs(root, args.tag)
+        except FileNotFoundError as err:
+            parser.error(str(err))
+        runs += found
+        skipped += passed_over
+    folders = ", ".join(map(str, args.runs))
+    if not runs and args.analyses is None:
+        parser.error(f"no run in {folders} has logged {args.tag}")
+    text = args.out.read_text() if args.out.is_file() else "# Results\n"
+    curves = {}
+    for env in _columns(runs):
+        if any(r.env == env for r in runs):
+            curves[env] = img_dir / f"curves_{env}.png"
+            plot_curves(curves[env], env, runs)
+    try:
+        if runs:
+            section = results_section(runs, skipped, curves, args.out, args.tag)
+            text = replace_section(text, "results-table", section)
+        else:
+            print(f"no run in {folders} has logged {args.tag}: results table left as it is")
+        if args.analyses is not None:
+            summaries = read_analyses(args.analyses)
+            if not summaries:
+                parser.error(f"no experiments.analyze summary.json under {args.analyses}")
+            text = replace_section(
+                text, "representations", representations_section(summaries, img_dir, args.out)
+            )
+    except ValueError as err:
+        parser.error(f"{args.out}: {err}")
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(text)
+    if runs:
+        print("\n".join(results_table(runs)))
+    print(f"{len(runs)} runs; wrote {args.out} and {len(curves)} curve plots in {img_dir}")
+    for line in skipped:
+        print(f"skipped {line}")
+    return text
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,271 @@
+"""The representation analysis on synthetic features whose answers are known (no rendering)."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from experiments import analyze as analysis
+from experiments.decoding import (
+    angular_error_deg,
+    decode_position,
+    heading_feature_r2,
+    reconstruct_heading,
+    split_index,
+)
+from experiments.figures import TopView, heading_sectors
+
+
+def _walk(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A random walk in a 10 x 10 box: headings (n,) in [0, 2 pi) and positions (n, 2)."""
+    rng = np.random.default_rng(seed)
+    headings = np.mod(np.cumsum(rng.choice([-np.pi / 12, 0.0, np.pi / 12], size=n)), 2 * np.pi)
+    steps = 0.3 * np.stack([np.cos(headings), -np.sin(headings)], axis=1)
+    positions = np.cumsum(steps, axis=0)
+    positions = 10 - np.abs(np.mod(positions, 20) - 10)  # reflect into [0, 10]
+    return headings, positions
+
+
+def test_angular_error_wraps_around_the_circle():
+    a = np.radians([359.0, 0.0, 90.0, 10.0])
+    b = np.radians([1.0, 180.0, 270.0, 350.0])
+    np.testing.assert_allclose(angular_error_deg(a, b), [2.0, 180.0, 180.0, 20.0], atol=1e-9)
+
+
+def test_heading_from_features_that_hold_sin_and_cos_is_near_exact():
+    headings, _ = _walk(4000)
+    rng = np.random.default_rng(1)
+    noise = rng.normal(size=(4000, 30))
+    # a rotated and scaled sine/cosine pair among noise features, plus an offset
+    features = np.column_stack([3 * np.sin(headings + 0.7) + 1, np.cos(headings + 0.7) - 2, noise])
+    result = reconstruct_heading(features, headings)
+    assert result.n_fit == 2000 and len(result.true) == 2000
+    assert result.mean_error_deg < 0.5
+    assert result.median_error_deg < 0.5
+    np.testing.assert_allclose(result.true, headings[2000:])
+
+
+def test_heading_from_pure_noise_is_off_by_about_90_degrees():
+    headings, _ = _walk(6000)
+    features = np.random.default_rng(2).normal(size=(6000, 32))
+    result = reconstruct_heading(features, headings)
+    assert 80 < result.mean_error_deg < 100
+    assert 75 < result.median_error_deg < 105
+
+
+def test_heading_from_a_weak_signal_lies_in_between():
+    headings, _ = _walk(6000)
+    rng = np.random.default_rng(3)
+    signal = np.column_stack([np.sin(headings), np.cos(headings)])
+    features = np.column_stack(
+        [signal + rng.normal(scale=0.5, size=signal.shape), rng.normal(size=(6000, 10))]
+    )
+    error = reconstruct_heading(features, headings).mean_error_deg
+    assert 5 < error < 60
+
+
+def test_knn_reads_a_heading_code_that_a_linear_map_cannot():
+    # head-direction-cell-like features: narrow bumps of the heading, which a linear map of
+    # sin and cos fits poorly but neighbours in feature space resolve
+    headings, _ = _walk(6000, seed=12)
+    centres = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    distance_deg = angular_error_deg(headings[:, None], centres[None])  # (T, 12)
+    features = np.exp(-0.5 * (distance_deg / 10.0) ** 2)
+    linear = reconstruct_heading(features, headings).mean_error_deg
+    knn = reconstruct_heading(features, headings, k=5).mean_error_deg
+    assert knn < 0.5 and linear > 1.5
+
+
+def test_regressions_are_fitted_on_the_first_part_and_scored_on_the_rest():
+    # the features encode the heading in the first half and the opposite heading in the
+    # second: fitted on the first half only, every evaluated heading is off by 180 degrees
+    headings, _ = _walk(4000)
+    encoded = headings.copy()
+    encoded[2000:] += np.pi
+    features = np.column_stack([np.sin(encoded), np.cos(encoded)])
+    result = reconstruct_heading(features, headings, 0.5)
+    np.testing.assert_allclose(result.errors_deg, 180.0, atol=1e-6)
+    assert reconstruct_heading(features[:2000], headings[:2000]).mean_error_deg < 1e-6
+
+
+def test_position_from_a_linear_code_and_from_noise():
+    _, positions = _walk(4000)
+    rng = np.random.default_rng(5)
+    mixing = rng.normal(size=(2, 8))
+    linear = decode_position(positions @ mixing + 0.5, positions)
+    assert linear.r2_linear > 0.999 and linear.mean_error_linear < 1e-6
+    assert linear.r2_knn > 0.95
+    assert linear.mean_error_knn < 0.1 * linear.mean_error_constant
+
+    noise = decode_position(rng.normal(size=(4000, 8)), positions)
+    assert noise.r2_linear < 0.05 and noise.r2_knn < 0.05
+    assert noise.mean_error_linear == pytest.approx(noise.mean_error_constant, rel=0.1)
+
+
+def test_knn_reads_a_place_code_that_a_linear_map_cannot():
+    # place-cell-like features: Gaussian bumps around random centres
+    _, positions = _walk(5000, seed=6)
+    centres = np.random.default_rng(7).uniform(0, 10, size=(40, 2))
+    d2 = ((positions[:, None, :] - centres[None]) ** 2).sum(-1)
+    features = np.exp(-d2 / 2.0)
+    result = decode_position(features, positions, k=5)
+    assert result.r2_knn > 0.95
+    assert result.r2_knn > result.r2_linear
+    assert result.mean_error_knn < 0.5
+
+
+def test_heading_feature_r2_finds_the_heading_feature():
+    headings, positions = _walk(3000)
+    features = np.column_stack(
+        [positions[:, 0], np.sin(headings - 1.0), np.random.default_rng(8).normal(size=3000)]
+    )
+    r2 = heading_feature_r2(features, headings)
+    assert np.argmax(r2) == 1 and r2[1] > 0.999
+    assert r2[2] < 0.01
+
+
+def test_heading_sectors_are_centred_on_multiples_of_60_degrees():
+    degrees = np.array([0.0, 29.0, 31.0, 89.0, 91.0, 181.0, 329.0, 331.0, 359.9])
+    np.testing.assert_array_equal(heading_sectors(np.radians(degrees)), [0, 0, 1, 1, 2, 3, 5, 0, 0])
+
+
+def test_bad_input_gets_a_clear_error():
+    headings, positions = _walk(100)
+    with pytest.raises(ValueError, match="same frames"):
+        reconstruct_heading(np.zeros((99, 3)), headings)
+    with pytest.raises(ValueError, match="NaN"):
+        reconstruct_heading(np.full((100, 3), np.nan), headings)
+    with pytest.raises(ValueError, match="too few"):
+        split_index(3)
+    with pytest.raises(ValueError, match=r"\(T, 2\)"):
+        decode_position(np.zeros((100, 3)), headings[:, None])
+    with pytest.raises(ValueError, match="k must be"):
+        decode_position(np.zeros((100, 3)), positions, k=500)
+
+
+def test_reduce_by_pca_orders_components_and_fits_on_the_first_rows():
+    rng = np.random.default_rng(9)
+    latent = rng.normal(size=(3000, 3)) * np.array([5.0, 2.0, 1.0])
+    raw = latent @ rng.normal(size=(3, 64)) + 0.01 * rng.normal(size=(3000, 64))
+    reduced, ratio = analysis.reduce_by_pca(raw, fit_rows=1500, n_components=32)
+    assert reduced.shape == (3000, 32) and ratio.shape == (32,)
+    assert np.all(np.diff(ratio) <= 1e-6) and ratio[:3].sum() > 0.99
+    np.testing.assert_allclose(reduced[:1500, :3].std(0), 1.0, atol=1e-3)  # whitened on fit rows
+
+
+def test_layout_is_read_from_file_and_env_names():
+    assert analysis.layout_of("data/starmaze_test.npz") == "starmaze"
+    assert analysis.layout_of("MiniWorld-StarMazeArm-v0") == "starmaze"
+    assert analysis.layout_of("fourcoloredrooms_test.npz") == "fourcoloredrooms"
+    assert analysis.layout_of("MiniWorld-WallGapEmpty-v0") == "wallgap"
+    assert analysis.layout_of("test.npz", None) is None
+
+
+def test_analyze_writes_figures_and_a_summary(tmp_path):
+    n = 2000
+    headings, positions = _walk(n, seed=10)
+    rng = np.random.default_rng(11)
+    features = np.column_stack(
+        [positions, np.sin(headings), np.cos(headings), rng.normal(size=(n, 4))]
+    )
+    starts = np.zeros(n, dtype=bool)
+    starts[::500] = True
+    test_set = analysis.TestSet(np.zeros((n, 1, 1, 3), np.uint8), positions, headings, starts)
+    summary = analysis.analyze(features, test_set, tmp_path, TopView.around(positions), "synthetic")
+    assert summary["heading"]["mean_error_deg"] < 1
+    assert summary["position"]["r2_linear"] > 0.99
+    assert summary["heading_feature"]["feature"] in (3, 4)
+    assert len(summary["delta_values"]) == 8
+    # the positions (a walk) are slower than the noise features
+    assert max(summary["delta_values"][:2]) < min(summary["delta_values"][4:])
+    json.dumps(summary)  # plain data
+    for name in summary["figures"].values():
+        assert (tmp_path / name).stat().st_size > 1000
+
+
+class _ImageEnv(gym.Env):
+    """A stand-in for a Miniworld task: 60 x 80 RGB observations, three actions."""
+
+    observation_space = gym.spaces.Box(0, 255, (60, 80, 3), np.uint8)
+    action_space = gym.spaces.Discrete(3)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def test_a_trained_agents_cnn_features_are_read_from_its_run(tmp_path):
+    from stable_baselines3 import PPO
+
+    run = tmp_path / "runs" / "FourColoredRooms_naturecnn_s0"
+    run.mkdir(parents=True)
+    agent = PPO("CnnPolicy", _ImageEnv(), n_steps=16, batch_size=16, seed=0, device="cpu")
+    agent.save(run / "model.zip")
+    settings = {"env": "MiniWorld-FourColoredRooms-v0", "extractor": "naturecnn"}
+    (run / "run.json").write_text(json.dumps({**settings, "precompute_features": False}))
+
+    extract, info = analysis.agent_features_extractor(run)
+    assert info == {
+        "model": str(run / "model.zip"),
+        "env": "MiniWorld-FourColoredRooms-v0",
+        "extractor_class": "NatureCNN",
+        "agent_steps": 0,
+    }
+    frames = np.random.default_rng(13).integers(0, 256, (10, 60, 80, 3), dtype=np.uint8)
+    features = analysis.compute_features(extract, frames, batch_size=4)
+    assert features.shape == (10, 512)
+    with torch.no_grad():  # the policy's own path: channels first, scaled to [0, 1]
+        x = torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255
+        expected = agent.policy.features_extractor(x).double().numpy()
+    np.testing.assert_allclose(features, expected, rtol=1e-5, atol=1e-6)
+
+    (run / "run.json").write_text(
+        json.dumps({"env": "x", "extractor": "hsfa", "precompute_features": True, "model": "m"})
+    )
+    with pytest.raises(ValueError, match="precomputed hsfa features"):
+        analysis.agent_features_extractor(run)
+
+
+def test_the_command_line_analyses_a_fitted_pca(tmp_path, capsys):
+    from agents import ImagePCA
+
+    n = 400
+    headings, positions = _walk(n, seed=14)
+    rng = np.random.default_rng(15)
+    # tiny frames whose brightness pattern follows the heading
+    pattern = rng.uniform(0, 1, size=(2, 6, 8, 3))
+    mix = 0.5 + 0.25 * (np.sin(headings)[:, None, None, None] * pattern[0])
+    mix = mix + 0.25 * np.cos(headings)[:, None, None, None] * pattern[1]
+    frames = np.clip(mix * 255 + rng.normal(0, 2, size=mix.shape), 0, 255).astype(np.uint8)
+    data = tmp_path / "tiny_test.npz"
+    starts = np.zeros(n, dtype=bool)
+    starts[0] = True
+    np.savez(data, observations=frames, positions=positions, headings=headings,
+             episode_starts=starts, actions=np.zeros(n, dtype=np.int64))  # fmt: skip
+    model = tmp_path / "tiny_pca.pt"
+    ImagePCA((3, 6, 8), n_components=6).fit(frames).save(model)
+
+    out = tmp_path / "report"
+    summary = analysis.main(
+        ["--extractor", "pca", "--model", str(model), "--data", str(data), "--out", str(out)]
+    )
+    assert json.loads((out / "summary.json").read_text()) == summary
+    assert summary["env"] is None and summary["n_features"] == 6
+    assert summary["heading"]["mean_error_deg"] < 10
+    assert len(summary["pca_explained_variance_ratio"]) == 6
+    printed = capsys.readouterr().out
+    assert "heading error" in printed and "without a top view" in printed
+    with np.load(out / "features.npz") as saved:
+        assert saved["features"].shape == (n, 6)
+
+    with pytest.raises(SystemExit):
+        analysis.main(["--extractor", "hsfa", "--model", str(tmp_path / "missing.pt"),
+                       "--data", str(data), "--out", str(out)])  # fmt: skip
+    assert "fit one with" in capsys.readouterr().err

@@ -1,0 +1,174 @@
+"""experiments.report on fabricated TensorBoard logs whose table is known."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from torch.utils.tensorboard import SummaryWriter
+
+from experiments import report
+
+# final mean episode lengths per (env, extractor), one per seed, chosen to give known cells
+FINALS = {
+    ("StarMazeArm", "hsfa"): [52, 73, 82],  # 69 (52, 82)
+    ("StarMazeArm", "naturecnn"): [270, 383, 592],  # 415 (270, 592)
+    ("WallGap", "hsfa"): [184, 299, 300, 300, 300],  # 276.6 -> 277 (184, 300)
+}
+
+
+def _log(tb_dir: Path, steps: np.ndarray, values: np.ndarray) -> None:
+    writer = SummaryWriter(str(tb_dir))
+    for step, value in zip(steps, values, strict=True):
+        writer.add_scalar(report.TAG, float(value), int(step))
+        writer.add_scalar("time/fps", 100.0, int(step))
+    writer.close()
+
+
+def _curve(final: float, steps: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+    x = np.arange(128, steps + 1, 128)
+    return x, np.linspace(1000.0, final, len(x))
+
+
+@pytest.fixture()
+def runs(tmp_path: Path) -> Path:
+    root = tmp_path / "runs"
+    for (env, extractor), finals in FINALS.items():
+        for seed, final in enumerate(finals):
+            # experiments.train's layout: <run>/tb/events..., named <Env>_<extractor>_s<seed>
+            _log(root / f"{env}_{extractor}_s{seed}" / "tb", *_curve(final))
+    # a run under another name, identified by its run.json, resumed into a second event file
+    odd = root / "my-pca-run"
+    odd.mkdir(parents=True)
+    (odd / "run.json").write_text(
+        json.dumps({"env": "MiniWorld-FourColoredRooms-v0", "extractor": "pca", "seed": 7})
+    )
+    _log(odd / "tb", np.array([128, 256, 384]), np.array([250.0, 240.0, 500.0]))
+    _log(odd / "tb", np.array([384, 512, 640]), np.array([235.0, 230.0, 222.0]))
+    # event files that cannot be attributed to a run, and a run that logged nothing yet
+    _log(root / "scratch", np.array([1]), np.array([1.0]))
+    SummaryWriter(str(root / "StarMazeArm_pca_s0" / "tb")).close()
+    # another study's runs in a subfolder are not part of this one
+    _log(root / "small" / "WallGap_pca_s0" / "tb", *_curve(10.0))
+    return root
+
+
+def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
+    out = tmp_path / "docs" / "results.md"
+    text = report.main([str(runs), "--out", str(out)])
+    assert out.read_text() == text
+    expected = [
+        "| agent | StarMazeArm | StarMazeRandom | WallGap | FourColoredRooms |",
+        "| hSFA | **69** (52, 82) | – | **277** (184, 300) | – |",
+        "| NatureCNN | 415 (270, 592) | – | – | – |",
+        "| PCA | – | – | – | **222** (222, 222) |",
+        "| Random (paper) | 1134 (53, 1500) | 1073 (1, 1500) | 300 (300, 300) | 231 (9, 250) |",
+        "| Optimal (paper) | 36 | 16 | 76 | 53 |",
+    ]
+    table = report.results_table(report.find_runs(runs)[0])
+    assert [table[0], *table[2:]] == expected
+    for line in expected:
+        assert line in text
+    # the run listing names the resumed run with its last step
+    assert "| FourColoredRooms | PCA | 7 | 640 | 222.0 |" in text
+    assert "no rollout/ep_len_mean logged yet" in text and "scratch" in text
+    for env in ("StarMazeArm", "WallGap", "FourColoredRooms"):
+        image = out.parent / "img" / f"curves_{env}.png"
+        assert image.stat().st_size > 1000
+        assert f"](img/curves_{env}.png)" in text
+    assert not (out.parent / "img" / "curves_StarMazeRandom.png").exists()
+    assert "small" not in text
+
+
+def test_report_replaces_only_its_section(runs: Path, tmp_path: Path):
+    out = tmp_path / "results.md"
+    out.write_text(
+        "# Results\n\nHand-written intro.\n\n<!-- results-table:start -->\nold table\n"
+        "<!-- results-table:end -->\n\nHand-written notes.\n"
+    )
+    first = report.main([str(runs), "--out", str(out)])
+    assert first.startswith("# Results\n\nHand-written intro.\n\n<!-- results-table:start -->")
+    assert first.endswith("<!-- results-table:end -->\n\nHand-written notes.\n")
+    assert "old table" not in first
+    assert report.main([str(runs), "--out", str(out)]) == first  # idempotent
+
+
+def test_replace_section_appends_and_rejects_broken_markers():
+    assert report.replace_section("", "x", "body") == "<!-- x:start -->\nbody\n<!-- x:end -->\n"
+    assert report.replace_section("# T\n", "x", "b").startswith("# T\n\n<!-- x:start -->\nb\n")
+    with pytest.raises(ValueError, match="markers"):
+        report.replace_section("<!-- x:end -->\n<!-- x:start -->\n", "x", "b")
+    with pytest.raises(ValueError, match="markers"):
+        report.replace_section("<!-- x:start -->\n", "x", "b")
+
+
+def test_seed_band_counts_only_the_seeds_that_reached_a_step():
+    long = report.Run("E", "hsfa", 0, Path("a"), np.array([0, 1000]), np.array([100.0, 0.0]))
+    short = report.Run("E", "hsfa", 1, Path("b"), np.array([0, 500]), np.array([300.0, 300.0]))
+    steps, mean, low, high = report.seed_band([long, short], points=11)
+    np.testing.assert_allclose(steps, np.linspace(0, 1000, 11))
+    np.testing.assert_allclose(mean[0], 200.0)
+    np.testing.assert_allclose([low[5], high[5]], [50.0, 300.0])
+    np.testing.assert_allclose([mean[-1], low[-1], high[-1]], [0.0, 0.0, 0.0])
+
+
+def test_missing_runs_folder_is_a_clear_error(tmp_path: Path, capsys):
+    with pytest.raises(SystemExit):
+        report.main([str(tmp_path / "nope"), "--out", str(tmp_path / "r.md")])
+    assert "no run folder" in capsys.readouterr().err
+
+
+def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: Path):
+    analyses = tmp_path / "reports"
+    for layout, extractor, error in [
+        ("starmaze", "naturecnn", 60.0),
+        ("starmaze", "pca", 34.0),
+        ("starmaze", "hsfa", 31.0),
+    ]:
+        folder = analyses / f"{layout}_{extractor}"
+        folder.mkdir(parents=True)
+        (folder / "feature_maps.png").write_bytes(b"\x89PNG fake")
+        summary = {
+            "extractor": extractor,
+            "layout": layout,
+            "frames": 40000,
+            "heading": {"mean_error_deg": error, "median_error_deg": error / 2},
+            "position": {
+                "r2_linear": 0.5,
+                "r2_knn": 0.9,
+                "mean_error_linear": 2.0,
+                "mean_error_knn": 0.8,
+                "mean_error_constant": 4.0,
+            },
+            "figures": {"feature_maps": "feature_maps.png"},
+            "model": f"models/{layout}_{extractor}.pt",
+            "data": f"data/{layout}_test.npz",
+        }
+        if extractor == "naturecnn":
+            summary["agent_steps"] = 100096
+        (folder / "summary.json").write_text(json.dumps(summary))
+    out = tmp_path / "docs" / "results.md"
+    text = report.main([str(runs), "--out", str(out), "--analyses", str(analyses)])
+    rows = [line for line in text.splitlines() if line.startswith("| StarMaze |")]
+    assert rows == [
+        "| StarMaze | hSFA | 40,000 | 31.0 | 15.5 | – | 0.500 | 0.900 | 2.00 | 0.80 | 4.00 |",
+        "| StarMaze | PCA | 40,000 | 34.0 | 17.0 | – | 0.500 | 0.900 | 2.00 | 0.80 | 4.00 |",
+        "| StarMaze | NatureCNN (agent of 100,096 steps) | 40,000 | 60.0 | 30.0 | – | 0.500 "
+        "| 0.900 | 2.00 | 0.80 | 4.00 |",
+    ]
+    assert (out.parent / "img" / "starmaze_hsfa_feature_maps.png").read_bytes() == b"\x89PNG fake"
+    assert "](img/starmaze_hsfa_feature_maps.png)" in text
+    assert (
+        "python -m experiments.analyze --extractor hsfa --model models/starmaze_hsfa.pt "
+        f"--data data/starmaze_test.npz --out {analyses / 'starmaze_hsfa'}"
+    ) in text
+    assert text.index("<!-- results-table:end -->") < text.index("<!-- representations:start -->")
+
+
+def test_several_run_folders_make_one_table(runs: Path, tmp_path: Path):
+    out = tmp_path / "results.md"
+    text = report.main([str(runs), str(runs / "small"), "--out", str(out)])
+    assert "| PCA | – | – | **10** (10, 10) | **222** (222, 222) |" in text
+    assert "| hSFA | **69** (52, 82) | – | 277 (184, 300) | – |" in text
