@@ -12,7 +12,6 @@ from .cnn import CustomCNN
 from .extractors import N_FEATURES, FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
 from .image_pca import ImagePCA
-from .io import atomic_path
 from .pixels import PixelInput
 from .ppo import EXTRACTORS, FITTED_EXTRACTORS, PAPER_PPO_KWARGS, make_ppo
 
@@ -31,6 +30,5 @@ __all__ = [
     "PCAExtractor",
     "PixelInput",
     "ProgressBar",
-    "atomic_path",
     "make_ppo",
 ]

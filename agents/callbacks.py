@@ -8,7 +8,7 @@ from pathlib import Path
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
-from .io import atomic_path
+from torch_sfa.io import atomic_path
 
 __all__ = ["AtomicCheckpoint", "ProgressBar"]
 

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import os
-import pickle
 from collections.abc import Iterator, Sequence
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -13,8 +11,7 @@ from torch import Tensor, nn
 
 from torch_sfa import PrincipalComponents
 from torch_sfa.frames import FrameSource, to_network_input
-
-from .io import atomic_path
+from torch_sfa.io import load_model, save_model
 
 __all__ = ["ImagePCA"]
 
@@ -91,31 +88,14 @@ class ImagePCA(nn.Module):
 
     def save(self, path: str | os.PathLike) -> None:
         """Write config and tensors (no pickled code) atomically."""
-        payload = {
-            "format": FILE_FORMAT,
-            "version": FILE_VERSION,
-            "config": self.config(),
-            "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
-        }
-        with atomic_path(path) as tmp:
-            torch.save(payload, tmp)
+        save_model(path, FILE_FORMAT, FILE_VERSION, self.config(), self.state_dict())
 
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: Any = None) -> ImagePCA:
         """Read a file written by :meth:`save`; no code from the file is executed."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"no image PCA model file at {path}")
-        try:
-            payload = torch.load(path, map_location=map_location, weights_only=True)
-        except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as err:
-            raise ValueError(f"{path} is not a torch-sfa model file ({err})") from None
-        if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
-            raise ValueError(f"{path} is not an image PCA file (format {FILE_FORMAT!r})")
-        if payload.get("version") != FILE_VERSION:
-            raise ValueError(f"{path}: unsupported image PCA file version {payload.get('version')}")
-        model = cls.from_config(payload["config"])
-        model.load_state_dict(payload["state_dict"])
+        config, state = load_model(path, FILE_FORMAT, FILE_VERSION, map_location)
+        model = cls.from_config(config)
+        model.load_state_dict(state)
         return model
 
 

@@ -23,8 +23,9 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents import FITTED_EXTRACTORS, FeatureVecEnv, atomic_path
+from agents import FITTED_EXTRACTORS, FeatureVecEnv
 from experiments.train import RunFiles, make_env, task_ids
+from torch_sfa.io import atomic_path
 
 __all__ = ["RandomPolicy", "episode_lengths", "main"]
 

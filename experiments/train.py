@@ -47,9 +47,9 @@ from agents import (
     AtomicCheckpoint,
     FeatureVecEnv,
     ProgressBar,
-    atomic_path,
     make_ppo,
 )
+from torch_sfa.io import atomic_path
 
 __all__ = ["RunFiles", "default_model_path", "main", "make_env", "task_ids"]
 

@@ -126,7 +126,7 @@ def test_load_rejects_other_files(tmp_path, fitted):
         HSFA.load(text)
     other = tmp_path / "other.pt"
     torch.save({"weights": torch.zeros(3)}, other)
-    with pytest.raises(ValueError, match="not a torch-sfa HSFA file"):
+    with pytest.raises(ValueError, match="not a torch-sfa/HSFA file"):
         HSFA.load(other)
     newer = tmp_path / "newer.pt"
     fitted.save(newer)

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import os
-import pickle
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -13,7 +11,7 @@ from torch import Tensor, nn
 from tqdm.auto import tqdm
 
 from .frames import Chunk, FrameSource, to_network_input
-from .io import atomic_path
+from .io import load_model, save_model
 from .layer import HSFALayer, LayerConfig
 from .sfa import NotFittedError
 from .statistics import SlownessStatistics
@@ -241,37 +239,14 @@ class HSFA(nn.Module):
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the network (plain config + tensors, no pickled code) atomically."""
-        payload = {
-            "format": FILE_FORMAT,
-            "version": FILE_VERSION,
-            "config": self.config(),
-            "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
-        }
-        with atomic_path(path) as tmp:
-            torch.save(payload, tmp)
+        save_model(path, FILE_FORMAT, FILE_VERSION, self.config(), self.state_dict())
 
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: Any = None) -> HSFA:
         """Read a network written by :meth:`save`; no code from the file is executed."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"no hSFA model file at {path}")
-        try:
-            payload = torch.load(path, map_location=map_location, weights_only=True)
-        except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as err:
-            raise ValueError(
-                f"{path} is not a torch-sfa model file (could not read it as one: {err})"
-            ) from None
-        if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
-            raise ValueError(f"{path} is not a torch-sfa HSFA file (format {FILE_FORMAT!r})")
-        version = payload.get("version")
-        if not isinstance(version, int) or version > FILE_VERSION:
-            raise ValueError(
-                f"{path} has HSFA file version {version}; this torch-sfa reads up to version "
-                f"{FILE_VERSION}: upgrade torch-sfa"
-            )
-        model = cls.from_config(payload["config"])
-        model.load_state_dict(payload["state_dict"])
+        config, state = load_model(path, FILE_FORMAT, FILE_VERSION, map_location)
+        model = cls.from_config(config)
+        model.load_state_dict(state)
         if map_location is not None:
             model.to(map_location)
         return model
