@@ -72,13 +72,16 @@ starmaze: $(STARMAZE_HSFA) | $(STAMP)  ## the paper's main run: hSFA + PPO on St
 # Each prints every step with its expected time on a 2-core CPU before it starts; finished
 # steps are skipped and training resumes, so an interrupted study continues where it stopped.
 # Plan only: $(PY) -m experiments.reproduce --scale paper --dry-run
-.PHONY: reproduce reproduce-small results
+.PHONY: reproduce reproduce-small reproduce-smoke results
 
 reproduce: $(STAMP)  ## the whole study at the paper's size (80k frames, 5 seeds, 1-2M steps: days on a CPU)
 	$(PY) -m experiments.reproduce --scale paper
 
 reproduce-small: $(STAMP)  ## the study at reduced size (15k frames, 2 seeds, 6k steps: about an hour)
 	$(PY) -m experiments.reproduce --scale small
+
+reproduce-smoke: $(STAMP)  ## every step of the study on 1,000 frames and 512 PPO steps (minutes; measures nothing)
+	$(PY) -m experiments.reproduce --scale smoke
 
 results: $(STAMP)  ## rewrite the tables and plots in docs/results.md from runs/ and reports/
 	$(PY) -m experiments.report runs --analyses reports --out docs/results.md
