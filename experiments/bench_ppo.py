@@ -44,8 +44,8 @@ def _fitted_model(kind: str, path: Path | None, env_id: str, frames: int, seed: 
     return ImagePCA((c, *x.shape[1:3])).fit(x)
 
 
-def _bare_runner(env_id: str, n_envs: int, seed: int) -> Callable[[int], float]:
-    env = make_env(env_id, n_envs, seed=seed)
+def _bare_runner(env_id: str, n_envs: int, seed: int, subproc: bool) -> Callable[[int], float]:
+    env = make_env(env_id, n_envs, seed=seed, subprocesses=subproc)
     env.reset()
     rng = np.random.default_rng(seed)
 
@@ -59,11 +59,11 @@ def _bare_runner(env_id: str, n_envs: int, seed: int) -> Callable[[int], float]:
 
 
 def _ppo_runner(
-    env_id: str, config: str, models: dict, n_envs: int, seed: int, device: str
+    env_id: str, config: str, models: dict, n_envs: int, seed: int, device: str, subproc: bool
 ) -> Callable[[int], float]:
     extractor, _, fast = config.partition("-")
     ppo = make_ppo(
-        make_env(env_id, n_envs, seed=seed),
+        make_env(env_id, n_envs, seed=seed, subprocesses=subproc),
         extractor,
         models.get(extractor),
         precompute_features=bool(fast),
@@ -99,6 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=2048, help="environment steps per measurement")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--n-envs", type=int, default=1, help="environments (1 as in the paper)")
+    parser.add_argument(
+        "--vec-env",
+        choices=("subproc", "dummy"),
+        default="subproc",
+        help="with several environments: SubprocVecEnv workers or DummyVecEnv (one process)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="auto")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
@@ -114,10 +120,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
         k: _fitted_model(k, getattr(args, k), args.env, args.fit_frames, args.seed)
         for k in sorted(kinds)
     }
+    subproc = args.n_envs > 1 and args.vec_env == "subproc"
     runners = {
-        c: _bare_runner(args.env, args.n_envs, args.seed)
+        c: _bare_runner(args.env, args.n_envs, args.seed, subproc)
         if c == "bare"
-        else _ppo_runner(args.env, c, models, args.n_envs, args.seed, args.device)
+        else _ppo_runner(args.env, c, models, args.n_envs, args.seed, args.device, subproc)
         for c in args.configs
     }
     rates: dict[str, list[float]] = {c: [] for c in args.configs}
@@ -132,7 +139,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
 
     cpu = platform.processor() or platform.machine()
     print(
-        f"\n{args.env}, {args.n_envs} env(s), {args.steps} steps x {args.repeats} rounds, "
+        f"\n{args.env}, {args.n_envs} env(s) ({'SubprocVecEnv' if subproc else 'DummyVecEnv'}), "
+        f"{args.steps} steps x {args.repeats} rounds, "
         f"torch {torch.__version__}, "
         f"{torch.get_num_threads()} threads, {cpu}, device {args.device}"
     )

@@ -133,15 +133,18 @@ def make_env(
     seed: int = 0,
     monitor_dir: Path | None = None,
     append_monitor: bool = False,
+    subprocesses: bool | None = None,
 ) -> VecEnv:
-    """``n_envs`` monitored copies of a task, in subprocesses when there are several."""
+    """``n_envs`` monitored copies of a task, by default in subprocesses when there are several."""
+    if subprocesses is None:
+        subprocesses = n_envs > 1
     return make_vec_env(
         partial(_make_task, env_id),
         n_envs=n_envs,
         seed=seed,
         monitor_dir=None if monitor_dir is None else str(monitor_dir),
         monitor_kwargs=dict(override_existing=not append_monitor),
-        vec_env_cls=SubprocVecEnv if n_envs > 1 else DummyVecEnv,
+        vec_env_cls=SubprocVecEnv if subprocesses else DummyVecEnv,
     )
 
 
