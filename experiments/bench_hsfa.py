@@ -68,12 +68,27 @@ def nominal_fit_flops(model: HSFA) -> float:
     return float(total)
 
 
-def per_frame_rate(fn: Callable[[np.ndarray], object], frames: np.ndarray, batch: int) -> float:
-    """Frames per second of ``fn`` applied to consecutive batches of ``frames``."""
-    batches = [frames[i : i + batch] for i in range(0, len(frames), batch)]
-    fn(batches[0])
-    seconds = timed(lambda: [fn(b) for b in batches])
-    return len(frames) / seconds
+def per_frame_rates(
+    runs: dict[str, tuple[Callable[[np.ndarray], object], np.ndarray, int]], rounds: int = 3
+) -> dict[str, float]:
+    """Frames per second of each ``fn`` applied to consecutive batches of its frames.
+
+    ``runs`` maps a name to ``(fn, frames, batch)``. The runs take turns, ``rounds`` times,
+    and each keeps its best round, so that a slow spell of a shared machine does not fall
+    on one side of a ratio only. Each run starts after a pause, once the worker threads of
+    the previous library (OpenBLAS, OpenMP) have stopped spinning.
+    """
+    batches = {k: [f[i : i + b] for i in range(0, len(f), b)] for k, (_, f, b) in runs.items()}
+    for k, (fn, _, _) in runs.items():
+        for b in batches[k]:  # warm-up: allocations and kernel choices for every shape
+            fn(b)
+    best = dict.fromkeys(runs, float("inf"))
+    for _ in range(rounds):
+        for k, (fn, _, _) in runs.items():
+            time.sleep(1.0)
+            seconds = timed(lambda fn=fn, k=k: [fn(b) for b in batches[k]])
+            best[k] = min(best[k], seconds)
+    return {k: len(runs[k][1]) / best[k] for k in runs}
 
 
 def memory_run(path: Path | None, frames: int, env_id: str) -> None:
@@ -105,6 +120,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--memory-frames", type=int, default=80000, help="frames of the peak-memory fit (0: skip)"
     )
+    parser.add_argument(
+        "--rounds", type=int, default=5, help="interleaved rounds of the transform timings"
+    )
     parser.add_argument("--skip-sksfa", action="store_true", help="torch_sfa and NatureCNN only")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     parser.add_argument("--_memory", action="store_true", help=argparse.SUPPRESS)
@@ -134,8 +152,6 @@ def main(argv: list[str] | None = None) -> None:
         with torch.no_grad():
             return model(torch.from_numpy(batch).permute(0, 3, 1, 2))
 
-    figures["torch_fps_b1"] = per_frame_rate(torch_transform, test[:300], 1)
-    figures["torch_fps_b256"] = per_frame_rate(torch_transform, test, 256)
     torch_delta = delta_values(torch_transform(test), test_starts).mean().item()
     figures["torch_test_delta"] = torch_delta
 
@@ -148,8 +164,12 @@ def main(argv: list[str] | None = None) -> None:
         with torch.no_grad():
             return cnn(torch.from_numpy(batch).permute(0, 3, 1, 2).float() / 255)
 
-    figures["cnn_fps_b1"] = per_frame_rate(cnn_forward, test[:300], 1)
-    figures["cnn_fps_b256"] = per_frame_rate(cnn_forward, test, 256)
+    runs = {
+        "torch_fps_b1": (torch_transform, test[:300], 1),
+        "torch_fps_b256": (torch_transform, test, 256),
+        "cnn_fps_b1": (cnn_forward, test[:300], 1),
+        "cnn_fps_b256": (cnn_forward, test, 256),
+    }
 
     if not args.skip_sksfa:
         if not hasattr(np, "product"):
@@ -166,10 +186,12 @@ def main(argv: list[str] | None = None) -> None:
         def sk_transform(batch: np.ndarray) -> np.ndarray:
             return sk.transform(batch.astype(np.float64) / 255)
 
-        figures["sksfa_fps_b1"] = per_frame_rate(sk_transform, test[:100], 1)
-        figures["sksfa_fps_b256"] = per_frame_rate(sk_transform, test, 256)
+        runs["sksfa_fps_b1"] = (sk_transform, test[:100], 1)
+        runs["sksfa_fps_b256"] = (sk_transform, test, 256)
         sk_out = torch.from_numpy(sk_transform(test))
         figures["sksfa_test_delta"] = delta_values(sk_out, test_starts).mean().item()
+    print(f"transform throughput: {args.rounds} interleaved rounds, best of each ...")
+    figures.update(per_frame_rates(runs, rounds=args.rounds))
 
     report(figures, args)
     if args.memory_frames:

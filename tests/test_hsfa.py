@@ -105,6 +105,29 @@ def test_batch_size_invariance_and_gradients(fitted, blob):
     assert not any(p.requires_grad for p in fitted.parameters())
 
 
+def test_patch_and_convolution_paths_agree_and_follow_the_weights(fitted, blob):
+    frames, _ = blob
+    x = torch.from_numpy(frames[:9]).permute(0, 3, 1, 2)
+    layer = fitted.layers[0]
+    with torch.no_grad():
+        patches = layer(x.float() / 255)  # small batch: copied patches, one matrix product
+        layer.patch_copy_limit = 0  # the same batch as a convolution
+        try:
+            torch.testing.assert_close(layer(x.float() / 255), patches, atol=1e-4, rtol=0)
+        finally:
+            del layer.patch_copy_limit
+        before = fitted(x)
+        other = small_network().fit(frames[::-1].copy(), progress=False)
+        state = {k: v.clone() for k, v in fitted.state_dict().items()}
+        try:  # weights loaded in place replace the cached re-laid-out copies
+            fitted.load_state_dict(other.state_dict())
+            torch.testing.assert_close(fitted(x), other(x), atol=0, rtol=0)
+            assert not torch.allclose(fitted(x), before)
+        finally:
+            fitted.load_state_dict(state)
+        torch.testing.assert_close(fitted(x), before, atol=0, rtol=0)
+
+
 def test_save_load_round_trip(fitted, blob, tmp_path):
     frames, _ = blob
     path = tmp_path / "model.pt"

@@ -168,9 +168,21 @@ def test_quadratic_expansion_all_monomials():
     torch.testing.assert_close(with_grad[:7].detach(), small, rtol=0, atol=0)
     # the fused expand-then-linear agrees with expanding first, small and large batches
     w, b = torch.randn(3, 14), torch.randn(3)
-    for inputs in (x, big):
-        fused = QuadraticExpansion(4).linear(inputs, w, b)
+    expansion = QuadraticExpansion(4)
+    for inputs in (x, big, x[None]):
+        fused = expansion.linear(inputs, w, b)
         torch.testing.assert_close(fused, QuadraticExpansion(4)(inputs) @ w.T + b)
+        torch.testing.assert_close(expansion.linear(inputs, w), QuadraticExpansion(4)(inputs) @ w.T)
+    # the small-batch path caches a re-laid-out weight: in-place changes must reach it
+    with torch.no_grad():
+        w.mul_(-2.0)
+        b.add_(1.0)
+    torch.testing.assert_close(expansion.linear(x, w, b), QuadraticExpansion(4)(x) @ w.T + b)
+    # and gradients reach the weights through it
+    wg, bg = w.clone().requires_grad_(), b.clone().requires_grad_()
+    expansion.linear(x, wg, bg).sum().backward()
+    torch.testing.assert_close(wg.grad, QuadraticExpansion(4)(x).sum(0).expand(3, -1))
+    torch.testing.assert_close(bg.grad, torch.full((3,), 7.0))
     cubic = QuadraticExpansion(3, degree=3)(x[:, :3])
     assert cubic.shape[1] == 3 + 6 + 10
     torch.testing.assert_close(cubic[:, -1], x[:, 2] ** 3)

@@ -7,7 +7,10 @@ from math import comb
 
 import torch
 import torch.nn.functional as F
+from einops import rearrange
 from torch import Tensor, nn
+
+from .derived import derived
 
 __all__ = ["QuadraticExpansion", "expanded_features"]
 
@@ -28,6 +31,9 @@ class QuadraticExpansion(nn.Module):
         input (*, n) -> output (*, expanded_features(n, degree)).
     """
 
+    #: rows per block in :meth:`linear` (its temporary is block_rows * (n + 1) * m floats)
+    block_rows = 1024
+
     def __init__(self, in_features: int, degree: int = 2) -> None:
         super().__init__()
         if degree < 1:
@@ -36,10 +42,8 @@ class QuadraticExpansion(nn.Module):
         self.out_features = expanded_features(in_features, degree)
         i, j = torch.triu_indices(in_features, in_features)
         self.register_buffer("pairs", i * in_features + j, persistent=False)
-        # for each (i, j) of the full outer product: 1 + the index of its pair, 0 if j < i
-        full_index = torch.zeros(in_features * in_features, dtype=torch.long)
-        full_index[i * in_features + j] = torch.arange(1, len(i) + 1)
-        self.register_buffer("full_index", full_index, persistent=False)
+        i1, j1 = torch.triu_indices(in_features + 1, in_features + 1)
+        self.register_buffer("triangle", i1 * (in_features + 1) + j1, persistent=False)
         for k in range(3, degree + 1):
             index = torch.tensor(list(combinations_with_replacement(range(in_features), k)))
             self.register_buffer(f"index{k}", index.reshape(-1, k), persistent=False)
@@ -71,50 +75,44 @@ class QuadraticExpansion(nn.Module):
     def linear(self, x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
         """``F.linear(self(x), weight, bias)``, without materialising the expansion.
 
-        For degree 2 the quadratic part is ``sum_i x_i * (x[i:] @ W_i^T)``, where ``W_i`` are
-        the weight columns of the products ``x_i x_j, j >= i``. Done in row blocks that stay
-        in cache, this is about twice as fast on a CPU as expanding first.
+        For degree 2, with ``x~ = [1, x]``, output k is the quadratic form ``x~^T M_k x~`` of
+        an upper triangular ``M_k`` that holds its bias, linear and pair weights. That is one
+        matrix product ``x~ @ [M_1 ... M_m]`` and one batched dot with ``x~``: three kernels,
+        done in blocks of :attr:`block_rows` rows that stay in cache.
 
         Shape:
             x (*, n), weight (m, out_features) -> (*, m).
         """
-        rows, n = x[..., 0].numel(), self.in_features
+        n = self.in_features
         if self.degree != 2:
             return F.linear(self(x), weight, bias)
-        if rows <= 4096:
-            # small batches: the full outer product against the weights scattered onto it
-            # (zero below the diagonal), which avoids gathering the pairs from the data
-            quad = self._scattered(weight)
-            outer = (x[..., :, None] * x[..., None, :]).flatten(-2)
-            return F.linear(x, weight[:, :n], bias) + F.linear(outer, quad)
-        flat = x.reshape(rows, n)
-        starts = [n + i * n - i * (i - 1) // 2 for i in range(n + 1)]
-        blocks = [weight[:, starts[i] : starts[i + 1]].T for i in range(n)]
-        out = []
-        for part in flat.split(8192):
-            y = F.linear(part, weight[:, :n], bias)
-            for i in range(n):
-                y = y.addcmul(part[:, i : i + 1], part[:, i:] @ blocks[i])
-            out.append(y)
-        return torch.cat(out).reshape(*x.shape[:-1], weight.shape[0])
+        folded = self._folded(weight, bias)
+        flat = F.pad(x.reshape(-1, n), (1, 0), value=1.0)
+        out = [
+            torch.bmm(part[:, None, :], (part @ folded).view(len(part), n + 1, -1))
+            for part in flat.split(self.block_rows)
+        ]
+        y = out[0] if len(out) == 1 else torch.cat(out)
+        return y.view(*x.shape[:-1], weight.shape[0])
 
-    def _scattered(self, weight: Tensor) -> Tensor:
-        """(m, n * n): the pair weights placed on the full outer product, zero below it.
+    def _folded(self, weight: Tensor, bias: Tensor | None) -> Tensor:
+        """(n + 1, (n + 1) * m): ``P[b, a * m + k] = M_k[a, b]`` for :meth:`linear`.
 
-        Without autograd the result is cached until the weight changes (tracked by its
-        version counter), since gathering it costs more than the whole product at batch 1.
+        ``M_k`` holds output k's bias at (0, 0), its linear weights in row 0 and its pair
+        weights above the diagonal of the rest. Cached while the weights do not change, since
+        building it costs more than using it at batch 1.
         """
-        n = self.in_features
-        key = (weight.data_ptr(), weight._version, weight.device, weight.shape)
-        if not (torch.is_grad_enabled() and weight.requires_grad):
-            cached = self.__dict__.get("_scatter_cache")
-            if cached is not None and cached[0] == key:
-                return cached[1]
-        padded = F.pad(weight[:, n:], (1, 0))  # column 0 is zero, for pairs j < i
-        quad = padded.index_select(1, self.full_index)
-        if not (torch.is_grad_enabled() and weight.requires_grad):
-            self.__dict__["_scatter_cache"] = (key, quad)
-        return quad
+        n, m = self.in_features, weight.shape[0]
+        if bias is None:
+            bias = weight.new_zeros(m)
+
+        def build() -> Tensor:
+            # [bias, linear, pairs] are the upper triangle of x~ x~^T in row-major order
+            values = torch.cat([bias[:, None], weight], 1)
+            folded = weight.new_zeros(m, (n + 1) ** 2).index_copy(1, self.triangle, values)
+            return rearrange(folded, "k (a b) -> b (a k)", a=n + 1).contiguous()
+
+        return derived(self, "folded", (weight, bias), build)
 
     def extra_repr(self) -> str:
         return f"in_features={self.in_features}, degree={self.degree}"

@@ -33,7 +33,7 @@ class Chunk:
 def to_network_input(frames: Tensor) -> Tensor:
     """uint8 pixels are scaled to [0, 1]; other dtypes are used as they are, in float32."""
     if frames.dtype == torch.uint8:
-        return frames.float().div_(255.0)
+        return frames / 255.0  # promotes to float32 in the same kernel
     return frames.float()
 
 

@@ -40,6 +40,11 @@ class HSFA(nn.Module):
         output (N, out_features) float32.
     """
 
+    #: larger batches run in chunks of this many frames. Per-frame speed levels off below
+    #: it, and small temporaries are reused by the C allocator where large ones are mapped
+    #: afresh, page by page, on every call (2.7x slower at batch 256 on a 2-core CPU)
+    chunk_frames = 32
+
     def __init__(
         self,
         input_shape: Sequence[int],
@@ -128,9 +133,14 @@ class HSFA(nn.Module):
         self.check_input(x)
         if not self.is_fitted:
             raise NotFittedError("HSFA is not fitted: call fit() or HSFA.load() first")
+        if len(x) > self.chunk_frames:
+            return torch.cat([self._forward(part) for part in x.split(self.chunk_frames)])
+        return self._forward(x)
+
+    def _forward(self, x: Tensor) -> Tensor:
         y = to_network_input(x)
         for layer in self.layers:
-            y = layer(y)
+            y = layer._forward(y)
         return y
 
     @torch.no_grad()

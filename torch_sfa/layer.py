@@ -6,12 +6,12 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
-from einops import rearrange
 from torch import Tensor, nn
 
+from .derived import derived
 from .expansion import QuadraticExpansion
 from .receptive_field import output_grid, receptive_field
-from .sfa import SlowFeatureAnalysis
+from .sfa import NotFittedError, SlowFeatureAnalysis
 
 __all__ = ["HSFALayer", "LayerConfig"]
 
@@ -114,14 +114,36 @@ class HSFALayer(nn.Module):
 
     def reduced(self, x: Tensor) -> Tensor:
         """(N, C, H, W) -> (N, L, n_components): the first SFA applied to every patch."""
-        if self.field is None:
-            return self.reduce(x.reshape(x.shape[0], 1, -1))
         if not self.reduce.is_fitted:
             self.reduce(x)  # raises NotFittedError
-        # a shared linear map over all patches is a strided convolution
-        kernel = self.reduce.weight.view(-1, self.in_shape[0], *self.field)
-        y = F.conv2d(x, kernel, self.reduce.bias, stride=self.stride)
-        return rearrange(y, "n c h w -> n (h w) c")
+        return self._reduced(x)
+
+    #: up to this many patch values per batch, the first SFA runs on copied patches, beyond
+    #: it as a strided convolution (fewer, larger kernels; faster from a few frames on)
+    patch_copy_limit = 2**19
+
+    def _reduced(self, x: Tensor) -> Tensor:
+        reduce, n = self.reduce, x.shape[0]
+        if self.field is None:
+            return F.linear(x.reshape(n, 1, -1), reduce.weight, reduce.bias)
+        c, (fh, fw), (sh, sw) = self.in_shape[0], self.field, self.stride
+        kernel = reduce.weight.view(-1, c, fh, fw)
+        if n * self.n_positions * reduce.in_features <= self.patch_copy_limit:
+            # patches flattened channel-last (contiguous runs in the channels-last maps
+            # that frames and layer outputs arrive in) against the weight in that order
+            p = x.unfold(2, fh, sh).unfold(3, fw, sw).permute(0, 2, 3, 4, 5, 1)
+            weight = derived(
+                self,
+                "patch_weight",
+                (reduce.weight,),
+                lambda: kernel.permute(2, 3, 1, 0).reshape(-1, kernel.shape[0]).contiguous(),
+            )
+            y = torch.addmm(reduce.bias, p.reshape(-1, reduce.in_features), weight)
+            return y.view(n, self.n_positions, -1)
+        # a shared linear map over all patches is a strided convolution; permute + reshape
+        # is "n c h w -> n (h w) c" (einops costs more than the kernels at batch 1)
+        y = F.conv2d(x, kernel, reduce.bias, stride=self.stride)
+        return y.permute(0, 2, 3, 1).reshape(n, -1, y.shape[1])
 
     def expanded(self, x: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """(N, C, H, W) -> (N, L, expanded): with noise when a generator is given (fitting)."""
@@ -132,15 +154,21 @@ class HSFALayer(nn.Module):
         return e
 
     def forward(self, x: Tensor) -> Tensor:
-        if not self.extract.is_fitted:
-            self.extract(x)  # raises NotFittedError
+        if not (self.reduce.is_fitted and self.extract.is_fitted):
+            raise NotFittedError(f"{self.name} is not fitted: fit the HSFA it belongs to first")
+        return self._forward(x)
+
+    def _forward(self, x: Tensor) -> Tensor:
+        """:meth:`forward` without the check that the layer is fitted."""
+        extract = self.extract
         # extract(expand(...)), computed without the wide expanded tensor
-        e = self.expand.linear(self.reduced(x), self.extract.weight, self.extract.bias)
-        y = e.clamp(-self.clip, self.clip)
+        e = self.expand.linear(self._reduced(x), extract.weight, extract.bias)
+        y = e.clamp_(-self.clip, self.clip)
         if self.field is None:
             return y[:, 0]
-        y = rearrange(y, "n (h w) c -> n c h w", h=self.grid[0], w=self.grid[1])
-        return y.contiguous()  # the next layer's convolution is much faster on it
+        # "n (h w) c -> n c h w" as a view: channels-last strides, which the next layer's
+        # convolution takes as they are
+        return y.view(x.shape[0], *self.grid, -1).permute(0, 3, 1, 2)
 
     def extra_repr(self) -> str:
         return (
