@@ -69,6 +69,10 @@ class HSFALayer(nn.Module):
         fields, (N, n_components) for a fully connected layer.
     """
 
+    #: up to this many patch values per batch, the first SFA runs on copied patches, beyond
+    #: it as a strided convolution (fewer, larger kernels; faster from a few frames on)
+    patch_copy_limit = 2**19
+
     def __init__(
         self,
         in_shape: tuple[int, int, int],
@@ -117,10 +121,6 @@ class HSFALayer(nn.Module):
         if not self.reduce.is_fitted:
             self.reduce(x)  # raises NotFittedError
         return self._reduced(x)
-
-    #: up to this many patch values per batch, the first SFA runs on copied patches, beyond
-    #: it as a strided convolution (fewer, larger kernels; faster from a few frames on)
-    patch_copy_limit = 2**19
 
     def _reduced(self, x: Tensor) -> Tensor:
         reduce, n = self.reduce, x.shape[0]
