@@ -14,7 +14,8 @@ def derived(owner: nn.Module, name: str, sources: tuple[Tensor, ...], build: Cal
     """``build()``, cached on ``owner`` under ``name`` until one of ``sources`` changes.
 
     A change is a new storage or an in-place write (the tensor's version counter), so
-    ``load_state_dict``, ``.to(device)`` and optimiser steps all invalidate it. While autograd
+    ``load_state_dict``, ``.to(device)`` and optimiser steps all invalidate it (writes through
+    ``tensor.data`` bypass the version counter and are not seen). While autograd
     tracks a source the result is rebuilt on every call, so that gradients flow through it.
     The cache lives in the instance ``__dict__``: it is not a buffer and never saved.
     """
