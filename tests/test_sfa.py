@@ -194,6 +194,10 @@ def test_receptive_field_patches_and_tiling():
     assert p.shape == (2, 3 * 2, 3 * 2 * 4)
     # the second patch of row 0: rows 0-1, cols 4-7, channel-major
     torch.testing.assert_close(p[0, 1], x[0, :, 0:2, 4:8].reshape(-1))
+    # channel-last order, also from a channels-last tensor: (rows, cols, channels)
+    for source in (x, x.contiguous(memory_format=torch.channels_last)):
+        q = receptive_field(source, (2, 4), (2, 4), channels_last=True)
+        torch.testing.assert_close(q[0, 1], x[0, :, 0:2, 4:8].permute(1, 2, 0).reshape(-1))
     assert output_grid((60, 80), (10, 10), (5, 5)) == (11, 15)
     with pytest.raises(ValueError, match=r"layer 2.*\(60 - 10\) / 4 \+ 1 = 13.5"):
         output_grid((60, 80), (10, 10), (4, 4), where="layer 2")

@@ -103,16 +103,16 @@ class QuadraticExpansion(nn.Module):
         building it costs more than using it at batch 1.
         """
         n, m = self.in_features, weight.shape[0]
-        if bias is None:
-            bias = weight.new_zeros(m)
 
         def build() -> Tensor:
             # [bias, linear, pairs] are the upper triangle of x~ x~^T in row-major order
-            values = torch.cat([bias[:, None], weight], 1)
+            b = weight.new_zeros(m) if bias is None else bias
+            values = torch.cat([b[:, None], weight], 1)
             folded = weight.new_zeros(m, (n + 1) ** 2).index_copy(1, self.triangle, values)
             return rearrange(folded, "k (a b) -> b (a k)", a=n + 1).contiguous()
 
-        return derived(self, "folded", (weight, bias), build)
+        sources = (weight,) if bias is None else (weight, bias)
+        return derived(self, "folded" if bias is None else "folded_bias", sources, build)
 
     def extra_repr(self) -> str:
         return f"in_features={self.in_features}, degree={self.degree}"

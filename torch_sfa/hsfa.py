@@ -42,7 +42,7 @@ class HSFA(nn.Module):
 
     #: larger batches run in chunks of this many frames. Per-frame speed levels off below
     #: it, and small temporaries are reused by the C allocator where large ones are mapped
-    #: afresh, page by page, on every call (2.7x slower at batch 256 on a 2-core CPU)
+    #: afresh, page by page, on every call (up to 2.7x slower at batch 256 on a 2-core CPU)
     chunk_frames = 32
 
     def __init__(

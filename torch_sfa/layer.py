@@ -126,12 +126,11 @@ class HSFALayer(nn.Module):
         reduce, n = self.reduce, x.shape[0]
         if self.field is None:
             return F.linear(x.reshape(n, 1, -1), reduce.weight, reduce.bias)
-        c, (fh, fw), (sh, sw) = self.in_shape[0], self.field, self.stride
-        kernel = reduce.weight.view(-1, c, fh, fw)
+        kernel = reduce.weight.view(-1, self.in_shape[0], *self.field)
         if n * self.n_positions * reduce.in_features <= self.patch_copy_limit:
             # patches flattened channel-last (contiguous runs in the channels-last maps
             # that frames and layer outputs arrive in) against the weight in that order
-            p = x.unfold(2, fh, sh).unfold(3, fw, sw).permute(0, 2, 3, 4, 5, 1)
+            p = receptive_field(x, self.field, self.stride, channels_last=True)
             weight = derived(
                 self,
                 "patch_weight",

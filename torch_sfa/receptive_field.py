@@ -29,14 +29,22 @@ def output_grid(
     return grid[0], grid[1]
 
 
-def receptive_field(x: Tensor, field: tuple[int, int], stride: tuple[int, int]) -> Tensor:
+def receptive_field(
+    x: Tensor, field: tuple[int, int], stride: tuple[int, int], channels_last: bool = False
+) -> Tensor:
     """Flattened patches of ``x``.
 
     Shape:
         x (N, C, H, W) -> (N, L, C * field_h * field_w), L = number of patch positions
-        (row-major), each patch flattened channel-major like a ``conv2d`` weight.
+        (row-major), each patch flattened channel-major like a ``conv2d`` weight, or with
+        ``channels_last`` as (field_h, field_w, C), which copies channels-last maps in
+        contiguous runs.
     """
     # Tensor.unfold makes strided views (one copy at the end); it is several times faster on
     # CPU than nn.functional.unfold's im2col followed by the transpose to (N, L, D)
     patches = x.unfold(2, field[0], stride[0]).unfold(3, field[1], stride[1])
+    if channels_last:
+        # "n c h w fh fw -> n (h w) (fh fw c)" (einops costs more than the copy at batch 1)
+        d = x.shape[1] * field[0] * field[1]
+        return patches.permute(0, 2, 3, 4, 5, 1).reshape(x.shape[0], -1, d)
     return rearrange(patches, "n c h w fh fw -> n (h w) (c fh fw)")
