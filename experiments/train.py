@@ -168,6 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n-envs", type=int, default=1, help="parallel environments")
     parser.add_argument(
+        "--vec-env",
+        choices=("subproc", "dummy"),
+        default="subproc",
+        help="with several environments: SubprocVecEnv workers or DummyVecEnv (one process)",
+    )
+    parser.add_argument(
         "--run-dir", type=Path, default=None, help="default runs/<env>_<extractor>_s<seed>"
     )
     parser.add_argument("--checkpoint-every", type=int, default=50_000, help="steps")
@@ -253,7 +259,14 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
     if args.resume and latest is None and args.model is not None and not args.model.is_file():
         parser.error(f"nothing to resume in {run.root}, and no fitted model at {args.model}")
 
-    env = make_env(args.env, args.n_envs, args.seed, run.monitor, append_monitor=resuming)
+    env = make_env(
+        args.env,
+        args.n_envs,
+        args.seed,
+        run.monitor,
+        append_monitor=resuming,
+        subprocesses=args.n_envs > 1 and args.vec_env == "subproc",
+    )
     try:
         if resuming:
             model = _resume(args, run, env)

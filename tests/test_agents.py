@@ -128,6 +128,10 @@ def test_make_ppo_uses_the_paper_settings(hsfa_file):
     assert (ppo.n_steps, ppo.batch_size, ppo.ent_coef, ppo.n_epochs) == (128, 128, 0.01, 10)
     assert ppo.learning_rate == 2.5e-4 and ppo.clip_range(1.0) == 0.1
     assert isinstance(ppo.policy.features_extractor, HSFAExtractor)
+    # SB3's Adam, fused into one kernel per update
+    (group,) = ppo.policy.optimizer.param_groups
+    assert isinstance(ppo.policy.optimizer, torch.optim.Adam)
+    assert group["eps"] == 1e-5 and group["fused"]
 
 
 def test_save_and_load_reproduce_features_and_actions_without_the_model_file(hsfa_file, tmp_path):
@@ -267,7 +271,7 @@ def test_train_resumes_the_step_count_and_the_logs(hsfa_file, tmp_path):
     assert "train/value_loss" in logs.Tags()["scalars"]
 
 
-def test_evaluate_prints_the_agent_beside_the_random_baseline(hsfa_file, tmp_path, capsys):
+def test_vectorised_training_then_evaluation_beside_random(hsfa_file, tmp_path, capsys):
     run = train.main(
         [
             "--env",
@@ -277,13 +281,18 @@ def test_evaluate_prints_the_agent_beside_the_random_baseline(hsfa_file, tmp_pat
             "--model",
             str(hsfa_file),
             "--precompute-features",
+            "--n-envs",
+            "2",
+            "--vec-env",
+            "dummy",
             "--steps",
-            "128",
+            "256",
             "--no-progress",
             "--run-dir",
             str(tmp_path / "run"),
         ]
     )
+    assert PPO.load(run.final).n_envs == 2
     summary = evaluate.main([str(run.root), "--episodes", "1"])
     out = capsys.readouterr().out
     assert "agent (stochastic)" in out and "random" in out
