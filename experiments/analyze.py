@@ -92,12 +92,14 @@ class TestSet:
         positions: (T, 2) (x, z).
         headings: (T,) radians in [0, 2 pi).
         episode_starts: (T,) bool.
+        actions: (T,) int, the action taken at each frame (None if not recorded).
     """
 
     observations: np.ndarray
     positions: np.ndarray
     headings: np.ndarray
     episode_starts: np.ndarray
+    actions: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.headings)
@@ -118,6 +120,7 @@ def load_test_set(path: str | Path, max_frames: int | None = None) -> TestSet:
             raise ValueError(f"{path} lacks {sorted(missing)}; it is not an envs.collect file")
         rows = slice(None, max_frames)
         arrays = {key: data[key][rows] for key in keys}
+        arrays["actions"] = data["actions"][rows] if "actions" in data.files else None
     if arrays["observations"].ndim != 4 or arrays["observations"].dtype != np.uint8:
         raise ValueError(f"{path}: observations must be (T, H, W, C) uint8")
     return TestSet(**arrays)

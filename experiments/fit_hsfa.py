@@ -1,6 +1,10 @@
 """Fit the paper's hSFA on collected frames and save it.
 
-python -m experiments.fit_hsfa --data data/starmaze_train.npz --out models/starmaze_hsfa.pt
+    python -m experiments.fit_hsfa --data data/starmaze_train.npz --out models/starmaze_hsfa.pt
+
+``--turn-weight W`` adds the learning-rate adaptation the paper's appendix suggests for fast
+rotations: the frames a turn reached get weight W (the others 1), and a temporal difference
+the geometric mean of its two frames' weights, so that changes of heading count as slower.
 """
 
 from __future__ import annotations
@@ -15,7 +19,10 @@ from stable_baselines3.common.utils import get_device
 
 from torch_sfa import HSFA
 
-__all__ = ["load_frames", "main"]
+__all__ = ["TURN_ACTIONS", "load_frames", "main", "turn_weights"]
+
+#: the turning actions of the envs' action set (0 turn left, 1 turn right, 2 move forward)
+TURN_ACTIONS = (0, 1)
 
 
 def load_frames(path: str | Path, max_frames: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -40,6 +47,36 @@ def load_frames(path: str | Path, max_frames: int | None = None) -> tuple[np.nda
     return frames, starts
 
 
+def turn_weights(
+    actions: np.ndarray, weight: float, episode_starts: np.ndarray | None = None
+) -> np.ndarray:
+    """(T,) float64 per-frame weights: ``weight`` for the frames a turn reached, 1 otherwise.
+
+    ``actions[t]`` is the action taken at frame t (as ``envs.collect`` records it), so frame
+    t + 1 was reached by a turn when ``actions[t]`` is one of :data:`TURN_ACTIONS`; the first
+    frame of an episode was reached by a reset and keeps weight 1.
+    """
+    if not weight > 0 or not np.isfinite(weight):
+        raise ValueError(f"the turn weight must be a positive number, got {weight}")
+    actions = np.asarray(actions)
+    weights = np.ones(len(actions))
+    weights[1:][np.isin(actions[:-1], TURN_ACTIONS)] = weight
+    if episode_starts is not None:
+        weights[np.asarray(episode_starts, bool)] = 1.0
+    return weights
+
+
+def load_actions(path: str | Path, n_frames: int) -> np.ndarray:
+    """The first ``n_frames`` recorded ``actions`` of a collect npz."""
+    with np.load(path) as data:
+        if "actions" not in data.files:
+            raise ValueError(
+                f"{path} records no actions, which --turn-weight needs: collect it again "
+                "with python -m envs.collect"
+            )
+        return data["actions"][:n_frames]
+
+
 def input_shape_of(frames: np.ndarray) -> tuple[int, int, int]:
     """(C, H, W) of channels-last (T, H, W, C) frames."""
     _, h, w, c = frames.shape
@@ -55,17 +92,30 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     parser.add_argument("--batch-size", type=int, default=256, help="frames per fitting chunk")
     parser.add_argument("--seed", type=int, default=0, help="seed of the fitting noise")
+    parser.add_argument(
+        "--turn-weight",
+        type=float,
+        default=None,
+        help="weight of the frames a turn reached (learning-rate adaptation; "
+        "default: none, the paper's fit)",
+    )
     parser.add_argument("--device", default="auto", help="torch device (auto: CUDA if available)")
     return parser.parse_args(argv)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = parse_args(argv)
-    frames, starts = load_frames(args.data, args.frames)
+    try:
+        frames, starts = load_frames(args.data, args.frames)
+        weights = None
+        if args.turn_weight is not None:
+            weights = turn_weights(load_actions(args.data, len(frames)), args.turn_weight, starts)
+    except (FileNotFoundError, ValueError) as err:
+        raise SystemExit(f"fit_hsfa: error: {err}") from None
     device = get_device(args.device)
     model = HSFA.paper(input_shape=input_shape_of(frames)).to(device)
     start = time.perf_counter()
-    model.fit(frames, starts, batch_size=args.batch_size, seed=args.seed)
+    model.fit(frames, starts, weights, batch_size=args.batch_size, seed=args.seed)
     seconds = time.perf_counter() - start
     model.cpu().save(args.out)  # atomic
     deltas = model.delta_values

@@ -13,7 +13,9 @@ test set, scored on the second):
 - ``--episodes``: ``marked`` takes no temporal difference across an episode reset (the default
   of ``experiments.fit_hsfa``), ``ignored`` fits as if the random walk never restarted;
 - ``--components``: output features of the top layer, all of which the read-outs use (the
-  paper: 32).
+  paper: 32);
+- ``--turn-weight``: learning-rate adaptation for fast rotations, the weight of the frames a
+  turn reached (``experiments.fit_hsfa --turn-weight``; 1: none, the paper's fit).
 
 Results are appended to ``--out`` (JSON) as each variant finishes; variants already there are
 skipped, so the command resumes.
@@ -35,6 +37,7 @@ import torch
 
 from experiments.analyze import compute_features, load_test_set
 from experiments.decoding import decode_position, reconstruct_heading
+from experiments.fit_hsfa import turn_weights
 from torch_sfa import HSFA, delta_values
 from torch_sfa.io import atomic_path
 
@@ -47,13 +50,14 @@ def fit_variant(
     noise_std: float,
     components: int = 32,
     seed: int = 0,
+    sample_weights: np.ndarray | None = None,
 ) -> HSFA:
     """The paper's hSFA network with another noise level and number of output features,
-    fitted on (T, H, W, C) frames."""
+    fitted on (T, H, W, C) frames (with optional per-frame weights, see ``HSFA.fit``)."""
     _, h, w, c = frames.shape
     paper = HSFA.paper(input_shape=(c, h, w), n_components=components)
     model = HSFA(paper.input_shape, paper.layer_configs, noise_std=noise_std, clip=paper.clip)
-    return model.fit(frames, starts, seed=seed).eval()
+    return model.fit(frames, starts, sample_weights, seed=seed).eval()
 
 
 def score(features: np.ndarray, test_set: Any, knn_neighbors: int = 10) -> dict[str, float]:
@@ -86,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--noise-std", type=float, nargs="+", default=[0.01])
     parser.add_argument("--episodes", nargs="+", choices=("marked", "ignored"), default=["marked"])
     parser.add_argument("--components", type=int, nargs="+", default=[32])
+    parser.add_argument("--turn-weight", type=float, nargs="+", default=[1.0])
     parser.add_argument("--test-frames", type=int, default=None, help="first N test frames")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
@@ -103,8 +108,14 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     results = json.loads(args.out.read_text()) if args.out.is_file() else []
-    grid = itertools.product(args.frames, args.noise_std, args.episodes, args.components)
-    for frames, noise, episodes, components in grid:
+    if any(not w > 0 for w in args.turn_weight):
+        parser.error("--turn-weight values must be positive")
+    if train.actions is None and args.turn_weight != [1.0]:
+        parser.error(f"{args.train} records no actions, which --turn-weight needs")
+    grid = itertools.product(
+        args.frames, args.noise_std, args.episodes, args.components, args.turn_weight
+    )
+    for frames, noise, episodes, components, turn_weight in grid:
         n = len(train) if frames is None else min(frames, len(train))
         variant = {
             "train": str(args.train),
@@ -112,14 +123,21 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
             "noise_std": noise,
             "episodes": episodes,
             "components": components,
+            "turn_weight": turn_weight,
         }
-        if any({k: {"components": 32, **r}.get(k) for k in variant} == variant for r in results):
+        defaults = {"components": 32, "turn_weight": 1.0}  # results written before the option
+        if any({k: {**defaults, **r}.get(k) for k in variant} == variant for r in results):
             print(f"done already: {variant}")
             continue
         print(f"fitting {variant}", flush=True)
         began = time.perf_counter()
         starts = train.episode_starts[:n] if episodes == "marked" else None
-        model = fit_variant(train.observations[:n], starts, noise, components, args.seed)
+        weights = None
+        if turn_weight != 1.0:
+            weights = turn_weights(train.actions[:n], turn_weight, train.episode_starts[:n])
+        model = fit_variant(
+            train.observations[:n], starts, noise, components, args.seed, weights
+        )
         fitted = time.perf_counter() - began
         features = compute_features(model, test_set.observations, desc="test features")
         row = {**variant, "test": str(args.test), "test_frames": len(test_set)}

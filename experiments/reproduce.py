@@ -31,23 +31,23 @@ from experiments.report import TASKS
 
 __all__ = ["RATES", "SCALES", "Scale", "Step", "plan", "main"]
 
-# Throughput on the project machine (2 CPU cores shared with other jobs, no GPU), per second,
-# measured with the commands of the plan (see docs/analysis.md). Frames: envs.collect with one
-# worker (530 FourColoredRooms, 740 WallGap, 1060 StarMaze); hSFA and PCA fits on 80,000
-# frames; analyses of 80,000 test frames including the figures. PPO: environment steps of
-# experiments.train with the paper's settings and one environment, hSFA and PCA with
-# --precompute-features.
+# Throughput on the project machine (2-core Intel Xeon VM, no GPU), per second, measured with the
+# commands of the plan (docs/analysis.md) and rounded down, since the machine's speed drifts by up
+# to 2x. Frames: envs.collect with one worker (FourColoredRooms, the slowest layout, with the
+# time to write the file); hSFA and PCA fits on 80,000 frames; analyses of 80,000 test frames
+# including the figures. PPO: environment steps of experiments.train with the paper's settings
+# and one environment, hSFA and PCA with --precompute-features.
 RATES = {
-    "collect": 530.0,
-    "fit_hsfa": 127.0,
-    "fit_pca": 255.0,
-    "analyze_hsfa": 375.0,
-    "analyze_pca": 850.0,
-    "analyze_naturecnn": 400.0,
-    "ppo_hsfa": 135.0,
-    "ppo_pca": 150.0,  # not measured: assumed a little faster than hSFA (cheaper features)
-    "ppo_naturecnn": 60.0,
-    "ppo_customcnn": 70.0,  # not measured: assumed a little faster than NatureCNN
+    "collect": 1000.0,
+    "fit_hsfa": 600.0,
+    "fit_pca": 800.0,
+    "analyze_hsfa": 1500.0,
+    "analyze_pca": 1500.0,
+    "analyze_naturecnn": 1200.0,
+    "ppo_hsfa": 350.0,
+    "ppo_pca": 380.0,
+    "ppo_naturecnn": 180.0,
+    "ppo_customcnn": 200.0,
 }
 TASK_LAYOUT = {
     "StarMazeArm": "starmaze",
@@ -104,8 +104,8 @@ SCALES = {
     ),
     "small": Scale(
         "small",
-        15_000,
-        {task: 6_000 for task in TASKS},
+        20_000,
+        {task: 15_000 for task in TASKS},
         (0, 1),
         "small",
         Path("reports/small/results.md"),

@@ -269,3 +269,28 @@ def test_the_command_line_analyses_a_fitted_pca(tmp_path, capsys):
         analysis.main(["--extractor", "hsfa", "--model", str(tmp_path / "missing.pt"),
                        "--data", str(data), "--out", str(out)])  # fmt: skip
     assert "fit one with" in capsys.readouterr().err
+
+
+def test_turn_weights_mark_the_frames_a_turn_reached():
+    from experiments.fit_hsfa import turn_weights
+
+    actions = np.array([2, 0, 1, 0, 2, 0])  # 0, 1 turn; 2 moves forward
+    starts = np.array([1, 0, 0, 0, 1, 0], bool)
+    # frame t + 1 is reached by actions[t]; frame 4 was reached by a reset, not by its turn
+    np.testing.assert_array_equal(turn_weights(actions, 0.1, starts), [1, 1, 0.1, 0.1, 1, 1])
+    np.testing.assert_array_equal(turn_weights(actions, 0.1), [1, 1, 0.1, 0.1, 0.1, 1])
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="turn weight must be a positive number"):
+            turn_weights(actions, bad)
+
+
+def test_fit_hsfa_asks_for_actions_when_weighting_turns(tmp_path):
+    from experiments import fit_hsfa
+
+    path = tmp_path / "frames.npz"
+    frames = np.zeros((4, 60, 80, 3), np.uint8)
+    np.savez(path, observations=frames, episode_starts=np.zeros(4, bool))
+    with pytest.raises(SystemExit, match="records no actions, which --turn-weight needs"):
+        fit_hsfa.main(["--data", str(path), "--out", str(tmp_path / "m"), "--turn-weight", "0.1"])
+    with pytest.raises(SystemExit, match="no frames at"):
+        fit_hsfa.main(["--data", str(tmp_path / "missing.npz"), "--out", str(tmp_path / "m.pt")])
