@@ -13,9 +13,10 @@ from .extractors import N_FEATURES, FittedFeaturesExtractor, HSFAExtractor, PCAE
 from .feature_env import FeatureVecEnv
 from .image_pca import ImagePCA
 from .pixels import PixelInput
-from .ppo import EXTRACTORS, FITTED_EXTRACTORS, PAPER_PPO_KWARGS, make_ppo
+from .ppo import ADAM_KWARGS, EXTRACTORS, FITTED_EXTRACTORS, PAPER_PPO_KWARGS, make_ppo
 
 __all__ = [
+    "ADAM_KWARGS",
     "EXTRACTORS",
     "FITTED_EXTRACTORS",
     "N_FEATURES",

@@ -13,7 +13,7 @@ from .cnn import CustomCNN
 from .extractors import FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
 
-__all__ = ["EXTRACTORS", "FITTED_EXTRACTORS", "PAPER_PPO_KWARGS", "make_ppo"]
+__all__ = ["ADAM_KWARGS", "EXTRACTORS", "FITTED_EXTRACTORS", "PAPER_PPO_KWARGS", "make_ppo"]
 
 # the settings the paper changed from SB3's defaults (appendix, "Agent Training")
 PAPER_PPO_KWARGS: dict[str, Any] = dict(
@@ -25,7 +25,8 @@ FITTED_EXTRACTORS: dict[str, type[FittedFeaturesExtractor]] = {
 }
 EXTRACTORS = ("hsfa", "pca", "customcnn", "naturecnn")
 # SB3's Adam (eps 1e-5) as one fused kernel per update instead of a dozen per parameter:
-# the same algorithm, and about a sixth off PPO's update on the small MLP heads
+# the same algorithm, and about an eighth off PPO's update on the small MLP heads (torch >= 2.4
+# on CPU; saved zips record it)
 ADAM_KWARGS: dict[str, Any] = dict(eps=1e-5, fused=True)
 
 
@@ -65,7 +66,7 @@ def make_ppo(
         raise ValueError("precomputed features need a frozen fitted extractor (hsfa or pca)")
 
     model = str(model) if isinstance(model, os.PathLike) else model
-    policy_kwargs: dict[str, Any] = dict(optimizer_kwargs=ADAM_KWARGS)
+    policy_kwargs: dict[str, Any] = dict(optimizer_kwargs=dict(ADAM_KWARGS))
     if precompute_features:
         env, policy = FeatureVecEnv(env, fitted, device=device, model=model), "MlpPolicy"
     else:

@@ -3,8 +3,10 @@
     python -m experiments.fit_hsfa --data data/starmaze_train.npz --out models/starmaze_hsfa.pt
 
 ``--turn-weight W`` adds the learning-rate adaptation the paper's appendix suggests for fast
-rotations: the frames a turn reached get weight W (the others 1), and a temporal difference
-the geometric mean of its two frames' weights, so that changes of heading count as slower.
+rotations (the data must record ``actions``): the frames a turn reached get weight W, the
+others 1, and a temporal difference the geometric mean of its two frames' weights, so that
+changes of heading count as slower. Per-frame weights only approximate per-difference ones: a
+lone turn gets sqrt(W), as does the forward step after it.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from stable_baselines3.common.utils import get_device
 
 from torch_sfa import HSFA
 
-__all__ = ["TURN_ACTIONS", "load_frames", "main", "turn_weights"]
+__all__ = ["TURN_ACTIONS", "load_actions", "load_frames", "main", "turn_weights"]
 
 #: the turning actions of the envs' action set (0 turn left, 1 turn right, 2 move forward)
 TURN_ACTIONS = (0, 1)
@@ -83,9 +85,11 @@ def input_shape_of(frames: np.ndarray) -> tuple[int, int, int]:
     return c, h, w
 
 
-def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m experiments.fit_hsfa",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--data", required=True, help="npz written by envs.collect")
     parser.add_argument("--out", required=True, help="where to save the fitted model (.pt)")
@@ -96,22 +100,27 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--turn-weight",
         type=float,
         default=None,
-        help="weight of the frames a turn reached (learning-rate adaptation; "
-        "default: none, the paper's fit)",
+        help="weight of the frames a turn reached (learning-rate adaptation; needs recorded "
+        "actions; default: none, the paper's fit)",
     )
     parser.add_argument("--device", default="auto", help="torch device (auto: CUDA if available)")
-    return parser.parse_args(argv)
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    args = parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.turn_weight is not None and not (
+        args.turn_weight > 0 and np.isfinite(args.turn_weight)
+    ):
+        parser.error(f"--turn-weight must be a positive number, got {args.turn_weight}")
     try:
         frames, starts = load_frames(args.data, args.frames)
         weights = None
         if args.turn_weight is not None:
             weights = turn_weights(load_actions(args.data, len(frames)), args.turn_weight, starts)
     except (FileNotFoundError, ValueError) as err:
-        raise SystemExit(f"fit_hsfa: error: {err}") from None
+        parser.error(str(err))
     device = get_device(args.device)
     model = HSFA.paper(input_shape=input_shape_of(frames)).to(device)
     start = time.perf_counter()
@@ -119,8 +128,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     seconds = time.perf_counter() - start
     model.cpu().save(args.out)  # atomic
     deltas = model.delta_values
+    weighted = "" if weights is None else f", turn weight {args.turn_weight:g} (weighted deltas)"
     print(
-        f"fitted hSFA on {len(frames)} frames in {seconds:.0f} s ({device}); "
+        f"fitted hSFA on {len(frames)} frames in {seconds:.0f} s ({device}{weighted}); "
         f"delta values {deltas[0]:.4f} .. {deltas[-1]:.4f}; saved {args.out}"
     )
 

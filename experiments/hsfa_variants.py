@@ -90,7 +90,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--noise-std", type=float, nargs="+", default=[0.01])
     parser.add_argument("--episodes", nargs="+", choices=("marked", "ignored"), default=["marked"])
     parser.add_argument("--components", type=int, nargs="+", default=[32])
-    parser.add_argument("--turn-weight", type=float, nargs="+", default=[1.0])
+    parser.add_argument(
+        "--turn-weight",
+        type=float,
+        nargs="+",
+        default=[1.0],
+        help="weights of the frames a turn reached (1: none; needs recorded actions)",
+    )
     parser.add_argument("--test-frames", type=int, default=None, help="first N test frames")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
@@ -100,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if not all(w > 0 and np.isfinite(w) for w in args.turn_weight):
+        parser.error(f"--turn-weight values must be positive numbers, got {args.turn_weight}")
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
@@ -108,10 +116,11 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     results = json.loads(args.out.read_text()) if args.out.is_file() else []
-    if any(not w > 0 for w in args.turn_weight):
-        parser.error("--turn-weight values must be positive")
-    if train.actions is None and args.turn_weight != [1.0]:
-        parser.error(f"{args.train} records no actions, which --turn-weight needs")
+    if train.actions is None and any(w != 1.0 for w in args.turn_weight):
+        parser.error(
+            f"{args.train} records no actions, which --turn-weight needs: collect it again "
+            "with python -m envs.collect"
+        )
     grid = itertools.product(
         args.frames, args.noise_std, args.episodes, args.components, args.turn_weight
     )
@@ -135,9 +144,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         weights = None
         if turn_weight != 1.0:
             weights = turn_weights(train.actions[:n], turn_weight, train.episode_starts[:n])
-        model = fit_variant(
-            train.observations[:n], starts, noise, components, args.seed, weights
-        )
+        model = fit_variant(train.observations[:n], starts, noise, components, args.seed, weights)
         fitted = time.perf_counter() - began
         features = compute_features(model, test_set.observations, desc="test features")
         row = {**variant, "test": str(args.test), "test_frames": len(test_set)}

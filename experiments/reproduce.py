@@ -11,7 +11,7 @@ an interrupted study continues where it stopped. The paper scale writes to ``dat
 uses too); the small scale keeps everything under ``small/`` subfolders of those and its report
 in ``reports/small/results.md``.
 
-Time estimates come from rates measured on the project machine (2 shared CPU cores, no GPU;
+Time estimates come from rates measured on the project machine (2 cores, no GPU;
 :data:`RATES`); a faster machine takes proportionally less.
 """
 

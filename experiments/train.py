@@ -41,6 +41,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from torch.utils.tensorboard import SummaryWriter
 
 from agents import (
+    ADAM_KWARGS,
     EXTRACTORS,
     FITTED_EXTRACTORS,
     PAPER_PPO_KWARGS,
@@ -223,6 +224,8 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "seed": args.seed,
         "n_envs": args.n_envs,
         "ppo": PAPER_PPO_KWARGS,
+        "optimizer": {"class": "Adam", **ADAM_KWARGS},
+        "vec_env": args.vec_env if args.n_envs > 1 else "dummy",
     }
 
 

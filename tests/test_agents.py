@@ -271,7 +271,14 @@ def test_train_resumes_the_step_count_and_the_logs(hsfa_file, tmp_path):
     assert "train/value_loss" in logs.Tags()["scalars"]
 
 
-def test_vectorised_training_then_evaluation_beside_random(hsfa_file, tmp_path, capsys):
+def test_vectorised_training_then_evaluation_beside_random(
+    hsfa_file, tmp_path, capsys, monkeypatch
+):
+    made = []
+    make_env = train.make_env
+    monkeypatch.setattr(
+        train, "make_env", lambda *a, **k: made.append(k["subprocesses"]) or make_env(*a, **k)
+    )
     run = train.main(
         [
             "--env",
@@ -292,7 +299,7 @@ def test_vectorised_training_then_evaluation_beside_random(hsfa_file, tmp_path, 
             str(tmp_path / "run"),
         ]
     )
-    assert PPO.load(run.final).n_envs == 2
+    assert PPO.load(run.final).n_envs == 2 and made == [False]  # --vec-env dummy
     summary = evaluate.main([str(run.root), "--episodes", "1"])
     out = capsys.readouterr().out
     assert "agent (stochastic)" in out and "random" in out

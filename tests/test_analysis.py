@@ -284,13 +284,25 @@ def test_turn_weights_mark_the_frames_a_turn_reached():
             turn_weights(actions, bad)
 
 
-def test_fit_hsfa_asks_for_actions_when_weighting_turns(tmp_path):
+def test_fit_hsfa_asks_for_actions_when_weighting_turns(tmp_path, capsys):
     from experiments import fit_hsfa
 
     path = tmp_path / "frames.npz"
     frames = np.zeros((4, 60, 80, 3), np.uint8)
     np.savez(path, observations=frames, episode_starts=np.zeros(4, bool))
-    with pytest.raises(SystemExit, match="records no actions, which --turn-weight needs"):
-        fit_hsfa.main(["--data", str(path), "--out", str(tmp_path / "m"), "--turn-weight", "0.1"])
-    with pytest.raises(SystemExit, match="no frames at"):
-        fit_hsfa.main(["--data", str(tmp_path / "missing.npz"), "--out", str(tmp_path / "m.pt")])
+    out = ["--out", str(tmp_path / "m.pt")]
+    cases = {
+        "records no actions, which --turn-weight needs": [
+            "--data",
+            str(path),
+            "--turn-weight",
+            "0.1",
+        ],
+        "--turn-weight must be a positive number": ["--data", str(path), "--turn-weight", "0"],
+        "no frames at": ["--data", str(tmp_path / "missing.npz")],
+    }
+    for message, argv in cases.items():
+        with pytest.raises(SystemExit):
+            fit_hsfa.main([*argv, *out])
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "m.pt").exists()
