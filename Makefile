@@ -77,7 +77,7 @@ starmaze: $(STARMAZE_HSFA) | $(STAMP)  ## the paper's main run: hSFA + PPO on St
 reproduce: $(STAMP)  ## the whole study at the paper's size (80k frames, 5 seeds, 1-2M steps: days on a CPU)
 	$(PY) -m experiments.reproduce --scale paper
 
-reproduce-small: $(STAMP)  ## the study at reduced size (20k frames, 2 seeds, 15k steps: about an hour)
+reproduce-small: $(STAMP)  ## the study at reduced size (20k frames, 2 seeds, 15k steps: 37 min measured)
 	$(PY) -m experiments.reproduce --scale small
 
 reproduce-smoke: $(STAMP)  ## every step of the study on 1,000 frames and 512 PPO steps (minutes; measures nothing)

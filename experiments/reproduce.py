@@ -1,6 +1,6 @@
 """The whole study by one command: data, fits, representation analysis, PPO runs, report.
 
-    python -m experiments.reproduce --scale small     # about an hour on a 2-core CPU
+    python -m experiments.reproduce --scale small     # about 40 minutes on a 2-core CPU
     python -m experiments.reproduce --scale paper     # the paper's size: days on a CPU
     python -m experiments.reproduce --scale small --dry-run   # only print the plan
 
@@ -31,23 +31,24 @@ from experiments.report import TASKS
 
 __all__ = ["RATES", "SCALES", "Scale", "Step", "plan", "main"]
 
-# Throughput on the project machine (2-core Intel Xeon VM, no GPU), per second, measured with the
-# commands of the plan (docs/analysis.md) and rounded down, since the machine's speed drifts by up
-# to 2x. Frames: envs.collect with one worker (FourColoredRooms, the slowest layout, with the
-# time to write the file); hSFA and PCA fits on 80,000 frames; analyses of 80,000 test frames
-# including the figures. PPO: environment steps of experiments.train with the paper's settings
-# and one environment, hSFA and PCA with --precompute-features.
+# Throughput on the project machine (2-core Intel Xeon VM, no GPU), per second, from the step
+# times of `make reproduce-small` (2026-12-15: 20,000 frames, 15,000 PPO steps; 36.7 min in
+# all, docs/analysis.md) less STARTUP_S each, averaged over layouts or tasks and rounded down,
+# since the machine's speed drifts by up to 2x. Frames: envs.collect with one worker, with the
+# time to write the file; hSFA and PCA fits; analyses including the figures. PPO: environment
+# steps of experiments.train with the paper's settings and one environment, hSFA and PCA with
+# --precompute-features (WallGap and FourColoredRooms render slower than StarMaze).
 RATES = {
-    "collect": 1000.0,
-    "fit_hsfa": 600.0,
+    "collect": 2000.0,
+    "fit_hsfa": 650.0,
     "fit_pca": 800.0,
-    "analyze_hsfa": 1500.0,
-    "analyze_pca": 1500.0,
-    "analyze_naturecnn": 1200.0,
+    "analyze_hsfa": 2500.0,
+    "analyze_pca": 3500.0,
+    "analyze_naturecnn": 2000.0,
     "ppo_hsfa": 350.0,
-    "ppo_pca": 380.0,
-    "ppo_naturecnn": 180.0,
-    "ppo_customcnn": 200.0,
+    "ppo_pca": 450.0,
+    "ppo_naturecnn": 170.0,
+    "ppo_customcnn": 250.0,
 }
 TASK_LAYOUT = {
     "StarMazeArm": "starmaze",
@@ -57,7 +58,7 @@ TASK_LAYOUT = {
 }
 AGENTS = ("hsfa", "naturecnn", "customcnn", "pca")
 FITTED = ("hsfa", "pca")
-STARTUP_S = 10.0  # per command: imports, environment and model start-up
+STARTUP_S = 5.0  # per command: imports, environment and model start-up
 
 
 @dataclass(frozen=True)
