@@ -306,3 +306,39 @@ def test_fit_hsfa_asks_for_actions_when_weighting_turns(tmp_path, capsys):
             fit_hsfa.main([*argv, *out])
         assert message in capsys.readouterr().err
     assert not (tmp_path / "m.pt").exists()
+
+
+def test_hsfa_variants_fit_each_turn_weight_once(tmp_path, monkeypatch):
+    from experiments import hsfa_variants
+    from experiments.fit_hsfa import turn_weights
+
+    t = 12
+    rng = np.random.default_rng(0)
+    data = dict(
+        observations=np.zeros((t, 60, 80, 3), np.uint8),
+        positions=rng.normal(size=(t, 2)),
+        headings=rng.uniform(0, 2 * np.pi, t),
+        episode_starts=np.eye(1, t, dtype=bool)[0],
+        actions=rng.integers(0, 3, t),
+    )
+    np.savez(tmp_path / "walk.npz", **data)
+    fitted = []
+
+    def fake_fit(frames, starts, noise, components, seed, weights):
+        fitted.append(weights)
+        return None
+
+    monkeypatch.setattr(hsfa_variants, "fit_variant", fake_fit)
+    monkeypatch.setattr(hsfa_variants, "compute_features", lambda model, x, desc: np.zeros((t, 2)))
+    keys = ("heading_mean_error_deg", "heading_median_error_deg", "heading_knn_mean_error_deg")
+    scores = dict.fromkeys((*keys, "position_r2_linear", "position_r2_knn"), 0.0)
+    monkeypatch.setattr(hsfa_variants, "score", lambda features, test: scores)
+    walk, out = str(tmp_path / "walk.npz"), tmp_path / "variants.json"
+    argv = ["--train", walk, "--test", walk, "--out", str(out), "--turn-weight", "1", "0.1"]
+    hsfa_variants.main(argv)
+    assert fitted[0] is None  # weight 1: the paper's fit
+    expected = turn_weights(data["actions"], 0.1, data["episode_starts"])
+    np.testing.assert_array_equal(fitted[1], expected)
+    assert [r["turn_weight"] for r in json.loads(out.read_text())] == [1.0, 0.1]
+    hsfa_variants.main(argv)  # both done already: nothing is fitted again
+    assert len(fitted) == 2
