@@ -21,7 +21,14 @@ from stable_baselines3.common.utils import get_device
 
 from torch_sfa import HSFA
 
-__all__ = ["TURN_ACTIONS", "load_actions", "load_frames", "main", "turn_weights"]
+__all__ = [
+    "TURN_ACTIONS",
+    "load_actions",
+    "load_frames",
+    "main",
+    "turn_weights",
+    "valid_turn_weight",
+]
 
 #: the turning actions of the envs' action set (0 turn left, 1 turn right, 2 move forward)
 TURN_ACTIONS = (0, 1)
@@ -49,6 +56,11 @@ def load_frames(path: str | Path, max_frames: int | None = None) -> tuple[np.nda
     return frames, starts
 
 
+def valid_turn_weight(weight: float) -> bool:
+    """Whether ``weight`` can weight turns: a positive, finite number."""
+    return weight > 0 and bool(np.isfinite(weight))
+
+
 def turn_weights(
     actions: np.ndarray, weight: float, episode_starts: np.ndarray | None = None
 ) -> np.ndarray:
@@ -58,7 +70,7 @@ def turn_weights(
     t + 1 was reached by a turn when ``actions[t]`` is one of :data:`TURN_ACTIONS`; the first
     frame of an episode was reached by a reset and keeps weight 1.
     """
-    if not weight > 0 or not np.isfinite(weight):
+    if not valid_turn_weight(weight):
         raise ValueError(f"the turn weight must be a positive number, got {weight}")
     actions = np.asarray(actions)
     weights = np.ones(len(actions))
@@ -110,9 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> None:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.turn_weight is not None and not (
-        args.turn_weight > 0 and np.isfinite(args.turn_weight)
-    ):
+    if args.turn_weight is not None and not valid_turn_weight(args.turn_weight):
         parser.error(f"--turn-weight must be a positive number, got {args.turn_weight}")
     try:
         frames, starts = load_frames(args.data, args.frames)

@@ -37,7 +37,7 @@ import torch
 
 from experiments.analyze import compute_features, load_test_set
 from experiments.decoding import decode_position, reconstruct_heading
-from experiments.fit_hsfa import turn_weights
+from experiments.fit_hsfa import turn_weights, valid_turn_weight
 from torch_sfa import HSFA, delta_values
 from torch_sfa.io import atomic_path
 
@@ -106,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not all(w > 0 and np.isfinite(w) for w in args.turn_weight):
+    if not all(valid_turn_weight(w) for w in args.turn_weight):
         parser.error(f"--turn-weight values must be positive numbers, got {args.turn_weight}")
     if args.threads:
         torch.set_num_threads(args.threads)

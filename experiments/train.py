@@ -210,6 +210,8 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         )
     if not fitted and (args.model is not None or args.precompute_features or args.trainable):
         parser.error("--model, --precompute-features and --trainable are for hsfa/pca only")
+    if args.n_envs == 1:
+        args.vec_env = "dummy"  # one environment never needs a worker process
     if args.run_dir is None:
         args.run_dir = Path("runs") / f"{short_name(args.env)}_{args.extractor}_s{args.seed}"
 
@@ -225,7 +227,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "n_envs": args.n_envs,
         "ppo": PAPER_PPO_KWARGS,
         "optimizer": {"class": "Adam", **ADAM_KWARGS},
-        "vec_env": args.vec_env if args.n_envs > 1 else "dummy",
+        "vec_env": args.vec_env,
     }
 
 
@@ -268,7 +270,7 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
         args.seed,
         run.monitor,
         append_monitor=resuming,
-        subprocesses=args.n_envs > 1 and args.vec_env == "subproc",
+        subprocesses=args.vec_env == "subproc",
     )
     try:
         if resuming:
