@@ -15,7 +15,10 @@ Command line::
 
 The ``.npz`` holds ``observations`` (T, 60, 80, 3) uint8, ``positions`` (T, 2) float64
 (x, z), ``headings`` (T,) float64 in [0, 2 pi), ``actions`` (T,) int64 and
-``episode_starts`` (T,) bool. With ``--workers N`` the steps are split into N consecutive
+``episode_starts`` (T,) bool, and where the data came from: ``env_id`` (a 0-d string),
+``seed`` (0-d int) and ``has_target`` (0-d bool: whether the environment places the red box;
+the paper fits hSFA and PCA on frames of the target-free variants; left out for ids this
+package does not define). With ``--workers N`` the steps are split into N consecutive
 blocks, each collected by its own process with its own episodes and seed ``seed + i``; block
 ``i`` starts a new episode at its first row.
 """
@@ -39,6 +42,8 @@ from pathlib import Path
 import numpy as np
 
 KEYS = ("observations", "positions", "headings", "actions", "episode_starts")
+#: the provenance entries :func:`main` writes beside :data:`KEYS`
+METADATA_KEYS = ("env_id", "seed", "has_target")
 
 
 @dataclass(frozen=True)
@@ -230,6 +235,17 @@ def collect(
     return out, timings
 
 
+def collection_metadata(env_id: str, seed: int) -> dict[str, np.ndarray]:
+    """The :data:`METADATA_KEYS` entries of a file collected in ``env_id`` with ``seed``."""
+    import envs
+
+    meta = {"env_id": np.array(env_id), "seed": np.array(seed, np.int64)}
+    info = next((e for e in envs.ENVS if e.id == env_id), None)
+    if info is not None:  # unknown for upstream Miniworld ids
+        meta["has_target"] = np.array(info.has_target)
+    return meta
+
+
 def _observation_shape(env_id: str) -> tuple[int, ...]:
     import gymnasium as gym
 
@@ -322,6 +338,7 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as err:
         sys.exit(f"error: {err}")
     collected = time.perf_counter() - began
+    arrays |= collection_metadata(args.env, args.seed)
     save_npz_atomic(args.out, arrays, overwrite=args.overwrite, compresslevel=args.compress_level)
     total = time.perf_counter() - began
     episodes = int(arrays["episode_starts"].sum())

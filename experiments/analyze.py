@@ -17,6 +17,8 @@ view), ``heading_maps.png`` (one feature split into 6 heading sectors), ``headin
 against reconstructed heading), ``delta_values.png``, ``features.npz`` (the features with
 positions and headings) and ``summary.json``. Heading and position are read out by regressions
 fitted on the first half of the test set and scored on the second (:mod:`experiments.decoding`).
+For an hSFA, ``--per-layer`` also reads heading from every layer's output (``heading_by_layer``
+in the summary), which shows where in the hierarchy heading information is lost.
 """
 
 from __future__ import annotations
@@ -43,7 +45,8 @@ from experiments.decoding import (
     reconstruct_heading,
     split_index,
 )
-from torch_sfa import PrincipalComponents, delta_values
+from experiments.fit_hsfa import warn_if_target_data
+from torch_sfa import HSFA, PrincipalComponents, delta_values
 from torch_sfa.io import atomic_path
 
 __all__ = [
@@ -56,6 +59,7 @@ __all__ = [
     "agent_features_extractor",
     "analyze",
     "compute_features",
+    "heading_by_layer",
     "load_test_set",
     "main",
     "reduce_by_pca",
@@ -118,6 +122,7 @@ def load_test_set(path: str | Path, max_frames: int | None = None) -> TestSet:
         missing = set(keys) - set(data.files)
         if missing:
             raise ValueError(f"{path} lacks {sorted(missing)}; it is not an envs.collect file")
+        warn_if_target_data(path, data)
         rows = slice(None, max_frames)
         arrays = {key: data[key][rows] for key in keys}
         arrays["actions"] = data["actions"][rows] if "actions" in data.files else None
@@ -154,10 +159,49 @@ def compute_features(
     return torch.cat(out).numpy()
 
 
+@torch.no_grad()
+def heading_by_layer(
+    model: HSFA,
+    test_set: TestSet,
+    batch_size: int = 512,
+    device: torch.device | str = "cpu",
+    fit_fraction: float = 0.5,
+) -> list[dict[str, Any]]:
+    """The paper's linear heading read-out from every layer of a fitted hSFA.
+
+    Each layer's output (``HSFA.layer_outputs``) is flattened (layer 1 of the paper's network:
+    11 x 15 x 32 = 5,280 values, layer 2: 800, the top: the 32 features) and regressed like the
+    features, which shows at which stage of the hierarchy heading information is lost. The
+    outputs are kept in float32 (layer 1 of 80,000 frames: 1.7 GB), so the top layer's row
+    agrees with the features' own read-out to about 1e-7 degrees.
+    Returns one ``{"layer", "n_values", "mean_error_deg", "median_error_deg"}`` per layer.
+    """
+    frames = test_set.observations
+    outputs: list[np.ndarray] = []
+    for start in tqdm(range(0, len(frames), batch_size), desc="layer outputs", unit="batch"):
+        batch = torch.from_numpy(frames[start : start + batch_size]).to(device)
+        for i, y in enumerate(model.layer_outputs(batch.permute(0, 3, 1, 2))):
+            y = y.reshape(len(y), -1).cpu().numpy()
+            if start == 0:
+                outputs.append(np.empty((len(frames), y.shape[1]), np.float32))
+            outputs[i][start : start + len(y)] = y
+    rows = []
+    for i, values in enumerate(outputs, 1):
+        heading = reconstruct_heading(values, test_set.headings, fit_fraction)
+        rows.append(
+            {
+                "layer": i,
+                "n_values": values.shape[1],
+                "mean_error_deg": heading.mean_error_deg,
+                "median_error_deg": heading.median_error_deg,
+            }
+        )
+    return rows
+
+
 def fitted_model(extractor: str, path: Path) -> torch.nn.Module:
     """The fitted hSFA or image PCA saved at ``path``."""
     from agents import ImagePCA
-    from torch_sfa import HSFA
 
     if not path.is_file():
         fit = "fit_hsfa" if extractor == "hsfa" else "fit_pca"
@@ -349,6 +393,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="1-based feature to split by heading (default: the one heading explains best)",
     )
     parser.add_argument("--knn-neighbors", type=int, default=10, help="k of the kNN decoder")
+    parser.add_argument(
+        "--per-layer",
+        action="store_true",
+        help="hsfa only: also read heading linearly from every layer's output, to see where "
+        "the hierarchy loses it (a minute or two more for 80,000 frames)",
+    )
     parser.add_argument("--batch-size", type=int, default=512, help="frames per forward pass")
     parser.add_argument("--device", default="cpu", help="torch device for the features")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
@@ -390,6 +440,11 @@ def print_summary(summary: dict[str, Any]) -> None:
         f"  heading maps       feature {summary['heading_feature']['feature']} "
         f"(heading explains {summary['heading_feature']['r2']:.0%} of its variance)"
     )
+    for row in summary.get("heading_by_layer", ()):
+        print(
+            f"  heading, layer {row['layer']}  from its {row['n_values']} outputs: mean "
+            f"{row['mean_error_deg']:.2f} deg, median {row['median_error_deg']:.2f} deg"
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -399,6 +454,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         torch.set_num_threads(args.threads)
     if args.frames is not None and args.frames < 4:
         parser.error("--frames must be at least 4")
+    if args.per_layer and args.extractor != "hsfa":
+        parser.error(f"--per-layer reads the layers of an hSFA, not of {args.extractor}")
     began = time.perf_counter()
     try:
         test_set = load_test_set(args.data, args.frames)
@@ -434,6 +491,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     elif args.extractor == "pca":
         ratio = model.pca.explained_variance_ratio.double().cpu().numpy()
         extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
+    if args.per_layer:
+        extra["heading_by_layer"] = heading_by_layer(model, test_set, args.batch_size, args.device)
 
     env_id = _resolve_env(args, run_env)
     layout = layout_of(env_id)

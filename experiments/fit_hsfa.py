@@ -12,6 +12,7 @@ lone turn gets sqrt(W), as does the forward step after it.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,16 +23,51 @@ from stable_baselines3.common.utils import get_device
 from torch_sfa import HSFA
 
 __all__ = [
+    "TARGET_FREE_ENV",
     "TURN_ACTIONS",
     "load_actions",
     "load_frames",
     "main",
     "turn_weights",
+    "warn_if_target_data",
     "valid_turn_weight",
 ]
 
 #: the turning actions of the envs' action set (0 turn left, 1 turn right, 2 move forward)
 TURN_ACTIONS = (0, 1)
+
+
+#: each task's target-free variant, on whose frames hSFA and PCA are fitted and analysed
+#: (written out here because importing ``envs`` opens an OpenGL context)
+TARGET_FREE_ENV = {
+    "MiniWorld-StarMazeArm-v0": "MiniWorld-StarMaze-v0",
+    "MiniWorld-StarMazeRandom-v0": "MiniWorld-StarMaze-v0",
+    "MiniWorld-WallGap-v0": "MiniWorld-WallGapEmpty-v0",
+    "MiniWorld-FourColoredRooms-v0": "MiniWorld-FourColoredRoomsEmpty-v0",
+}
+
+
+def warn_if_target_data(path: str | Path, data: np.lib.npyio.NpzFile) -> bool:
+    """Warn on stderr if ``data`` (an open collect npz) was recorded with the red box placed.
+
+    The paper fits and analyses representations on frames of the target-free variants
+    (:data:`TARGET_FREE_ENV`); a box at a new place each episode adds a signal that is
+    constant within episodes, hence very slow, and takes features from position and heading.
+    Files without the ``has_target`` entry (collected before it existed) are not checked.
+    Returns whether it warned.
+    """
+    if "has_target" not in data.files or not bool(data["has_target"]):
+        return False
+    env_id = str(data["env_id"]) if "env_id" in data.files else None
+    fix = TARGET_FREE_ENV.get(env_id, "the target-free variant of its layout")
+    seed = f" --seed {int(data['seed'])}" if "seed" in data.files else ""
+    print(
+        f"warning: {path} was collected in {env_id or 'an environment with a target'}, which "
+        "places the red box; hSFA and PCA are fitted and analysed on target-free frames, as in "
+        f"the paper: collect them with python -m envs.collect --env {fix}{seed} --out ...",
+        file=sys.stderr,
+    )
+    return True
 
 
 def load_frames(path: str | Path, max_frames: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -46,6 +82,7 @@ def load_frames(path: str | Path, max_frames: int | None = None) -> tuple[np.nda
         missing = {"observations", "episode_starts"} - set(data.files)
         if missing:
             raise ValueError(f"{path} lacks {sorted(missing)}; it is not an envs.collect file")
+        warn_if_target_data(path, data)
         frames, starts = data["observations"], data["episode_starts"]
     if max_frames is not None:
         frames, starts = frames[:max_frames], starts[:max_frames]

@@ -409,12 +409,13 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
             str(s["_dir"]),
         )
 
-    rows, images, commands = [], [], []
+    rows, images, commands, by_layer = [], [], [], []
     for s in sorted(summaries, key=key):
         if "model" in s and "data" in s:
             commands.append(
                 f"python -m experiments.analyze --extractor {s['extractor']} --model {s['model']} "
                 f"--data {s['data']} --out {s['_dir']}"
+                + (" --per-layer" if "heading_by_layer" in s else "")
             )
         h, p = s["heading"], s["position"]
         layout = LAYOUT_NAMES.get(s.get("layout"), s.get("layout") or "?")
@@ -436,6 +437,14 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
                 f"{p['mean_error_constant']:.2f}",
             ]
         )
+        if "heading_by_layer" in s:
+            by_layer.append(
+                [layout, features]
+                + [
+                    f"{r['mean_error_deg']:.1f} / {r['median_error_deg']:.1f} ({r['n_values']:,})"
+                    for r in s["heading_by_layer"]
+                ]
+            )
         source = s["_dir"] / s["figures"]["feature_maps"]
         if source.is_file():
             target = img_dir / f"{s['_dir'].name}_feature_maps.png"
@@ -468,6 +477,19 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
         *_markdown_table(header, rows),
         "",
     ]
+    if by_layer:
+        depth = max(len(row) for row in by_layer) - 2
+        lines += [
+            "Heading read out the same way from every layer's whole output (`--per-layer`), "
+            "mean / median error in degrees (values per frame): where the hierarchy keeps or "
+            "loses heading.",
+            "",
+            *_markdown_table(
+                ["layout", "features", *(f"layer {i + 1}" for i in range(depth))],
+                [row + ["–"] * (depth + 2 - len(row)) for row in by_layer],
+            ),
+            "",
+        ]
     if commands:
         lines += ["Made with:", "", "```bash", *commands, "```", ""]
     for caption, path in images:

@@ -271,6 +271,66 @@ def test_the_command_line_analyses_a_fitted_pca(tmp_path, capsys):
     assert "fit one with" in capsys.readouterr().err
 
 
+def test_per_layer_heading_of_an_hsfa_ends_in_the_features_read_out(tmp_path, capsys):
+    from torch_sfa import HSFA, LayerConfig
+
+    n = 600
+    headings, positions = _walk(n, seed=16)
+    rng = np.random.default_rng(17)
+    pattern = rng.uniform(0, 1, size=(2, 20, 30, 3))
+    mix = 0.5 + 0.25 * np.sin(headings)[:, None, None, None] * pattern[0]
+    mix = mix + 0.25 * np.cos(headings)[:, None, None, None] * pattern[1]
+    frames = np.clip(mix * 255 + rng.normal(0, 2, size=mix.shape), 0, 255).astype(np.uint8)
+    data = tmp_path / "tiny_test.npz"
+    np.savez(data, observations=frames, positions=positions, headings=headings,
+             episode_starts=np.arange(n) == 0)  # fmt: skip
+    layers = [LayerConfig(8, field=(10, 10), stride=(5, 5)), LayerConfig(4)]
+    model = HSFA((3, 20, 30), layers).fit(frames, progress=False)
+    model.save(tmp_path / "tiny_hsfa.pt")
+
+    argv = ["--model", str(tmp_path / "tiny_hsfa.pt"), "--data", str(data)]
+    summary = analysis.main(["--extractor", "hsfa", *argv, "--out", str(tmp_path / "r"),
+                             "--per-layer"])  # fmt: skip
+    rows = summary["heading_by_layer"]
+    assert [(r["layer"], r["n_values"]) for r in rows] == [(1, 8 * 3 * 5), (2, 4)]
+    # the top layer's output is the features: the same read-out as the summary's
+    assert rows[-1]["mean_error_deg"] == pytest.approx(summary["heading"]["mean_error_deg"])
+    assert rows[0]["mean_error_deg"] < 20  # the layer-1 outputs carry the heading pattern
+    assert "heading, layer 1  from its 120 outputs" in capsys.readouterr().out
+
+    with pytest.raises(SystemExit):
+        analysis.main(["--extractor", "pca", *argv, "--out", str(tmp_path / "p"), "--per-layer"])
+    assert "--per-layer reads the layers of an hSFA, not of pca" in capsys.readouterr().err
+
+
+def test_frames_collected_with_the_box_are_flagged(tmp_path, capsys):
+    from experiments.fit_hsfa import load_frames
+
+    n = 5
+    arrays = dict(observations=np.zeros((n, 6, 8, 3), np.uint8), positions=np.zeros((n, 2)),
+                  headings=np.zeros(n), episode_starts=np.ones(n, bool))  # fmt: skip
+    cases = {
+        "box": dict(
+            env_id=np.array("MiniWorld-WallGap-v0"), seed=np.array(3), has_target=np.array(True)
+        ),
+        "box, no id": dict(has_target=np.array(True)),
+        "empty": dict(env_id=np.array("MiniWorld-WallGapEmpty-v0"), has_target=np.array(False)),
+        "unchecked": {},  # collected before the entries existed
+    }
+    errors = {}
+    for name, meta in cases.items():
+        path = tmp_path / f"{name}.npz"
+        np.savez(path, **arrays, **meta)
+        load_frames(path)
+        assert len(analysis.load_test_set(path)) == n
+        errors[name] = capsys.readouterr().err
+    assert errors["box"].count("collected in MiniWorld-WallGap-v0, which places the red box") == 2
+    assert "python -m envs.collect --env MiniWorld-WallGapEmpty-v0 --seed 3" in errors["box"]
+    assert "an environment with a target" in errors["box, no id"]
+    assert "the target-free variant of its layout" in errors["box, no id"]
+    assert errors["empty"] == errors["unchecked"] == ""
+
+
 def test_turn_weights_mark_the_frames_a_turn_reached():
     from experiments.fit_hsfa import turn_weights
 

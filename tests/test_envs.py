@@ -248,7 +248,9 @@ def test_fast_png_decoding_matches_pyglet():
 
 def check_collected(path: Path, env_id: str, steps: int, starts: list[int]):
     data = np.load(path)
-    assert sorted(data.files) == sorted(collect_mod.KEYS)
+    assert (
+        set(collect_mod.KEYS) <= set(data.files) <= {*collect_mod.KEYS, *collect_mod.METADATA_KEYS}
+    )
     assert data["observations"].shape == (steps, 60, 80, 3)
     assert data["observations"].dtype == np.uint8
     assert data["positions"].shape == (steps, 2) and data["positions"].dtype == np.float64
@@ -285,12 +287,32 @@ def test_collect_writes_the_documented_file(tmp_path, capsys):
     assert "steps/s per worker" in capsys.readouterr().out
     check_collected(out, "MiniWorld-FourColoredRoomsEmpty-v0", 600, [0, 250, 500])
     assert sorted(p.name for p in out.parent.iterdir()) == ["walk.npz"]  # no temp files
+    with np.load(out) as data:  # where the frames came from
+        assert str(data["env_id"]) == "MiniWorld-FourColoredRoomsEmpty-v0"
+        assert int(data["seed"]) == 0 and not bool(data["has_target"])
 
     with pytest.raises(SystemExit):
         collect_mod.main([*argv, "--out", str(out)])  # refuses to overwrite
     before = out.stat().st_mtime_ns
     collect_mod.main([*argv, "--out", str(out), "--overwrite", "--no-progress", "--seed", "1"])
     assert out.stat().st_mtime_ns != before
+
+
+def test_collection_metadata_says_whether_the_box_was_placed():
+    target = collect_mod.collection_metadata("MiniWorld-FourColoredRooms-v0", 3)
+    assert bool(target["has_target"]) and int(target["seed"]) == 3
+    assert not bool(collect_mod.collection_metadata("MiniWorld-StarMaze-v0", 0)["has_target"])
+    assert "has_target" not in collect_mod.collection_metadata("MiniWorld-Hallway-v0", 0)
+
+
+def test_every_task_names_a_target_free_variant_of_its_layout():
+    from experiments.fit_hsfa import TARGET_FREE_ENV
+
+    by_id = {e.id: e for e in envs.ENVS}
+    assert set(TARGET_FREE_ENV) == {e.id for e in envs.ENVS if e.has_target}
+    for task, free in TARGET_FREE_ENV.items():
+        assert not by_id[free].has_target
+        assert by_id[free].entry_point == by_id[task].entry_point
 
 
 def test_collect_with_workers_splits_into_seeded_blocks(tmp_path):

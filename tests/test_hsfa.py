@@ -65,6 +65,18 @@ def test_recovers_position_of_moving_pattern(fitted, blob):
     assert torch.all(fitted.delta_values[1:] >= fitted.delta_values[:-1])
 
 
+def test_layer_outputs_feed_each_other_and_end_in_the_features(fitted, blob):
+    frames, _ = blob
+    x = torch.from_numpy(frames[:40]).permute(0, 3, 1, 2)
+    with torch.no_grad():
+        outputs = fitted.layer_outputs(x)
+        assert [tuple(y.shape[1:]) for y in outputs] == [(8, 3, 5), (8, 1, 2), (4,)]
+        torch.testing.assert_close(outputs[-1], fitted(x))
+        torch.testing.assert_close(fitted.layers[1](outputs[0]), outputs[1])
+    with pytest.raises(NotFittedError):
+        small_network().layer_outputs(x)
+
+
 def test_channels_last_view_and_chunks_give_the_same_fit(blob, fitted):
     frames, _ = blob
     chw = torch.from_numpy(frames).permute(0, 3, 1, 2)  # a strided view, never copied whole

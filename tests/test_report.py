@@ -148,10 +148,16 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
         }
         if extractor == "naturecnn":
             summary["agent_steps"] = 100096
+        if extractor == "hsfa":  # analysed with --per-layer
+            summary["heading_by_layer"] = [
+                {"layer": i + 1, "n_values": n, "mean_error_deg": e, "median_error_deg": e / 2}
+                for i, (n, e) in enumerate([(5280, 35.0), (800, 28.0), (32, error)])
+            ]
         (folder / "summary.json").write_text(json.dumps(summary))
     out = tmp_path / "docs" / "results.md"
     text = report.main([str(runs), "--out", str(out), "--analyses", str(analyses)])
     rows = [line for line in text.splitlines() if line.startswith("| StarMaze |")]
+    rows = [line for line in rows if "| 40,000 |" in line]  # the per-layer table aside
     assert rows == [
         "| StarMaze | hSFA | 40,000 | 31.0 | 15.5 | – | 0.500 | 0.900 | 2.00 | 0.80 | 4.00 |",
         "| StarMaze | PCA | 40,000 | 34.0 | 17.0 | – | 0.500 | 0.900 | 2.00 | 0.80 | 4.00 |",
@@ -162,8 +168,12 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
     assert "](img/starmaze_hsfa_feature_maps.png)" in text
     assert (
         "python -m experiments.analyze --extractor hsfa --model models/starmaze_hsfa.pt "
-        f"--data data/starmaze_test.npz --out {analyses / 'starmaze_hsfa'}"
+        f"--data data/starmaze_test.npz --out {analyses / 'starmaze_hsfa'} --per-layer"
     ) in text
+    assert "--out " + str(analyses / "starmaze_pca") + "\n" in text  # no --per-layer for PCA
+    assert "| layout | features | layer 1 | layer 2 | layer 3 |" in text
+    by_layer = "| StarMaze | hSFA | 35.0 / 17.5 (5,280) | 28.0 / 14.0 (800) | 31.0 / 15.5 (32) |"
+    assert by_layer in text
     assert text.index("<!-- results-table:end -->") < text.index("<!-- representations:start -->")
 
 

@@ -143,6 +143,27 @@ class HSFA(nn.Module):
             y = layer._forward(y)
         return y
 
+    def layer_outputs(self, x: Tensor) -> list[Tensor]:
+        """Every layer's output, bottom-up, e.g. to see where the hierarchy keeps a variable.
+
+        Shape:
+            (N, C, H, W) frames -> one tensor per layer: (N, *layer.out_shape), i.e.
+            (N, channels, rows, cols) for a layer with receptive fields and (N, features) for
+            the top layer, whose output is :meth:`forward`'s.
+        """
+        self.check_input(x)
+        if not self.is_fitted:
+            raise NotFittedError("HSFA is not fitted: call fit() or HSFA.load() first")
+        parts = [self._layer_outputs(part) for part in x.split(self.chunk_frames)]
+        return [torch.cat(outputs) for outputs in zip(*parts, strict=True)]
+
+    def _layer_outputs(self, x: Tensor) -> list[Tensor]:
+        outputs, y = [], to_network_input(x)
+        for layer in self.layers:
+            y = layer._forward(y)
+            outputs.append(y)
+        return outputs
+
     @torch.no_grad()
     def fit(
         self,
