@@ -42,7 +42,7 @@ RATES = {
     "collect": 2000.0,
     "fit_hsfa": 650.0,
     "fit_pca": 800.0,
-    "analyze_hsfa": 2500.0,
+    "analyze_hsfa": 480.0,  # with --per-layer: 152 to 174 s for 80,000 frames (2026-12-15)
     "analyze_pca": 3500.0,
     "analyze_naturecnn": 2000.0,
     "ppo_hsfa": 350.0,
@@ -195,7 +195,8 @@ def plan(scale: Scale, python: str = sys.executable, workers: int = 1) -> list[S
                     f"analyze {extractor} on {layout}",
                     [*py, "experiments.analyze", "--extractor", extractor,
                      "--model", str(scale.path("models", f"{layout}_{extractor}.pt")),
-                     "--data", str(scale.path("data", f"{layout}_test.npz")), "--out", str(out)],
+                     "--data", str(scale.path("data", f"{layout}_test.npz")), "--out", str(out),
+                     *(["--per-layer"] if extractor == "hsfa" else [])],
                     out / "summary.json",
                     scale.frames / RATES[f"analyze_{extractor}"] + STARTUP_S,
                 )

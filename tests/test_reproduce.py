@@ -24,6 +24,11 @@ def test_small_plan_covers_the_study_and_skips_what_exists(tmp_path, monkeypatch
     argv = hsfa_train.argv()
     assert argv[argv.index("--model") + 1] == "models/small/wallgap_hsfa.pt"
     assert "--precompute-features" in argv and "--resume" in argv
+    analyses = {
+        s.name: s.argv() for s in steps if s.name.startswith(("analyze hsfa", "analyze pca"))
+    }
+    assert "--per-layer" in analyses["analyze hsfa on wallgap"]  # the report's per-layer table
+    assert "--per-layer" not in analyses["analyze pca on wallgap"]
 
     text = reproduce.describe(scale, steps)
     assert "0 already done" in text and "expected time" in text
