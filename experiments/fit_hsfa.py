@@ -28,6 +28,7 @@ __all__ = [
     "load_actions",
     "load_frames",
     "main",
+    "no_actions_message",
     "turn_weights",
     "warn_if_target_data",
     "valid_turn_weight",
@@ -117,14 +118,19 @@ def turn_weights(
     return weights
 
 
+def no_actions_message(path: str | Path) -> str:
+    """The error for a file without the ``actions`` that turn weights are computed from."""
+    return (
+        f"{path} records no actions, which --turn-weight needs: collect it again "
+        "with python -m envs.collect"
+    )
+
+
 def load_actions(path: str | Path, n_frames: int) -> np.ndarray:
     """The first ``n_frames`` recorded ``actions`` of a collect npz."""
     with np.load(path) as data:
         if "actions" not in data.files:
-            raise ValueError(
-                f"{path} records no actions, which --turn-weight needs: collect it again "
-                "with python -m envs.collect"
-            )
+            raise ValueError(no_actions_message(path))
         return data["actions"][:n_frames]
 
 

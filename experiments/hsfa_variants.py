@@ -37,7 +37,7 @@ import torch
 
 from experiments.analyze import compute_features, load_test_set
 from experiments.decoding import decode_position, reconstruct_heading
-from experiments.fit_hsfa import turn_weights, valid_turn_weight
+from experiments.fit_hsfa import no_actions_message, turn_weights, valid_turn_weight
 from torch_sfa import HSFA, delta_values
 from torch_sfa.io import atomic_path
 
@@ -117,10 +117,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         parser.error(str(err))
     results = json.loads(args.out.read_text()) if args.out.is_file() else []
     if train.actions is None and any(w != 1.0 for w in args.turn_weight):
-        parser.error(
-            f"{args.train} records no actions, which --turn-weight needs: collect it again "
-            "with python -m envs.collect"
-        )
+        parser.error(no_actions_message(args.train))
     grid = itertools.product(
         args.frames, args.noise_std, args.episodes, args.components, args.turn_weight
     )

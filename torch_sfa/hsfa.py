@@ -130,9 +130,7 @@ class HSFA(nn.Module):
             )
 
     def forward(self, x: Tensor) -> Tensor:
-        self.check_input(x)
-        if not self.is_fitted:
-            raise NotFittedError("HSFA is not fitted: call fit() or HSFA.load() first")
+        self._check_ready(x)
         if len(x) > self.chunk_frames:
             return torch.cat([self._forward(part) for part in x.split(self.chunk_frames)])
         return self._forward(x)
@@ -140,7 +138,7 @@ class HSFA(nn.Module):
     def _forward(self, x: Tensor) -> Tensor:
         y = to_network_input(x)
         for layer in self.layers:
-            y = layer._forward(y)
+            y = layer._forward(y)  # unlike _layer_outputs, keeps no output but the last
         return y
 
     def layer_outputs(self, x: Tensor) -> list[Tensor]:
@@ -151,9 +149,7 @@ class HSFA(nn.Module):
             (N, channels, rows, cols) for a layer with receptive fields and (N, features) for
             the top layer, whose output is :meth:`forward`'s.
         """
-        self.check_input(x)
-        if not self.is_fitted:
-            raise NotFittedError("HSFA is not fitted: call fit() or HSFA.load() first")
+        self._check_ready(x)
         parts = [self._layer_outputs(part) for part in x.split(self.chunk_frames)]
         return [torch.cat(outputs) for outputs in zip(*parts, strict=True)]
 
@@ -163,6 +159,11 @@ class HSFA(nn.Module):
             y = layer._forward(y)
             outputs.append(y)
         return outputs
+
+    def _check_ready(self, x: Tensor) -> None:
+        self.check_input(x)
+        if not self.is_fitted:
+            raise NotFittedError("HSFA is not fitted: call fit() or HSFA.load() first")
 
     @torch.no_grad()
     def fit(
