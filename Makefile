@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 TORCH_PIN := torch==2.13.0
 
-.PHONY: install test lint format bench clean help
+.PHONY: install test lint format bench bench-ppo clean help
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -33,12 +33,18 @@ bench: $(STAMP)  ## hSFA fit/transform throughput beside sklearn-sfa and NatureC
 	$(PY) -m pip install -q -e '.[bench]'
 	$(PY) -m experiments.bench_hsfa
 
+bench-ppo: $(STAMP)  ## PPO env steps/s: the default rollout against --paper-exact and the bare env
+	$(PY) -m experiments.bench_ppo
+
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache
 
-# ---- the paper's StarMaze experiment (issue 4): data -> hSFA -> PPO -> evaluation -------------
+# ---- the paper's StarMaze experiment: data -> hSFA -> PPO -> evaluation -----------------------
 # Data and the fitted hSFA are files, so a second `make starmaze` reuses them; training resumes
 # from the run's latest checkpoint (or reports it done). Override e.g. `make starmaze STEPS=200000`.
+# Training keeps the paper's update schedule (128 fresh steps per update) with 16 environments
+# x 8 steps in 2 worker processes; TRAIN_FLAGS="--precompute-features --paper-exact" for the
+# paper's one environment.
 STEPS    ?= 1000000
 SEED     ?= 0
 FRAMES   ?= 80000
@@ -52,7 +58,7 @@ STARMAZE_RUN  := runs/StarMazeArm_hsfa_s$(SEED)
 .PHONY: starmaze
 
 $(STARMAZE_DATA): | $(STAMP)
-	$(PY) -m envs.collect --env MiniWorld-StarMaze-v0 --steps $(FRAMES) --seed 0 --out $@
+	$(PY) -m envs.collect --env MiniWorld-StarMaze-v0 --steps $(FRAMES) --seed 0 --workers 2 --out $@
 
 $(STARMAZE_HSFA): $(STARMAZE_DATA) | $(STAMP)
 	$(PY) -m experiments.fit_hsfa --data $< --out $@
@@ -65,8 +71,30 @@ starmaze: $(STARMAZE_HSFA) | $(STAMP)  ## the paper's main run: hSFA + PPO on St
 		--model $(STARMAZE_HSFA) --steps $(STEPS) --seed $(SEED) --run-dir $(STARMAZE_RUN) \
 		--resume $(TRAIN_FLAGS)
 	$(PY) -m experiments.evaluate $(STARMAZE_RUN) --episodes $(EPISODES)
+	@echo "The agent: $(STARMAZE_RUN)/model.zip (PPO.load it; it acts on raw observations)"
 	@echo "TensorBoard logs: $(STARMAZE_RUN)/tb"
 	@echo "view them with:   $(VENV)/bin/tensorboard --logdir $(STARMAZE_RUN)/tb"
+
+# ---- the default rollout against --paper-exact: same hSFA, seeds and step budget -------------
+# Long (about 40 min on the 2-core machine): PPO + hSFA on StarMazeArm, SCHEDULE_SEEDS each way,
+# evaluated, then tabled into docs/results.md's "schedule" section by experiments.report.
+SCHEDULE_STEPS ?= 300000
+SCHEDULE_SEEDS ?= 0 1
+SCHEDULE_DIR   := runs/schedule
+.PHONY: compare-schedules
+
+compare-schedules: $(STARMAZE_HSFA) | $(STAMP)  ## default rollout vs --paper-exact, 2 seeds x 300k steps (long)
+	for seed in $(SCHEDULE_SEEDS); do \
+		for mode in default paper-exact; do \
+			run=$(SCHEDULE_DIR)/StarMazeArm_hsfa_$${mode}_s$$seed; \
+			$(PY) -m experiments.train --env MiniWorld-StarMazeArm-v0 --extractor hsfa \
+				--model $(STARMAZE_HSFA) --precompute-features --steps $(SCHEDULE_STEPS) \
+				--seed $$seed --run-dir $$run --resume --no-progress \
+				$$([ $$mode = paper-exact ] && echo --paper-exact) || exit 1; \
+			$(PY) -m experiments.evaluate $$run --episodes $(EPISODES) --no-random || exit 1; \
+		done; \
+	done
+	$(PY) -m experiments.report $(SCHEDULE_DIR) --section schedule --out docs/results.md
 
 # ---- the whole study (issue 5): data, fits, representation analysis, PPO runs, report -------
 # Each prints every step with its expected time on a 2-core CPU before it starts; finished

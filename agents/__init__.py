@@ -2,7 +2,9 @@
 
 Extractors: :class:`HSFAExtractor` and :class:`PCAExtractor` (fitted offline, frozen),
 :class:`CustomCNN` and SB3's own :class:`NatureCNN` (trained end to end).
-:class:`FeatureVecEnv` is the fast path that computes frozen features once per step.
+:class:`FeatureVecEnv` is the fast path that computes frozen features once per step,
+:class:`WorkerVecEnv` steps environments (and those features) in a few worker processes, and
+:func:`pixel_agent` turns a policy trained on features into one self-contained pixel agent.
 """
 
 from stable_baselines3.common.torch_layers import NatureCNN
@@ -12,8 +14,18 @@ from .cnn import CustomCNN
 from .extractors import N_FEATURES, FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
 from .image_pca import ImagePCA
+from .pixel_agent import pixel_agent
 from .pixels import PixelInput
-from .ppo import ADAM_KWARGS, EXTRACTORS, FITTED_EXTRACTORS, PAPER_PPO_KWARGS, make_ppo
+from .ppo import (
+    ADAM_KWARGS,
+    EXTRACTORS,
+    FITTED_EXTRACTORS,
+    PAPER_PPO_KWARGS,
+    ROLLOUT_STEPS,
+    Rollout,
+    make_ppo,
+)
+from .worker_env import WorkerDiedError, WorkerVecEnv
 
 __all__ = [
     "ADAM_KWARGS",
@@ -21,6 +33,7 @@ __all__ = [
     "FITTED_EXTRACTORS",
     "N_FEATURES",
     "PAPER_PPO_KWARGS",
+    "ROLLOUT_STEPS",
     "AtomicCheckpoint",
     "CustomCNN",
     "FeatureVecEnv",
@@ -31,5 +44,9 @@ __all__ = [
     "PCAExtractor",
     "PixelInput",
     "ProgressBar",
+    "Rollout",
+    "WorkerDiedError",
+    "WorkerVecEnv",
     "make_ppo",
+    "pixel_agent",
 ]

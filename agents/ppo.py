@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -13,12 +14,22 @@ from .cnn import CustomCNN
 from .extractors import FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
 
-__all__ = ["ADAM_KWARGS", "EXTRACTORS", "FITTED_EXTRACTORS", "PAPER_PPO_KWARGS", "make_ppo"]
+__all__ = [
+    "ADAM_KWARGS",
+    "EXTRACTORS",
+    "FITTED_EXTRACTORS",
+    "PAPER_PPO_KWARGS",
+    "ROLLOUT_STEPS",
+    "Rollout",
+    "make_ppo",
+]
 
 # the settings the paper changed from SB3's defaults (appendix, "Agent Training")
 PAPER_PPO_KWARGS: dict[str, Any] = dict(
     n_steps=128, learning_rate=2.5e-4, ent_coef=0.01, clip_range=0.1, batch_size=128
 )
+#: environment steps in every PPO update, the paper's n_steps x its one environment
+ROLLOUT_STEPS = PAPER_PPO_KWARGS["n_steps"]
 FITTED_EXTRACTORS: dict[str, type[FittedFeaturesExtractor]] = {
     "hsfa": HSFAExtractor,
     "pca": PCAExtractor,
@@ -28,6 +39,61 @@ EXTRACTORS = ("hsfa", "pca", "customcnn", "naturecnn")
 # the same algorithm, and about an eighth off PPO's update on the small MLP heads (torch >= 2.4
 # on CPU; saved zips record it)
 ADAM_KWARGS: dict[str, Any] = dict(eps=1e-5, fused=True)
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """How the paper's 128-step rollout of each PPO update is collected.
+
+    The default steps 16 environments for 8 steps each, in 2 worker processes that render at
+    the same time (and compute frozen features there, batched over their environments):
+    every update still sees 128 fresh steps, 10 epochs of one minibatch of 128, as in the
+    paper. :meth:`paper_exact` is the paper's literal setting, one environment for 128 steps.
+
+    Attributes:
+        n_envs: environments; must divide :data:`ROLLOUT_STEPS`.
+        workers: processes that step the environments (0: all in the training process).
+    """
+
+    n_envs: int = 16
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.n_envs < 1 or ROLLOUT_STEPS % self.n_envs:
+            divisors = [d for d in range(1, ROLLOUT_STEPS + 1) if ROLLOUT_STEPS % d == 0]
+            raise ValueError(
+                f"n_envs={self.n_envs} does not divide the rollout of {ROLLOUT_STEPS} steps; "
+                f"choose one of {', '.join(map(str, divisors))}"
+            )
+        if self.workers < 0:
+            raise ValueError(f"workers must be 0 (no worker processes) or more, got {self.workers}")
+
+    @classmethod
+    def paper_exact(cls) -> Rollout:
+        """One environment, n_steps 128, in the training process: the paper's own setting."""
+        return cls(n_envs=1, workers=0)
+
+    @property
+    def n_steps(self) -> int:
+        """Steps per environment in each rollout."""
+        return ROLLOUT_STEPS // self.n_envs
+
+    @property
+    def is_paper_exact(self) -> bool:
+        return self == Rollout.paper_exact()
+
+    @property
+    def training_threads(self) -> int | None:
+        """torch threads for the training process: 1 beside workers, which have the CPUs
+        (measured faster than 2 on a 2-CPU machine); None (torch's default) without."""
+        return 1 if self.workers else None
+
+    def describe(self) -> str:
+        """E.g. "16 envs x 8 steps, 2 workers" or "paper-exact: 1 env x 128 steps"."""
+        if self.is_paper_exact:
+            return f"paper-exact: 1 env x {self.n_steps} steps"
+        workers = f", {self.workers} workers" if self.workers else ""
+        return f"{self.n_envs} envs x {self.n_steps} steps{workers}"
 
 
 def make_ppo(
@@ -43,7 +109,8 @@ def make_ppo(
     """PPO with the paper's settings and one of :data:`EXTRACTORS`.
 
     Args:
-        env: image-observation VecEnv.
+        env: image-observation VecEnv. With ``precompute_features`` it may also give the
+            features already (a :class:`WorkerVecEnv` whose workers wrap a FeatureVecEnv).
         extractor: "hsfa", "pca" (fitted, frozen), "customcnn" or "naturecnn" (trained).
         model: the fitted model (module or path) for "hsfa" and "pca".
         precompute_features: for "hsfa" and "pca": compute the features once per step in a
@@ -65,10 +132,14 @@ def make_ppo(
     if precompute_features and (fitted is None or trainable):
         raise ValueError("precomputed features need a frozen fitted extractor (hsfa or pca)")
 
+    # n_envs x n_steps = the paper's 128 steps per update, unless n_steps is given
+    n_steps = ppo_kwargs.pop("n_steps", None) or Rollout(env.num_envs, workers=0).n_steps
     model = str(model) if isinstance(model, os.PathLike) else model
     policy_kwargs: dict[str, Any] = dict(optimizer_kwargs=dict(ADAM_KWARGS))
     if precompute_features:
-        env, policy = FeatureVecEnv(env, fitted, device=device, model=model), "MlpPolicy"
+        if len(env.observation_space.shape) > 1:  # images: compute the features here
+            env = FeatureVecEnv(env, fitted, device=device, model=model)
+        policy = "MlpPolicy"
     else:
         policy = "CnnPolicy"
         if extractor == "customcnn":
@@ -83,5 +154,5 @@ def make_ppo(
         env,
         policy_kwargs=policy_kwargs,
         device=device,
-        **{**PAPER_PPO_KWARGS, **ppo_kwargs},
+        **{**PAPER_PPO_KWARGS, "n_steps": n_steps, **ppo_kwargs},
     )

@@ -1,12 +1,20 @@
-"""PPO training throughput (environment steps/s) with each features extractor, in one run.
+"""PPO training throughput (environment steps/s): the default rollout against --paper-exact.
 
-    python -m experiments.bench_ppo --env MiniWorld-StarMazeArm-v0 --steps 2048 --repeats 3
+    python -m experiments.bench_ppo --env MiniWorld-StarMazeArm-v0 --steps 4096 --repeats 3
 
-Measures, on the same environment and with the paper's PPO settings: the bare environment
-(random actions, no learning), PPO + NatureCNN, PPO + HSFAExtractor (features recomputed in
-every epoch, as SB3 does for any extractor) and PPO on FeatureVecEnv (hSFA features computed
-once per step, the fast path). Configurations take turns, ``--repeats`` times, and the median
-rate of each is reported with the ratios the acceptance criteria name.
+Measures, in one process and one run, each configuration under each rollout setup:
+
+- setups: ``default`` (what ``experiments.train`` does: 16 environments x 8 steps in 2 worker
+  processes) and ``paper-exact`` (one environment x 128 steps in this process);
+- configurations: ``bare`` (the same monitored environments, random actions, no learning),
+  ``hsfa-fast`` (the hSFA fast path of ``--precompute-features``: features once per step, in
+  the workers where there are workers), ``naturecnn``, and on request ``hsfa`` (the extractor
+  inside the policy), ``pca``, ``pca-fast`` and ``customcnn``.
+
+Every pair keeps the paper's update schedule (128 fresh steps per update, 10 epochs of one
+minibatch of 128). Pairs take turns, ``--repeats`` times, after a one-update warm-up; the
+median rate of each is printed with the ratios default / paper-exact and against the bare
+environment.
 """
 
 from __future__ import annotations
@@ -15,69 +23,85 @@ import argparse
 import platform
 import statistics
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
+from stable_baselines3.common.vec_env import VecEnv
 
-from agents import ImagePCA, make_ppo
+from agents import FITTED_EXTRACTORS, FeatureVecEnv, ImagePCA, Rollout, make_ppo
 from envs.collect import collect
 from experiments.train import make_env
 from torch_sfa import HSFA
 
-__all__ = ["main"]
+__all__ = ["SETUPS", "main"]
 
-CONFIGS = ("bare", "naturecnn", "hsfa", "hsfa-fast", "pca", "pca-fast", "customcnn")
+CONFIGS = ("bare", "hsfa-fast", "naturecnn", "hsfa", "pca", "pca-fast", "customcnn")
+SETUPS: dict[str, Rollout] = {"default": Rollout(), "paper-exact": Rollout.paper_exact()}
 
 
-def _fitted_model(kind: str, path: Path | None, env_id: str, frames: int, seed: int) -> object:
-    if path is not None and path.is_file():
-        return str(path)
-    print(f"no fitted {kind} model given: fitting one on {frames} random frames (bench only)")
+def _fitted_model(kind: str, path: Path, env_id: str, frames: int, seed: int, tmp: Path) -> Path:
+    if path.is_file():
+        return path
+    print(f"no fitted {kind} model at {path}: fitting one on {frames} random frames (bench only)")
     data, _ = collect(env_id, frames, seed, progress=False)
     x, starts = data["observations"], data["episode_starts"]
-    c = x.shape[-1]
+    shape = (x.shape[-1], *x.shape[1:3])
     if kind == "hsfa":
-        return HSFA.paper(input_shape=(c, *x.shape[1:3])).fit(x, starts, progress=False)
-    return ImagePCA((c, *x.shape[1:3])).fit(x)
+        model = HSFA.paper(input_shape=shape).fit(x, starts, progress=False)
+    else:
+        model = ImagePCA(shape).fit(x)
+    model.save(tmp / f"{kind}.pt")
+    return tmp / f"{kind}.pt"
 
 
-def _bare_runner(env_id: str, n_envs: int, seed: int, subproc: bool) -> Callable[[int], float]:
-    env = make_env(env_id, n_envs, seed=seed, subprocesses=subproc)
+def _env(env_id: str, rollout: Rollout, seed: int, wrap: Callable | None = None) -> VecEnv:
+    return make_env(
+        env_id,
+        rollout.n_envs,
+        seed=seed,
+        vec_env="workers" if rollout.workers else "dummy",
+        workers=rollout.workers,
+        wrap=wrap,
+    )
+
+
+def _bare_runner(env: VecEnv, seed: int) -> Callable[[int], float]:
     env.reset()
     rng = np.random.default_rng(seed)
 
     def run(steps: int) -> float:
         start = time.perf_counter()
-        for _ in range(steps // n_envs):
-            env.step(rng.integers(env.action_space.n, size=n_envs))
-        return steps // n_envs * n_envs / (time.perf_counter() - start)
+        for _ in range(steps // env.num_envs):
+            env.step(rng.integers(env.action_space.n, size=env.num_envs))
+        return steps // env.num_envs * env.num_envs / (time.perf_counter() - start)
 
     return run
 
 
 def _ppo_runner(
-    env_id: str, config: str, models: dict, n_envs: int, seed: int, device: str, subproc: bool
-) -> Callable[[int], float]:
+    env_id: str, config: str, rollout: Rollout, models: dict, seed: int, device: str
+) -> tuple[Callable[[int], float], VecEnv]:
     extractor, _, fast = config.partition("-")
-    ppo = make_ppo(
-        make_env(env_id, n_envs, seed=seed, subprocesses=subproc),
-        extractor,
-        models.get(extractor),
-        precompute_features=bool(fast),
-        device=device,
-        seed=seed,
-    )
-    ppo.learn(ppo.n_steps * n_envs)  # warm-up: first reset, allocations, one update
+    model = models.get(extractor)
+    wrap = None
+    if fast:
+        kwargs = dict(extractor_class=FITTED_EXTRACTORS[extractor], model=str(model))
+        wrap = partial(FeatureVecEnv, device="cpu" if rollout.workers else device, **kwargs)
+    env = _env(env_id, rollout, seed, wrap)
+    ppo = make_ppo(env, extractor, model, precompute_features=bool(fast), device=device, seed=seed)
+    ppo.learn(ppo.n_steps * ppo.n_envs)  # warm-up: first reset, allocations, one update
 
     def run(steps: int) -> float:
         start = time.perf_counter()
         ppo.learn(steps, reset_num_timesteps=False)
         return steps / (time.perf_counter() - start)
 
-    return run
+    return run, env
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -87,76 +111,100 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--env", default="MiniWorld-StarMazeArm-v0")
-    parser.add_argument("--configs", nargs="+", default=list(CONFIGS[:4]), choices=CONFIGS)
+    parser.add_argument("--configs", nargs="+", default=list(CONFIGS[:3]), choices=CONFIGS)
+    parser.add_argument("--setups", nargs="+", default=list(SETUPS), choices=list(SETUPS))
     parser.add_argument(
         "--hsfa",
         type=Path,
         default=Path("models/starmaze_hsfa.pt"),
-        help="fitted hSFA (fitted on random frames if missing)",
+        help="fitted hSFA (a stand-in is fitted on random frames if missing)",
     )
     parser.add_argument("--pca", type=Path, default=Path("models/starmaze_pca.pt"))
     parser.add_argument("--fit-frames", type=int, default=2000, help="frames for a stand-in fit")
-    parser.add_argument("--steps", type=int, default=2048, help="environment steps per measurement")
+    parser.add_argument("--steps", type=int, default=4096, help="environment steps per measurement")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--n-envs", type=int, default=1, help="environments (1 as in the paper)")
-    parser.add_argument(
-        "--vec-env",
-        choices=("subproc", "dummy"),
-        default="subproc",
-        help="with several environments: SubprocVecEnv workers or DummyVecEnv (one process)",
-    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="auto")
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch CPU threads of this process (default: what experiments.train uses for "
+        "each setup: 1 beside worker processes, torch's default without)",
+    )
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> dict[str, float]:
-    args = build_parser().parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    kinds = {c.partition("-")[0] for c in args.configs} & {"hsfa", "pca"}
+def main(argv: Sequence[str] | None = None) -> dict[tuple[str, str], float]:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    for name in ("steps", "repeats", "fit_frames", "threads"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    if args.steps % Rollout().n_envs:
+        parser.error(f"--steps must be a multiple of {Rollout().n_envs}, got {args.steps}")
+    torch_default = torch.get_num_threads()
+
+    def threads(setup: str) -> int:
+        """What experiments.train uses for this setup, unless --threads says otherwise."""
+        return args.threads or SETUPS[setup].training_threads or torch_default
+
+    tmp = tempfile.TemporaryDirectory()
+    kinds = {c.partition("-")[0] for c in args.configs} & set(FITTED_EXTRACTORS)
     models = {
-        k: _fitted_model(k, getattr(args, k), args.env, args.fit_frames, args.seed)
+        k: _fitted_model(k, getattr(args, k), args.env, args.fit_frames, args.seed, Path(tmp.name))
         for k in sorted(kinds)
     }
-    subproc = args.n_envs > 1 and args.vec_env == "subproc"
-    runners = {
-        c: _bare_runner(args.env, args.n_envs, args.seed, subproc)
-        if c == "bare"
-        else _ppo_runner(args.env, c, models, args.n_envs, args.seed, args.device, subproc)
-        for c in args.configs
-    }
-    rates: dict[str, list[float]] = {c: [] for c in args.configs}
+    runners: dict[tuple[str, str], Callable[[int], float]] = {}
+    envs: list[VecEnv] = []
+    for setup in args.setups:
+        rollout = SETUPS[setup]
+        for config in args.configs:
+            if config == "bare":
+                env = _env(args.env, rollout, args.seed)
+                run = _bare_runner(env, args.seed)
+            else:
+                run, env = _ppo_runner(args.env, config, rollout, models, args.seed, args.device)
+            runners[setup, config] = run
+            envs.append(env)
+    rates: dict[tuple[str, str], list[float]] = {key: [] for key in runners}
     for r in range(args.repeats):
-        for config, run in runners.items():
-            rates[config].append(run(args.steps))
-            print(
-                f"round {r + 1}/{args.repeats} {config:<10} {rates[config][-1]:7.1f} steps/s",
-                file=sys.stderr,
-            )
-    median = {c: statistics.median(v) for c, v in rates.items()}
+        for key, run in runners.items():
+            torch.set_num_threads(threads(key[0]))
+            rates[key].append(run(args.steps))
+            setup, config = key
+            line = f"round {r + 1}/{args.repeats} {setup:<12}{config:<11}{rates[key][-1]:7.1f}"
+            print(f"{line} steps/s", file=sys.stderr)
+    for env in envs:
+        env.close()
+    tmp.cleanup()
+    median = {key: statistics.median(v) for key, v in rates.items()}
 
     cpu = platform.processor() or platform.machine()
     print(
-        f"\n{args.env}, {args.n_envs} env(s) ({'SubprocVecEnv' if subproc else 'DummyVecEnv'}), "
-        f"{args.steps} steps x {args.repeats} rounds, "
-        f"torch {torch.__version__}, "
-        f"{torch.get_num_threads()} threads, {cpu}, device {args.device}"
+        f"\n{args.env}, {args.steps} steps x {args.repeats} rounds, torch {torch.__version__}, "
+        f"{cpu}, device {args.device}"
     )
-    print("| configuration | env steps/s (median) | all rounds |")
-    print("| --- | ---: | --- |")
-    for c in args.configs:
-        print(f"| {c} | {median[c]:.1f} | {', '.join(f'{v:.0f}' for v in rates[c])} |")
-    ratios = {
-        "hsfa / naturecnn": ("hsfa", "naturecnn"),
-        "hsfa / bare": ("hsfa", "bare"),
-        "hsfa-fast / bare": ("hsfa-fast", "bare"),
-        "hsfa-fast / naturecnn": ("hsfa-fast", "naturecnn"),
-    }
-    for name, (a, b) in ratios.items():
-        if a in median and b in median:
-            print(f"{name}: {median[a] / median[b]:.2f}")
+    names = {s: f"{SETUPS[s].describe()}, {threads(s)} torch threads" for s in args.setups}
+    print("| configuration | " + " | ".join(f"{s} ({names[s]})" for s in args.setups) + " |")
+    print("| --- |" + " ---: |" * len(args.setups))
+    for config in args.configs:
+        cells = [
+            f"{median[s, config]:.0f} ({', '.join(f'{v:.0f}' for v in rates[s, config])})"
+            for s in args.setups
+        ]
+        print(f"| {config} | " + " | ".join(cells) + " |")
+    if {"default", "paper-exact"} <= set(args.setups):
+        for config in args.configs:
+            ratio = median["default", config] / median["paper-exact", config]
+            print(f"{config}: default / paper-exact = {ratio:.2f}")
+    if "bare" in args.configs:
+        for setup in args.setups:
+            for config in args.configs:
+                if config != "bare":
+                    ratio = median[setup, config] / median[setup, "bare"]
+                    print(f"{config} / bare ({setup}) = {ratio:.2f}")
     return median
 
 

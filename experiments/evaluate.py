@@ -4,7 +4,9 @@
     python -m experiments.evaluate path/to/model.zip --env MiniWorld-StarMazeArm-v0
 
 RUN_OR_MODEL is a run directory of experiments.train (its latest saved model) or an SB3
-zip; a zip outside a run directory needs --env. The agent samples its actions as in
+zip; a zip outside a run directory needs --env. A run's model.zip acts on raw observations
+whichever path trained it; a checkpoint of a --precompute-features run is given the run's
+features. The agent samples its actions as in
 training (the paper's numbers are training-time episode lengths); --deterministic takes the
 most likely action instead. Both policies play the same sequence of start states.
 """
@@ -102,12 +104,18 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             raise ValueError(
                 f"unknown env {settings['env']!r}; choose one of: {', '.join(task_ids())}"
             )
-        env = make_env(settings["env"], seed=args.seed)
-        agent_env: VecEnv = env
-        if settings["precompute_features"]:
+        agent = PPO.load(model_path, device=args.device)
+        agent_env: VecEnv = make_env(settings["env"], seed=args.seed)
+        if len(agent.observation_space.shape) == 1:  # a checkpoint of a --precompute-features run
+            if run is None:
+                raise ValueError(
+                    f"{model_path} acts on precomputed features: evaluate it through its run "
+                    "directory, or evaluate the run's model.zip"
+                )
             extractor = FITTED_EXTRACTORS[settings["extractor"]]
-            agent_env = FeatureVecEnv(env, extractor, device=args.device, model=run.feature_model)
-        agent = PPO.load(model_path, env=agent_env, device=args.device)
+            agent_env = FeatureVecEnv(
+                agent_env, extractor, device=args.device, model=run.feature_model
+            )
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))
 

@@ -13,7 +13,8 @@ with min-max shading.
 
 Only the part of ``--out`` between ``<!-- results-table:start -->`` and
 ``<!-- results-table:end -->`` is replaced (the section is appended if the markers are missing),
-so hand-written text around it survives. With ``--analyses``, the ``summary.json`` files of
+so hand-written text around it survives; ``--section NAME`` writes another study's table
+between ``NAME`` markers instead. With ``--analyses``, the ``summary.json`` files of
 ``experiments.analyze`` under that folder fill a second marked section, ``representations``,
 with heading and position read-outs side by side, and their feature maps are copied beside the
 curves.
@@ -49,6 +50,8 @@ __all__ = [
 TAG = "rollout/ep_len_mean"
 TASKS = ("StarMazeArm", "StarMazeRandom", "WallGap", "FourColoredRooms")
 AGENT_ORDER = ("hsfa", "naturecnn", "customcnn", "pca")
+#: the rollout of experiments.train's default, 16 environments x 8 steps (agents.Rollout)
+DEFAULT_ROLLOUT = "16x8"
 NAMES = EXTRACTOR_NAMES
 
 # Lange et al., Table "results" (tab:results; also /work/shared/specs/environments.md): mean
@@ -108,6 +111,9 @@ class Run:
         path: the run directory.
         steps: (P,) environment steps at which ``TAG`` was logged, ascending.
         values: (P,) the logged mean episode lengths.
+        rollout: how each update's 128 steps were collected: :data:`DEFAULT_ROLLOUT`
+            ("16x8", 16 environments x 8 steps), "paper-exact" (1 x 128), or "NxS"; "" when
+            the run has no run.json.
     """
 
     env: str
@@ -116,10 +122,31 @@ class Run:
     path: Path
     steps: np.ndarray
     values: np.ndarray
+    rollout: str = ""
 
     @property
     def final(self) -> float:
         return float(self.values[-1])
+
+    @property
+    def agent(self) -> str:
+        """The row this run belongs to: the extractor, with a rollout other than the default."""
+        if self.rollout in ("", DEFAULT_ROLLOUT):
+            return self.extractor
+        return f"{self.extractor}, {self.rollout}"
+
+
+def rollout_label(settings: dict[str, Any]) -> str:
+    """ "paper-exact" for one environment x 128 steps, else "<n_envs>x<n_steps>" (run.json)."""
+    n_envs, n_steps = settings.get("n_envs", 1), settings.get("ppo", {}).get("n_steps", 128)
+    return "paper-exact" if (n_envs, n_steps) == (1, 128) else f"{n_envs}x{n_steps}"
+
+
+def agent_name(agent: str) -> str:
+    """ "hsfa" -> "hSFA"; "hsfa, paper-exact" -> "hSFA, paper-exact"."""
+    extractor, _, rollout = agent.partition(", ")
+    name = NAMES.get(extractor, extractor)
+    return f"{name}, {rollout}" if rollout else name
 
 
 def short_env_name(env_id: str) -> str:
@@ -147,15 +174,17 @@ def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
     return steps, np.array([by_step[s] for s in steps], dtype=np.float64)
 
 
-def _identify(run_dir: Path) -> tuple[str, str, int] | None:
+def _identify(run_dir: Path) -> tuple[str, str, int, str] | None:
+    """(env, extractor, seed, rollout) from run.json, or from the folder's name."""
     settings = run_dir / "run.json"
     if settings.is_file():
         saved = json.loads(settings.read_text())
-        return short_env_name(saved["env"]), saved["extractor"], int(saved["seed"])
+        env, extractor, seed = short_env_name(saved["env"]), saved["extractor"], saved["seed"]
+        return env, extractor, int(seed), rollout_label(saved)
     match = _RUN_NAME.match(run_dir.name)
     if match is None:
         return None
-    return short_env_name(match["env"]), match["extractor"], int(match["seed"])
+    return short_env_name(match["env"]), match["extractor"], int(match["seed"]), ""
 
 
 def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
@@ -182,14 +211,15 @@ def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
         if len(steps) == 0:
             skipped.append(f"{run_dir}: no {tag} logged yet")
             continue
-        runs.append(Run(*identity, run_dir, steps, values))
+        env, extractor, seed, rollout = identity
+        runs.append(Run(env, extractor, seed, run_dir, steps, values, rollout))
     return runs, skipped
 
 
 def _group(runs: Iterable[Run]) -> dict[tuple[str, str], list[Run]]:
     groups: dict[tuple[str, str], list[Run]] = {}
     for run in runs:
-        groups.setdefault((run.env, run.extractor), []).append(run)
+        groups.setdefault((run.env, run.agent), []).append(run)
     for members in groups.values():
         members.sort(key=lambda r: r.seed)
     return groups
@@ -201,8 +231,14 @@ def _columns(runs: Sequence[Run]) -> list[str]:
 
 
 def _agents(runs: Sequence[Run]) -> list[str]:
-    found = {r.extractor for r in runs}
-    return [a for a in AGENT_ORDER if a in found] + sorted(found - set(AGENT_ORDER))
+    """The rows: extractors in the paper's order, each default rollout before the others."""
+
+    def order(agent: str) -> tuple[int, str, str]:
+        extractor, _, rollout = agent.partition(", ")
+        rank = AGENT_ORDER.index(extractor) if extractor in AGENT_ORDER else len(AGENT_ORDER)
+        return rank, extractor, rollout
+
+    return sorted({r.agent for r in runs}, key=order)
 
 
 def _cell(mean: float, low: float | None, high: float | None, bold: bool = False) -> str:
@@ -231,7 +267,7 @@ def results_table(runs: Sequence[Run]) -> list[str]:
     }
     rows = []
     for agent in _agents(runs):
-        row = [NAMES.get(agent, agent)]
+        row = [agent_name(agent)]
         for env in columns:
             v = finals.get((env, agent))
             row.append(
@@ -255,23 +291,37 @@ def paper_table() -> list[str]:
     return _markdown_table(["agent", *TASKS], rows)
 
 
+def _evaluation(run: Run) -> str:
+    """The run's experiments.evaluate mean, "mean (N episodes)", or "–" if not evaluated."""
+    path = run.path / "evaluation.json"
+    if not path.is_file():
+        return "–"
+    try:
+        saved = json.loads(path.read_text())
+        return f"{saved['agent']['mean']:.1f} ({saved['episodes']})"
+    except (ValueError, KeyError, TypeError):
+        return f"unreadable {path.name}"
+
+
 def runs_table(runs: Sequence[Run], tag: str = TAG) -> list[str]:
-    """One line per run: where it is, how far it trained, its final value."""
+    """One line per run: where it is, how far it trained, its final value, its evaluation."""
     rows = [
         [
             run.env,
             NAMES.get(run.extractor, run.extractor),
+            run.rollout or "?",
             str(run.seed),
             f"{int(run.steps[-1]):,}",
             f"{run.final:.1f}",
+            _evaluation(run),
             f"`{run.path}`",
         ]
         for members in _group(runs).values()
         for run in members
     ]
-    rows.sort(key=lambda r: (_columns(runs).index(r[0]), r[1], int(r[2])))
-    header = ["env", "agent", "seed", "steps", f"final {tag}", "run"]
-    return _markdown_table(header, rows)
+    rows.sort(key=lambda r: (_columns(runs).index(r[0]), r[1], r[2], int(r[3])))
+    header = ["env", "agent", "rollout", "seed", "steps", f"final {tag}", "evaluation (episodes)"]
+    return _markdown_table([*header, "run"], rows)
 
 
 def seed_band(
@@ -307,7 +357,8 @@ def plot_curves(path: Path, env: str, runs: Sequence[Run]) -> None:
         if not members:
             continue
         steps, mean, low, high = seed_band(members)
-        line = ax.plot(steps, mean, lw=1.4, label=f"{NAMES.get(agent, agent)} ({len(members)})")[0]
+        label = f"{agent_name(agent)} ({len(members)})"
+        line = ax.plot(steps, mean, lw=1.4, label=label)[0]
         ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
     for key, label in REFERENCE_ROWS:
         if env in PAPER_TABLE[key]:
@@ -358,7 +409,11 @@ def results_section(
         "## Mean episode length at the end of training (`python -m experiments.report`)",
         "",
         f"Last logged `{tag}` (SB3: mean length of the last 100 training episodes) of each "
-        "run; mean over seeds with (min, max). Random and optimal rows: the paper's numbers.",
+        "run; mean over seeds with (min, max). Random and optimal rows: the paper's numbers. "
+        "Every PPO update sees 128 fresh steps (10 epochs of one minibatch of 128): rows "
+        f"without a label collected them as 16 environments x 8 steps ({DEFAULT_ROLLOUT}, "
+        "`experiments.train`'s default), rows marked paper-exact as one environment x 128 "
+        "steps (`--paper-exact`, the paper's setting).",
         "",
         *results_table(runs),
         "",
@@ -515,6 +570,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--analyses", type=Path, default=None, help="folder of experiments.analyze outputs"
     )
     parser.add_argument("--tag", default=TAG, help=f"scalar to report (default {TAG})")
+    parser.add_argument(
+        "--section",
+        default="results-table",
+        help="name of the marked section of --out that the table replaces (default "
+        "results-table); another name keeps a second study's table, and its plots "
+        "(img/<section>_curves_<env>.png), beside the first",
+    )
     return parser
 
 
@@ -537,12 +599,13 @@ def main(argv: Sequence[str] | None = None) -> str:
     curves = {}
     for env in _columns(runs):
         if any(r.env == env for r in runs):
-            curves[env] = img_dir / f"curves_{env}.png"
+            prefix = "" if args.section == "results-table" else f"{args.section}_"
+            curves[env] = img_dir / f"{prefix}curves_{env}.png"
             plot_curves(curves[env], env, runs)
     try:
         if runs:
             section = results_section(runs, skipped, curves, args.out, args.tag)
-            text = replace_section(text, "results-table", section)
+            text = replace_section(text, args.section, section)
         else:
             print(f"no run in {folders} has logged {args.tag}: results table left as it is")
         if args.analyses is not None:

@@ -3,18 +3,25 @@
     python -m experiments.train --env MiniWorld-StarMazeArm-v0 --extractor hsfa \\
         --steps 1000000 --seed 0
 
-Uses the paper's PPO settings (n_steps 128, learning rate 2.5e-4, entropy coefficient 0.01,
-clip range 0.1, batch size 128, SB3 defaults otherwise). A run directory holds
+Uses the paper's PPO settings and update schedule: every update sees 128 fresh environment
+steps, 10 epochs of minibatches of 128, learning rate 2.5e-4, entropy coefficient 0.01, clip
+range 0.1, SB3's defaults otherwise (gamma 0.99, GAE lambda 0.95). By default the 128 steps
+come from 16 environments x 8 steps, stepped by 2 worker processes that render at the same
+time (with --precompute-features they compute the frozen features too); --paper-exact is the
+paper's literal setting, one environment x 128 steps in this process. A run directory holds
 
     run.json          the run's settings (read by experiments.evaluate)
-    checkpoint.zip    the latest checkpoint, written atomically every --checkpoint-every steps
-    model.zip         the final model
+    checkpoint.zip    the training state, written atomically every --checkpoint-every steps
+                      and at the end
+    model.zip         the final agent: PPO.load("model.zip") acts on raw image observations
+                      (with --precompute-features too: a CnnPolicy carrying the fitted model)
     tb/               TensorBoard logs: episode length and reward, fps, losses
     monitor/          per-episode lengths and rewards (SB3 Monitor csv)
     feature_model.pt  with --precompute-features: the fitted model the features come from
 
---resume continues a run from its latest saved model: the step count and the TensorBoard
-curves go on where the checkpoint left them.
+--resume continues a run from its checkpoint: the step count and the TensorBoard curves go on
+where the checkpoint left them. A run stopped by Ctrl-C, SIGTERM or a dead environment worker
+says so, with the step of its last checkpoint and the command that continues it.
 """
 
 from __future__ import annotations
@@ -23,9 +30,10 @@ import argparse
 import json
 import re
 import shutil
+import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -37,6 +45,7 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from torch.utils.tensorboard import SummaryWriter
 
@@ -48,7 +57,11 @@ from agents import (
     AtomicCheckpoint,
     FeatureVecEnv,
     ProgressBar,
+    Rollout,
+    WorkerDiedError,
+    WorkerVecEnv,
     make_ppo,
+    pixel_agent,
 )
 from torch_sfa.io import atomic_path
 
@@ -86,6 +99,13 @@ class RunFiles:
     @property
     def feature_model(self) -> Path:
         return self.root / "feature_model.pt"
+
+    def training_state(self) -> Path | None:
+        """The file a resumed run continues from: the checkpoint (written at the end too).
+
+        Runs from before checkpoints were written at the end fall back to the latest model.
+        """
+        return self.checkpoint if self.checkpoint.is_file() else self.latest_model()
 
     def latest_model(self) -> Path | None:
         """The most recently written of the final model and the checkpoint, or None.
@@ -128,25 +148,42 @@ def _make_task(env_id: str, **kwargs: Any) -> gym.Env:
     return gym.make(env_id, **kwargs)
 
 
+VEC_ENVS = ("workers", "subproc", "dummy")
+
+
 def make_env(
     env_id: str,
     n_envs: int = 1,
     seed: int = 0,
     monitor_dir: Path | None = None,
     append_monitor: bool = False,
-    subprocesses: bool | None = None,
+    vec_env: str = "dummy",
+    workers: int = 2,
+    wrap: Callable[[VecEnv], VecEnv] | None = None,
 ) -> VecEnv:
-    """``n_envs`` monitored copies of a task, by default in subprocesses when there are several."""
-    if subprocesses is None:
-        subprocesses = n_envs > 1
-    return make_vec_env(
+    """``n_envs`` monitored copies of a task.
+
+    Args:
+        vec_env: "dummy" (all in this process), "workers" (:class:`agents.WorkerVecEnv`:
+            ``workers`` processes, several environments each) or "subproc" (SB3's
+            SubprocVecEnv, one process per environment).
+        wrap: with "workers", a VecEnv wrapper applied inside each worker (e.g. a
+            FeatureVecEnv); elsewhere applied around the whole VecEnv.
+    """
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"unknown vec_env {vec_env!r}; choose one of {', '.join(VEC_ENVS)}")
+    cls = {"workers": WorkerVecEnv, "subproc": SubprocVecEnv, "dummy": DummyVecEnv}[vec_env]
+    kwargs: dict[str, Any] = dict(n_workers=workers, wrap=wrap) if vec_env == "workers" else {}
+    env = make_vec_env(
         partial(_make_task, env_id),
         n_envs=n_envs,
         seed=seed,
         monitor_dir=None if monitor_dir is None else str(monitor_dir),
         monitor_kwargs=dict(override_existing=not append_monitor),
-        vec_env_cls=SubprocVecEnv if subprocesses else DummyVecEnv,
+        vec_env_cls=cls,
+        vec_env_kwargs=kwargs,
     )
+    return env if wrap is None or vec_env == "workers" else wrap(env)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -167,12 +204,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--steps", type=int, default=1_000_000, help="total environment steps")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--n-envs", type=int, default=1, help="parallel environments")
+    default = Rollout()
+    parser.add_argument(
+        "--n-envs",
+        type=int,
+        default=None,
+        help=f"parallel environments, a divisor of the 128-step rollout (default {default.n_envs}:"
+        f" {default.n_envs} x {default.n_steps} steps per update)",
+    )
+    parser.add_argument(
+        "--paper-exact",
+        action="store_true",
+        help="the paper's literal setting: one environment x 128 steps, in this process",
+    )
     parser.add_argument(
         "--vec-env",
-        choices=("subproc", "dummy"),
-        default="subproc",
-        help="with several environments: SubprocVecEnv workers or DummyVecEnv (one process)",
+        choices=VEC_ENVS,
+        default="workers",
+        help="with several environments: --workers processes with several environments each "
+        "(default), SB3's SubprocVecEnv (a process per environment) or DummyVecEnv (one process)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=default.workers,
+        help=f"processes that render (and compute frozen features) with --vec-env workers "
+        f"(default {default.workers})",
     )
     parser.add_argument(
         "--run-dir", type=Path, default=None, help="default runs/<env>_<extractor>_s<seed>"
@@ -186,7 +243,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--trainable", action="store_true", help="hsfa: train the hSFA too")
     parser.add_argument("--device", default="auto", help="torch device (auto: CUDA if available)")
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch CPU threads of this process (default: 1 with worker processes, which "
+        "have the CPUs; torch's default otherwise)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--verbose", action="store_true", help="print SB3's training tables")
     return parser
@@ -196,9 +259,25 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
     ids = task_ids()
     if args.env not in ids:
         parser.error(f"unknown env {args.env!r}; choose one of: {', '.join(ids)}")
-    for name in ("steps", "n_envs", "checkpoint_every"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be positive")
+    for name in ("steps", "checkpoint_every", "threads", "workers"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    if args.paper_exact:
+        if args.n_envs not in (None, 1):
+            parser.error(
+                f"--paper-exact steps one environment, but --n-envs is {args.n_envs}: "
+                "drop one of the two"
+            )
+        args.rollout = Rollout.paper_exact()
+    else:
+        n_envs = Rollout().n_envs if args.n_envs is None else args.n_envs
+        try:
+            args.rollout = Rollout(n_envs, args.workers if args.vec_env == "workers" else 0)
+        except ValueError as err:
+            parser.error(f"--n-envs: {err}")
+    if args.rollout.n_envs == 1:  # one environment x 128 steps is the paper's own setting,
+        args.rollout, args.vec_env = Rollout.paper_exact(), "dummy"  # with no worker process
     fitted = args.extractor in FITTED_EXTRACTORS
     if fitted and args.model is None:
         args.model = default_model_path(args.env, args.extractor)
@@ -210,13 +289,12 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         )
     if not fitted and (args.model is not None or args.precompute_features or args.trainable):
         parser.error("--model, --precompute-features and --trainable are for hsfa/pca only")
-    if args.n_envs == 1:
-        args.vec_env = "dummy"  # one environment never needs a worker process
     if args.run_dir is None:
         args.run_dir = Path("runs") / f"{short_name(args.env)}_{args.extractor}_s{args.seed}"
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
+    rollout = args.rollout
     return {
         "env": args.env,
         "extractor": args.extractor,
@@ -224,25 +302,46 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "precompute_features": args.precompute_features,
         "trainable": args.trainable,
         "seed": args.seed,
-        "n_envs": args.n_envs,
-        "ppo": PAPER_PPO_KWARGS,
+        "n_envs": rollout.n_envs,
+        "paper_exact": rollout.is_paper_exact,
+        "rollout": rollout.describe(),
+        "ppo": {**PAPER_PPO_KWARGS, "n_steps": rollout.n_steps},
         "optimizer": {"class": "Adam", **ADAM_KWARGS},
         "vec_env": args.vec_env,
+        "workers": rollout.workers,
     }
+
+
+def _feature_wrap(args: argparse.Namespace, model: Path) -> Callable[[VecEnv], VecEnv] | None:
+    """With --precompute-features: the FeatureVecEnv around the environments, or None.
+
+    With worker processes on the CPU the features are computed in the workers, batched over
+    each worker's environments; on CUDA in this process.
+    """
+    if not args.precompute_features:
+        return None
+    device = args.device
+    if args.vec_env == "workers" and get_device(device).type == "cpu":
+        device = "cpu"
+    return partial(
+        FeatureVecEnv,
+        extractor_class=FITTED_EXTRACTORS[args.extractor],
+        device=device,
+        model=str(model),
+    )
 
 
 def _resume(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
     saved = run.read_settings()
-    for key in ("env", "extractor", "precompute_features", "trainable"):
-        if saved[key] != getattr(args, key):
+    now = _settings(args)
+    saved.setdefault("paper_exact", False)  # runs from before the setting was recorded
+    for key in ("env", "extractor", "precompute_features", "trainable", "n_envs", "paper_exact"):
+        if saved[key] != now[key]:
             raise ValueError(
-                f"{run.root} is a run with {key}={saved[key]!r}, not {getattr(args, key)!r}; "
+                f"{run.root} is a run with {key}={saved[key]!r}, not {now[key]!r}; "
                 "resume it with its own settings or choose another --run-dir"
             )
-    if saved["precompute_features"]:
-        extractor = FITTED_EXTRACTORS[saved["extractor"]]
-        env = FeatureVecEnv(env, extractor, device=args.device, model=run.feature_model)
-    return PPO.load(run.latest_model(), env=env, device=args.device)
+    return PPO.load(run.training_state(), env=env, device=args.device)
 
 
 def _purge_logs_after(tb_dir: Path, step: int) -> None:
@@ -250,28 +349,68 @@ def _purge_logs_after(tb_dir: Path, step: int) -> None:
     SummaryWriter(str(tb_dir), purge_step=step + 1).close()
 
 
+class _Stopped(Exception):
+    """Raised in the training process by SIGTERM, so that it ends as Ctrl-C does."""
+
+
+def _raise_stopped(signum: int, frame: Any) -> None:
+    raise _Stopped(signal.Signals(signum).name)
+
+
+def _save_agent(args: argparse.Namespace, run: RunFiles, model: PPO, env: VecEnv) -> None:
+    """The training state to the checkpoint, the self-contained agent to model.zip."""
+    with atomic_path(run.checkpoint) as tmp:
+        model.save(tmp)
+    agent = model
+    if args.precompute_features:
+        pixels = env.get_attr("observation_space", indices=[0])[0]
+        extractor = FITTED_EXTRACTORS[args.extractor]
+        agent = pixel_agent(model, pixels, run.feature_model, extractor)
+    with atomic_path(run.final) as tmp:
+        agent.save(tmp)
+
+
+def _stop_message(what: str, run: RunFiles, argv: Sequence[str]) -> str:
+    saved = run.training_state()
+    step = PPO.load(saved, device="cpu").num_timesteps if saved is not None else 0
+    rerun = " ".join(
+        ["python -m experiments.train", *argv, *(["--resume"] * ("--resume" not in argv))]
+    )
+    where = f"its last checkpoint, {saved}, holds step {step:,}" if saved else "no checkpoint yet"
+    return f"training stopped: {what}; {where}. Continue with:\n  {rerun}\n"
+
+
 def main(argv: Sequence[str] | None = None) -> RunFiles:
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     _check_args(parser, args)
+    if args.threads is None:
+        args.threads = args.rollout.training_threads
     if args.threads:
         torch.set_num_threads(args.threads)
     run = RunFiles(args.run_dir)
-    latest = run.latest_model()
+    latest = run.training_state()
     resuming = args.resume and latest is not None
     if latest is not None and not args.resume:
         parser.error(f"{run.root} already holds a run: pass --resume to continue it, or --run-dir")
     if args.resume and latest is None and args.model is not None and not args.model.is_file():
         parser.error(f"nothing to resume in {run.root}, and no fitted model at {args.model}")
 
-    env = make_env(
-        args.env,
-        args.n_envs,
-        args.seed,
-        run.monitor,
-        append_monitor=resuming,
-        subprocesses=args.vec_env == "subproc",
-    )
+    try:
+        feature_model = run.feature_model if resuming else args.model
+        env = make_env(
+            args.env,
+            args.rollout.n_envs,
+            args.seed,
+            run.monitor,
+            append_monitor=resuming,
+            vec_env=args.vec_env,
+            workers=args.rollout.workers,
+            wrap=_feature_wrap(args, feature_model),
+        )
+    except (ValueError, FileNotFoundError, TypeError, WorkerDiedError) as err:
+        parser.error(str(err))
     try:
         if resuming:
             model = _resume(args, run, env)
@@ -306,15 +445,24 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
     callbacks = [AtomicCheckpoint(run.checkpoint, args.checkpoint_every)]
     if not args.no_progress:
         callbacks.append(ProgressBar())
+    print(f"training {run.root}: {args.rollout.describe()}")
     start, start_steps = time.perf_counter(), model.num_timesteps
-    model.learn(
-        total_timesteps=args.steps - model.num_timesteps,
-        callback=callbacks,
-        reset_num_timesteps=not resuming,
-    )
+    previous_handler = signal.signal(signal.SIGTERM, _raise_stopped)
+    try:
+        model.learn(
+            total_timesteps=args.steps - model.num_timesteps,
+            callback=callbacks,
+            reset_num_timesteps=not resuming,
+        )
+    except (WorkerDiedError, KeyboardInterrupt, _Stopped) as err:
+        what = {KeyboardInterrupt: "interrupted (Ctrl-C)", _Stopped: f"the process got {err}"}
+        env.close()
+        model.logger.close()
+        parser.exit(1, _stop_message(what.get(type(err), str(err)), run, argv))
+    finally:
+        signal.signal(signal.SIGTERM, previous_handler)
     seconds = time.perf_counter() - start
-    with atomic_path(run.final) as tmp:
-        model.save(tmp)
+    _save_agent(args, run, model, env)
     model.logger.close()
     env.close()
 
@@ -325,10 +473,10 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
     )
     if lengths:
         print(f"mean episode length over the last {len(lengths)} episodes: {np.mean(lengths):.1f}")
-    print(f"final model: {run.final}")
+    print(f"final agent: {run.final}  (PPO.load it; it acts on raw observations)")
     print(f"TensorBoard logs: {run.tensorboard}  (view: tensorboard --logdir {run.tensorboard})")
     return run
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()

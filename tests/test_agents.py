@@ -19,7 +19,6 @@ from agents import (
     PCAExtractor,
     make_ppo,
 )
-from envs.collect import collect
 from experiments import evaluate, train
 from torch_sfa import HSFA, LayerConfig
 
@@ -34,30 +33,6 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def frames() -> tuple[np.ndarray, np.ndarray]:
-    """1000 random-policy frames (T, 60, 80, 3) uint8 of the test env, and episode starts."""
-    data, _ = collect(ENV, 1000, seed=0, progress=False)
-    return data["observations"], data["episode_starts"]
-
-
-@pytest.fixture(scope="module")
-def hsfa_file(frames, tmp_path_factory):
-    """A small three-layer hSFA with 32 features, fitted in seconds.
-
-    Small patches keep it from overfitting 1000 frames, so that its features on new frames
-    are mostly inside the clipping range: equality tests then compare informative numbers.
-    """
-    layers = [
-        LayerConfig(8, field=(5, 5), stride=(5, 5)),
-        LayerConfig(8, field=(4, 4), stride=(4, 4)),
-        LayerConfig(32),
-    ]
-    path = tmp_path_factory.mktemp("models") / "hsfa.pt"
-    HSFA((3, 60, 80), layers).fit(*frames, progress=False).save(path)
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -126,6 +101,8 @@ def test_each_extractor_trains_inside_ppo(extractor, fast, n_features, models):
 def test_make_ppo_uses_the_paper_settings(hsfa_file):
     ppo = make_ppo(train.make_env(ENV, seed=0), "hsfa", hsfa_file)
     assert (ppo.n_steps, ppo.batch_size, ppo.ent_coef, ppo.n_epochs) == (128, 128, 0.01, 10)
+    # several environments share the 128 steps of each update
+    assert make_ppo(train.make_env(ENV, 4, seed=0), "hsfa", hsfa_file).n_steps == 32
     assert ppo.learning_rate == 2.5e-4 and ppo.clip_range(1.0) == 0.1
     assert isinstance(ppo.policy.features_extractor, HSFAExtractor)
     # SB3's Adam, fused into one kernel per update
@@ -258,14 +235,14 @@ def test_train_resumes_the_step_count_and_the_logs(hsfa_file, tmp_path):
         "--no-progress",
     ]
     run = train.main([*args, "--steps", "256"])
-    assert PPO.load(run.checkpoint).num_timesteps == 128
+    assert PPO.load(run.checkpoint).num_timesteps == 256  # written at the end too
     assert PPO.load(run.final).num_timesteps == 256
+    assert run.read_settings()["rollout"] == "16 envs x 8 steps, 2 workers"
     with pytest.raises(SystemExit):  # an existing run is never silently overwritten
         train.main([*args, "--steps", "512"])
 
     train.main([*args, "--steps", "512", "--resume"])
     assert PPO.load(run.final).num_timesteps == 512
-    assert PPO.load(run.checkpoint).num_timesteps == 384
     logs = EventAccumulator(str(run.tensorboard)).Reload()
     assert [e.step for e in logs.Scalars("time/fps")] == [128, 256, 384, 512]
     assert "train/value_loss" in logs.Tags()["scalars"]
@@ -277,7 +254,7 @@ def test_vectorised_training_then_evaluation_beside_random(
     made = []
     make_env = train.make_env
     monkeypatch.setattr(
-        train, "make_env", lambda *a, **k: made.append(k["subprocesses"]) or make_env(*a, **k)
+        train, "make_env", lambda *a, **k: made.append(k["vec_env"]) or make_env(*a, **k)
     )
     run = train.main(
         [
@@ -299,7 +276,8 @@ def test_vectorised_training_then_evaluation_beside_random(
             str(tmp_path / "run"),
         ]
     )
-    assert PPO.load(run.final).n_envs == 2 and made == [False]  # --vec-env dummy
+    assert PPO.load(run.checkpoint).n_envs == 2 and made == ["dummy"]  # --vec-env dummy
+    assert PPO.load(run.checkpoint).n_steps == 64  # 2 x 64: the paper's 128 steps per update
     summary = evaluate.main([str(run.root), "--episodes", "1"])
     out = capsys.readouterr().out
     assert "agent (stochastic)" in out and "random" in out

@@ -42,11 +42,22 @@ def runs(tmp_path: Path) -> Path:
     # a run under another name, identified by its run.json, resumed into a second event file
     odd = root / "my-pca-run"
     odd.mkdir(parents=True)
+    default_rollout = {"n_envs": 16, "ppo": {"n_steps": 8}}
     (odd / "run.json").write_text(
-        json.dumps({"env": "MiniWorld-FourColoredRooms-v0", "extractor": "pca", "seed": 7})
+        json.dumps(
+            {"env": "MiniWorld-FourColoredRooms-v0", "extractor": "pca", "seed": 7}
+            | default_rollout
+        )
     )
     _log(odd / "tb", np.array([128, 256, 384]), np.array([250.0, 240.0, 500.0]))
     _log(odd / "tb", np.array([384, 512, 640]), np.array([235.0, 230.0, 222.0]))
+    # a run with the paper's literal rollout is a row of its own
+    exact = root / "StarMazeArm_hsfa_s9"
+    settings = {"env": "MiniWorld-StarMazeArm-v0", "extractor": "hsfa", "seed": 9}
+    (exact / "tb").mkdir(parents=True)
+    (exact / "run.json").write_text(json.dumps(settings | {"n_envs": 1, "ppo": {"n_steps": 128}}))
+    _log(exact / "tb", *_curve(80.0))
+    (exact / "evaluation.json").write_text(json.dumps({"episodes": 100, "agent": {"mean": 61.5}}))
     # event files that cannot be attributed to a run, and a run that logged nothing yet
     _log(root / "scratch", np.array([1]), np.array([1.0]))
     SummaryWriter(str(root / "StarMazeArm_pca_s0" / "tb")).close()
@@ -62,6 +73,7 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     expected = [
         "| agent | StarMazeArm | StarMazeRandom | WallGap | FourColoredRooms |",
         "| hSFA | **69** (52, 82) | – | **277** (184, 300) | – |",
+        "| hSFA, paper-exact | 80 (80, 80) | – | – | – |",
         "| NatureCNN | 415 (270, 592) | – | – | – |",
         "| PCA | – | – | – | **222** (222, 222) |",
         "| Random (paper) | 1134 (53, 1500) | 1073 (1, 1500) | 300 (300, 300) | 231 (9, 250) |",
@@ -72,7 +84,8 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     for line in expected:
         assert line in text
     # the run listing names the resumed run with its last step
-    assert "| FourColoredRooms | PCA | 7 | 640 | 222.0 |" in text
+    assert "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 222.0 | – |" in text
+    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 80.0 | 61.5 (100) |" in text
     assert "no rollout/ep_len_mean logged yet" in text and "scratch" in text
     for env in ("StarMazeArm", "WallGap", "FourColoredRooms"):
         image = out.parent / "img" / f"curves_{env}.png"
@@ -93,6 +106,10 @@ def test_report_replaces_only_its_section(runs: Path, tmp_path: Path):
     assert first.endswith("<!-- results-table:end -->\n\nHand-written notes.\n")
     assert "old table" not in first
     assert report.main([str(runs), "--out", str(out)]) == first  # idempotent
+    # a second study's table goes into its own section; the first is kept
+    both = report.main([str(runs), "--out", str(out), "--section", "schedule"])
+    assert both.startswith(first.removesuffix("\n")) and "<!-- schedule:start -->" in both
+    assert (out.parent / "img" / "schedule_curves_StarMazeArm.png").is_file()
 
 
 def test_replace_section_appends_and_rejects_broken_markers():

@@ -1,0 +1,35 @@
+"""Fixtures shared by the agent and training tests: random-walk frames and a small hSFA."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envs.collect import collect
+from torch_sfa import HSFA, LayerConfig
+
+ENV = "MiniWorld-StarMazeArm-v0"
+
+
+@pytest.fixture(scope="session")
+def frames() -> tuple[np.ndarray, np.ndarray]:
+    """1000 random-policy frames (T, 60, 80, 3) uint8 of the test env, and episode starts."""
+    data, _ = collect(ENV, 1000, seed=0, progress=False)
+    return data["observations"], data["episode_starts"]
+
+
+@pytest.fixture(scope="session")
+def hsfa_file(frames, tmp_path_factory):
+    """A small three-layer hSFA with 32 features, fitted in seconds.
+
+    Small patches keep it from overfitting 1000 frames, so that its features on new frames
+    are mostly inside the clipping range: equality tests then compare informative numbers.
+    """
+    layers = [
+        LayerConfig(8, field=(5, 5), stride=(5, 5)),
+        LayerConfig(8, field=(4, 4), stride=(4, 4)),
+        LayerConfig(32),
+    ]
+    path = tmp_path_factory.mktemp("models") / "hsfa.pt"
+    HSFA((3, 60, 80), layers).fit(*frames, progress=False).save(path)
+    return path

@@ -1,0 +1,260 @@
+"""The default rollout: worker processes, the one-file agent, interruption and resuming."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import envs  # noqa: F401  (registers the ids)
+from agents import (
+    FeatureVecEnv,
+    HSFAExtractor,
+    Rollout,
+    WorkerDiedError,
+    WorkerVecEnv,
+    make_ppo,
+    pixel_agent,
+)
+from experiments import bench_ppo, train
+
+ENV = "MiniWorld-StarMazeArm-v0"
+REPO = Path(__file__).resolve().parents[1]
+
+
+def short_episodes(n_envs: int, cls: type, **kwargs) -> object:
+    """``n_envs`` monitored StarMazeArm copies whose episodes end after 6 steps."""
+    return make_vec_env(
+        partial(train._make_task, ENV, max_episode_steps=6),
+        n_envs=n_envs,
+        seed=5,
+        vec_env_cls=cls,
+        vec_env_kwargs=kwargs,
+    )
+
+
+@pytest.mark.parametrize("with_features", [False, True])
+def test_worker_vec_env_gives_what_a_dummy_vec_env_gives(with_features, hsfa_file):
+    wrap = partial(FeatureVecEnv, extractor_class=HSFAExtractor, model=str(hsfa_file))
+    workers = short_episodes(3, WorkerVecEnv, n_workers=2, wrap=wrap if with_features else None)
+    dummy = short_episodes(3, DummyVecEnv)
+    if with_features:
+        dummy = wrap(dummy)
+    # frames are equal; features nearly (batches of 2 and 1 round differently from one of 3)
+    same = partial(np.allclose, rtol=1e-5, atol=1e-5) if with_features else np.array_equal
+    try:
+        assert [s.stop - s.start for s in workers.slices] == [2, 1]
+        assert workers.observation_space == dummy.observation_space
+        assert same(workers.reset(), dummy.reset())
+        rng, ended = np.random.default_rng(0), False
+        for _ in range(8):  # past the end of the first episodes
+            actions = rng.integers(3, size=3)
+            got, expected = workers.step(actions), dummy.step(actions)
+            ended |= bool(got[2].any())
+            assert same(got[0], expected[0])
+            for a, b in zip(got[1:3], expected[1:3], strict=True):
+                assert np.array_equal(a, b)
+            for a, b in zip(got[3], expected[3], strict=True):
+                assert a.keys() == b.keys()
+                if "terminal_observation" in a:
+                    assert same(a["terminal_observation"], b["terminal_observation"])
+        assert ended  # episodes ended and were reset
+        assert workers.get_attr("spec") == dummy.get_attr("spec")
+        for i in range(3):
+            workers.set_attr("marker", 10 + i, indices=[i])
+        assert workers.get_attr("marker", indices=[2, 0]) == [12, 10]
+        assert workers.env_method("get_wrapper_attr", "marker", indices=[1, 2]) == [11, 12]
+    finally:
+        workers.close()
+        dummy.close()
+
+
+def test_a_dead_worker_is_named_and_the_others_are_stopped():
+    env = short_episodes(4, WorkerVecEnv, n_workers=2)
+    env.reset()
+    victim, other = env.processes[1], env.processes[0]
+    os.kill(victim.pid, signal.SIGKILL)
+    victim.join(5)
+    with pytest.raises(
+        WorkerDiedError, match=r"worker 1 \(pid \d+, environments 2 to 3\) was killed by SIGKILL"
+    ):
+        env.step(np.zeros(4, dtype=int))
+    assert not other.is_alive()
+    env.close()  # closing after a death is quiet
+
+
+def test_rollout_keeps_the_paper_update_and_rejects_what_does_not_divide_it():
+    assert (Rollout().n_envs, Rollout().n_steps, Rollout().workers) == (16, 8, 2)
+    assert Rollout.paper_exact().n_steps == 128 and Rollout.paper_exact().is_paper_exact
+    with pytest.raises(
+        ValueError, match="does not divide the rollout of 128 steps; choose one of 1, 2, 4"
+    ):
+        Rollout(n_envs=3)
+
+
+def test_pixel_agent_acts_as_the_feature_agent_on_raw_observations(hsfa_file, tmp_path):
+    fast = make_ppo(
+        train.make_env(ENV, 2, seed=0),
+        "hsfa",
+        hsfa_file,
+        precompute_features=True,
+        seed=0,
+        n_epochs=2,
+    )
+    fast.learn(256)
+    raw_space = gym.make(ENV).observation_space
+    hsfa_copy = tmp_path / "hsfa.pt"
+    shutil.copy(hsfa_file, hsfa_copy)
+    pixel_agent(fast, raw_space, hsfa_copy, HSFAExtractor).save(tmp_path / "agent.zip")
+    hsfa_copy.unlink()  # the zip alone must suffice
+    loaded = PPO.load(tmp_path / "agent.zip")
+    assert isinstance(loaded.policy.features_extractor, HSFAExtractor)
+    assert loaded.num_timesteps == 256
+
+    env = gym.make(ENV)
+    obs, _ = env.reset(seed=3)
+    raw, feats = [], []
+    extractor = FeatureVecEnv(DummyVecEnv([lambda: gym.make(ENV)]), HSFAExtractor, model=hsfa_file)
+    for t in range(12):
+        raw.append(obs)
+        feats.append(extractor.features(obs[None])[0])
+        obs = env.step(t % 3)[0]
+    raw, feats = np.stack(raw), np.stack(feats)  # (12, 60, 80, 3) uint8 and (12, 32)
+    actions, _ = loaded.predict(raw, deterministic=True)
+    assert np.array_equal(actions, fast.predict(feats, deterministic=True)[0])
+    with torch.no_grad():
+        p_pixels = loaded.policy.get_distribution(loaded.policy.obs_to_tensor(raw)[0]).distribution
+        p_feats = fast.policy.get_distribution(torch.as_tensor(feats)).distribution
+    assert torch.allclose(p_pixels.probs, p_feats.probs, atol=1e-6)
+    assert loaded.predict(raw[0])[0] in (0, 1, 2)  # one frame as gym.make gives it
+
+
+def _children(pid: int) -> list[int]:
+    """The child processes of ``pid``, from /proc."""
+    tasks = Path(f"/proc/{pid}/task").glob("*")
+    return [int(c) for task in tasks for c in (task / "children").read_text().split()]
+
+
+def _start_training(run_dir: Path, hsfa_file: Path, *extra: str) -> subprocess.Popen:
+    argv = [
+        sys.executable, "-m", "experiments.train", "--env", ENV, "--extractor", "hsfa",
+        "--model", str(hsfa_file), "--precompute-features", "--steps", "1000000",
+        "--checkpoint-every", "256", "--threads", "1", "--no-progress", "--run-dir", str(run_dir),
+        *extra,
+    ]  # fmt: skip
+    return subprocess.Popen(
+        argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+def _wait_for_checkpoint(run: train.RunFiles, proc: subprocess.Popen, after: int = 0) -> int:
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        if run.checkpoint.is_file():
+            step = PPO.load(run.checkpoint).num_timesteps
+            if step > after:
+                return step
+        time.sleep(0.5)
+    proc.kill()
+    raise AssertionError("no checkpoint within 120 s")
+
+
+@pytest.mark.slow
+def test_a_killed_worker_or_sigterm_stops_training_with_a_message_and_resume_continues(
+    hsfa_file, tmp_path
+):
+    run = train.RunFiles(tmp_path / "run")
+    proc = _start_training(run.root, hsfa_file)
+    _wait_for_checkpoint(run, proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    assert "training stopped: the process got SIGTERM" in err and "--resume" in err
+
+    proc = _start_training(run.root, hsfa_file, "--resume")
+    before = PPO.load(run.checkpoint).num_timesteps
+    checkpoint = _wait_for_checkpoint(run, proc, after=before)
+    # the workers are children of multiprocessing's forkserver, a child of the trainer
+    workers = [w for child in _children(proc.pid) for w in _children(child)]
+    assert len(workers) == 2, workers
+    os.kill(workers[1], signal.SIGKILL)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    assert "environment worker" in err and "was killed by SIGKILL" in err
+    assert "python -m experiments.train" in err and "--resume" in err
+    assert f"resuming {run.root} at step {before}" in out
+    assert not any(Path(f"/proc/{p}").exists() for p in workers)  # no worker left behind
+
+    checkpoint = PPO.load(run.checkpoint).num_timesteps
+    train.main(
+        [
+            "--env", ENV, "--extractor", "hsfa", "--model", str(hsfa_file),
+            "--precompute-features", "--steps", str(checkpoint + 128), "--no-progress",
+            "--run-dir", str(run.root), "--resume",
+        ]
+    )  # fmt: skip
+    assert PPO.load(run.final).num_timesteps == checkpoint + 128
+
+
+def test_training_arguments_that_break_the_schedule_fail_at_once(hsfa_file, tmp_path, capsys):
+    base = ["--model", str(hsfa_file), "--steps", "128", "--run-dir", str(tmp_path / "r")]
+    cases = {
+        ("--n-envs", "3"): "--n-envs: n_envs=3 does not divide the rollout of 128 steps",
+        ("--threads", "0"): "--threads must be at least 1, got 0",
+        ("--workers", "0"): "--workers must be at least 1, got 0",
+        (
+            "--paper-exact",
+            "--n-envs",
+            "4",
+        ): "--paper-exact steps one environment, but --n-envs is 4",
+    }
+    for extra, message in cases.items():
+        with pytest.raises(SystemExit):
+            train.main([*base, *extra])
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_paper_exact_is_one_environment_of_128_steps_in_this_process(hsfa_file, tmp_path):
+    run = train.main(
+        ["--model", str(hsfa_file), "--precompute-features", "--paper-exact", "--steps", "128",
+         "--no-progress", "--run-dir", str(tmp_path / "r")]
+    )  # fmt: skip
+    settings = run.read_settings()
+    assert settings["paper_exact"] and settings["rollout"] == "paper-exact: 1 env x 128 steps"
+    assert (settings["n_envs"], settings["ppo"]["n_steps"], settings["workers"]) == (1, 128, 0)
+    assert PPO.load(run.checkpoint).n_steps == 128
+
+
+def test_bench_ppo_measures_both_setups_and_their_ratio(hsfa_file, capsys):
+    rates = bench_ppo.main(
+        [
+            "--configs",
+            "bare",
+            "hsfa-fast",
+            "--steps",
+            "128",
+            "--repeats",
+            "1",
+            "--hsfa",
+            str(hsfa_file),
+        ]
+    )
+    assert set(rates) == {(s, c) for s in ("default", "paper-exact") for c in ("bare", "hsfa-fast")}
+    assert all(r > 0 for r in rates.values())
+    out = capsys.readouterr().out
+    assert "hsfa-fast: default / paper-exact = " in out and "16 envs x 8 steps, 2 workers" in out
