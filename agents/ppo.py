@@ -82,11 +82,11 @@ class Rollout:
     def is_paper_exact(self) -> bool:
         return self == Rollout.paper_exact()
 
-    @property
-    def training_threads(self) -> int | None:
-        """torch threads for the training process: 1 beside workers, which have the CPUs
-        (measured faster than 2 on a 2-CPU machine); None (torch's default) without."""
-        return 1 if self.workers else None
+    def training_threads(self, precomputed_features: bool) -> int | None:
+        """torch threads for the training process: 1 beside workers that compute the
+        features, whose update is a small MLP's (2 threads only contend with the workers);
+        None (torch's default) otherwise, e.g. for a CNN trained in the policy."""
+        return 1 if self.workers and precomputed_features else None
 
     def describe(self) -> str:
         """E.g. "16 envs x 8 steps, 2 workers" or "paper-exact: 1 env x 128 steps"."""

@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="torch CPU threads of this process (default: what experiments.train uses for "
-        "each setup: 1 beside worker processes, torch's default without)",
+        "each pair: 1 when worker processes compute the features, torch's default otherwise)",
     )
     return parser
 
@@ -146,9 +146,10 @@ def main(argv: Sequence[str] | None = None) -> dict[tuple[str, str], float]:
         parser.error(f"--steps must be a multiple of {Rollout().n_envs}, got {args.steps}")
     torch_default = torch.get_num_threads()
 
-    def threads(setup: str) -> int:
-        """What experiments.train uses for this setup, unless --threads says otherwise."""
-        return args.threads or SETUPS[setup].training_threads or torch_default
+    def threads(setup: str, config: str) -> int:
+        """What experiments.train uses for this pair, unless --threads says otherwise."""
+        precomputed = config.endswith("-fast")
+        return args.threads or SETUPS[setup].training_threads(precomputed) or torch_default
 
     tmp = tempfile.TemporaryDirectory()
     kinds = {c.partition("-")[0] for c in args.configs} & set(FITTED_EXTRACTORS)
@@ -171,7 +172,7 @@ def main(argv: Sequence[str] | None = None) -> dict[tuple[str, str], float]:
     rates: dict[tuple[str, str], list[float]] = {key: [] for key in runners}
     for r in range(args.repeats):
         for key, run in runners.items():
-            torch.set_num_threads(threads(key[0]))
+            torch.set_num_threads(threads(*key))
             rates[key].append(run(args.steps))
             setup, config = key
             line = f"round {r + 1}/{args.repeats} {setup:<12}{config:<11}{rates[key][-1]:7.1f}"
@@ -186,12 +187,13 @@ def main(argv: Sequence[str] | None = None) -> dict[tuple[str, str], float]:
         f"\n{args.env}, {args.steps} steps x {args.repeats} rounds, torch {torch.__version__}, "
         f"{cpu}, device {args.device}"
     )
-    names = {s: f"{SETUPS[s].describe()}, {threads(s)} torch threads" for s in args.setups}
+    names = {s: SETUPS[s].describe() for s in args.setups}
     print("| configuration | " + " | ".join(f"{s} ({names[s]})" for s in args.setups) + " |")
     print("| --- |" + " ---: |" * len(args.setups))
     for config in args.configs:
         cells = [
-            f"{median[s, config]:.0f} ({', '.join(f'{v:.0f}' for v in rates[s, config])})"
+            f"{median[s, config]:.0f} ({', '.join(f'{v:.0f}' for v in rates[s, config])}; "
+            f"{threads(s, config)} threads)"
             for s in args.setups
         ]
         print(f"| {config} | " + " | ".join(cells) + " |")

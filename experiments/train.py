@@ -247,8 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--threads",
         type=int,
         default=None,
-        help="torch CPU threads of this process (default: 1 with worker processes, which "
-        "have the CPUs; torch's default otherwise)",
+        help="torch CPU threads of this process (default: 1 when worker processes compute "
+        "the features, torch's default otherwise)",
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--verbose", action="store_true", help="print SB3's training tables")
@@ -386,7 +386,7 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
     args = parser.parse_args(argv)
     _check_args(parser, args)
     if args.threads is None:
-        args.threads = args.rollout.training_threads
+        args.threads = args.rollout.training_threads(args.precompute_features)
     if args.threads:
         torch.set_num_threads(args.threads)
     run = RunFiles(args.run_dir)

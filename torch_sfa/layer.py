@@ -70,8 +70,9 @@ class HSFALayer(nn.Module):
     """
 
     #: up to this many patch values per batch, the first SFA runs on copied patches, beyond
-    #: it as a strided convolution (fewer, larger kernels; faster from a few frames on)
-    patch_copy_limit = 2**19
+    #: it as a strided convolution (fewer, larger kernels): on the project machine the
+    #: convolution is faster from 4 frames of the paper's first layer on (2**17 = 2.6 frames)
+    patch_copy_limit = 2**17
 
     def __init__(
         self,
