@@ -9,12 +9,18 @@
   (Miniworld's ``agent.dir``: the agent faces the (x, z) direction (cos h, -sin h));
 - a per-environment OpenGL display list, so several environments in one process (e.g. a
   vectorised SB3 env) each render their own world (upstream compiles every world into list 1);
+- a layout built once: subclasses add their rooms in ``_gen_rooms`` and place the box, props
+  and agent in ``_place_entities``; later resets reuse the rooms, their geometry and the
+  compiled display list, and only place the entities again (Miniworld rebuilds everything,
+  which made a reset cost as much as a dozen steps). Not with ``domain_rand``, whose textures
+  change from episode to episode;
 - a faster observation frame buffer (:mod:`envs.rendering`).
 """
 
 from __future__ import annotations
 
 import contextlib
+from dataclasses import dataclass
 import io
 import math
 import sys
@@ -53,6 +59,15 @@ from envs.textures import preload_texture
 TWO_PI = 2.0 * math.pi
 
 
+@dataclass
+class _Layout:
+    """The parts of a world that stay the same from reset to reset."""
+
+    rooms: list
+    wall_segs: np.ndarray
+    room_probs: np.ndarray
+
+
 @contextlib.contextmanager
 def _quiet_multisample_fallback():
     """Drop Miniworld's "Falling back to num_samples=..." prints, keep any other output."""
@@ -65,7 +80,8 @@ def _quiet_multisample_fallback():
 
 
 class NavigationEnv(MiniWorldEnv):
-    """Base class: subclasses build rooms in ``_gen_world`` and set ``self.box`` (or None).
+    """Base class: subclasses add rooms in ``_gen_rooms``, place entities in ``_place_entities``
+    and set ``self.box`` (or None) there.
 
     Args:
         max_episode_steps: episode limit (truncation).
@@ -76,6 +92,8 @@ class NavigationEnv(MiniWorldEnv):
     def __init__(self, max_episode_steps: int, **kwargs):
         self.box: Box | None = None
         self._static_list = 0
+        self._static_key: tuple | None = None  # what the display list was compiled from
+        self._layout: _Layout | None = None
         with _quiet_multisample_fallback():
             MiniWorldEnv.__init__(self, max_episode_steps=max_episode_steps, **kwargs)
         self.action_space = spaces.Discrete(self.actions.move_forward + 1)
@@ -105,6 +123,24 @@ class NavigationEnv(MiniWorldEnv):
         if self.box is not None and self.near(self.box):
             reward, terminated, truncated = self._reward(), True, False
         return obs, reward, terminated, truncated, {**info, **self.ground_truth()}
+
+    # ----- the world: rooms once, entities every reset -----------------------------------------
+
+    def _gen_rooms(self) -> None:
+        """Add the rooms and connect them (``add_room``, ``connect_rooms``); no randomness."""
+        raise NotImplementedError
+
+    def _place_entities(self) -> None:
+        """Place the box, static props and the agent: every reset, from ``np_random``."""
+        raise NotImplementedError
+
+    def _gen_world(self):
+        if self._layout is None or self.domain_rand:
+            self._gen_rooms()
+        else:
+            self.rooms.extend(self._layout.rooms)
+            self.wall_segs, self.room_probs = self._layout.wall_segs, self._layout.room_probs
+        self._place_entities()
 
     # ----- placement ----------------------------------------------------------------------------
 
@@ -142,9 +178,24 @@ class NavigationEnv(MiniWorldEnv):
             for name in names | set(getattr(room, "wall_tex_names", ())):
                 preload_texture(name)
         super()._gen_static_data()
+        if not self.domain_rand:
+            self._layout = _Layout(list(self.rooms), self.wall_segs, self.room_probs)
 
     def _render_static(self):
-        """Compile rooms, lights and static entities into this environment's display list."""
+        """Compile rooms, lights and static entities into this environment's display list.
+
+        The list is kept when nothing it draws has changed since it was compiled.
+        """
+        static = tuple(
+            (type(e).__name__, getattr(e, "mesh_name", None), tuple(e.pos), e.dir, e.height)
+            for e in self.entities
+            if e.is_static
+        )
+        lights = (tuple(self.light_pos), tuple(self.light_ambient), tuple(self.light_color))
+        key = (tuple(map(id, self.rooms)), static, lights)
+        if self._static_list and key == self._static_key:
+            return
+        self._static_key = key
         if self._static_list:
             glDeleteLists(self._static_list, 1)
         self._static_list = glGenLists(1)

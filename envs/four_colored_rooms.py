@@ -83,7 +83,7 @@ class FourColoredRooms(NavigationEnv, utils.EzPickle):
         NavigationEnv.__init__(self, max_episode_steps=max_episode_steps, **kwargs)
         utils.EzPickle.__init__(self, target=target, max_episode_steps=max_episode_steps, **kwargs)
 
-    def _gen_world(self):
+    def _gen_rooms(self):
         register_wall_textures()
         rooms = {}
         for name, (bounds, _) in ROOMS.items():
@@ -102,5 +102,6 @@ class FourColoredRooms(NavigationEnv, utils.EzPickle):
                 wall = next(i for i, p in enumerate(room_a.portals) if len(p) > portals_before[i])
                 self.rooms[-1].wall_tex_name = room_a.wall_tex_names[wall]
 
+    def _place_entities(self):
         self.box = self.place_anywhere(Box(color="red")) if self.target else None
         self.place_anywhere(self.agent)

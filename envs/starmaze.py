@@ -79,12 +79,14 @@ class StarMaze(NavigationEnv, utils.EzPickle):
             **kwargs,
         )
 
-    def _gen_world(self):
+    def _gen_rooms(self):
         hub = self.add_room(outline=HUB_OUTLINE)
         for degrees, (min_x, max_x) in ARMS:
             arm = self.add_room(outline=rotate_outline(FIRST_ARM_OUTLINE, degrees))
             self.connect_rooms(hub, arm, min_x=min_x, max_x=max_x)
 
+    def _place_entities(self):
+        hub = self.rooms[0]
         self.box = None
         if self.target == "arm":
             self.box = self.place_entity(Box(color="red"), pos=ARM_BOX_POS.copy(), dir=0.0)

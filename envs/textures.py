@@ -105,15 +105,25 @@ def png_pixels(path: str) -> np.ndarray:
 def preload_texture(name: str) -> None:
     """Put Miniworld's built-in texture ``NAME_1.png`` into its cache, if not there yet.
 
-    ``Texture.get(name)`` then returns it without reconverting. Names that are generated
-    (:func:`register_texture`) or have no such file are left alone.
+    ``Texture.get(name)`` then returns it without reconverting. It also records the texture's
+    variants (``NAME_1.png``, ``NAME_2.png``, ... as ``Texture.get`` finds them) in
+    ``Texture.tex_paths``, which Miniworld reads but never fills, so that ``Texture.get``
+    stops resolving up to ten file paths on every call: a third of each reset's time. Names
+    that are generated (:func:`register_texture`) or have no such file are left alone.
     """
     if name in Texture.tex_paths:
         return
-    path = get_file_path("textures", f"{name}_1", "png")
-    if path in Texture.tex_cache or not os.path.exists(path):
+    paths = []
+    for i in range(1, 10):
+        path = get_file_path("textures", f"{name}_{i}", "png")
+        if not os.path.exists(path):
+            break
+        paths.append(path)
+    if not paths:
         return
-    Texture.tex_cache[path] = Texture(_upload(png_pixels(path)), name)
+    Texture.tex_paths[name] = paths
+    if paths[0] not in Texture.tex_cache:
+        Texture.tex_cache[paths[0]] = Texture(_upload(png_pixels(paths[0])), name)
 
 
 def _upload(image: np.ndarray) -> _GLTexture:

@@ -37,10 +37,13 @@ class WallGap(NavigationEnv, utils.EzPickle):
         NavigationEnv.__init__(self, max_episode_steps=max_episode_steps, **kwargs)
         utils.EzPickle.__init__(self, target=target, max_episode_steps=max_episode_steps, **kwargs)
 
-    def _gen_world(self):
+    def _gen_rooms(self):
         upper = self.add_rect_room(**UPPER_ROOM, **ROOM_STYLE)
         lower = self.add_rect_room(**LOWER_ROOM, **ROOM_STYLE)
         self.connect_rooms(upper, lower, min_x=GAP_X[0], max_x=GAP_X[1])
+
+    def _place_entities(self):
+        upper, lower = self.rooms[:2]  # (a third, the passage through the gap, follows)
 
         self.box = self.place_entity(Box(color="red"), room=lower) if self.target else None
         self.place_entity(

@@ -31,13 +31,14 @@ from experiments.report import TASKS
 
 __all__ = ["RATES", "SCALES", "Scale", "Step", "plan", "main"]
 
-# Throughput on the project machine (2-core Intel Xeon VM, no GPU), per second, from the step
-# times of `make reproduce-small` (2026-12-15: 20,000 frames, 15,000 PPO steps; 36.7 min in
-# all, docs/analysis.md) less STARTUP_S each, averaged over layouts or tasks and rounded down,
-# since the machine's speed drifts by up to 2x. Frames: envs.collect with one worker, with the
-# time to write the file; hSFA and PCA fits; analyses including the figures. PPO: environment
-# steps of experiments.train with the paper's settings and one environment, hSFA and PCA with
-# --precompute-features (WallGap and FourColoredRooms render slower than StarMaze).
+# Throughput on the project machine (2-core Intel Xeon VM, no GPU), per second, rounded down,
+# since the machine's speed drifts. Frames, fits and analyses: from the step times of
+# `make reproduce-small` (2026-12-15: 20,000 frames) less STARTUP_S each, averaged over layouts;
+# frames with envs.collect's one worker and the time to write the file, analyses with their
+# figures. PPO: environment steps of experiments.train with its default rollout (8
+# environments x 16 steps in 2 workers; hSFA and PCA with --precompute-features), from
+# `python -m experiments.bench_ppo --setups default --configs hsfa-fast pca-fast naturecnn
+# customcnn` on StarMazeArm (WallGap and FourColoredRooms render slower than StarMaze).
 RATES = {
     "collect": 2000.0,
     "fit_hsfa": 650.0,

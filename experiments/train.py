@@ -6,7 +6,7 @@
 Uses the paper's PPO settings and update schedule: every update sees 128 fresh environment
 steps, 10 epochs of minibatches of 128, learning rate 2.5e-4, entropy coefficient 0.01, clip
 range 0.1, SB3's defaults otherwise (gamma 0.99, GAE lambda 0.95). By default the 128 steps
-come from 16 environments x 8 steps, stepped by 2 worker processes that render at the same
+come from 8 environments x 16 steps, stepped by 2 worker processes that render at the same
 time (with --precompute-features they compute the frozen features too); --paper-exact is the
 paper's literal setting, one environment x 128 steps in this process. A run directory holds
 
@@ -334,12 +334,17 @@ def _feature_wrap(args: argparse.Namespace, model: Path) -> Callable[[VecEnv], V
 def _resume(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
     saved = run.read_settings()
     now = _settings(args)
-    saved.setdefault("paper_exact", False)  # runs from before the setting was recorded
+    # runs from before the setting was recorded had n_steps 128, so one env was paper-exact
+    saved.setdefault("paper_exact", saved.get("n_envs") == 1)
     for key in ("env", "extractor", "precompute_features", "trainable", "n_envs", "paper_exact"):
         if saved[key] != now[key]:
+            own = ""
+            if key in ("n_envs", "paper_exact"):
+                flag = "--paper-exact" if saved["paper_exact"] else f"--n-envs {saved['n_envs']}"
+                own = f" ({flag})"
             raise ValueError(
                 f"{run.root} is a run with {key}={saved[key]!r}, not {now[key]!r}; "
-                "resume it with its own settings or choose another --run-dir"
+                f"resume it with its own settings{own} or choose another --run-dir"
             )
     return PPO.load(run.training_state(), env=env, device=args.device)
 

@@ -243,6 +243,38 @@ def test_fast_png_decoding_matches_pyglet():
     np.testing.assert_array_equal(png_pixels(path), reference)
 
 
+@pytest.mark.parametrize("env_id", envs.ENV_IDS)
+def test_later_resets_reuse_the_layout_and_give_what_a_fresh_env_gives(make, env_id):
+    env = make(env_id)
+    env.reset(seed=0)
+    rooms = env.unwrapped.rooms
+    for seed in (1, 2):
+        obs, info = env.reset(seed=seed)
+        assert all(a is b for a, b in zip(env.unwrapped.rooms, rooms, strict=True))  # reused
+        fresh_obs, fresh_info = make(env_id).reset(seed=seed)
+        np.testing.assert_array_equal(obs, fresh_obs)
+        np.testing.assert_array_equal(info["pos"], fresh_info["pos"])
+        fresh = make(env_id)
+        fresh.reset(seed=seed)
+        for action in (2, 2, 0, 2, 1, 2):
+            np.testing.assert_array_equal(env.step(action)[0], fresh.step(action)[0])
+
+
+def test_resets_resolve_no_texture_paths_after_the_first(make, monkeypatch):
+    import miniworld.opengl
+
+    env = make("MiniWorld-StarMazeArm-v0")
+    first, _ = env.reset(seed=0)
+    lookups = []
+    resolve = miniworld.opengl.get_file_path
+    monkeypatch.setattr(
+        miniworld.opengl, "get_file_path", lambda *a: lookups.append(a) or resolve(*a)
+    )
+    again, _ = env.reset(seed=0)
+    assert lookups == []  # Texture.get found every inventory in Texture.tex_paths
+    np.testing.assert_array_equal(first, again)  # with the same textures
+
+
 # ----- data collection ------------------------------------------------------------------------
 
 

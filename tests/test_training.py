@@ -97,7 +97,7 @@ def test_a_dead_worker_is_named_and_the_others_are_stopped():
 
 
 def test_rollout_keeps_the_paper_update_and_rejects_what_does_not_divide_it():
-    assert (Rollout().n_envs, Rollout().n_steps, Rollout().workers) == (16, 8, 2)
+    assert (Rollout().n_envs, Rollout().n_steps, Rollout().workers) == (8, 16, 2)
     assert Rollout.paper_exact().n_steps == 128 and Rollout.paper_exact().is_paper_exact
     with pytest.raises(
         ValueError, match="does not divide the rollout of 128 steps; choose one of 1, 2, 4"
@@ -199,6 +199,17 @@ def test_a_killed_worker_or_sigterm_stops_training_with_a_message_and_resume_con
     assert f"resuming {run.root} at step {before}" in out
     assert not any(Path(f"/proc/{p}").exists() for p in workers)  # no worker left behind
 
+    # kill -9 of the trainer itself: its workers see the pipe close and exit
+    proc = _start_training(run.root, hsfa_file, "--resume")
+    _wait_for_checkpoint(run, proc, after=checkpoint)
+    workers = [w for child in _children(proc.pid) for w in _children(child)]
+    proc.kill()
+    proc.communicate(timeout=30)
+    deadline = time.monotonic() + 30
+    while any(Path(f"/proc/{p}").exists() for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert workers and not any(Path(f"/proc/{p}").exists() for p in workers)
+
     checkpoint = PPO.load(run.checkpoint).num_timesteps
     train.main(
         [
@@ -229,7 +240,7 @@ def test_training_arguments_that_break_the_schedule_fail_at_once(hsfa_file, tmp_
     assert not (tmp_path / "r").exists()
 
 
-def test_paper_exact_is_one_environment_of_128_steps_in_this_process(hsfa_file, tmp_path):
+def test_paper_exact_is_one_environment_of_128_steps_in_this_process(hsfa_file, tmp_path, capsys):
     run = train.main(
         ["--model", str(hsfa_file), "--precompute-features", "--paper-exact", "--steps", "128",
          "--no-progress", "--run-dir", str(tmp_path / "r")]
@@ -238,6 +249,11 @@ def test_paper_exact_is_one_environment_of_128_steps_in_this_process(hsfa_file, 
     assert settings["paper_exact"] and settings["rollout"] == "paper-exact: 1 env x 128 steps"
     assert (settings["n_envs"], settings["ppo"]["n_steps"], settings["workers"]) == (1, 128, 0)
     assert PPO.load(run.checkpoint).n_steps == 128
+    # resuming it with the default rollout would change its schedule: refused, naming the flag
+    with pytest.raises(SystemExit):
+        train.main(["--model", str(hsfa_file), "--precompute-features", "--steps", "256",
+                    "--no-progress", "--run-dir", str(run.root), "--resume"])  # fmt: skip
+    assert "resume it with its own settings (--paper-exact)" in capsys.readouterr().err
 
 
 def test_bench_ppo_measures_both_setups_and_their_ratio(hsfa_file, capsys):
@@ -257,4 +273,4 @@ def test_bench_ppo_measures_both_setups_and_their_ratio(hsfa_file, capsys):
     assert set(rates) == {(s, c) for s in ("default", "paper-exact") for c in ("bare", "hsfa-fast")}
     assert all(r > 0 for r in rates.values())
     out = capsys.readouterr().out
-    assert "hsfa-fast: default / paper-exact = " in out and "16 envs x 8 steps, 2 workers" in out
+    assert "hsfa-fast: default / paper-exact = " in out and "8 envs x 16 steps, 2 workers" in out
