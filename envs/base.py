@@ -20,10 +20,10 @@
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
 import io
 import math
 import sys
+from dataclasses import dataclass
 
 import numpy as np
 from gymnasium import spaces
