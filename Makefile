@@ -58,7 +58,7 @@ STARMAZE_RUN  := runs/StarMazeArm_hsfa_s$(SEED)
 .PHONY: starmaze
 
 $(STARMAZE_DATA): | $(STAMP)
-	$(PY) -m envs.collect --env MiniWorld-StarMaze-v0 --steps $(FRAMES) --seed 0 --workers 2 --out $@
+	$(PY) -m envs.collect --env MiniWorld-StarMaze-v0 --steps $(FRAMES) --seed 0 --out $@
 
 $(STARMAZE_HSFA): $(STARMAZE_DATA) | $(STAMP)
 	$(PY) -m experiments.fit_hsfa --data $< --out $@
