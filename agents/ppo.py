@@ -45,7 +45,7 @@ ADAM_KWARGS: dict[str, Any] = dict(eps=1e-5, fused=True)
 class Rollout:
     """How the paper's 128-step rollout of each PPO update is collected.
 
-    The default steps 8 environments for 16 steps each, in 2 worker processes that render at
+    The default steps 16 environments for 8 steps each, in 2 worker processes that render at
     the same time (and compute frozen features there, batched over their environments):
     every update still sees 128 fresh steps, 10 epochs of one minibatch of 128, as in the
     paper. :meth:`paper_exact` is the paper's literal setting, one environment for 128 steps.
@@ -55,7 +55,7 @@ class Rollout:
         workers: processes that step the environments (0: all in the training process).
     """
 
-    n_envs: int = 8
+    n_envs: int = 16
     workers: int = 2
 
     def __post_init__(self) -> None:
@@ -89,7 +89,7 @@ class Rollout:
         return 1 if self.workers and precomputed_features else None
 
     def describe(self) -> str:
-        """E.g. "8 envs x 16 steps, 2 workers" or "paper-exact: 1 env x 128 steps"."""
+        """E.g. "16 envs x 8 steps, 2 workers" or "paper-exact: 1 env x 128 steps"."""
         if self.is_paper_exact:
             return f"paper-exact: 1 env x {self.n_steps} steps"
         workers = f", {self.workers} workers" if self.workers else ""

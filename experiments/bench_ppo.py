@@ -4,7 +4,7 @@
 
 Measures, in one process and one run, each configuration under each rollout setup:
 
-- setups: ``default`` (what ``experiments.train`` does: 8 environments x 16 steps in 2 worker
+- setups: ``default`` (what ``experiments.train`` does: 16 environments x 8 steps in 2 worker
   processes) and ``paper-exact`` (one environment x 128 steps in this process);
 - configurations: ``bare`` (the same monitored environments, random actions, no learning),
   ``hsfa-fast`` (the hSFA fast path of ``--precompute-features``: features once per step, in

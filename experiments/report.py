@@ -50,8 +50,8 @@ __all__ = [
 TAG = "rollout/ep_len_mean"
 TASKS = ("StarMazeArm", "StarMazeRandom", "WallGap", "FourColoredRooms")
 AGENT_ORDER = ("hsfa", "naturecnn", "customcnn", "pca")
-#: the rollout of experiments.train's default, 8 environments x 16 steps (agents.Rollout)
-DEFAULT_ROLLOUT = "8x16"
+#: the rollout of experiments.train's default, 16 environments x 8 steps (agents.Rollout)
+DEFAULT_ROLLOUT = "16x8"
 NAMES = EXTRACTOR_NAMES
 
 # Lange et al., Table "results" (tab:results; also /work/shared/specs/environments.md): mean
@@ -112,7 +112,7 @@ class Run:
         steps: (P,) environment steps at which ``TAG`` was logged, ascending.
         values: (P,) the logged mean episode lengths.
         rollout: how each update's 128 steps were collected: :data:`DEFAULT_ROLLOUT`
-            ("8x16", 8 environments x 16 steps), "paper-exact" (1 x 128), or "NxS"; "" when
+            ("16x8", 16 environments x 8 steps), "paper-exact" (1 x 128), or "NxS"; "" when
             the run has no run.json.
     """
 
@@ -411,7 +411,7 @@ def results_section(
         f"Last logged `{tag}` (SB3: mean length of the last 100 training episodes) of each "
         "run; mean over seeds with (min, max). Random and optimal rows: the paper's numbers. "
         "Every PPO update sees 128 fresh steps (10 epochs of one minibatch of 128): rows "
-        f"without a label collected them as 8 environments x 16 steps ({DEFAULT_ROLLOUT}, "
+        f"without a label collected them as 16 environments x 8 steps ({DEFAULT_ROLLOUT}, "
         "`experiments.train`'s default), rows marked paper-exact as one environment x 128 "
         "steps (`--paper-exact`, the paper's setting).",
         "",

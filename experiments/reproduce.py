@@ -35,8 +35,8 @@ __all__ = ["RATES", "SCALES", "Scale", "Step", "plan", "main"]
 # since the machine's speed drifts. Frames, fits and analyses: from the step times of
 # `make reproduce-small` (2026-12-15: 20,000 frames) less STARTUP_S each, averaged over layouts;
 # frames with envs.collect's one worker and the time to write the file, analyses with their
-# figures. PPO: environment steps of experiments.train with its default rollout (8
-# environments x 16 steps in 2 workers; hSFA and PCA with --precompute-features), from
+# figures. PPO: environment steps of experiments.train with its default rollout (16
+# environments x 8 steps in 2 workers; hSFA and PCA with --precompute-features), from
 # `python -m experiments.bench_ppo --setups default --configs hsfa-fast pca-fast naturecnn
 # customcnn` on StarMazeArm (WallGap and FourColoredRooms render slower than StarMaze).
 RATES = {

@@ -6,7 +6,7 @@
 Uses the paper's PPO settings and update schedule: every update sees 128 fresh environment
 steps, 10 epochs of minibatches of 128, learning rate 2.5e-4, entropy coefficient 0.01, clip
 range 0.1, SB3's defaults otherwise (gamma 0.99, GAE lambda 0.95). By default the 128 steps
-come from 8 environments x 16 steps, stepped by 2 worker processes that render at the same
+come from 16 environments x 8 steps, stepped by 2 worker processes that render at the same
 time (with --precompute-features they compute the frozen features too); --paper-exact is the
 paper's literal setting, one environment x 128 steps in this process. A run directory holds
 

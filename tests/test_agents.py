@@ -237,7 +237,7 @@ def test_train_resumes_the_step_count_and_the_logs(hsfa_file, tmp_path):
     run = train.main([*args, "--steps", "256"])
     assert PPO.load(run.checkpoint).num_timesteps == 256  # written at the end too
     assert PPO.load(run.final).num_timesteps == 256
-    assert run.read_settings()["rollout"] == "8 envs x 16 steps, 2 workers"
+    assert run.read_settings()["rollout"] == "16 envs x 8 steps, 2 workers"
     with pytest.raises(SystemExit):  # an existing run is never silently overwritten
         train.main([*args, "--steps", "512"])
 

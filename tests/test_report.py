@@ -42,7 +42,7 @@ def runs(tmp_path: Path) -> Path:
     # a run under another name, identified by its run.json, resumed into a second event file
     odd = root / "my-pca-run"
     odd.mkdir(parents=True)
-    default_rollout = {"n_envs": 8, "ppo": {"n_steps": 16}}
+    default_rollout = {"n_envs": 16, "ppo": {"n_steps": 8}}
     (odd / "run.json").write_text(
         json.dumps(
             {"env": "MiniWorld-FourColoredRooms-v0", "extractor": "pca", "seed": 7}
@@ -84,7 +84,7 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     for line in expected:
         assert line in text
     # the run listing names the resumed run with its last step
-    assert "| FourColoredRooms | PCA | 8x16 | 7 | 640 | 222.0 | – |" in text
+    assert "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 222.0 | – |" in text
     assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 80.0 | 61.5 (100) |" in text
     assert "no rollout/ep_len_mean logged yet" in text and "scratch" in text
     for env in ("StarMazeArm", "WallGap", "FourColoredRooms"):

@@ -97,7 +97,7 @@ def test_a_dead_worker_is_named_and_the_others_are_stopped():
 
 
 def test_rollout_keeps_the_paper_update_and_rejects_what_does_not_divide_it():
-    assert (Rollout().n_envs, Rollout().n_steps, Rollout().workers) == (8, 16, 2)
+    assert (Rollout().n_envs, Rollout().n_steps, Rollout().workers) == (16, 8, 2)
     assert Rollout.paper_exact().n_steps == 128 and Rollout.paper_exact().is_paper_exact
     with pytest.raises(
         ValueError, match="does not divide the rollout of 128 steps; choose one of 1, 2, 4"
@@ -273,4 +273,4 @@ def test_bench_ppo_measures_both_setups_and_their_ratio(hsfa_file, capsys):
     assert set(rates) == {(s, c) for s in ("default", "paper-exact") for c in ("bare", "hsfa-fast")}
     assert all(r > 0 for r in rates.values())
     out = capsys.readouterr().out
-    assert "hsfa-fast: default / paper-exact = " in out and "8 envs x 16 steps, 2 workers" in out
+    assert "hsfa-fast: default / paper-exact = " in out and "16 envs x 8 steps, 2 workers" in out
