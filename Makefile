@@ -76,7 +76,8 @@ starmaze: $(STARMAZE_HSFA) | $(STAMP)  ## the paper's main run: hSFA + PPO on St
 	@echo "view them with:   $(VENV)/bin/tensorboard --logdir $(STARMAZE_RUN)/tb"
 
 # ---- the default rollout against --paper-exact: same hSFA, seeds and step budget -------------
-# Long (about 40 min on the 2-core machine): PPO + hSFA on StarMazeArm, SCHEDULE_SEEDS each way,
+# Long (a default run took 5.6 min, a paper-exact one 12.4 min): PPO + hSFA on StarMazeArm,
+# SCHEDULE_SEEDS each way,
 # evaluated, then tabled into docs/results.md's "schedule" section by experiments.report.
 SCHEDULE_STEPS ?= 300000
 SCHEDULE_SEEDS ?= 0 1
@@ -105,7 +106,7 @@ compare-schedules: $(STARMAZE_HSFA) | $(STAMP)  ## default rollout vs --paper-ex
 reproduce: $(STAMP)  ## the whole study at the paper's size (80k frames, 5 seeds, 1-2M steps: days on a CPU)
 	$(PY) -m experiments.reproduce --scale paper
 
-reproduce-small: $(STAMP)  ## the study at reduced size (20k frames, 2 seeds, 15k steps: 37 min measured)
+reproduce-small: $(STAMP)  ## the study at reduced size (20k frames, 2 seeds, 15k steps; --dry-run prints its estimate)
 	$(PY) -m experiments.reproduce --scale small
 
 reproduce-smoke: $(STAMP)  ## every step of the study on 1,000 frames and 512 PPO steps (minutes; measures nothing)

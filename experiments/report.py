@@ -403,10 +403,12 @@ def results_section(
     curves: dict[str, Path],
     out: Path,
     tag: str = TAG,
+    section: str = "results-table",
 ) -> str:
+    command = "experiments.report" + ("" if section == "results-table" else f" --section {section}")
     lines = [
         "<!-- written by python -m experiments.report; edits inside the markers are lost -->",
-        "## Mean episode length at the end of training (`python -m experiments.report`)",
+        f"### Mean episode length at the end of training (`python -m {command}`)",
         "",
         f"Last logged `{tag}` (SB3: mean length of the last 100 training episodes) of each "
         "run; mean over seeds with (min, max). Random and optimal rows: the paper's numbers. "
@@ -417,16 +419,16 @@ def results_section(
         "",
         *results_table(runs),
         "",
-        "### Runs",
+        "#### Runs",
         "",
         *runs_table(runs, tag),
     ]
     if skipped:
         lines += ["", "Not included:", "", *[f"- {s}" for s in skipped]]
-    lines += ["", "### Training curves", ""]
+    lines += ["", "#### Training curves", ""]
     for env, path in curves.items():
         lines += [f"![{env} training curves]({_relative(path, out)})", ""]
-    lines += ['### The paper\'s table (Lange et al., Table "results"), for comparison', ""]
+    lines += ['#### The paper\'s table (Lange et al., Table "results"), for comparison', ""]
     lines += paper_table()
     return "\n".join(lines)
 
@@ -604,7 +606,7 @@ def main(argv: Sequence[str] | None = None) -> str:
             plot_curves(curves[env], env, runs)
     try:
         if runs:
-            section = results_section(runs, skipped, curves, args.out, args.tag)
+            section = results_section(runs, skipped, curves, args.out, args.tag, args.section)
             text = replace_section(text, args.section, section)
         else:
             print(f"no run in {folders} has logged {args.tag}: results table left as it is")

@@ -1,6 +1,6 @@
 """The whole study by one command: data, fits, representation analysis, PPO runs, report.
 
-    python -m experiments.reproduce --scale small     # about 40 minutes on a 2-core CPU
+    python -m experiments.reproduce --scale small     # planned at 34 minutes on a 2-core CPU
     python -m experiments.reproduce --scale paper     # the paper's size: days on a CPU
     python -m experiments.reproduce --scale small --dry-run   # only print the plan
 
@@ -36,9 +36,11 @@ __all__ = ["RATES", "SCALES", "Scale", "Step", "plan", "main"]
 # `make reproduce-small` (2026-12-15: 20,000 frames) less STARTUP_S each, averaged over layouts;
 # frames with envs.collect's one worker and the time to write the file, analyses with their
 # figures. PPO: environment steps of experiments.train with its default rollout (16
-# environments x 8 steps in 2 workers; hSFA and PCA with --precompute-features), from
-# `python -m experiments.bench_ppo --setups default --configs hsfa-fast pca-fast naturecnn
-# customcnn` on StarMazeArm (WallGap and FourColoredRooms render slower than StarMaze).
+# environments x 8 steps in 2 workers): hSFA (--precompute-features) and NatureCNN from
+# `make bench-ppo` and `make starmaze` (1,035 and 279 steps/s in the benchmark, 854 for hSFA
+# over a whole 1,000,000-step run); PCA and CustomCNN are still the one-environment rates of
+# `make reproduce-small`, so their estimates run long. WallGap and FourColoredRooms render
+# slower than StarMaze.
 RATES = {
     "collect": 2000.0,
     "fit_hsfa": 650.0,
@@ -46,9 +48,9 @@ RATES = {
     "analyze_hsfa": 480.0,  # with --per-layer: 152 to 174 s for 80,000 frames (2026-12-15)
     "analyze_pca": 3500.0,
     "analyze_naturecnn": 2000.0,
-    "ppo_hsfa": 350.0,
+    "ppo_hsfa": 800.0,
     "ppo_pca": 450.0,
-    "ppo_naturecnn": 170.0,
+    "ppo_naturecnn": 250.0,
     "ppo_customcnn": 250.0,
 }
 TASK_LAYOUT = {
