@@ -12,7 +12,7 @@
 - a layout built once: subclasses add their rooms in ``_gen_rooms`` and place the box, props
   and agent in ``_place_entities``; later resets reuse the rooms, their geometry and the
   compiled display list, and only place the entities again (Miniworld rebuilds everything,
-  which made a reset cost as much as a dozen steps). Not with ``domain_rand``, whose textures
+  which made a StarMazeArm reset cost as much as 23 steps). Not with ``domain_rand``, whose textures
   change from episode to episode;
 - a faster observation frame buffer (:mod:`envs.rendering`).
 """

@@ -359,7 +359,7 @@ class _Stopped(Exception):
 
 
 def _raise_stopped(signum: int, frame: Any) -> None:
-    raise _Stopped(signal.Signals(signum).name)
+    raise _Stopped(f"the process got {signal.Signals(signum).name}")
 
 
 def _save_agent(args: argparse.Namespace, run: RunFiles, model: PPO, env: VecEnv) -> None:
@@ -460,10 +460,10 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
             reset_num_timesteps=not resuming,
         )
     except (WorkerDiedError, KeyboardInterrupt, _Stopped) as err:
-        what = {KeyboardInterrupt: "interrupted (Ctrl-C)", _Stopped: f"the process got {err}"}
+        what = "interrupted (Ctrl-C)" if isinstance(err, KeyboardInterrupt) else str(err)
         env.close()
         model.logger.close()
-        parser.exit(1, _stop_message(what.get(type(err), str(err)), run, argv))
+        parser.exit(1, _stop_message(what, run, argv))
     finally:
         signal.signal(signal.SIGTERM, previous_handler)
     seconds = time.perf_counter() - start

@@ -185,9 +185,9 @@ def test_a_killed_worker_or_sigterm_stops_training_with_a_message_and_resume_con
     assert proc.returncode == 1
     assert "training stopped: the process got SIGTERM" in err and "--resume" in err
 
-    proc = _start_training(run.root, hsfa_file, "--resume")
     before = PPO.load(run.checkpoint).num_timesteps
-    checkpoint = _wait_for_checkpoint(run, proc, after=before)
+    proc = _start_training(run.root, hsfa_file, "--resume")
+    _wait_for_checkpoint(run, proc, after=before)
     # the workers are children of multiprocessing's forkserver, a child of the trainer
     workers = [w for child in _children(proc.pid) for w in _children(child)]
     assert len(workers) == 2, workers
@@ -200,8 +200,10 @@ def test_a_killed_worker_or_sigterm_stops_training_with_a_message_and_resume_con
     assert not any(Path(f"/proc/{p}").exists() for p in workers)  # no worker left behind
 
     # kill -9 of the trainer itself: its workers see the pipe close and exit
+    # (a checkpoint newer than the one on disk: the new run's workers are running)
+    on_disk = PPO.load(run.checkpoint).num_timesteps
     proc = _start_training(run.root, hsfa_file, "--resume")
-    _wait_for_checkpoint(run, proc, after=checkpoint)
+    _wait_for_checkpoint(run, proc, after=on_disk)
     workers = [w for child in _children(proc.pid) for w in _children(child)]
     proc.kill()
     proc.communicate(timeout=30)
