@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	# torch first, pinned: a bare requirement would pull a multi-GB CUDA build.
 	$(PY) -m pip install -q $(TORCH_PIN)
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -e '.[dev,study]'
 	touch $(STAMP)
 
 install: $(STAMP)  ## create .venv with torch (CPU) and the project
@@ -23,8 +23,9 @@ install: $(STAMP)  ## create .venv with torch (CPU) and the project
 test: $(STAMP)  ## run the test suite
 	MPLBACKEND=Agg $(PY) -m pytest tests
 
-lint: $(STAMP)  ## ruff
+lint: $(STAMP)  ## ruff check and ruff format --check
 	$(VENV)/bin/ruff check torch_sfa agents envs experiments tests
+	$(VENV)/bin/ruff format --check torch_sfa agents envs experiments tests
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format torch_sfa agents envs experiments tests
@@ -97,20 +98,26 @@ compare-schedules: $(STARMAZE_HSFA) | $(STAMP)  ## default rollout vs --paper-ex
 	done
 	$(PY) -m experiments.report $(SCHEDULE_DIR) --section schedule --out docs/results.md
 
-# ---- the whole study (issue 5): data, fits, representation analysis, PPO runs, report -------
-# Each prints every step with its expected time on a 2-core CPU before it starts; finished
-# steps are skipped and training resumes, so an interrupted study continues where it stopped.
-# Plan only: $(PY) -m experiments.reproduce --scale paper --dry-run
-.PHONY: reproduce reproduce-small reproduce-smoke results
+# ---- the whole study: data, fits, representation analysis, PPO runs, evaluation, report ------
+# Steps run as Ray tasks on this machine's cores (ADDRESS=host:port joins a running cluster);
+# each prints the plan with its expected time first; finished steps are skipped and training
+# resumes, so an interrupted study continues where it stopped.
+# Plan only: $(PY) -m experiments.reproduce --scale paper --dry-run --cores 64
+ADDRESS ?=
+STUDY_FLAGS = $(if $(ADDRESS),--address $(ADDRESS),)
+.PHONY: reproduce reproduce-medium reproduce-small reproduce-smoke results
 
 reproduce: $(STAMP)  ## the whole study at the paper's size (80k frames, 5 seeds, 1-2M steps: days on a CPU)
-	$(PY) -m experiments.reproduce --scale paper
+	$(PY) -m experiments.reproduce --scale paper $(STUDY_FLAGS)
 
-reproduce-small: $(STAMP)  ## the study at reduced size (20k frames, 2 seeds, 15k steps; --dry-run prints its estimate)
-	$(PY) -m experiments.reproduce --scale small
+reproduce-medium: $(STAMP)  ## the StarMaze tasks, 4 extractors x 3 seeds x 300k steps, into docs/results.md (hours)
+	$(PY) -m experiments.reproduce --scale medium $(STUDY_FLAGS)
 
-reproduce-smoke: $(STAMP)  ## every step of the study on 1,000 frames and 512 PPO steps (minutes; measures nothing)
-	$(PY) -m experiments.reproduce --scale smoke
+reproduce-small: $(STAMP)  ## the study at reduced size (20k frames, 2 seeds, 15k steps)
+	$(PY) -m experiments.reproduce --scale small $(STUDY_FLAGS)
+
+reproduce-smoke: $(STAMP)  ## every kind of step on 1,000 frames and 512 PPO steps (minutes; measures nothing)
+	$(PY) -m experiments.reproduce --scale smoke $(STUDY_FLAGS)
 
 results: $(STAMP)  ## rewrite the tables and plots in docs/results.md from runs/ and reports/
 	$(PY) -m experiments.report runs --analyses reports --out docs/results.md

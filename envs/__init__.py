@@ -17,7 +17,7 @@ HEADLESS = configure_pyglet()  # must precede every import of pyglet.gl / miniwo
 import_miniworld()
 
 # These import miniworld and pyglet.gl, hence after the set-up above.
-from envs.registration import ENV_IDS, ENVS, TASK_ENV_IDS, register_envs  # noqa: E402
+from envs.registration import ENV_IDS, ENVS, register_envs  # noqa: E402
 from envs.topview import floor_polygons, inside_layout, top_view  # noqa: E402
 
 register_envs()
@@ -26,7 +26,6 @@ __all__ = [
     "ENVS",
     "ENV_IDS",
     "HEADLESS",
-    "TASK_ENV_IDS",
     "OpenGLUnavailableError",
     "floor_polygons",
     "inside_layout",

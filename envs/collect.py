@@ -13,27 +13,19 @@ Command line::
     python -m envs.collect --env MiniWorld-StarMaze-v0 --steps 80000 --seed 0 \\
         --out data/starmaze_train.npz [--workers N] [--overwrite]
 
-The ``.npz`` holds ``observations`` (T, 60, 80, 3) uint8, ``positions`` (T, 2) float64
-(x, z), ``headings`` (T,) float64 in [0, 2 pi), ``actions`` (T,) int64 and
-``episode_starts`` (T,) bool, and where the data came from: ``env_id`` (a 0-d string),
-``seed`` (0-d int) and ``has_target`` (0-d bool: whether the environment places the red box;
-the paper fits hSFA and PCA on frames of the target-free variants; left out for ids this
-package does not define). With ``--workers N`` the steps are split into N consecutive
-blocks, each collected by its own process with its own episodes and seed ``seed + i``; block
-``i`` starts a new episode at its first row.
+The file format is :mod:`envs.dataset`'s. With ``--workers N`` the steps are split into N
+consecutive blocks, each collected by its own process with its own episodes and seed
+``seed + i``; block ``i`` starts a new episode at its first row.
 """
 
 from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
-import os
 import shutil
 import sys
 import tempfile
 import time
-import uuid
-import zipfile
 from collections.abc import Callable
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -41,9 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-KEYS = ("observations", "positions", "headings", "actions", "episode_starts")
-#: the provenance entries :func:`main` writes beside :data:`KEYS`
-METADATA_KEYS = ("env_id", "seed", "has_target")
+from envs.dataset import FIELDS, metadata, write_dataset
 
 
 @dataclass(frozen=True)
@@ -156,7 +146,7 @@ def _report_shared(n: int) -> None:
 
 
 def _worker(env_id: str, seed: int, scratch: str, start: int, stop: int) -> WorkerTiming:
-    out = {key: np.lib.format.open_memmap(Path(scratch) / f"{key}.npy", "r+") for key in KEYS}
+    out = {key: np.lib.format.open_memmap(Path(scratch) / f"{key}.npy", "r+") for key in FIELDS}
     timing = run_random_policy(env_id, seed, out, start, stop, report=_report_shared)
     for array in out.values():
         array.flush()
@@ -228,22 +218,11 @@ def collect(
             bar.update(counter.value - bar.n)
             timings = [f.result() for f in futures]
         out = {
-            key: np.array(np.lib.format.open_memmap(scratch / f"{key}.npy", "r")) for key in KEYS
+            key: np.array(np.lib.format.open_memmap(scratch / f"{key}.npy", "r")) for key in FIELDS
         }
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return out, timings
-
-
-def collection_metadata(env_id: str, seed: int) -> dict[str, np.ndarray]:
-    """The :data:`METADATA_KEYS` entries of a file collected in ``env_id`` with ``seed``."""
-    import envs
-
-    meta = {"env_id": np.array(env_id), "seed": np.array(seed, np.int64)}
-    info = next((e for e in envs.ENVS if e.id == env_id), None)
-    if info is not None:  # unknown for upstream Miniworld ids
-        meta["has_target"] = np.array(info.has_target)
-    return meta
 
 
 def _observation_shape(env_id: str) -> tuple[int, ...]:
@@ -258,35 +237,6 @@ def _observation_shape(env_id: str) -> tuple[int, ...]:
         return tuple(env.observation_space.shape)
     finally:
         env.close()
-
-
-def save_npz_atomic(
-    path: Path, arrays: dict[str, np.ndarray], overwrite: bool = False, compresslevel: int = 1
-) -> None:
-    """Write ``arrays`` to a deflate-compressed ``.npz`` via a temporary file and a rename.
-
-    The file reads with ``np.load`` like one from ``np.savez_compressed`` (which always uses
-    zlib level 6: four times slower here for a third smaller files). An interrupted write
-    leaves no partial ``path`` behind. Raises FileExistsError if ``path`` exists and
-    ``overwrite`` is False.
-    """
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} exists; pass overwrite=True (--overwrite) to replace it")
-    if not 0 <= compresslevel <= 9:
-        raise ValueError(f"compresslevel must be in 0..9, got {compresslevel}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # A hidden name next to the target, so that the rename stays on one file system.
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=compresslevel) as zf:
-            for key, array in arrays.items():
-                with zf.open(f"{key}.npy", "w", force_zip64=True) as member:
-                    np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -338,8 +288,8 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as err:
         sys.exit(f"error: {err}")
     collected = time.perf_counter() - began
-    arrays |= collection_metadata(args.env, args.seed)
-    save_npz_atomic(args.out, arrays, overwrite=args.overwrite, compresslevel=args.compress_level)
+    arrays |= metadata(args.env, args.seed)
+    write_dataset(args.out, arrays, overwrite=args.overwrite, compresslevel=args.compress_level)
     total = time.perf_counter() - began
     episodes = int(arrays["episode_starts"].sum())
     per_worker = np.mean([t.steps_per_s for t in timings])

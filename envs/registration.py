@@ -39,13 +39,6 @@ ENVS = (
     ),
 )
 ENV_IDS = tuple(e.id for e in ENVS)
-# The four tasks of the paper's results table, in its column order.
-TASK_ENV_IDS = (
-    "MiniWorld-StarMazeArm-v0",
-    "MiniWorld-StarMazeRandom-v0",
-    "MiniWorld-WallGap-v0",
-    "MiniWorld-FourColoredRooms-v0",
-)
 
 
 def register_envs() -> None:

@@ -25,19 +25,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from torch import Tensor
 from tqdm.auto import tqdm
 
+from envs.dataset import RandomWalk, read_dataset
 from experiments import figures
 from experiments.decoding import (
     decode_position,
@@ -45,124 +43,26 @@ from experiments.decoding import (
     reconstruct_heading,
     split_index,
 )
-from experiments.fit_hsfa import warn_if_target_data
-from torch_sfa import HSFA, PrincipalComponents, delta_values
+from experiments.features import (
+    Extract,
+    agent_features_extractor,
+    compute_features,
+    fitted_model,
+    reduce_by_pca,
+)
+from experiments.registry import EXTRACTORS, FITTED, layout_of
+from torch_sfa import HSFA, delta_values
 from torch_sfa.io import atomic_path
 
-__all__ = [
-    "AGENT_EXTRACTORS",
-    "EXTRACTORS",
-    "EXTRACTOR_NAMES",
-    "LAYOUT_ENVS",
-    "LAYOUT_NAMES",
-    "TestSet",
-    "agent_features_extractor",
-    "analyze",
-    "compute_features",
-    "heading_by_layer",
-    "load_test_set",
-    "main",
-    "reduce_by_pca",
-]
+__all__ = ["analyze", "heading_by_layer", "main"]
 
-FITTED_EXTRACTORS = ("hsfa", "pca")
-AGENT_EXTRACTORS = ("naturecnn", "customcnn")
-EXTRACTORS = FITTED_EXTRACTORS + AGENT_EXTRACTORS
-N_COMPONENTS = 32  # features analysed; a trained CNN's outputs are reduced to this many
 N_MAPPED = 6  # features drawn over the top view
-
-# The target-free environment of each layout: the one the data sets are collected in.
-LAYOUT_ENVS = {
-    "starmaze": "MiniWorld-StarMaze-v0",
-    "wallgap": "MiniWorld-WallGapEmpty-v0",
-    "fourcoloredrooms": "MiniWorld-FourColoredRoomsEmpty-v0",
-}
-LAYOUT_NAMES = {
-    "starmaze": "StarMaze",
-    "wallgap": "WallGap",
-    "fourcoloredrooms": "FourColoredRooms",
-}
-EXTRACTOR_NAMES = {"hsfa": "hSFA", "pca": "PCA", "naturecnn": "NatureCNN", "customcnn": "CustomCNN"}
-
-Extract = Callable[[Tensor], Tensor]  # (N, C, H, W) uint8 -> (N, F)
-
-
-@dataclass(frozen=True)
-class TestSet:
-    """A time-ordered random walk from ``envs.collect``.
-
-    Attributes:
-        observations: (T, H, W, C) uint8.
-        positions: (T, 2) (x, z).
-        headings: (T,) radians in [0, 2 pi).
-        episode_starts: (T,) bool.
-        actions: (T,) int, the action taken at each frame (None if not recorded).
-    """
-
-    observations: np.ndarray
-    positions: np.ndarray
-    headings: np.ndarray
-    episode_starts: np.ndarray
-    actions: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return len(self.headings)
-
-
-def load_test_set(path: str | Path, max_frames: int | None = None) -> TestSet:
-    """Read an ``envs.collect`` file, optionally only its first ``max_frames`` rows."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"no test set at {path}: collect one with another seed than the training set, e.g. "
-            f"python -m envs.collect --env MiniWorld-StarMaze-v0 --seed 1 --out {path}"
-        )
-    keys = ("observations", "positions", "headings", "episode_starts")
-    with np.load(path) as data:
-        missing = set(keys) - set(data.files)
-        if missing:
-            raise ValueError(f"{path} lacks {sorted(missing)}; it is not an envs.collect file")
-        warn_if_target_data(path, data)
-        rows = slice(None, max_frames)
-        arrays = {key: data[key][rows] for key in keys}
-        arrays["actions"] = data["actions"][rows] if "actions" in data.files else None
-    if arrays["observations"].ndim != 4 or arrays["observations"].dtype != np.uint8:
-        raise ValueError(f"{path}: observations must be (T, H, W, C) uint8")
-    return TestSet(**arrays)
-
-
-def layout_of(*names: str | None) -> str | None:
-    """The layout a file or environment name refers to ("starmaze", ...), or None."""
-    for name in names:
-        if name is None:
-            continue
-        key = re.sub(r"[^a-z]", "", Path(name).name.lower().removeprefix("miniworld-"))
-        for layout in LAYOUT_ENVS:
-            if key.startswith(layout):
-                return layout
-    return None
-
-
-@torch.no_grad()
-def compute_features(
-    extract: Extract,
-    observations: np.ndarray,
-    batch_size: int = 512,
-    device: torch.device | str = "cpu",
-    desc: str = "features",
-) -> np.ndarray:
-    """Apply ``extract`` to (T, H, W, C) uint8 frames in batches; returns (T, F) float64."""
-    out = []
-    for start in tqdm(range(0, len(observations), batch_size), desc=desc, unit="batch"):
-        batch = torch.from_numpy(observations[start : start + batch_size]).to(device)
-        out.append(extract(batch.permute(0, 3, 1, 2)).double().cpu())
-    return torch.cat(out).numpy()
 
 
 @torch.no_grad()
 def heading_by_layer(
     model: HSFA,
-    test_set: TestSet,
+    test_set: RandomWalk,
     batch_size: int = 512,
     device: torch.device | str = "cpu",
     fit_fraction: float = 0.5,
@@ -199,86 +99,9 @@ def heading_by_layer(
     return rows
 
 
-def fitted_model(extractor: str, path: Path) -> torch.nn.Module:
-    """The fitted hSFA or image PCA saved at ``path``."""
-    from agents import ImagePCA
-
-    if not path.is_file():
-        fit = "fit_hsfa" if extractor == "hsfa" else "fit_pca"
-        raise FileNotFoundError(
-            f"no {extractor} model at {path}: fit one with "
-            f"python -m experiments.{fit} --data TRAIN.npz --out {path}"
-        )
-    return (HSFA if extractor == "hsfa" else ImagePCA).load(path).eval()
-
-
-def agent_features_extractor(target: Path, device: str = "cpu") -> tuple[Extract, dict[str, Any]]:
-    """The features extractor of a trained PPO agent, as a function of uint8 (N, C, H, W).
-
-    Args:
-        target: a run directory of ``experiments.train`` (its final model, else its
-            checkpoint) or an SB3 PPO zip.
-
-    Returns:
-        ``(extract, info)``: the extractor applied after SB3's own preprocessing, and
-        ``{"model": zip path, "env": the run's env id or None, "extractor_class": its class,
-        "agent_steps": environment steps the agent was trained for}``.
-    """
-    from stable_baselines3 import PPO
-
-    from experiments.train import RunFiles
-
-    run = RunFiles(target if target.is_dir() else target.parent)
-    if target.is_dir():
-        zip_path = run.latest_model()
-        if zip_path is None:
-            raise FileNotFoundError(f"{target} holds no model.zip or checkpoint.zip")
-    elif target.is_file():
-        zip_path = target
-    else:
-        raise FileNotFoundError(f"no run directory or SB3 model at {target}")
-    settings = run.read_settings() if run.settings.is_file() else {}
-    if settings.get("precompute_features"):
-        raise ValueError(
-            f"{target} was trained on precomputed {settings.get('extractor')} features; its "
-            "policy has no image features extractor. Analyse the fitted model instead: "
-            f"--extractor {settings.get('extractor')} --model {settings.get('model')}"
-        )
-    agent = PPO.load(zip_path, device=device)
-    policy = agent.policy.eval()
-    extractor = policy.features_extractor
-
-    def extract(x: Tensor) -> Tensor:
-        return policy.extract_features(x, extractor)
-
-    return extract, {
-        "model": str(zip_path),
-        "env": settings.get("env"),
-        "extractor_class": type(extractor).__name__,
-        "agent_steps": int(agent.num_timesteps),
-    }
-
-
-def reduce_by_pca(
-    raw: np.ndarray, fit_rows: int, n_components: int = N_COMPONENTS
-) -> tuple[np.ndarray, np.ndarray]:
-    """Whitened principal components of ``raw`` (T, D), fitted on its first ``fit_rows`` rows.
-
-    Returns ``(components (T, n_components), explained_variance_ratio (n_components,))``;
-    ``n_components`` is capped at D.
-    """
-    k = min(n_components, raw.shape[1])
-    pca = PrincipalComponents(raw.shape[1], k, whiten=True)
-    x = torch.as_tensor(raw, dtype=torch.float32)
-    pca.fit(x[:fit_rows])
-    with torch.no_grad():
-        reduced = pca(x).double().numpy()
-    return reduced, pca.explained_variance_ratio.double().numpy()
-
-
 def analyze(
     features: np.ndarray,
-    test_set: TestSet,
+    test_set: RandomWalk,
     out: Path,
     top_view: figures.TopView,
     name: str,
@@ -405,11 +228,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _resolve_env(args: argparse.Namespace, run_env: str | None) -> str | None:
+def _resolve_env(args: argparse.Namespace, data_env: str | None, run_env: str | None) -> str | None:
+    """--env, else the layout of the data file (its env_id, else its name), else the run's."""
     if args.env is not None:
         return args.env
-    layout = layout_of(args.data.name, run_env)
-    return None if layout is None else LAYOUT_ENVS[layout]
+    layout = layout_of(data_env, args.data.name, run_env)
+    return None if layout is None else layout.env_id
 
 
 def _top_view(env_id: str | None, positions: np.ndarray) -> figures.TopView:
@@ -458,11 +282,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         parser.error(f"--per-layer reads the layers of an hSFA, not of {args.extractor}")
     began = time.perf_counter()
     try:
-        test_set = load_test_set(args.data, args.frames)
+        test_set = read_dataset(args.data, args.frames)
         fit_rows = split_index(len(test_set))
         model_info: dict[str, Any] = {"model": str(args.model)}
         run_env = None
-        if args.extractor in FITTED_EXTRACTORS:
+        if args.extractor in FITTED:
             model = fitted_model(args.extractor, args.model).to(args.device)
             extract: Extract = model
         else:
@@ -484,7 +308,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         sys.exit(f"error: the {args.extractor} features contain NaN or inf")
 
     extra: dict[str, Any] = {}
-    if args.extractor in AGENT_EXTRACTORS:
+    if args.extractor not in FITTED:
         extra["raw_features"] = features.shape[1]
         features, ratio = reduce_by_pca(features, fit_rows)
         extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
@@ -494,11 +318,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if args.per_layer:
         extra["heading_by_layer"] = heading_by_layer(model, test_set, args.batch_size, args.device)
 
-    env_id = _resolve_env(args, run_env)
+    env_id = _resolve_env(args, test_set.env_id, run_env)
     layout = layout_of(env_id)
-    name = EXTRACTOR_NAMES[args.extractor]
+    name = EXTRACTORS[args.extractor].title
     if layout is not None:
-        name += f", {LAYOUT_NAMES[layout]}"
+        name += f", {layout.title}"
     try:
         results = analyze(
             features,
@@ -516,7 +340,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         **model_info,
         "data": str(args.data),
         "env": env_id,
-        "layout": layout,
+        "layout": None if layout is None else layout.name,
         **results,
         **extra,
         "seconds": {"features": round(computed, 1), "total": round(time.perf_counter() - began, 1)},

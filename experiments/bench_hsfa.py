@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from envs.dataset import read_dataset
 from torch_sfa import HSFA, delta_values
 
 PAPER_LAYERS_SKSFA = [(10, 10, 5, 5, 32, 2), (3, 3, 2, 3, 32, 2)]
@@ -33,8 +34,8 @@ PAPER_LAYERS_SKSFA = [(10, 10, 5, 5, 32, 2), (3, 3, 2, 3, 32, 2)]
 def load_frames(path: Path | None, n: int, env_id: str, seed: int) -> dict[str, np.ndarray]:
     """The first ``n`` rows of a collected ``.npz``, or ``n`` freshly collected rows."""
     if path is not None:
-        with np.load(path) as data:
-            return {k: data[k][:n] for k in ("observations", "episode_starts")}
+        walk = read_dataset(path, n, fields=("observations", "episode_starts"))
+        return {"observations": walk.observations, "episode_starts": walk.episode_starts}
     from envs.collect import collect
 
     arrays, _ = collect(env_id, n, seed=seed, progress=False)
@@ -94,8 +95,8 @@ def per_frame_rates(
 def memory_run(path: Path | None, frames: int, env_id: str) -> None:
     """In this process: fit ``frames`` frames and print peak RSS as JSON (used via --_memory)."""
     if path is not None:
-        with np.load(path) as data:
-            obs, starts = data["observations"][:frames], data["episode_starts"][:frames]
+        walk = read_dataset(path, frames, fields=("observations", "episode_starts"))
+        obs, starts = walk.observations, walk.episode_starts
     else:
         sample = load_frames(None, 5000, env_id, seed=1)
         reps = -(-frames // 5000)

@@ -35,7 +35,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv, ImagePCA, Rollout, make_ppo
 from envs.collect import collect
-from experiments.train import make_env
+from experiments.vec_env import make_env
 from torch_sfa import HSFA
 
 __all__ = ["SETUPS", "main"]

@@ -26,7 +26,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv
-from experiments.train import RunFiles, make_env, task_ids
+from experiments.runs import RunFiles
+from experiments.vec_env import make_env, task_ids
 from torch_sfa.io import atomic_path
 
 __all__ = ["RandomPolicy", "episode_lengths", "main"]

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from stable_baselines3.common.utils import get_device
 
 from agents import ImagePCA
-from experiments.fit_hsfa import input_shape_of, load_frames
+from envs.dataset import read_dataset
 
 __all__ = ["main"]
 
@@ -31,9 +31,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = parse_args(argv)
-    frames, _ = load_frames(args.data, args.frames)
+    walk = read_dataset(args.data, args.frames, fields=("observations",))
+    frames = walk.observations
     device = get_device(args.device)
-    model = ImagePCA(input_shape_of(frames), args.components).to(device)
+    model = ImagePCA(walk.input_shape, args.components).to(device)
     start = time.perf_counter()
     model.fit(frames)
     seconds = time.perf_counter() - start

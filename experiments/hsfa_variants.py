@@ -35,9 +35,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from experiments.analyze import compute_features, load_test_set
+from envs.dataset import read_dataset, valid_turn_weight
 from experiments.decoding import decode_position, reconstruct_heading
-from experiments.fit_hsfa import no_actions_message, turn_weights, valid_turn_weight
+from experiments.features import compute_features
 from torch_sfa import HSFA, delta_values
 from torch_sfa.io import atomic_path
 
@@ -111,13 +111,16 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
-        test_set = load_test_set(args.test, args.test_frames)
-        train = load_test_set(args.train)
+        test_set = read_dataset(args.test, args.test_frames)
+        train = read_dataset(args.train)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     results = json.loads(args.out.read_text()) if args.out.is_file() else []
     if train.actions is None and any(w != 1.0 for w in args.turn_weight):
-        parser.error(no_actions_message(args.train))
+        parser.error(
+            f"{args.train} records no actions, which --turn-weight needs: collect it again "
+            "with python -m envs.collect"
+        )
     grid = itertools.product(
         args.frames, args.noise_std, args.episodes, args.components, args.turn_weight
     )
@@ -140,7 +143,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         starts = train.episode_starts[:n] if episodes == "marked" else None
         weights = None
         if turn_weight != 1.0:
-            weights = turn_weights(train.actions[:n], turn_weight, train.episode_starts[:n])
+            weights = train.turn_weights(turn_weight)[:n]
         model = fit_variant(train.observations[:n], starts, noise, components, args.seed, weights)
         fitted = time.perf_counter() - began
         features = compute_features(model, test_set.observations, desc="test features")

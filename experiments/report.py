@@ -24,17 +24,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import shutil
 import sys
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from experiments.analyze import EXTRACTOR_NAMES, LAYOUT_NAMES
+from experiments.registry import EXTRACTORS, LAYOUTS, TASKS, extractor_title, layout_title
+from experiments.runs import DEFAULT_ROLLOUT, TAG, Run, find_runs, read_scalars
 from torch_sfa.io import atomic_path
 
 __all__ = [
@@ -47,12 +46,6 @@ __all__ = [
     "main",
 ]
 
-TAG = "rollout/ep_len_mean"
-TASKS = ("StarMazeArm", "StarMazeRandom", "WallGap", "FourColoredRooms")
-AGENT_ORDER = ("hsfa", "naturecnn", "customcnn", "pca")
-#: the rollout of experiments.train's default, 16 environments x 8 steps (agents.Rollout)
-DEFAULT_ROLLOUT = "16x8"
-NAMES = EXTRACTOR_NAMES
 
 # Lange et al., Table "results" (tab:results; also /work/shared/specs/environments.md): mean
 # episode length at the end of training as (mean, min, max) over 5 seeds; "random" is 100
@@ -97,123 +90,12 @@ PAPER_TABLE: dict[str, dict[str, tuple[float, float | None, float | None]]] = {
 }
 REFERENCE_ROWS = (("random", "Random"), ("optimal", "Optimal"))
 
-_RUN_NAME = re.compile(r"^(?P<env>.+)_(?P<extractor>[a-z0-9]+)_s(?P<seed>\d+)$")
-
-
-@dataclass(frozen=True)
-class Run:
-    """One training run and its logged curve.
-
-    Attributes:
-        env: short environment name ("StarMazeArm").
-        extractor: "hsfa", "pca", "naturecnn", ...
-        seed: the run's seed.
-        path: the run directory.
-        steps: (P,) environment steps at which ``TAG`` was logged, ascending.
-        values: (P,) the logged mean episode lengths.
-        rollout: how each update's 128 steps were collected: :data:`DEFAULT_ROLLOUT`
-            ("16x8", 16 environments x 8 steps), "paper-exact" (1 x 128), or "NxS"; "" when
-            the run has no run.json.
-    """
-
-    env: str
-    extractor: str
-    seed: int
-    path: Path
-    steps: np.ndarray
-    values: np.ndarray
-    rollout: str = ""
-
-    @property
-    def final(self) -> float:
-        return float(self.values[-1])
-
-    @property
-    def agent(self) -> str:
-        """The row this run belongs to: the extractor, with a rollout other than the default."""
-        if self.rollout in ("", DEFAULT_ROLLOUT):
-            return self.extractor
-        return f"{self.extractor}, {self.rollout}"
-
-
-def rollout_label(settings: dict[str, Any]) -> str:
-    """ "paper-exact" for one environment x 128 steps, else "<n_envs>x<n_steps>" (run.json)."""
-    n_envs, n_steps = settings.get("n_envs", 1), settings.get("ppo", {}).get("n_steps", 128)
-    return "paper-exact" if (n_envs, n_steps) == (1, 128) else f"{n_envs}x{n_steps}"
-
 
 def agent_name(agent: str) -> str:
     """ "hsfa" -> "hSFA"; "hsfa, paper-exact" -> "hSFA, paper-exact"."""
     extractor, _, rollout = agent.partition(", ")
-    name = NAMES.get(extractor, extractor)
+    name = extractor_title(extractor)
     return f"{name}, {rollout}" if rollout else name
-
-
-def short_env_name(env_id: str) -> str:
-    """ "MiniWorld-StarMazeArm-v0" -> "StarMazeArm"; a short name is returned as it is."""
-    return re.sub(r"-v\d+$", "", env_id.removeprefix("MiniWorld-"))
-
-
-def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
-    """(steps, values) of one scalar tag from all event files in ``tb_dir``, by step.
-
-    Several event files (a resumed run) are merged; where a step was logged twice the later
-    value wins. Returns empty arrays if the tag was never logged.
-    """
-    from tensorboard.backend.event_processing.event_accumulator import (
-        SCALARS,
-        EventAccumulator,
-    )
-
-    accumulator = EventAccumulator(str(tb_dir), size_guidance={SCALARS: 0})
-    accumulator.Reload()
-    if tag not in accumulator.Tags()[SCALARS]:
-        return np.zeros(0, dtype=np.int64), np.zeros(0)
-    by_step = {event.step: event.value for event in accumulator.Scalars(tag)}
-    steps = np.array(sorted(by_step), dtype=np.int64)
-    return steps, np.array([by_step[s] for s in steps], dtype=np.float64)
-
-
-def _identify(run_dir: Path) -> tuple[str, str, int, str] | None:
-    """(env, extractor, seed, rollout) from run.json, or from the folder's name."""
-    settings = run_dir / "run.json"
-    if settings.is_file():
-        saved = json.loads(settings.read_text())
-        env, extractor, seed = short_env_name(saved["env"]), saved["extractor"], saved["seed"]
-        return env, extractor, int(seed), rollout_label(saved)
-    match = _RUN_NAME.match(run_dir.name)
-    if match is None:
-        return None
-    return short_env_name(match["env"]), match["extractor"], int(match["seed"]), ""
-
-
-def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
-    """Every run in ``root`` that logged ``tag``; returns ``(runs, skipped)``.
-
-    A run is a folder directly inside ``root`` with TensorBoard event files in it or in its
-    ``tb/`` (where ``experiments.train`` logs); deeper folders (``runs/small/...``) are other
-    studies and are not read. ``skipped`` explains each folder with event files that could not
-    be used.
-    """
-    if not root.is_dir():
-        raise FileNotFoundError(f"no run folder at {root}: train with python -m experiments.train")
-    events = [*root.glob("*/events.out.tfevents.*"), *root.glob("*/tb/events.out.tfevents.*")]
-    tb_dirs = sorted({p.parent for p in events})
-    runs, skipped = [], []
-    for tb_dir in tb_dirs:
-        in_run = tb_dir.name == "tb" or (tb_dir.parent / "run.json").is_file()
-        run_dir = tb_dir.parent if in_run else tb_dir
-        identity = _identify(run_dir)
-        if identity is None:
-            skipped.append(f"{run_dir}: name is not <Env>_<extractor>_s<seed> and no run.json")
-            continue
-        steps, values = read_scalars(tb_dir, tag)
-        if len(steps) == 0:
-            skipped.append(f"{run_dir}: no {tag} logged yet")
-            continue
-        env, extractor, seed, rollout = identity
-        runs.append(Run(env, extractor, seed, run_dir, steps, values, rollout))
-    return runs, skipped
 
 
 def _group(runs: Iterable[Run]) -> dict[tuple[str, str], list[Run]]:
@@ -226,8 +108,9 @@ def _group(runs: Iterable[Run]) -> dict[tuple[str, str], list[Run]]:
 
 
 def _columns(runs: Sequence[Run]) -> list[str]:
-    extra = sorted({r.env for r in runs} - set(TASKS))
-    return [*TASKS, *extra]
+    """The tasks that runs were trained on, in the paper's order, then any others."""
+    envs = {r.env for r in runs}
+    return [*(t for t in TASKS if t in envs), *sorted(envs - set(TASKS))]
 
 
 def _agents(runs: Sequence[Run]) -> list[str]:
@@ -235,7 +118,8 @@ def _agents(runs: Sequence[Run]) -> list[str]:
 
     def order(agent: str) -> tuple[int, str, str]:
         extractor, _, rollout = agent.partition(", ")
-        rank = AGENT_ORDER.index(extractor) if extractor in AGENT_ORDER else len(AGENT_ORDER)
+        names = list(EXTRACTORS)
+        rank = names.index(extractor) if extractor in names else len(names)
         return rank, extractor, rollout
 
     return sorted({r.agent for r in runs}, key=order)
@@ -255,8 +139,9 @@ def _markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> lis
 def results_table(runs: Sequence[Run]) -> list[str]:
     """The paper's table for ``runs``: final mean episode length, mean (min, max) over seeds.
 
-    The lowest mean of each column among the agents is bold, as in the paper. The random and
-    optimal rows are the paper's (:data:`PAPER_TABLE`).
+    Each task's column is followed by the paper's cell for the same agent. The lowest mean
+    of each column among the agents is bold, as in the paper. The random and optimal rows are
+    the paper's (:data:`PAPER_TABLE`).
     """
     groups = _group(runs)
     columns = _columns(runs)
@@ -273,20 +158,67 @@ def results_table(runs: Sequence[Run]) -> list[str]:
             row.append(
                 "–" if v is None else _cell(v.mean(), v.min(), v.max(), v.mean() == best[env])
             )
+            if env in TASKS:
+                paper = PAPER_TABLE.get(agent, {}).get(env)  # rows with a rollout label: none
+                row.append("–" if paper is None else _cell(*paper))
         rows.append(row)
     for key, label in REFERENCE_ROWS:
-        rows.append(
-            [f"{label} (paper)"]
-            + [_cell(*PAPER_TABLE[key][env]) if env in PAPER_TABLE[key] else "–" for env in columns]
-        )
-    return _markdown_table(["agent", *columns], rows)
+        row = [f"{label} (paper)"]
+        for env in columns:
+            cell = _cell(*PAPER_TABLE[key][env]) if env in PAPER_TABLE[key] else "–"
+            row += ["–", cell] if env in TASKS else [cell]
+        rows.append(row)
+    header = ["agent"]
+    for env in columns:
+        header += [env, f"{env}, paper"] if env in TASKS else [env]
+    return _markdown_table(header, rows)
+
+
+def seeds_note(runs: Sequence[Run]) -> str:
+    """ "3 seeds x 300,000 steps" per (task, agent) cell, or each cell's when they differ."""
+    cells = {
+        (len(members), int(np.median([r.steps[-1] for r in members])))
+        for members in _group(runs).values()
+    }
+    return "; ".join(
+        f"{n} seed{'s' if n > 1 else ''} x {steps:,} steps" for n, steps in sorted(cells)
+    )
+
+
+def study_note(root: Path) -> list[str]:
+    """What ``experiments.reproduce`` recorded of the study in ``root`` (study.json), if any."""
+    path = root / "study.json"
+    if not path.is_file():
+        return []
+    try:
+        saved = json.loads(path.read_text())
+        sessions = saved["sessions"]
+        wall = sum(s["wall_s"] for s in sessions)
+        ok = sum(s["status"] == "ok" for s in saved["steps"].values())
+    except (ValueError, KeyError, TypeError) as err:
+        return [f"(unreadable {path}: {err})"]
+    cpus = sorted({s["cpus"] for s in sessions})
+    lines = [
+        f"Made by `python -m experiments.reproduce --scale {saved.get('scale', '?')}`: "
+        f"{ok} steps finished, in {_hours(wall)} of wall time over {len(sessions)} "
+        f"session{'s' if len(sessions) > 1 else ''} on {'/'.join(map(str, cpus))} CPU cores "
+        "(time spent before the steps were run through experiments.reproduce is not counted)."
+    ]
+    if saved.get("reduced"):
+        lines.append(f"Reduced from the paper's study: {saved['reduced']}.")
+    return lines
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 60:.0f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
 
 
 def paper_table() -> list[str]:
     """The paper's whole table, for comparison."""
     rows = [
-        [NAMES.get(agent, agent.capitalize())] + [_cell(*PAPER_TABLE[agent][env]) for env in TASKS]
-        for agent in (*AGENT_ORDER, "random", "optimal")
+        [extractor_title(agent) if agent in EXTRACTORS else agent.capitalize()]
+        + [_cell(*PAPER_TABLE[agent][env]) for env in TASKS]
+        for agent in (*EXTRACTORS, "random", "optimal")
     ]
     return _markdown_table(["agent", *TASKS], rows)
 
@@ -308,7 +240,7 @@ def runs_table(runs: Sequence[Run], tag: str = TAG) -> list[str]:
     rows = [
         [
             run.env,
-            NAMES.get(run.extractor, run.extractor),
+            extractor_title(run.extractor),
             run.rollout or "?",
             str(run.seed),
             f"{int(run.steps[-1]):,}",
@@ -404,6 +336,7 @@ def results_section(
     out: Path,
     tag: str = TAG,
     section: str = "results-table",
+    notes: Sequence[str] = (),
 ) -> str:
     command = "experiments.report" + ("" if section == "results-table" else f" --section {section}")
     lines = [
@@ -416,6 +349,10 @@ def results_section(
         f"without a label collected them as 16 environments x 8 steps ({DEFAULT_ROLLOUT}, "
         "`experiments.train`'s default), rows marked paper-exact as one environment x 128 "
         "steps (`--paper-exact`, the paper's setting).",
+        "",
+        f"Cells: {seeds_note(runs)}; the paper's: 5 seeds x 1,000,000 (StarMazeArm) or "
+        "2,000,000 steps.",
+        *[line for note in notes for line in ("", note)],
         "",
         *results_table(runs),
         "",
@@ -452,8 +389,8 @@ def read_analyses(root: Path) -> list[dict[str, Any]]:
 
 def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, out: Path) -> str:
     """Heading and position read-outs side by side; copies each feature map into ``img_dir``."""
-    layouts = list(LAYOUT_NAMES) + sorted(
-        {s.get("layout") or "unknown" for s in summaries} - set(LAYOUT_NAMES)
+    layouts = list(LAYOUTS) + sorted(
+        {s.get("layout") or "unknown" for s in summaries} - set(LAYOUTS)
     )
     # the order of the paper's representation figures: hSFA, then the baselines
     known = ("hsfa", "pca", "naturecnn", "customcnn")
@@ -475,8 +412,8 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
                 + (" --per-layer" if "heading_by_layer" in s else "")
             )
         h, p = s["heading"], s["position"]
-        layout = LAYOUT_NAMES.get(s.get("layout"), s.get("layout") or "?")
-        features = NAMES.get(s["extractor"], s["extractor"])
+        layout = layout_title(s.get("layout"))
+        features = extractor_title(s["extractor"])
         if "agent_steps" in s:
             features += f" (agent of {s['agent_steps']:,} steps)"
         rows.append(
@@ -507,7 +444,7 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
             target = img_dir / f"{s['_dir'].name}_feature_maps.png"
             with atomic_path(target) as tmp:
                 shutil.copyfile(source, tmp)
-            images.append((f"{NAMES.get(s['extractor'], s['extractor'])}, {layout}", target))
+            images.append((f"{extractor_title(s['extractor'])}, {layout}", target))
     header = [
         "layout",
         "features",
@@ -523,7 +460,7 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
     ]
     lines = [
         "<!-- written by python -m experiments.report --analyses; edits inside are lost -->",
-        "## What the features encode (`python -m experiments.analyze`)",
+        "### Heading and position read-outs (`python -m experiments.analyze`)",
         "",
         "Regressions fitted on the first half of each test set, scored on the second "
         "(`python -m experiments.analyze`). Heading: the paper's two linear regressions to sin "
@@ -606,7 +543,10 @@ def main(argv: Sequence[str] | None = None) -> str:
             plot_curves(curves[env], env, runs)
     try:
         if runs:
-            section = results_section(runs, skipped, curves, args.out, args.tag, args.section)
+            notes = [line for root in args.runs for line in study_note(root)]
+            section = results_section(
+                runs, skipped, curves, args.out, args.tag, args.section, notes
+            )
             text = replace_section(text, args.section, section)
         else:
             print(f"no run in {folders} has logged {args.tag}: results table left as it is")

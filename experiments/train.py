@@ -27,31 +27,25 @@ says so, with the step of its last checkpoint and the command that continues it.
 from __future__ import annotations
 
 import argparse
-import json
-import re
 import shutil
 import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import PPO
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import get_device
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from stable_baselines3.common.vec_env import VecEnv
 from torch.utils.tensorboard import SummaryWriter
 
 from agents import (
     ADAM_KWARGS,
-    EXTRACTORS,
     FITTED_EXTRACTORS,
     PAPER_PPO_KWARGS,
     AtomicCheckpoint,
@@ -59,131 +53,17 @@ from agents import (
     ProgressBar,
     Rollout,
     WorkerDiedError,
-    WorkerVecEnv,
     make_ppo,
     pixel_agent,
 )
+from experiments.registry import EXTRACTORS, default_model_path
+from experiments.runs import RunFiles, default_run_dir
+from experiments.vec_env import VEC_ENVS, make_env, task_ids
 from torch_sfa.io import atomic_path
 
-__all__ = ["RunFiles", "default_model_path", "main", "make_env", "task_ids"]
+__all__ = ["main"]
 
 DEFAULT_ENV = "MiniWorld-StarMazeArm-v0"
-
-
-@dataclass(frozen=True)
-class RunFiles:
-    """The files of one training run."""
-
-    root: Path
-
-    @property
-    def settings(self) -> Path:
-        return self.root / "run.json"
-
-    @property
-    def checkpoint(self) -> Path:
-        return self.root / "checkpoint.zip"
-
-    @property
-    def final(self) -> Path:
-        return self.root / "model.zip"
-
-    @property
-    def tensorboard(self) -> Path:
-        return self.root / "tb"
-
-    @property
-    def monitor(self) -> Path:
-        return self.root / "monitor"
-
-    @property
-    def feature_model(self) -> Path:
-        return self.root / "feature_model.pt"
-
-    def training_state(self) -> Path | None:
-        """The file a resumed run continues from: the checkpoint (written at the end too).
-
-        Runs from before checkpoints were written at the end fall back to the latest model.
-        """
-        return self.checkpoint if self.checkpoint.is_file() else self.latest_model()
-
-    def latest_model(self) -> Path | None:
-        """The most recently written of the final model and the checkpoint, or None.
-
-        (After a run is extended with a larger --steps, its checkpoints are newer than the
-        previous final model.)
-        """
-        saved = [p for p in (self.final, self.checkpoint) if p.is_file()]
-        return max(saved, key=lambda p: p.stat().st_mtime_ns, default=None)
-
-    def read_settings(self) -> dict[str, Any]:
-        return json.loads(self.settings.read_text())
-
-    def write_settings(self, settings: dict[str, Any]) -> None:
-        with atomic_path(self.settings) as tmp:
-            tmp.write_text(json.dumps(settings, indent=2) + "\n")
-
-
-def task_ids() -> list[str]:
-    """The registered Miniworld gymnasium ids (importing :mod:`envs` registers the paper's)."""
-    import envs  # noqa: F401
-
-    return sorted(env_id for env_id in gym.registry if env_id.startswith("MiniWorld-"))
-
-
-def short_name(env_id: str) -> str:
-    """ "MiniWorld-StarMazeArm-v0" -> "StarMazeArm"."""
-    return re.sub(r"-v\d+$", "", env_id.removeprefix("MiniWorld-"))
-
-
-def default_model_path(env_id: str, extractor: str) -> Path:
-    """Where `make` keeps the fitted model of an env's layout: models/starmaze_hsfa.pt."""
-    layout = re.sub(r"(Arm|Random|Empty)$", "", short_name(env_id)).lower()
-    return Path("models") / f"{layout}_{extractor}.pt"
-
-
-def _make_task(env_id: str, **kwargs: Any) -> gym.Env:
-    import envs  # noqa: F401  (registers the ids, also inside subprocess workers)
-
-    return gym.make(env_id, **kwargs)
-
-
-VEC_ENVS = ("workers", "subproc", "dummy")
-
-
-def make_env(
-    env_id: str,
-    n_envs: int = 1,
-    seed: int = 0,
-    monitor_dir: Path | None = None,
-    append_monitor: bool = False,
-    vec_env: str = "dummy",
-    workers: int = 2,
-    wrap: Callable[[VecEnv], VecEnv] | None = None,
-) -> VecEnv:
-    """``n_envs`` monitored copies of a task.
-
-    Args:
-        vec_env: "dummy" (all in this process), "workers" (:class:`agents.WorkerVecEnv`:
-            ``workers`` processes, several environments each) or "subproc" (SB3's
-            SubprocVecEnv, one process per environment).
-        wrap: with "workers", a VecEnv wrapper applied inside each worker (e.g. a
-            FeatureVecEnv); elsewhere applied around the whole VecEnv.
-    """
-    if vec_env not in VEC_ENVS:
-        raise ValueError(f"unknown vec_env {vec_env!r}; choose one of {', '.join(VEC_ENVS)}")
-    cls = {"workers": WorkerVecEnv, "subproc": SubprocVecEnv, "dummy": DummyVecEnv}[vec_env]
-    kwargs: dict[str, Any] = dict(n_workers=workers, wrap=wrap) if vec_env == "workers" else {}
-    env = make_vec_env(
-        partial(_make_task, env_id),
-        n_envs=n_envs,
-        seed=seed,
-        monitor_dir=None if monitor_dir is None else str(monitor_dir),
-        monitor_kwargs=dict(override_existing=not append_monitor),
-        vec_env_cls=cls,
-        vec_env_kwargs=kwargs,
-    )
-    return env if wrap is None or vec_env == "workers" else wrap(env)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -290,7 +170,7 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
     if not fitted and (args.model is not None or args.precompute_features or args.trainable):
         parser.error("--model, --precompute-features and --trainable are for hsfa/pca only")
     if args.run_dir is None:
-        args.run_dir = Path("runs") / f"{short_name(args.env)}_{args.extractor}_s{args.seed}"
+        args.run_dir = default_run_dir(args.env, args.extractor, args.seed)
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:

@@ -19,7 +19,7 @@ from agents import (
     PCAExtractor,
     make_ppo,
 )
-from experiments import evaluate, train
+from experiments import evaluate, train, vec_env
 from torch_sfa import HSFA, LayerConfig
 
 ENV = "MiniWorld-StarMazeArm-v0"
@@ -74,7 +74,7 @@ def features(ppo: PPO, obs: np.ndarray) -> torch.Tensor:
 )
 def test_each_extractor_trains_inside_ppo(extractor, fast, n_features, models):
     ppo = make_ppo(
-        train.make_env(ENV, seed=0),
+        vec_env.make_env(ENV, seed=0),
         extractor,
         models.get(extractor),
         precompute_features=fast,
@@ -99,10 +99,10 @@ def test_each_extractor_trains_inside_ppo(extractor, fast, n_features, models):
 
 
 def test_make_ppo_uses_the_paper_settings(hsfa_file):
-    ppo = make_ppo(train.make_env(ENV, seed=0), "hsfa", hsfa_file)
+    ppo = make_ppo(vec_env.make_env(ENV, seed=0), "hsfa", hsfa_file)
     assert (ppo.n_steps, ppo.batch_size, ppo.ent_coef, ppo.n_epochs) == (128, 128, 0.01, 10)
     # several environments share the 128 steps of each update
-    assert make_ppo(train.make_env(ENV, 4, seed=0), "hsfa", hsfa_file).n_steps == 32
+    assert make_ppo(vec_env.make_env(ENV, 4, seed=0), "hsfa", hsfa_file).n_steps == 32
     assert ppo.learning_rate == 2.5e-4 and ppo.clip_range(1.0) == 0.1
     assert isinstance(ppo.policy.features_extractor, HSFAExtractor)
     # SB3's Adam, fused into one kernel per update
@@ -116,7 +116,7 @@ def test_save_and_load_reproduce_features_and_actions_without_the_model_file(hsf
     shutil.copy(hsfa_file, model_copy)
     ppo = PPO(
         "CnnPolicy",
-        train.make_env(ENV, seed=1),
+        vec_env.make_env(ENV, seed=1),
         seed=0,
         **SMALL_PPO,
         policy_kwargs=dict(
@@ -131,13 +131,13 @@ def test_save_and_load_reproduce_features_and_actions_without_the_model_file(hsf
     ppo.save(tmp_path / "agent.zip")
     model_copy.unlink()  # the zip alone must suffice
 
-    loaded = PPO.load(tmp_path / "agent.zip", env=train.make_env(ENV, seed=1))
+    loaded = PPO.load(tmp_path / "agent.zip", env=vec_env.make_env(ENV, seed=1))
     assert torch.equal(features(loaded, obs), expected_features)
     assert np.array_equal(loaded.predict(obs, deterministic=True)[0], expected_actions)
 
 
 def test_frozen_hsfa_does_not_change_while_learning(hsfa_file):
-    ppo = make_ppo(train.make_env(ENV, seed=0), "hsfa", hsfa_file, seed=0, **SMALL_PPO)
+    ppo = make_ppo(vec_env.make_env(ENV, seed=0), "hsfa", hsfa_file, seed=0, **SMALL_PPO)
     hsfa = ppo.policy.features_extractor.model
     before = {k: v.clone() for k, v in hsfa.state_dict().items()}
     ppo.learn(256)
@@ -149,7 +149,7 @@ def test_frozen_hsfa_does_not_change_while_learning(hsfa_file):
 
 def test_trainable_hsfa_is_trained_with_the_policy(hsfa_file):
     ppo = make_ppo(
-        train.make_env(ENV, seed=0), "hsfa", hsfa_file, trainable=True, seed=0, **SMALL_PPO
+        vec_env.make_env(ENV, seed=0), "hsfa", hsfa_file, trainable=True, seed=0, **SMALL_PPO
     )
     hsfa = ppo.policy.features_extractor.model
     in_optimizer = {id(p) for group in ppo.policy.optimizer.param_groups for p in group["params"]}
@@ -166,7 +166,7 @@ def test_features_equal_the_fitted_model_whatever_normalize_images(kind, extract
     for normalize in (True, False):
         ppo = PPO(
             "CnnPolicy",
-            train.make_env(ENV, seed=2),
+            vec_env.make_env(ENV, seed=2),
             policy_kwargs=dict(
                 features_extractor_class=extractor_class,
                 normalize_images=normalize,
@@ -183,8 +183,8 @@ def test_features_equal_the_fitted_model_whatever_normalize_images(kind, extract
 
 
 def test_feature_vec_env_gives_the_extractor_features(hsfa_file):
-    raw = train.make_env(ENV, seed=3)
-    fast = FeatureVecEnv(train.make_env(ENV, seed=3), HSFAExtractor, model=hsfa_file)
+    raw = vec_env.make_env(ENV, seed=3)
+    fast = FeatureVecEnv(vec_env.make_env(ENV, seed=3), HSFAExtractor, model=hsfa_file)
     assert fast.observation_space.shape == (32,)
     obs_raw, obs_fast = raw.reset(), fast.reset()  # (1, 60, 80, 3) uint8 and (1, 32)
     extractor = HSFAExtractor(spaces.Box(0, 255, (3, 60, 80), np.uint8), model=hsfa_file)

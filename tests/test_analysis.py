@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from envs.dataset import RandomWalk, read_dataset
 from experiments import analyze as analysis
 from experiments.decoding import (
     angular_error_deg,
@@ -17,7 +18,9 @@ from experiments.decoding import (
     reconstruct_heading,
     split_index,
 )
+from experiments.features import agent_features_extractor, compute_features, reduce_by_pca
 from experiments.figures import TopView, heading_sectors
+from experiments.registry import layout_of
 
 
 def _walk(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -151,18 +154,18 @@ def test_reduce_by_pca_orders_components_and_fits_on_the_first_rows():
     rng = np.random.default_rng(9)
     latent = rng.normal(size=(3000, 3)) * np.array([5.0, 2.0, 1.0])
     raw = latent @ rng.normal(size=(3, 64)) + 0.01 * rng.normal(size=(3000, 64))
-    reduced, ratio = analysis.reduce_by_pca(raw, fit_rows=1500, n_components=32)
+    reduced, ratio = reduce_by_pca(raw, fit_rows=1500, n_components=32)
     assert reduced.shape == (3000, 32) and ratio.shape == (32,)
     assert np.all(np.diff(ratio) <= 1e-6) and ratio[:3].sum() > 0.99
     np.testing.assert_allclose(reduced[:1500, :3].std(0), 1.0, atol=1e-3)  # whitened on fit rows
 
 
 def test_layout_is_read_from_file_and_env_names():
-    assert analysis.layout_of("data/starmaze_test.npz") == "starmaze"
-    assert analysis.layout_of("MiniWorld-StarMazeArm-v0") == "starmaze"
-    assert analysis.layout_of("fourcoloredrooms_test.npz") == "fourcoloredrooms"
-    assert analysis.layout_of("MiniWorld-WallGapEmpty-v0") == "wallgap"
-    assert analysis.layout_of("test.npz", None) is None
+    assert layout_of("data/starmaze_test.npz").name == "starmaze"
+    assert layout_of("MiniWorld-StarMazeArm-v0").name == "starmaze"
+    assert layout_of("fourcoloredrooms_test.npz").name == "fourcoloredrooms"
+    assert layout_of("MiniWorld-WallGapEmpty-v0").name == "wallgap"
+    assert layout_of("test.npz", None) is None
 
 
 def test_analyze_writes_figures_and_a_summary(tmp_path):
@@ -174,7 +177,7 @@ def test_analyze_writes_figures_and_a_summary(tmp_path):
     )
     starts = np.zeros(n, dtype=bool)
     starts[::500] = True
-    test_set = analysis.TestSet(np.zeros((n, 1, 1, 3), np.uint8), positions, headings, starts)
+    test_set = RandomWalk(np.zeros((n, 1, 1, 3), np.uint8), positions, headings, starts)
     summary = analysis.analyze(features, test_set, tmp_path, TopView.around(positions), "synthetic")
     assert summary["heading"]["mean_error_deg"] < 1
     assert summary["position"]["r2_linear"] > 0.99
@@ -211,7 +214,7 @@ def test_a_trained_agents_cnn_features_are_read_from_its_run(tmp_path):
     settings = {"env": "MiniWorld-FourColoredRooms-v0", "extractor": "naturecnn"}
     (run / "run.json").write_text(json.dumps({**settings, "precompute_features": False}))
 
-    extract, info = analysis.agent_features_extractor(run)
+    extract, info = agent_features_extractor(run)
     assert info == {
         "model": str(run / "model.zip"),
         "env": "MiniWorld-FourColoredRooms-v0",
@@ -219,7 +222,7 @@ def test_a_trained_agents_cnn_features_are_read_from_its_run(tmp_path):
         "agent_steps": 0,
     }
     frames = np.random.default_rng(13).integers(0, 256, (10, 60, 80, 3), dtype=np.uint8)
-    features = analysis.compute_features(extract, frames, batch_size=4)
+    features = compute_features(extract, frames, batch_size=4)
     assert features.shape == (10, 512)
     with torch.no_grad():  # the policy's own path: channels first, scaled to [0, 1]
         x = torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255
@@ -230,7 +233,7 @@ def test_a_trained_agents_cnn_features_are_read_from_its_run(tmp_path):
         json.dumps({"env": "x", "extractor": "hsfa", "precompute_features": True, "model": "m"})
     )
     with pytest.raises(ValueError, match="precomputed hsfa features"):
-        analysis.agent_features_extractor(run)
+        agent_features_extractor(run)
 
 
 def test_the_command_line_analyses_a_fitted_pca(tmp_path, capsys):
@@ -304,8 +307,6 @@ def test_per_layer_heading_of_an_hsfa_ends_in_the_features_read_out(tmp_path, ca
 
 
 def test_frames_collected_with_the_box_are_flagged(tmp_path, capsys):
-    from experiments.fit_hsfa import load_frames
-
     n = 5
     arrays = dict(observations=np.zeros((n, 6, 8, 3), np.uint8), positions=np.zeros((n, 2)),
                   headings=np.zeros(n), episode_starts=np.ones(n, bool))  # fmt: skip
@@ -321,8 +322,8 @@ def test_frames_collected_with_the_box_are_flagged(tmp_path, capsys):
     for name, meta in cases.items():
         path = tmp_path / f"{name}.npz"
         np.savez(path, **arrays, **meta)
-        load_frames(path)
-        assert len(analysis.load_test_set(path)) == n
+        read_dataset(path, fields=("observations", "episode_starts"))
+        assert len(read_dataset(path)) == n
         errors[name] = capsys.readouterr().err
     assert errors["box"].count("collected in MiniWorld-WallGap-v0, which places the red box") == 2
     assert "python -m envs.collect --env MiniWorld-WallGapEmpty-v0 --seed 3" in errors["box"]
@@ -331,9 +332,11 @@ def test_frames_collected_with_the_box_are_flagged(tmp_path, capsys):
     assert errors["empty"] == errors["unchecked"] == ""
 
 
-def test_turn_weights_mark_the_frames_a_turn_reached():
-    from experiments.fit_hsfa import turn_weights
+def turn_weights(actions, weight, starts=None):
+    return RandomWalk(actions=actions, episode_starts=starts).turn_weights(weight)
 
+
+def test_turn_weights_mark_the_frames_a_turn_reached():
     actions = np.array([2, 0, 1, 0, 2, 0])  # 0, 1 turn; 2 moves forward
     starts = np.array([1, 0, 0, 0, 1, 0], bool)
     # frame t + 1 is reached by actions[t]; frame 4 was reached by a reset, not by its turn
@@ -352,14 +355,14 @@ def test_fit_hsfa_asks_for_actions_when_weighting_turns(tmp_path, capsys):
     np.savez(path, observations=frames, episode_starts=np.zeros(4, bool))
     out = ["--out", str(tmp_path / "m.pt")]
     cases = {
-        "records no actions, which --turn-weight needs": [
+        "records no actions, which turn weights (--turn-weight) need": [
             "--data",
             str(path),
             "--turn-weight",
             "0.1",
         ],
         "--turn-weight must be a positive number": ["--data", str(path), "--turn-weight", "0"],
-        "no frames at": ["--data", str(tmp_path / "missing.npz")],
+        "no data at": ["--data", str(tmp_path / "missing.npz")],
     }
     for message, argv in cases.items():
         with pytest.raises(SystemExit):
@@ -370,7 +373,6 @@ def test_fit_hsfa_asks_for_actions_when_weighting_turns(tmp_path, capsys):
 
 def test_hsfa_variants_fit_each_turn_weight_once(tmp_path, monkeypatch):
     from experiments import hsfa_variants
-    from experiments.fit_hsfa import turn_weights
 
     t = 12
     rng = np.random.default_rng(0)

@@ -12,6 +12,7 @@ import pytest
 
 import envs
 from envs import collect as collect_mod
+from envs import dataset
 from envs.four_colored_rooms import ROOMS
 from envs.headless import OpenGLUnavailableError, configure_pyglet, missing_libraries
 from envs.starmaze import ARM_BOX_POS, HUB_OUTLINE
@@ -280,9 +281,7 @@ def test_resets_resolve_no_texture_paths_after_the_first(make, monkeypatch):
 
 def check_collected(path: Path, env_id: str, steps: int, starts: list[int]):
     data = np.load(path)
-    assert (
-        set(collect_mod.KEYS) <= set(data.files) <= {*collect_mod.KEYS, *collect_mod.METADATA_KEYS}
-    )
+    assert set(dataset.FIELDS) <= set(data.files) <= {*dataset.FIELDS, *dataset.METADATA}
     assert data["observations"].shape == (steps, 60, 80, 3)
     assert data["observations"].dtype == np.uint8
     assert data["positions"].shape == (steps, 2) and data["positions"].dtype == np.float64
@@ -331,31 +330,36 @@ def test_collect_writes_the_documented_file(tmp_path, capsys):
 
 
 def test_collection_metadata_says_whether_the_box_was_placed():
-    target = collect_mod.collection_metadata("MiniWorld-FourColoredRooms-v0", 3)
+    target = dataset.metadata("MiniWorld-FourColoredRooms-v0", 3)
     assert bool(target["has_target"]) and int(target["seed"]) == 3
-    assert not bool(collect_mod.collection_metadata("MiniWorld-StarMaze-v0", 0)["has_target"])
-    assert "has_target" not in collect_mod.collection_metadata("MiniWorld-Hallway-v0", 0)
+    assert not bool(dataset.metadata("MiniWorld-StarMaze-v0", 0)["has_target"])
+    assert "has_target" not in dataset.metadata("MiniWorld-Hallway-v0", 0)
 
 
 def test_every_task_names_a_target_free_variant_of_its_layout():
-    from experiments.fit_hsfa import TARGET_FREE_ENV
+    from experiments.registry import LAYOUTS, TASKS
 
     by_id = {e.id: e for e in envs.ENVS}
-    assert set(TARGET_FREE_ENV) == {e.id for e in envs.ENVS if e.has_target}
-    for task, free in TARGET_FREE_ENV.items():
+    assert {t.env_id for t in TASKS.values()} <= {e.id for e in envs.ENVS if e.has_target}
+    for task in TASKS.values():
+        free = task.layout.env_id
         assert not by_id[free].has_target
-        assert by_id[free].entry_point == by_id[task].entry_point
+        assert by_id[free].entry_point == by_id[task.env_id].entry_point
+        assert dataset.target_free_variant(task.env_id) == free
+    assert {layout.env_id for layout in LAYOUTS.values()} == {
+        e.id for e in envs.ENVS if not e.has_target
+    }
 
 
 def test_collect_with_workers_splits_into_seeded_blocks(tmp_path):
     env_id = "MiniWorld-FourColoredRoomsEmpty-v0"
     arrays, timings = collect_mod.collect(env_id, 600, seed=7, workers=2, progress=False)
     assert len(timings) == 2 and all(t.steps == 300 for t in timings)
-    collect_mod.save_npz_atomic(tmp_path / "w.npz", arrays)
+    dataset.write_dataset(tmp_path / "w.npz", arrays)
     check_collected(tmp_path / "w.npz", env_id, 600, [0, 250, 300, 550])
     # Block 1 is what a single worker with seed 8 collects.
     single, _ = collect_mod.collect(env_id, 300, seed=8, progress=False)
-    for key in collect_mod.KEYS:
+    for key in dataset.FIELDS:
         np.testing.assert_array_equal(arrays[key][300:], single[key])
 
 
@@ -372,11 +376,11 @@ def test_interrupted_write_leaves_no_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(np.lib.format, "write_array", interrupt)
     with pytest.raises(KeyboardInterrupt):
-        collect_mod.save_npz_atomic(tmp_path / "x.npz", arrays)
+        dataset.write_dataset(tmp_path / "x.npz", arrays)
     assert list(tmp_path.iterdir()) == []
 
     monkeypatch.setattr(np.lib.format, "write_array", real)
-    collect_mod.save_npz_atomic(tmp_path / "x.npz", arrays)
+    dataset.write_dataset(tmp_path / "x.npz", arrays)
     with zipfile.ZipFile(tmp_path / "x.npz") as zf:
         assert all(i.compress_type == zipfile.ZIP_DEFLATED for i in zf.infolist())
     np.testing.assert_array_equal(np.load(tmp_path / "x.npz")["actions"], arrays["actions"])

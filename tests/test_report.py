@@ -10,6 +10,7 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from experiments import report
+from experiments.runs import Run, find_runs
 
 # final mean episode lengths per (env, extractor), one per seed, chosen to give known cells
 FINALS = {
@@ -70,16 +71,19 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     out = tmp_path / "docs" / "results.md"
     text = report.main([str(runs), "--out", str(out)])
     assert out.read_text() == text
-    expected = [
-        "| agent | StarMazeArm | StarMazeRandom | WallGap | FourColoredRooms |",
-        "| hSFA | **69** (52, 82) | – | **277** (184, 300) | – |",
-        "| hSFA, paper-exact | 80 (80, 80) | – | – | – |",
-        "| NatureCNN | 415 (270, 592) | – | – | – |",
-        "| PCA | – | – | – | **222** (222, 222) |",
-        "| Random (paper) | 1134 (53, 1500) | 1073 (1, 1500) | 300 (300, 300) | 231 (9, 250) |",
-        "| Optimal (paper) | 36 | 16 | 76 | 53 |",
+    paper = [f"{t}, paper" for t in ("StarMazeArm", "WallGap", "FourColoredRooms")]
+    expected = [  # each task with runs, the paper's cell beside ours
+        f"| agent | StarMazeArm | {paper[0]} | WallGap | {paper[1]} | FourColoredRooms | "
+        f"{paper[2]} |",
+        "| hSFA | **69** (52, 82) | 69 (52, 82) | **277** (184, 300) | 277 (184, 300) | – | "
+        "232 (225, 239) |",
+        "| hSFA, paper-exact | 80 (80, 80) | – | – | – | – | – |",
+        "| NatureCNN | 415 (270, 592) | 415 (270, 592) | – | 266 (233, 300) | – | 187 (178, 201) |",
+        "| PCA | – | 773 (621, 1069) | – | 179 (168, 191) | **222** (222, 222) | 222 (212, 233) |",
+        "| Random (paper) | – | 1134 (53, 1500) | – | 300 (300, 300) | – | 231 (9, 250) |",
+        "| Optimal (paper) | – | 36 | – | 76 | – | 53 |",
     ]
-    table = report.results_table(report.find_runs(runs)[0])
+    table = report.results_table(find_runs(runs)[0])
     assert [table[0], *table[2:]] == expected
     for line in expected:
         assert line in text
@@ -93,6 +97,23 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
         assert f"](img/curves_{env}.png)" in text
     assert not (out.parent / "img" / "curves_StarMazeRandom.png").exists()
     assert "small" not in text
+    assert "Cells: 1 seed x 640 steps; 1 seed x 1,920 steps; 3 seeds x 1,920 steps" in text
+
+
+def test_report_states_the_study_it_belongs_to(runs: Path, tmp_path: Path):
+    record = {
+        "scale": "medium",
+        "reduced": "300,000 PPO steps",
+        "sessions": [{"cpus": 2, "wall_s": 3600.0}, {"cpus": 2, "wall_s": 5400.0}],
+        "steps": {"a": {"status": "ok"}, "b": {"status": "failed"}},
+    }
+    (runs / "study.json").write_text(json.dumps(record))
+    text = report.main([str(runs), "--out", str(tmp_path / "r.md")])
+    assert "`python -m experiments.reproduce --scale medium`: 1 steps finished" in text
+    assert "in 2.5 h of wall time over 2 sessions on 2 CPU cores" in text
+    assert "Reduced from the paper's study: 300,000 PPO steps." in text
+    (runs / "study.json").write_text("{")
+    assert "unreadable" in report.main([str(runs), "--out", str(tmp_path / "r.md")])
 
 
 def test_report_replaces_only_its_section(runs: Path, tmp_path: Path):
@@ -122,8 +143,8 @@ def test_replace_section_appends_and_rejects_broken_markers():
 
 
 def test_seed_band_counts_only_the_seeds_that_reached_a_step():
-    long = report.Run("E", "hsfa", 0, Path("a"), np.array([0, 1000]), np.array([100.0, 0.0]))
-    short = report.Run("E", "hsfa", 1, Path("b"), np.array([0, 500]), np.array([300.0, 300.0]))
+    long = Run("E", "hsfa", 0, Path("a"), np.array([0, 1000]), np.array([100.0, 0.0]))
+    short = Run("E", "hsfa", 1, Path("b"), np.array([0, 500]), np.array([300.0, 300.0]))
     steps, mean, low, high = report.seed_band([long, short], points=11)
     np.testing.assert_allclose(steps, np.linspace(0, 1000, 11))
     np.testing.assert_allclose(mean[0], 200.0)
@@ -197,5 +218,7 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
 def test_several_run_folders_make_one_table(runs: Path, tmp_path: Path):
     out = tmp_path / "results.md"
     text = report.main([str(runs), str(runs / "small"), "--out", str(out)])
-    assert "| PCA | – | – | **10** (10, 10) | **222** (222, 222) |" in text
-    assert "| hSFA | **69** (52, 82) | – | 277 (184, 300) | – |" in text
+    pca = "| PCA | – | 773 (621, 1069) | **10** (10, 10) | 179 (168, 191) | **222** (222, 222) |"
+    assert pca in text  # the subfolder's WallGap run beside the others
+    hsfa = "| hSFA | **69** (52, 82) | 69 (52, 82) | 277 (184, 300) | 277 (184, 300) | – |"
+    assert hsfa in text

@@ -1,67 +1,229 @@
-"""experiments.reproduce: the study's plan, without running it."""
+"""The study: its plan, its schedule estimate, and running it on Ray (one node and two)."""
 
 from __future__ import annotations
 
+import json
+import os
+import signal
+import socket
+import subprocess
+import threading
+import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 from torch.utils.tensorboard import SummaryWriter
 
-from experiments import reproduce
+from experiments import executor, reproduce, study
+from experiments.registry import EXTRACTORS
+from experiments.runs import RunFiles, read_scalars
 
 
 def test_small_plan_covers_the_study_and_skips_what_exists(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    scale = reproduce.SCALES["small"]
-    steps = reproduce.plan(scale, python="python")
-    names = [s.name for s in steps]
-    n_train = len(reproduce.TASKS) * len(reproduce.AGENTS) * len(scale.seeds)
-    assert len(steps) == 6 + 6 + 6 + n_train + 3 + 1
-    assert sum(n.startswith("train PPO") for n in names) == n_train
-    assert steps[-1].argv()[2:4] == ["experiments.report", "runs/small"]
-    hsfa_train = next(s for s in steps if s.name.startswith("train PPO + hsfa on WallGap"))
-    argv = hsfa_train.argv()
-    assert argv[argv.index("--model") + 1] == "models/small/wallgap_hsfa.pt"
-    assert "--precompute-features" in argv and "--resume" in argv
-    analyses = {
-        s.name: s.argv() for s in steps if s.name.startswith(("analyze hsfa", "analyze pca"))
-    }
-    assert "--per-layer" in analyses["analyze hsfa on wallgap"]  # the report's per-layer table
-    assert "--per-layer" not in analyses["analyze pca on wallgap"]
+    scale = study.SCALES["small"]
+    steps = study.plan(scale)
+    keys = [s.key for s in steps]
+    assert len(set(keys)) == len(keys)
+    n_train = len(scale.tasks) * len(EXTRACTORS) * len(scale.seeds)
+    assert len(steps) == 6 + 6 + 6 + 2 * n_train + 3 + 1
+    assert sum(s.kind == "train" for s in steps) == n_train
+    known = set()
+    for step in steps:  # each step comes after the steps it needs
+        assert set(step.needs) <= known, step.key
+        known.add(step.key)
+    assert steps[-1].module_args()[:2] == ["experiments.report", "runs/small"]
+    hsfa = next(s for s in steps if s.key == "train/WallGap/hsfa/s0")
+    args = hsfa.module_args()
+    assert args[args.index("--model") + 1] == "models/small/wallgap_hsfa.pt"
+    assert "--precompute-features" in args and "--resume" in args
+    assert hsfa.needs == ("fit/wallgap/hsfa",) and hsfa.cpus == 2 and hsfa.threads == 1
+    cnn = next(s for s in steps if s.key == "train/WallGap/naturecnn/s0")
+    assert cnn.needs == () and cnn.gpu and cnn.threads == 2
+    evaluation = next(s for s in steps if s.key == "evaluate/WallGap/hsfa/s0")
+    assert evaluation.needs == ("train/WallGap/hsfa/s0",)
+    assert evaluation.output == Path("runs/small/WallGap_hsfa_s0/evaluation.json")
+    analyses = {s.key: s.args for s in steps if s.kind == "analyze" and not callable(s.args)}
+    assert "--per-layer" in analyses["analyze/wallgap/hsfa"]  # the report's per-layer table
+    assert "--per-layer" not in analyses["analyze/wallgap/pca"]
 
-    text = reproduce.describe(scale, steps)
-    assert "0 already done" in text and "expected time" in text
+    text = study.describe(scale, steps, cores=(2, 16))
+    assert "0 already done" in text and "expected time on 16 cores" in text
     first = steps[0].output
     first.parent.mkdir(parents=True)
     first.write_bytes(b"")
-    again = reproduce.plan(scale, python="python")
+    again = study.plan(scale)
     assert again[0].done and not again[1].done
-    assert "1 already done" in reproduce.describe(scale, again)
+    assert "1 already done" in study.describe(scale, again)
     assert not again[-1].done  # the report is always rewritten
 
 
-def test_paper_scale_matches_the_paper():
-    scale = reproduce.SCALES["paper"]
-    assert scale.frames == 80_000 and len(scale.seeds) == 5
-    assert scale.train_steps["StarMazeArm"] == 1_000_000
-    assert scale.train_steps["FourColoredRooms"] == 2_000_000
-    total = sum(s.seconds for s in reproduce.plan(scale, python="python"))
-    assert total > 86400  # honest: days on a CPU
+def test_scales_match_the_paper_and_say_what_is_reduced():
+    paper = study.SCALES["paper"]
+    assert paper.frames == 80_000 and len(paper.seeds) == 5 and not paper.reduced
+    assert paper.train_steps["StarMazeArm"] == 1_000_000
+    assert paper.train_steps["FourColoredRooms"] == 2_000_000
+    assert study.makespan(study.plan(paper), 2) > 86400  # honest: days on a CPU
+    medium = study.SCALES["medium"]
+    assert medium.tasks == ("StarMazeArm", "StarMazeRandom") and len(medium.seeds) == 3
+    assert min(medium.train_steps.values()) >= 300_000 and "300,000" in medium.reduced
+    assert medium.path("models", "x.pt") == paper.path("models", "x.pt")  # shared fits
+
+
+def _step(key, seconds, needs=(), cpus=1):
+    return study.Step(key, key, ["x"], None, seconds, needs=needs, cpus=cpus)
+
+
+def test_makespan_respects_cores_and_dependencies():
+    a, b = _step("a", 10), _step("b", 10)
+    assert study.makespan([a, b], 2) == 10
+    assert study.makespan([a, b], 1) == 20
+    assert study.makespan([a, _step("c", 5, needs=("a",))], 4) == 15
+    wide = _step("w", 10, cpus=2)  # takes both cores: the other step waits
+    assert study.makespan([wide, _step("n", 10)], 2) == 20
+    assert study.makespan([_step("big", 10, cpus=8)], 2) == 10  # capped at the cores there are
+    with pytest.raises(ValueError, match="cores must be positive"):
+        study.makespan([a], 0)
+    many = study.plan(study.SCALES["small"])
+    assert study.makespan(many, 64) < study.makespan(many, 2)
 
 
 def test_naturecnn_analysis_uses_the_best_run(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    scale = reproduce.SCALES["small"]
+    scale = study.SCALES["small"]
     for seed, final in [(0, 900.0), (1, 300.0)]:
         writer = SummaryWriter(f"runs/small/StarMazeArm_naturecnn_s{seed}/tb")
         for step, value in zip([128, 256], [1000.0, final], strict=True):
             writer.add_scalar("rollout/ep_len_mean", value, step)
         writer.close()
-    step = next(s for s in reproduce.plan(scale, python="python") if "NatureCNN" in s.name)
-    argv = step.argv()  # resolved when the step starts
-    assert Path(argv[argv.index("--model") + 1]).name == "StarMazeArm_naturecnn_s1"
-    wallgap = [s for s in reproduce.plan(scale, python="python") if "NatureCNN" in s.name][1]
+    steps = [s for s in study.plan(scale) if s.key.endswith("/naturecnn") and s.kind == "analyze"]
+    args = steps[0].module_args()  # resolved when the step starts
+    assert Path(args[args.index("--model") + 1]).name == "StarMazeArm_naturecnn_s1"
+    assert "train/StarMazeArm/naturecnn/s1" in steps[0].needs
     with pytest.raises(FileNotFoundError, match="no naturecnn run on WallGap"):
-        wallgap.argv()
-    assert np.isfinite(step.seconds)
+        steps[1].module_args()
+    assert np.isfinite(steps[0].seconds)
+
+
+def test_bad_scale_address_and_busy_runs_folder_fail_before_any_work(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit):
+        reproduce.main(["--scale", "huge"])
+    assert "invalid choice: 'huge'" in capsys.readouterr().err
+    with socket.socket() as s:  # a port that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    for address, message in [
+        (f"127.0.0.1:{port}", f"no Ray cluster answers at 127.0.0.1:{port}"),
+        ("nohost", "is not HOST:PORT"),
+    ]:
+        with pytest.raises(SystemExit):
+            reproduce.main(["--scale", "smoke", "--address", address])
+        assert message in capsys.readouterr().err
+    with executor.StudyLock(Path("runs/smoke")):
+        with pytest.raises(SystemExit):
+            reproduce.main(["--scale", "smoke"])
+        err = capsys.readouterr().err
+        assert f"being written by another study (pid {os.getpid()}" in err
+    assert not Path("data").exists()  # nothing ran
+    with pytest.raises(SystemExit):
+        reproduce.main(["--scale", "smoke", "--dry-run", "--cores", "0"])
+    assert "--cores must be positive" in capsys.readouterr().err
+
+
+def test_study_lock_takes_over_the_claim_of_a_dead_process(tmp_path):
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    (tmp_path / ".study.lock").write_text(
+        json.dumps({"host": socket.gethostname(), "pid": dead.pid, "started": "then"})
+    )
+    with executor.StudyLock(tmp_path) as lock:
+        assert lock.took_over["pid"] == dead.pid
+        assert json.loads((tmp_path / ".study.lock").read_text())["pid"] == os.getpid()
+        with pytest.raises(executor.StudyLockedError, match="being written by another study"):
+            executor.StudyLock(tmp_path).acquire()
+    assert not (tmp_path / ".study.lock").exists()
+
+
+@pytest.mark.slow
+def test_smoke_study_runs_on_a_two_node_cluster(tmp_path, monkeypatch, capsys):
+    from ray.cluster_utils import Cluster
+
+    monkeypatch.chdir(tmp_path)
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    cluster.add_node(num_cpus=1)
+    try:
+        results = reproduce.main(["--scale", "smoke", "--address", cluster.address])
+    finally:
+        cluster.shutdown()
+    out = capsys.readouterr().out
+    steps = study.plan(study.SCALES["smoke"])
+    assert all(r.ok for r in results) and len(results) == len(steps)
+    assert len({r.node_id for r in results}) == 2  # both nodes ran steps
+    assert f"[{len(steps)}/{len(steps)} done" in out and "left]" in out
+    report = Path("reports/smoke/results.md").read_text()
+    assert "StarMazeArm" in report and "hSFA" in report
+    assert all(s.done for s in study.plan(study.SCALES["smoke"]) if not s.always)
+    assert Path("logs/smoke/train_StarMazeArm_hsfa_s0.log").is_file()
+
+
+def _kill_when_checkpointed(run: RunFiles, stop: threading.Event) -> None:
+    """Kill the training process of ``run`` once it has written a checkpoint."""
+    while not stop.is_set():
+        if run.checkpoint.is_file():
+            found = subprocess.run(
+                ["pgrep", "-f", "--", f"--run-dir {run.root}"], capture_output=True, text=True
+            ).stdout.split()
+            for pid in found:
+                os.kill(int(pid), signal.SIGKILL)
+            if found:
+                return
+        time.sleep(0.2)
+
+
+@pytest.mark.slow
+def test_a_killed_training_step_resumes_and_finished_steps_stay(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    smoke = {s.key: s for s in study.plan(study.SCALES["smoke"])}
+    collect = smoke["collect/starmaze/test"]
+    train = smoke["train/StarMazeArm/naturecnn/s0"]
+    args = train.module_args()
+    args[args.index("--steps") + 1] = "1024"
+    train = replace(train, args=[*args, "--checkpoint-every", "256"], threads=1)
+    run = RunFiles(Path("runs/smoke/StarMazeArm_naturecnn_s0"))
+
+    stop = threading.Event()
+    killer = threading.Thread(target=_kill_when_checkpointed, args=(run, stop), daemon=True)
+    killer.start()
+    first = executor.execute([collect, train], cpus=2, log_dir=Path("logs"), report=print)
+    stop.set()
+    assert [r.status for r in first] == ["ok", "failed"]
+    assert "experiments.train" in first[1].command and Path(first[1].log).is_file()
+    made = collect.output.stat().st_mtime_ns
+    stopped_at = int(read_scalars(run.tensorboard, "time/fps")[0][-1])
+    assert 0 < stopped_at < 1024
+
+    again = executor.execute([collect, train], cpus=2, log_dir=Path("logs"), report=print)
+    assert [r.key for r in again] == [train.key] and again[0].ok  # the collection was kept
+    assert collect.output.stat().st_mtime_ns == made
+    log = Path(again[0].log).read_text()
+    assert "resuming runs/smoke/StarMazeArm_naturecnn_s0 at step" in log
+    steps, _ = read_scalars(run.tensorboard, "time/fps")
+    assert steps[-1] == 1024 and len(steps) == len(set(steps))  # the curve went on
+
+
+def test_registry_opens_no_gl_context_and_names_what_agents_build():
+    import sys
+
+    import agents
+
+    code = (
+        "import sys, experiments.registry, experiments.study; "
+        "print(sorted(m for m in ('torch', 'pyglet', 'miniworld', 'stable_baselines3', 'ray') "
+        "if m in sys.modules))"
+    )
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert loaded.stdout.strip() == "[]", loaded.stderr
+    assert set(EXTRACTORS) == set(agents.EXTRACTORS)

@@ -29,7 +29,8 @@ from agents import (
     make_ppo,
     pixel_agent,
 )
-from experiments import bench_ppo, train
+from experiments import bench_ppo, train, vec_env
+from experiments.runs import RunFiles
 
 ENV = "MiniWorld-StarMazeArm-v0"
 REPO = Path(__file__).resolve().parents[1]
@@ -38,7 +39,7 @@ REPO = Path(__file__).resolve().parents[1]
 def short_episodes(n_envs: int, cls: type, **kwargs) -> object:
     """``n_envs`` monitored StarMazeArm copies whose episodes end after 6 steps."""
     return make_vec_env(
-        partial(train._make_task, ENV, max_episode_steps=6),
+        partial(vec_env._make_task, ENV, max_episode_steps=6),
         n_envs=n_envs,
         seed=5,
         vec_env_cls=cls,
@@ -107,7 +108,7 @@ def test_rollout_keeps_the_paper_update_and_rejects_what_does_not_divide_it():
 
 def test_pixel_agent_acts_as_the_feature_agent_on_raw_observations(hsfa_file, tmp_path):
     fast = make_ppo(
-        train.make_env(ENV, 2, seed=0),
+        vec_env.make_env(ENV, 2, seed=0),
         "hsfa",
         hsfa_file,
         precompute_features=True,
@@ -160,7 +161,7 @@ def _start_training(run_dir: Path, hsfa_file: Path, *extra: str) -> subprocess.P
     )
 
 
-def _wait_for_checkpoint(run: train.RunFiles, proc: subprocess.Popen, after: int = 0) -> int:
+def _wait_for_checkpoint(run: RunFiles, proc: subprocess.Popen, after: int = 0) -> int:
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         assert proc.poll() is None, proc.communicate()
@@ -177,7 +178,7 @@ def _wait_for_checkpoint(run: train.RunFiles, proc: subprocess.Popen, after: int
 def test_a_killed_worker_or_sigterm_stops_training_with_a_message_and_resume_continues(
     hsfa_file, tmp_path
 ):
-    run = train.RunFiles(tmp_path / "run")
+    run = RunFiles(tmp_path / "run")
     proc = _start_training(run.root, hsfa_file)
     _wait_for_checkpoint(run, proc)
     proc.send_signal(signal.SIGTERM)

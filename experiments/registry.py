@@ -1,0 +1,160 @@
+"""The study's layouts, tasks and features extractors: the one table every command reads.
+
+Plain data; importing it opens no OpenGL context and imports neither torch nor SB3, so a
+scheduler or a report can read it anywhere::
+
+    from experiments.registry import EXTRACTORS, LAYOUTS, TASKS
+
+    TASKS["StarMazeArm"].env_id          # "MiniWorld-StarMazeArm-v0"
+    TASKS["StarMazeArm"].layout.env_id   # "MiniWorld-StarMaze-v0": where hSFA's data comes from
+    EXTRACTORS["hsfa"].fitted            # True: fitted on random-walk frames before training
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = [
+    "EXTRACTORS",
+    "FITTED",
+    "LAYOUTS",
+    "TASKS",
+    "Extractor",
+    "Layout",
+    "Task",
+    "default_model_path",
+    "extractor_title",
+    "layout_of",
+    "layout_title",
+    "run_name",
+    "short_name",
+]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A maze of the paper.
+
+    Attributes:
+        name: file-name form ("starmaze"): data/<name>_train.npz, models/<name>_hsfa.pt.
+        title: as the paper writes it ("StarMaze").
+        env_id: its target-free environment, in which random-walk data is collected and on
+            whose frames hSFA and PCA are fitted and analysed.
+    """
+
+    name: str
+    title: str
+    env_id: str
+
+
+@dataclass(frozen=True)
+class Task:
+    """A column of the paper's results table.
+
+    Attributes:
+        name: short form ("StarMazeArm"), as in run names and tables.
+        layout: the maze it is set in.
+        paper_steps: PPO environment steps the paper trained for.
+    """
+
+    name: str
+    layout: Layout
+    paper_steps: int
+
+    @property
+    def env_id(self) -> str:
+        return f"MiniWorld-{self.name}-v0"
+
+
+@dataclass(frozen=True)
+class Extractor:
+    """A features extractor the study compares.
+
+    Attributes:
+        name: the ``--extractor`` value (``agents.make_ppo`` builds it).
+        title: as tables write it ("hSFA").
+        fitted: fitted on a layout's random-walk frames before PPO (hSFA, PCA) rather than
+            trained by PPO (the CNNs); fitted ones run PPO on precomputed features.
+    """
+
+    name: str
+    title: str
+    fitted: bool
+
+
+LAYOUTS = {
+    layout.name: layout
+    for layout in (
+        Layout("starmaze", "StarMaze", "MiniWorld-StarMaze-v0"),
+        Layout("wallgap", "WallGap", "MiniWorld-WallGapEmpty-v0"),
+        Layout("fourcoloredrooms", "FourColoredRooms", "MiniWorld-FourColoredRoomsEmpty-v0"),
+    )
+}
+#: in the paper's column order
+TASKS = {
+    task.name: task
+    for task in (
+        Task("StarMazeArm", LAYOUTS["starmaze"], 1_000_000),
+        Task("StarMazeRandom", LAYOUTS["starmaze"], 2_000_000),
+        Task("WallGap", LAYOUTS["wallgap"], 2_000_000),
+        Task("FourColoredRooms", LAYOUTS["fourcoloredrooms"], 2_000_000),
+    )
+}
+#: in the paper's row order
+EXTRACTORS = {
+    extractor.name: extractor
+    for extractor in (
+        Extractor("hsfa", "hSFA", fitted=True),
+        Extractor("naturecnn", "NatureCNN", fitted=False),
+        Extractor("customcnn", "CustomCNN", fitted=False),
+        Extractor("pca", "PCA", fitted=True),
+    )
+}
+FITTED = tuple(name for name, e in EXTRACTORS.items() if e.fitted)
+
+
+def short_name(env_id: str) -> str:
+    """ "MiniWorld-StarMazeArm-v0" -> "StarMazeArm"; a short name is returned as it is."""
+    return re.sub(r"-v\d+$", "", env_id.removeprefix("MiniWorld-"))
+
+
+def extractor_title(name: str) -> str:
+    """ "hsfa" -> "hSFA"; an unknown name is returned as it is."""
+    return EXTRACTORS[name].title if name in EXTRACTORS else name
+
+
+def layout_title(name: str | None) -> str:
+    """ "starmaze" -> "StarMaze"; an unknown name is returned as it is ("?" for None)."""
+    if name is None:
+        return "?"
+    return LAYOUTS[name].title if name in LAYOUTS else name
+
+
+def layout_of(*names: str | None) -> Layout | None:
+    """The layout the first recognisable file or environment name refers to, or None.
+
+    ``layout_of("MiniWorld-StarMazeArm-v0")``, ``layout_of("data/starmaze_test.npz")`` and
+    ``layout_of("MiniWorld-WallGapEmpty-v0")`` all name a layout; ``None`` entries are skipped.
+    """
+    for name in names:
+        if name is None:
+            continue
+        key = re.sub(r"[^a-z]", "", Path(name).name.lower().removeprefix("miniworld-"))
+        for layout in LAYOUTS.values():
+            if key.startswith(layout.name):
+                return layout
+    return None
+
+
+def default_model_path(env_id: str, extractor: str) -> Path:
+    """Where ``make`` and the study keep a layout's fitted model: models/starmaze_hsfa.pt."""
+    layout = layout_of(env_id)
+    name = layout.name if layout else short_name(env_id).lower()
+    return Path("models") / f"{name}_{extractor}.pt"
+
+
+def run_name(task: str, extractor: str, seed: int) -> str:
+    """A run directory's name: ``StarMazeArm_hsfa_s0`` (``task`` short or a gymnasium id)."""
+    return f"{short_name(task)}_{extractor}_s{seed}"

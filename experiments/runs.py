@@ -1,0 +1,204 @@
+"""Run directories: where a training run keeps its files, and reading what runs logged.
+
+    run = RunFiles(Path("runs/StarMazeArm_hsfa_s0"))
+    run.settings, run.checkpoint, run.final, run.tensorboard   # run.json, checkpoint.zip, ...
+    runs, skipped = find_runs(Path("runs"))                      # every run under a folder
+
+``experiments.train`` writes a run directory, ``experiments.evaluate``, ``experiments.analyze``,
+``experiments.report`` and ``experiments.reproduce`` read them through this module.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.registry import run_name, short_name
+from torch_sfa.io import atomic_path
+
+__all__ = [
+    "DEFAULT_ROLLOUT",
+    "TAG",
+    "Run",
+    "RunFiles",
+    "default_run_dir",
+    "find_runs",
+    "read_scalars",
+    "rollout_label",
+]
+
+#: the curve the paper's table reads: SB3's mean length of the last 100 episodes
+TAG = "rollout/ep_len_mean"
+#: the rollout of experiments.train's default, 16 environments x 8 steps (agents.Rollout)
+DEFAULT_ROLLOUT = "16x8"
+
+
+@dataclass(frozen=True)
+class RunFiles:
+    """The files of one training run."""
+
+    root: Path
+
+    @property
+    def settings(self) -> Path:
+        return self.root / "run.json"
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.root / "checkpoint.zip"
+
+    @property
+    def final(self) -> Path:
+        return self.root / "model.zip"
+
+    @property
+    def tensorboard(self) -> Path:
+        return self.root / "tb"
+
+    @property
+    def monitor(self) -> Path:
+        return self.root / "monitor"
+
+    @property
+    def feature_model(self) -> Path:
+        return self.root / "feature_model.pt"
+
+    def training_state(self) -> Path | None:
+        """The file a resumed run continues from: the checkpoint (written at the end too).
+
+        Runs from before checkpoints were written at the end fall back to the latest model.
+        """
+        return self.checkpoint if self.checkpoint.is_file() else self.latest_model()
+
+    def latest_model(self) -> Path | None:
+        """The most recently written of the final model and the checkpoint, or None.
+
+        (After a run is extended with a larger --steps, its checkpoints are newer than the
+        previous final model.)
+        """
+        saved = [p for p in (self.final, self.checkpoint) if p.is_file()]
+        return max(saved, key=lambda p: p.stat().st_mtime_ns, default=None)
+
+    def read_settings(self) -> dict[str, Any]:
+        return json.loads(self.settings.read_text())
+
+    def write_settings(self, settings: dict[str, Any]) -> None:
+        with atomic_path(self.settings) as tmp:
+            tmp.write_text(json.dumps(settings, indent=2) + "\n")
+
+
+def default_run_dir(env_id: str, extractor: str, seed: int, root: Path = Path("runs")) -> Path:
+    """``runs/StarMazeArm_hsfa_s0``: where a run goes unless told otherwise."""
+    return root / run_name(env_id, extractor, seed)
+
+
+_RUN_NAME = re.compile(r"^(?P<env>.+)_(?P<extractor>[a-z0-9]+)_s(?P<seed>\d+)$")
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run and its logged curve.
+
+    Attributes:
+        env: short environment name ("StarMazeArm").
+        extractor: "hsfa", "pca", "naturecnn", ...
+        seed: the run's seed.
+        path: the run directory.
+        steps: (P,) environment steps at which ``TAG`` was logged, ascending.
+        values: (P,) the logged mean episode lengths.
+        rollout: how each update's 128 steps were collected: :data:`DEFAULT_ROLLOUT`
+            ("16x8", 16 environments x 8 steps), "paper-exact" (1 x 128), or "NxS"; "" when
+            the run has no run.json.
+    """
+
+    env: str
+    extractor: str
+    seed: int
+    path: Path
+    steps: np.ndarray
+    values: np.ndarray
+    rollout: str = ""
+
+    @property
+    def final(self) -> float:
+        return float(self.values[-1])
+
+    @property
+    def agent(self) -> str:
+        """The row this run belongs to: the extractor, with a rollout other than the default."""
+        if self.rollout in ("", DEFAULT_ROLLOUT):
+            return self.extractor
+        return f"{self.extractor}, {self.rollout}"
+
+
+def rollout_label(settings: dict[str, Any]) -> str:
+    """ "paper-exact" for one environment x 128 steps, else "<n_envs>x<n_steps>" (run.json)."""
+    n_envs, n_steps = settings.get("n_envs", 1), settings.get("ppo", {}).get("n_steps", 128)
+    return "paper-exact" if (n_envs, n_steps) == (1, 128) else f"{n_envs}x{n_steps}"
+
+
+def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, values) of one scalar tag from all event files in ``tb_dir``, by step.
+
+    Several event files (a resumed run) are merged; where a step was logged twice the later
+    value wins. Returns empty arrays if the tag was never logged.
+    """
+    from tensorboard.backend.event_processing.event_accumulator import (
+        SCALARS,
+        EventAccumulator,
+    )
+
+    accumulator = EventAccumulator(str(tb_dir), size_guidance={SCALARS: 0})
+    accumulator.Reload()
+    if tag not in accumulator.Tags()[SCALARS]:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    by_step = {event.step: event.value for event in accumulator.Scalars(tag)}
+    steps = np.array(sorted(by_step), dtype=np.int64)
+    return steps, np.array([by_step[s] for s in steps], dtype=np.float64)
+
+
+def _identify(run_dir: Path) -> tuple[str, str, int, str] | None:
+    """(env, extractor, seed, rollout) from run.json, or from the folder's name."""
+    settings = run_dir / "run.json"
+    if settings.is_file():
+        saved = json.loads(settings.read_text())
+        env, extractor, seed = short_name(saved["env"]), saved["extractor"], saved["seed"]
+        return env, extractor, int(seed), rollout_label(saved)
+    match = _RUN_NAME.match(run_dir.name)
+    if match is None:
+        return None
+    return short_name(match["env"]), match["extractor"], int(match["seed"]), ""
+
+
+def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
+    """Every run in ``root`` that logged ``tag``; returns ``(runs, skipped)``.
+
+    A run is a folder directly inside ``root`` with TensorBoard event files in it or in its
+    ``tb/`` (where ``experiments.train`` logs); deeper folders (``runs/small/...``) are other
+    studies and are not read. ``skipped`` explains each folder with event files that could not
+    be used.
+    """
+    if not root.is_dir():
+        raise FileNotFoundError(f"no run folder at {root}: train with python -m experiments.train")
+    events = [*root.glob("*/events.out.tfevents.*"), *root.glob("*/tb/events.out.tfevents.*")]
+    tb_dirs = sorted({p.parent for p in events})
+    runs, skipped = [], []
+    for tb_dir in tb_dirs:
+        in_run = tb_dir.name == "tb" or (tb_dir.parent / "run.json").is_file()
+        run_dir = tb_dir.parent if in_run else tb_dir
+        identity = _identify(run_dir)
+        if identity is None:
+            skipped.append(f"{run_dir}: name is not <Env>_<extractor>_s<seed> and no run.json")
+            continue
+        steps, values = read_scalars(tb_dir, tag)
+        if len(steps) == 0:
+            skipped.append(f"{run_dir}: no {tag} logged yet")
+            continue
+        env, extractor, seed, rollout = identity
+        runs.append(Run(env, extractor, seed, run_dir, steps, values, rollout))
+    return runs, skipped

@@ -1,0 +1,419 @@
+"""The paper's study as a graph of commands: data -> fits -> analyses; fits -> PPO -> evaluation.
+
+    scale = SCALES["medium"]
+    steps = plan(scale)                  # list[Step], each naming the steps it needs
+    print(describe(scale, steps, cores=2))
+
+A step is one command line (``python -m ...``) with the file that marks it done, the CPUs it
+uses, its torch threads, whether a GPU speeds it up, and its expected duration on the project
+machine from :data:`RATES`. :mod:`experiments.executor` runs the graph; this module only plans.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from experiments.registry import EXTRACTORS, FITTED, LAYOUTS, TASKS, run_name
+
+__all__ = ["RATES", "SCALES", "STARTUP_S", "Scale", "Step", "describe", "makespan", "plan"]
+
+# Throughput on the project machine (2-core Intel Xeon VM, no GPU), per second, rounded down,
+# since the machine's speed drifts. Frames, fits and analyses: from the step times of
+# `make reproduce-small` (20,000 frames) less STARTUP_S each, averaged over layouts; frames
+# with envs.collect's one worker and the time to write the file, analyses with their figures.
+# PPO: environment steps of experiments.train with its default rollout (16 environments x 8
+# steps in 2 workers): hSFA (--precompute-features) and NatureCNN from `make bench-ppo` and
+# `make starmaze` (1,035 and 279 steps/s in the benchmark, 854 for hSFA over a whole
+# 1,000,000-step run); PCA and CustomCNN are still the one-environment rates of
+# `make reproduce-small`, so their estimates run long. Evaluation: episodes per second of
+# experiments.evaluate at a few hundred steps per episode.
+RATES = {
+    "collect": 2000.0,
+    "fit_hsfa": 650.0,
+    "fit_pca": 800.0,
+    "analyze_hsfa": 480.0,  # with --per-layer: 152 to 174 s for 80,000 frames
+    "analyze_pca": 3500.0,
+    "analyze_naturecnn": 2000.0,
+    "ppo_hsfa": 800.0,
+    "ppo_pca": 450.0,
+    "ppo_naturecnn": 250.0,
+    "ppo_customcnn": 250.0,
+    "evaluate": 2.0,
+}
+STARTUP_S = 5.0  # per command: imports, environment and model start-up
+TRAIN_CPUS = 2  # experiments.train's default: 2 worker processes render (and compute features)
+
+
+@dataclass(frozen=True)
+class Scale:
+    """How big a study is.
+
+    Attributes:
+        name: the ``--scale`` value.
+        frames: random-walk frames of each layout's training set and of its test set.
+        train_steps: PPO environment steps of each task.
+        seeds: PPO seeds per (task, extractor).
+        tasks: the tasks trained on (the layouts are theirs).
+        episodes: evaluation episodes of each trained agent.
+        data_dir: subfolder of data/, models/ and reports/ ("" for none); scales with the same
+            frames share it, so their data and fits are made once.
+        runs: the folder of the PPO runs.
+        report: the markdown file the results table goes into.
+        reduced: what makes it smaller than the paper, for the report ("" for the paper).
+        analysed: layouts whose data, fits and analyses the study makes besides its tasks'
+            (the representation analysis does not need PPO).
+    """
+
+    name: str
+    frames: int
+    train_steps: dict[str, int]
+    seeds: tuple[int, ...]
+    tasks: tuple[str, ...]
+    episodes: int
+    data_dir: str
+    runs: Path
+    report: Path
+    reduced: str = ""
+    analysed: tuple[str, ...] = ()
+
+    def path(self, kind: str, name: str) -> Path:
+        return Path(kind) / self.data_dir / name if self.data_dir else Path(kind) / name
+
+    @property
+    def layouts(self) -> tuple[str, ...]:
+        """The tasks' layouts and the ``analysed`` ones, in registry order."""
+        wanted = {TASKS[t].layout.name for t in self.tasks} | set(self.analysed)
+        return tuple(name for name in LAYOUTS if name in wanted)
+
+
+SCALES = {
+    # minutes: checks that every kind of step runs, measures nothing
+    "smoke": Scale(
+        "smoke",
+        1_000,
+        {"StarMazeArm": 512},
+        (0,),
+        ("StarMazeArm",),
+        1,
+        "smoke",
+        Path("runs/smoke"),
+        Path("reports/smoke/results.md"),
+        "smoke test: 1,000 frames, 512 PPO steps, 1 seed, StarMazeArm only",
+    ),
+    "small": Scale(
+        "small",
+        20_000,
+        {task: 15_000 for task in TASKS},
+        (0, 1),
+        tuple(TASKS),
+        20,
+        "small",
+        Path("runs/small"),
+        Path("reports/small/results.md"),
+        "20,000 frames, 15,000 PPO steps, 2 seeds",
+    ),
+    # the paper's data and fits, 3 seeds of 300,000 steps on the two StarMaze tasks
+    "medium": Scale(
+        "medium",
+        80_000,
+        {"StarMazeArm": 300_000, "StarMazeRandom": 300_000},
+        (0, 1, 2),
+        ("StarMazeArm", "StarMazeRandom"),
+        100,
+        "",
+        Path("runs/medium"),
+        Path("docs/results.md"),
+        "300,000 PPO steps (the paper: 1M on StarMazeArm, 2M on StarMazeRandom), 3 seeds "
+        "(the paper: 5), the StarMaze tasks only",
+        tuple(LAYOUTS),
+    ),
+    # the paper: 80,000 frames; 1M steps on StarMazeArm, 2M on the others; 5 seeds
+    "paper": Scale(
+        "paper",
+        80_000,
+        {name: task.paper_steps for name, task in TASKS.items()},
+        (0, 1, 2, 3, 4),
+        tuple(TASKS),
+        100,
+        "",
+        Path("runs"),
+        Path("docs/results.md"),
+    ),
+}
+
+
+@dataclass
+class Step:
+    """One command of the study.
+
+    Attributes:
+        key: unique id ("train/StarMazeArm/hsfa/s0"); other steps name it in ``needs``.
+        name: what it does, for the plan.
+        args: the arguments after ``python -m``, or a function giving them when the step
+            starts (for steps that depend on earlier results).
+        output: the file whose existence marks the step done (None: always run).
+        seconds: expected duration on the project machine.
+        needs: keys of the steps that must finish first.
+        cpus: CPU cores it keeps busy.
+        threads: torch CPU threads it is given (``OMP_NUM_THREADS``; at most its cores).
+        gpu: whether it runs faster on a GPU where the cluster has one.
+        always: run even if ``output`` exists (the report).
+        despite_failures: run even if a step it needs failed (the report, of what there is).
+    """
+
+    key: str
+    name: str
+    args: list[str] | Callable[[], list[str]]
+    output: Path | None
+    seconds: float
+    needs: tuple[str, ...] = ()
+    cpus: int = 1
+    threads: int = 1
+    gpu: bool = False
+    always: bool = field(default=False)
+    despite_failures: bool = False
+
+    @property
+    def done(self) -> bool:
+        return not self.always and self.output is not None and self.output.exists()
+
+    @property
+    def kind(self) -> str:
+        return self.key.partition("/")[0]
+
+    def module_args(self) -> list[str]:
+        """The arguments after ``python -m``, resolved now."""
+        return self.args() if callable(self.args) else list(self.args)
+
+
+def _best_run(runs_root: Path, task: str, extractor: str, seeds: Sequence[int]) -> Path:
+    """The run of ``extractor`` on ``task`` with the shortest final mean episode length.
+
+    Runs too short to have finished an episode have no such length; then the first seed's run
+    is taken if it holds a model.
+    """
+    from experiments.runs import find_runs
+
+    runs, _ = find_runs(runs_root)
+    candidates = [r for r in runs if r.env == task and r.extractor == extractor]
+    if candidates:
+        return min(candidates, key=lambda r: r.final).path
+    first = runs_root / run_name(task, extractor, seeds[0])
+    if (first / "model.zip").is_file():
+        return first
+    raise FileNotFoundError(f"no {extractor} run on {task} under {runs_root}")
+
+
+def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
+    """The steps of the study at ``scale``, each after the steps it needs."""
+    steps: list[Step] = []
+    collect_s = scale.frames / (RATES["collect"] * collect_workers) + STARTUP_S
+    for layout in scale.layouts:
+        for part, seed in (("train", 0), ("test", 1)):
+            out = scale.path("data", f"{layout}_{part}.npz")
+            steps.append(
+                Step(
+                    f"collect/{layout}/{part}",
+                    f"collect {scale.frames:,} {part} frames of {layout} (seed {seed})",
+                    ["envs.collect", "--env", LAYOUTS[layout].env_id, "--steps",
+                     str(scale.frames), "--seed", str(seed), "--out", str(out), "--workers",
+                     str(collect_workers), "--no-progress"],
+                    out,
+                    collect_s,
+                    cpus=collect_workers,
+                )
+            )  # fmt: skip
+    for layout in scale.layouts:
+        train = scale.path("data", f"{layout}_train.npz")
+        for extractor in FITTED:
+            out = scale.path("models", f"{layout}_{extractor}.pt")
+            steps.append(
+                Step(
+                    f"fit/{layout}/{extractor}",
+                    f"fit {extractor} on {layout}",
+                    [f"experiments.fit_{extractor}", "--data", str(train), "--out", str(out)],
+                    out,
+                    scale.frames / RATES[f"fit_{extractor}"] + STARTUP_S,
+                    needs=(f"collect/{layout}/train",),
+                    gpu=extractor == "hsfa",
+                )
+            )
+    for layout in scale.layouts:
+        for extractor in FITTED:
+            out = scale.path("reports", f"{layout}_{extractor}")
+            steps.append(
+                Step(
+                    f"analyze/{layout}/{extractor}",
+                    f"analyze {extractor} on {layout}",
+                    ["experiments.analyze", "--extractor", extractor, "--model",
+                     str(scale.path("models", f"{layout}_{extractor}.pt")), "--data",
+                     str(scale.path("data", f"{layout}_test.npz")), "--out", str(out),
+                     *(["--per-layer"] if extractor == "hsfa" else [])],
+                    out / "summary.json",
+                    scale.frames / RATES[f"analyze_{extractor}"] + STARTUP_S,
+                    needs=(f"fit/{layout}/{extractor}", f"collect/{layout}/test"),
+                )
+            )  # fmt: skip
+    evaluations = []
+    for task_name in scale.tasks:
+        task, n_steps = TASKS[task_name], scale.train_steps[task_name]
+        for extractor in EXTRACTORS:
+            fitted = EXTRACTORS[extractor].fitted
+            for seed in scale.seeds:
+                run = scale.runs / run_name(task_name, extractor, seed)
+                args = ["experiments.train", "--env", task.env_id, "--extractor", extractor,
+                        "--steps", str(n_steps), "--seed", str(seed), "--run-dir", str(run),
+                        "--resume", "--no-progress"]  # fmt: skip
+                needs: tuple[str, ...] = ()
+                if fitted:
+                    model = scale.path("models", f"{task.layout.name}_{extractor}.pt")
+                    args += ["--model", str(model), "--precompute-features"]
+                    needs = (f"fit/{task.layout.name}/{extractor}",)
+                threads = 1 if fitted else TRAIN_CPUS
+                train_key = f"train/{task_name}/{extractor}/s{seed}"
+                steps.append(
+                    Step(
+                        train_key,
+                        f"train PPO + {extractor} on {task_name}, seed {seed}, {n_steps:,} steps",
+                        args,
+                        run / "model.zip",
+                        n_steps / RATES[f"ppo_{extractor}"] + STARTUP_S,
+                        needs=needs,
+                        cpus=TRAIN_CPUS,
+                        threads=threads,
+                        gpu=not fitted,
+                    )
+                )
+                evaluations.append(f"evaluate/{task_name}/{extractor}/s{seed}")
+                steps.append(
+                    Step(
+                        evaluations[-1],
+                        f"evaluate {task_name} {extractor} s{seed} over {scale.episodes} episodes",
+                        [
+                            "experiments.evaluate",
+                            str(run),
+                            "--episodes",
+                            str(scale.episodes),
+                            "--no-random",
+                            "--device",
+                            "cpu",
+                        ],  # fmt: skip
+                        run / "evaluation.json",
+                        scale.episodes / RATES["evaluate"] + STARTUP_S,
+                        needs=(train_key,),
+                    )
+                )
+    analyses = [s.key for s in steps if s.kind == "analyze"]
+    for layout in scale.layouts:
+        task = next((t for t in scale.tasks if TASKS[t].layout.name == layout), None)
+        if task is None:  # no agent trained there
+            continue
+        out = scale.path("reports", f"{layout}_naturecnn")
+        data = scale.path("data", f"{layout}_test.npz")
+
+        def args(task: str = task, out: Path = out, data: Path = data) -> list[str]:
+            best = _best_run(scale.runs, task, "naturecnn", scale.seeds)
+            return ["experiments.analyze", "--extractor", "naturecnn", "--model", str(best),
+                    "--data", str(data), "--out", str(out)]  # fmt: skip
+
+        analyses.append(f"analyze/{layout}/naturecnn")
+        steps.append(
+            Step(
+                analyses[-1],
+                f"analyze the best NatureCNN agent of {task} on {layout}",
+                args,
+                out / "summary.json",
+                scale.frames / RATES["analyze_naturecnn"] + STARTUP_S,
+                needs=(
+                    f"collect/{layout}/test",
+                    *(f"train/{task}/naturecnn/s{seed}" for seed in scale.seeds),
+                ),
+            )
+        )
+    steps.append(
+        Step(
+            "report",
+            f"write the results table and curves into {scale.report}",
+            [
+                "experiments.report",
+                str(scale.runs),
+                "--out",
+                str(scale.report),
+                "--analyses",
+                str(scale.path("reports", "")),
+            ],  # fmt: skip
+            scale.report,
+            STARTUP_S,
+            needs=(*evaluations, *analyses),
+            always=True,
+            despite_failures=True,
+        )
+    )
+    return steps
+
+
+def makespan(steps: Sequence[Step], cores: int) -> float:
+    """Expected wall time of ``steps`` on ``cores`` CPUs, dependencies and CPU needs respected.
+
+    A list schedule: each step starts as soon as the steps it needs are done and enough cores
+    are free, in plan order. Done steps take no time; a step needing more cores than there are
+    takes them all. Estimates assume each core is as fast as the project machine's.
+    """
+    if cores < 1:
+        raise ValueError(f"cores must be positive, got {cores}")
+    todo = [s for s in steps if not s.done]
+    keys = {s.key for s in todo}
+    finish: dict[str, float] = {}
+    running: list[tuple[float, int]] = []  # (end time, cores)
+    free, now = cores, 0.0
+    pending = list(todo)
+    while pending:
+        ready = [s for s in pending if all(n not in keys or n in finish for n in s.needs)]
+        started = False
+        for step in ready:
+            need = min(step.cpus, cores)
+            earliest = max((finish[n] for n in step.needs if n in finish), default=0.0)
+            if need <= free and earliest <= now:
+                free -= need
+                finish[step.key] = now + step.seconds
+                heapq.heappush(running, (finish[step.key], need))
+                pending.remove(step)
+                started = True
+        if started:
+            continue
+        if not running:  # only a cycle or unknown dependency could leave this
+            raise ValueError(f"steps wait on each other: {[s.key for s in pending]}")
+        now, released = heapq.heappop(running)
+        free += released
+    return max(finish.values(), default=0.0)
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 90 * 60:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 48 * 3600:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
+
+
+def describe(scale: Scale, steps: Sequence[Step], cores: Sequence[int] = (2,)) -> str:
+    """The plan as text: every step with its estimate, and the time still to run on ``cores``."""
+    todo = [s for s in steps if not s.done]
+    lines = [
+        f"reproduce at {scale.name} scale: {scale.frames:,} training and test frames per layout, "
+        f"PPO {len(scale.seeds)} seed(s) x {len(EXTRACTORS)} extractors x "
+        f"{len(scale.tasks)} task(s) ({', '.join(scale.tasks)})",
+        f"{len(steps)} steps, {len(steps) - len(todo)} already done; "
+        "estimates from the project machine's rates (2-core CPU):",
+    ]
+    for i, step in enumerate(steps, 1):
+        state = "done" if step.done else _duration(step.seconds)
+        lines.append(f"  {i:3d}. {step.name:<72} {state:>9}")
+    for n in cores:
+        lines.append(f"expected time on {n} cores: {_duration(makespan(steps, n))}")
+    return "\n".join(lines)
