@@ -26,7 +26,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv
-from experiments.runs import RunFiles
+from experiments.runs import RunFiles, resolve_agent
 from experiments.vec_env import make_env, task_ids
 from torch_sfa.io import atomic_path
 
@@ -59,15 +59,7 @@ def episode_lengths(policy: Any, env: VecEnv, episodes: int, deterministic: bool
 
 def _resolve(target: Path, env_id: str | None) -> tuple[Path, dict[str, Any], RunFiles | None]:
     """The model zip, the run settings and the run (if any) that RUN_OR_MODEL names."""
-    run = RunFiles(target) if target.is_dir() else RunFiles(target.parent)
-    if target.is_dir():
-        model = run.latest_model()
-        if model is None:
-            raise FileNotFoundError(f"{target} holds no model.zip or checkpoint.zip")
-    elif target.is_file():
-        model = target
-    else:
-        raise FileNotFoundError(f"no run directory or model file at {target}")
+    model, run = resolve_agent(target)
     settings = run.read_settings() if run.settings.is_file() else None
     if settings is None:
         if env_id is None:

@@ -75,17 +75,9 @@ def agent_features_extractor(target: Path, device: str = "cpu") -> tuple[Extract
     """
     from stable_baselines3 import PPO
 
-    from experiments.runs import RunFiles
+    from experiments.runs import resolve_agent
 
-    run = RunFiles(target if target.is_dir() else target.parent)
-    if target.is_dir():
-        zip_path = run.latest_model()
-        if zip_path is None:
-            raise FileNotFoundError(f"{target} holds no model.zip or checkpoint.zip")
-    elif target.is_file():
-        zip_path = target
-    else:
-        raise FileNotFoundError(f"no run directory or SB3 model at {target}")
+    zip_path, run = resolve_agent(target)
     settings = run.read_settings() if run.settings.is_file() else {}
     if settings.get("precompute_features"):
         raise ValueError(

@@ -29,6 +29,7 @@ __all__ = [
     "default_run_dir",
     "find_runs",
     "read_scalars",
+    "resolve_agent",
     "rollout_label",
 ]
 
@@ -90,6 +91,23 @@ class RunFiles:
     def write_settings(self, settings: dict[str, Any]) -> None:
         with atomic_path(self.settings) as tmp:
             tmp.write_text(json.dumps(settings, indent=2) + "\n")
+
+
+def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
+    """The SB3 zip that ``target`` (a run directory or a zip) names, and the run it is in.
+
+    A run directory gives its latest model (final or checkpoint). Raises FileNotFoundError
+    naming what is missing.
+    """
+    run = RunFiles(target if target.is_dir() else target.parent)
+    if target.is_dir():
+        model = run.latest_model()
+        if model is None:
+            raise FileNotFoundError(f"{target} holds no model.zip or checkpoint.zip")
+        return model, run
+    if target.is_file():
+        return target, run
+    raise FileNotFoundError(f"no run directory or SB3 model file at {target}")
 
 
 def default_run_dir(env_id: str, extractor: str, seed: int, root: Path = Path("runs")) -> Path:
