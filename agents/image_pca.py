@@ -11,12 +11,12 @@ from torch import Tensor, nn
 
 from torch_sfa import PrincipalComponents
 from torch_sfa.frames import FrameSource, to_network_input
-from torch_sfa.io import load_model, save_model
+from torch_sfa.io import load_module, save_model
 
 __all__ = ["ImagePCA"]
 
 FILE_FORMAT = "torch-sfa/ImagePCA"
-FILE_VERSION = 1
+FILE_VERSION = 2  # 2: with a checksum
 
 
 class ImagePCA(nn.Module):
@@ -93,10 +93,7 @@ class ImagePCA(nn.Module):
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: Any = None) -> ImagePCA:
         """Read a file written by :meth:`save`; no code from the file is executed."""
-        config, state = load_model(path, FILE_FORMAT, FILE_VERSION, map_location)
-        model = cls.from_config(config)
-        model.load_state_dict(state)
-        return model
+        return load_module(path, FILE_FORMAT, FILE_VERSION, cls.from_config, map_location)
 
 
 class _FlatFrames:

@@ -68,6 +68,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"fitted hSFA on {len(frames)} frames in {seconds:.0f} s ({device}{weighted}); "
         f"delta values {deltas[0]:.4f} .. {deltas[-1]:.4f}; saved {args.out}"
     )
+    for sfa, n in model.dropped_directions.items():
+        print(f"  {sfa}: dropped {n} input directions below the statistics' precision")
 
 
 if __name__ == "__main__":

@@ -157,7 +157,7 @@ def test_save_load_round_trip(fitted, blob, tmp_path):
 def test_load_rejects_other_files(tmp_path, fitted):
     text = tmp_path / "notes.pt"
     text.write_text("not a model")
-    with pytest.raises(ValueError, match="not a torch-sfa model file"):
+    with pytest.raises(ValueError, match="not a readable torch-sfa model file"):
         HSFA.load(text)
     other = tmp_path / "other.pt"
     torch.save({"weights": torch.zeros(3)}, other)

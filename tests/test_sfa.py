@@ -215,7 +215,7 @@ def test_bad_input_errors():
         sfa.fit(bad)
     with pytest.raises(ValueError, match="too few samples"):
         sfa.fit(np.random.default_rng(0).normal(size=(3, 3)).astype(np.float32))
-    with pytest.raises(ValueError, match="non-degenerate directions"):
+    with pytest.raises(ValueError, match="spans only 1 of its 3 directions.*ask for at most 1"):
         sfa.fit(np.repeat(np.arange(100.0, dtype=np.float32)[:, None], 3, 1))
     with pytest.raises(ValueError, match="no one-step differences"):
         sfa.fit(np.random.default_rng(0).normal(size=(20, 3)), np.ones(20, bool))

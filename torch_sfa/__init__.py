@@ -7,7 +7,7 @@ from .loss import slowness_loss
 from .metrics import delta_values
 from .pca import PrincipalComponents
 from .receptive_field import output_grid, receptive_field
-from .sfa import NotFittedError, SlowFeatureAnalysis, solve_sfa
+from .sfa import NotFittedError, SlowFeatureAnalysis, default_rank_tol, solve_sfa
 from .statistics import SlownessStatistics
 
 __all__ = [
@@ -19,6 +19,7 @@ __all__ = [
     "QuadraticExpansion",
     "SlowFeatureAnalysis",
     "SlownessStatistics",
+    "default_rank_tol",
     "delta_values",
     "expanded_features",
     "output_grid",

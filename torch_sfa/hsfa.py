@@ -11,7 +11,7 @@ from torch import Tensor, nn
 from tqdm.auto import tqdm
 
 from .frames import Chunk, FrameSource, to_network_input
-from .io import load_model, save_model
+from .io import load_module, save_model
 from .layer import HSFALayer, LayerConfig
 from .sfa import NotFittedError
 from .statistics import SlownessStatistics
@@ -19,7 +19,7 @@ from .statistics import SlownessStatistics
 __all__ = ["HSFA", "FILE_FORMAT", "FILE_VERSION"]
 
 FILE_FORMAT = "torch-sfa/HSFA"
-FILE_VERSION = 1
+FILE_VERSION = 2  # 2: with a checksum
 
 
 class HSFA(nn.Module):
@@ -37,7 +37,9 @@ class HSFA(nn.Module):
 
     Shape:
         input (N, C, H, W), float in [0, 1] or uint8 pixels (divided by 255) ->
-        output (N, out_features) float32.
+        output (N, out_features) float32. Float input beyond twice the range seen in
+        fitting (``input_max``; e.g. floats in 0..255 for a model fitted on uint8 frames) is
+        refused with a ValueError.
     """
 
     #: larger batches run in chunks of this many frames. Per-frame speed levels off below
@@ -70,6 +72,10 @@ class HSFA(nn.Module):
             shape = layer.out_shape
         self.layers = nn.ModuleList(modules)
         self.out_features = layers[-1].n_components
+        #: the largest absolute network input (pixels after uint8 scaling) seen in fitting;
+        #: float input far beyond it is refused (None: not recorded, nothing is checked)
+        self.input_max: float | None = None
+        self._scale_checked = False
 
     @classmethod
     def paper(cls, input_shape: Sequence[int] = (3, 60, 80), n_components: int = 32) -> HSFA:
@@ -103,16 +109,20 @@ class HSFA(nn.Module):
             "layers": [cfg.to_dict() for cfg in self.layer_configs],
             "noise_std": self.noise_std,
             "clip": self.clip,
+            "input_max": self.input_max,
         }
 
     @classmethod
     def from_config(cls, config: dict[str, Any]) -> HSFA:
-        return cls(
+        model = cls(
             config["input_shape"],
             [LayerConfig.from_dict(d) for d in config["layers"]],
             noise_std=config["noise_std"],
             clip=config["clip"],
         )
+        input_max = config.get("input_max")  # files written before it was recorded lack it
+        model.input_max = None if input_max is None else float(input_max)
+        return model
 
     def check_input(self, x: Tensor) -> None:
         """Raise a ValueError naming the problem if ``x`` is not a (N, C, H, W) batch."""
@@ -164,6 +174,28 @@ class HSFA(nn.Module):
         self.check_input(x)
         if not self.is_fitted:
             raise NotFittedError("HSFA is not fitted: call fit() or HSFA.load() first")
+        if x.is_floating_point() and self.input_max is not None:
+            # reading a value syncs a GPU: there, only the first batch is checked
+            if x.device.type == "cpu" or not self._scale_checked:
+                self._check_scale(x)
+
+    def _check_scale(self, x: Tensor) -> None:
+        if torch.compiler.is_compiling():
+            return
+        peak = float(x.detach().abs().amax()) if x.numel() else 0.0
+        self._scale_checked = True
+        if peak <= 2 * self.input_max + 1e-6:
+            return
+        if self.input_max <= 1.5:
+            raise ValueError(
+                f"this hSFA was fitted on pixels in [0, 1] (uint8 frames, which it divides by "
+                f"255, or floats in [0, 1]) but got floats up to {peak:.4g}: pass the uint8 "
+                "frames as they are, or divide the floats by 255"
+            )
+        raise ValueError(
+            f"this hSFA was fitted on inputs up to {self.input_max:.4g} but got values up to "
+            f"{peak:.4g}: scale the input as the fitting data was"
+        )
 
     @torch.no_grad()
     def fit(
@@ -212,11 +244,14 @@ class HSFA(nn.Module):
         total = None if source.n_frames is None else source.n_frames * n_passes
         was_training = self.training
         self.eval()
+        peak = [0.0]  # the largest absolute input, read in the first pass
         with tqdm(total=total, unit="frame", disable=not progress, desc="hSFA fit") as bar:
             for i, layer in enumerate(self.layers):
                 where = f"layer {i + 1}/{len(self.layers)}"
                 bar.set_description(f"hSFA {where} reduce")
-                stats = self._accumulate(source, layer.reduce.in_features, layer.patches, bar)
+                stats = self._accumulate(
+                    source, layer.reduce.in_features, layer.patches, bar, peak if i == 0 else None
+                )
                 layer.reduce.fit_statistics(stats, name=f"{layer.name} reduction SFA")
                 if bar.total is None and source.n_frames is not None:
                     bar.total = source.n_frames * n_passes
@@ -235,7 +270,20 @@ class HSFA(nn.Module):
                     bar.set_description(f"hSFA {where} output")
                     source = self._cache_outputs(source, layer, bar)
         self.train(was_training)
+        self.input_max, self._scale_checked = peak[0], False
         return self
+
+    @property
+    def dropped_directions(self) -> dict[str, int]:
+        """Input directions each SFA of the last :meth:`fit` dropped as degenerate (below the
+        statistics' precision, see :func:`torch_sfa.solve_sfa`); SFAs that dropped none are
+        left out. Empty after :meth:`load`."""
+        dropped = {}
+        for layer in self.layers:
+            for part, sfa in (("reduction SFA", layer.reduce), ("SFA", layer.extract)):
+                if sfa.input_rank is not None and sfa.input_rank < sfa.in_features:
+                    dropped[f"{layer.name} {part}"] = sfa.in_features - sfa.input_rank
+        return dropped
 
     def min_frames(self) -> int:
         """Fewest frames for which every SFA of the network sees more samples than dimensions."""
@@ -254,9 +302,11 @@ class HSFA(nn.Module):
             )
 
     @staticmethod
-    def _accumulate(source, dim: int, transform, bar) -> SlownessStatistics:
+    def _accumulate(source, dim: int, transform, bar, peak=None) -> SlownessStatistics:
         stats = SlownessStatistics(dim)
         for chunk in source:
+            if peak is not None:
+                peak[0] = max(peak[0], float(chunk.x.abs().amax()))
             stats.update(transform(chunk.x), chunk.episode_starts, chunk.sample_weights)
             bar.update(chunk.x.shape[0])
         return stats
@@ -276,9 +326,4 @@ class HSFA(nn.Module):
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: Any = None) -> HSFA:
         """Read a network written by :meth:`save`; no code from the file is executed."""
-        config, state = load_model(path, FILE_FORMAT, FILE_VERSION, map_location)
-        model = cls.from_config(config)
-        model.load_state_dict(state)
-        if map_location is not None:
-            model.to(map_location)
-        return model
+        return load_module(path, FILE_FORMAT, FILE_VERSION, cls.from_config, map_location)

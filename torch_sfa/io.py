@@ -2,17 +2,29 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
-import pickle
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import torch
 
-__all__ = ["atomic_path", "load_model", "save_model"]
+__all__ = [
+    "ModelFileError",
+    "atomic_path",
+    "checksum",
+    "load_model",
+    "load_module",
+    "save_model",
+]
+
+
+class ModelFileError(ValueError):
+    """A model file that is damaged, incomplete, foreign or too new; the message names it."""
 
 
 @contextmanager
@@ -38,45 +50,103 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
+def checksum(config: dict, state: dict[str, torch.Tensor]) -> str:
+    """SHA-256 of a model's config (as sorted JSON) and of every tensor's name, dtype, shape
+    and bytes, in name order."""
+    digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode())
+    for name in sorted(state):
+        tensor = state[name].detach().cpu().contiguous()
+        digest.update(f"{name}:{tensor.dtype}:{tuple(tensor.shape)}".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
 def save_model(path: str | os.PathLike, kind: str, version: int, config: dict, state: dict) -> None:
-    """Write a model file: a plain dict of its kind, version, config and tensors, atomically.
+    """Write a model file: a plain dict of its kind, version, config, tensors and their
+    :func:`checksum`, atomically.
 
     The file holds no pickled code; :func:`load_model` reads it with ``weights_only=True``.
     """
+    tensors = {k: v.detach().cpu() for k, v in state.items()}
     payload = {
         "format": kind,
         "version": version,
         "config": config,
-        "state_dict": {k: v.detach().cpu() for k, v in state.items()},
+        "state_dict": tensors,
+        "checksum": checksum(config, tensors),
     }
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
 
 
 def load_model(
-    path: str | os.PathLike, kind: str, version: int, map_location: Any = None
+    path: str | os.PathLike,
+    kind: str,
+    version: int,
+    map_location: Any = None,
+    checksum_from: int = 2,
 ) -> tuple[dict, dict]:
     """Read a file written by :func:`save_model`: ``(config, state_dict)``.
 
-    Raises FileNotFoundError for a missing file and ValueError, naming the problem, for a file
-    that is not a torch-sfa model, is of another kind, or was written by a newer version.
+    Raises FileNotFoundError for a missing file and :class:`ModelFileError`, naming the file
+    and the problem, for one that cannot be read, is not a torch-sfa model, is of another
+    kind, was written by a newer version, or whose contents do not match their checksum
+    (required from file version ``checksum_from`` on; older files have none).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no {kind} model file at {path}")
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as err:
-        raise ValueError(
-            f"{path} is not a torch-sfa model file (could not read it as one: {err})"
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch.load fails in many ways on damaged or foreign files
+        raise ModelFileError(
+            f"{path} is not a readable torch-sfa model file ({type(err).__name__}: {err}); "
+            "if it was one, it is damaged: fit or copy it again"
         ) from None
     if not isinstance(payload, dict) or payload.get("format") != kind:
         found = payload.get("format") if isinstance(payload, dict) else None
-        raise ValueError(f"{path} is not a {kind} file (its format: {found!r})")
+        raise ModelFileError(f"{path} is not a {kind} file (its format: {found!r})")
     found = payload.get("version")
     if not isinstance(found, int) or found > version:
-        raise ValueError(
+        raise ModelFileError(
             f"{path} has {kind} file version {found}; this torch-sfa reads up to version "
             f"{version}: upgrade torch-sfa"
         )
-    return payload["config"], payload["state_dict"]
+    config, state = payload.get("config"), payload.get("state_dict")
+    if not isinstance(config, dict) or not isinstance(state, dict):
+        raise ModelFileError(f"{path} lacks its config or tensors; it is damaged: write it again")
+    if not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ModelFileError(f"{path} holds non-tensor state; it is damaged: write it again")
+    saved = payload.get("checksum")
+    if (found >= checksum_from or saved is not None) and saved != checksum(config, state):
+        raise ModelFileError(
+            f"{path} is damaged: its tensors or config do not match the checksum saved with "
+            "them; fit or copy it again"
+        )
+    if map_location is not None:
+        state = {k: v.to(map_location) for k, v in state.items()}
+    return config, state
+
+
+def load_module(
+    path: str | os.PathLike,
+    kind: str,
+    version: int,
+    from_config: Callable[[dict], torch.nn.Module],
+    map_location: Any = None,
+) -> Any:
+    """:func:`load_model`, then ``from_config(config)`` with the tensors loaded into it.
+
+    A config or tensors that do not make the module (missing entries, wrong shapes) raise
+    :class:`ModelFileError` naming the file.
+    """
+    config, state = load_model(path, kind, version, map_location)
+    try:
+        module = from_config(config)
+        module.load_state_dict(state)
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise ModelFileError(
+            f"{path} does not describe a valid {kind} model ({type(err).__name__}: {err}); "
+            "it is damaged or was edited: fit it again"
+        ) from None
+    return module.to(map_location) if map_location is not None else module

@@ -11,26 +11,43 @@ from torch import Tensor, nn
 
 from .statistics import SlownessStatistics
 
-__all__ = ["SlowFeatureAnalysis", "solve_sfa", "NotFittedError"]
+__all__ = ["NotFittedError", "SlowFeatureAnalysis", "default_rank_tol", "solve_sfa"]
 
 
 class NotFittedError(RuntimeError):
     """Raised when a module is used before it was fitted."""
 
 
+def default_rank_tol(dim: int) -> float:
+    """The rank threshold for ``dim`` inputs: ``dim`` times float32's machine epsilon.
+
+    The statistics sum float32 products in float64, so each covariance entry carries a
+    relative rounding error near float32's epsilon, and the eigenvalues of a (D, D) matrix
+    with such entries are uncertain by about D of them relative to the largest (the bound
+    ``numpy.linalg.matrix_rank`` uses). Directions below that are rounding, not signal.
+    """
+    return dim * torch.finfo(torch.float32).eps
+
+
 def solve_sfa(
-    stats: SlownessStatistics, n_components: int, rank_tol: float = 1e-10, name: str = "SFA"
-) -> tuple[Tensor, Tensor]:
+    stats: SlownessStatistics,
+    n_components: int,
+    rank_tol: float | None = None,
+    name: str = "SFA",
+) -> tuple[Tensor, Tensor, int]:
     """Solve ``C_dot w = lambda C w`` for the ``n_components`` smallest ``lambda``.
 
-    Whitens with the eigendecomposition of the covariance ``C``, dropping directions whose
-    eigenvalue is below ``rank_tol`` times the largest, then diagonalises the whitened
-    difference covariance. Features are oriented so that each correlates positively with time.
+    Whitens with the eigendecomposition of the covariance ``C``, dropping the directions in
+    which the data's variance is below ``rank_tol`` (default :func:`default_rank_tol`) times
+    the largest, unless the statistics' added noise (``stats.noise_variance``, known exactly)
+    is above that floor; then diagonalises the whitened difference covariance. Features are
+    oriented so that each correlates positively with time.
 
     Returns:
         projection: (D, n_components) float64, ``y = (x - mean) @ projection``.
         delta: (n_components,) float64 delta values (mean squared one-step difference of each
-            unit-variance output), ascending.
+            unit-variance output), ascending and never negative.
+        rank: the number of input directions kept (D minus the dropped ones).
     """
     if stats.count <= stats.dim:
         raise ValueError(
@@ -38,22 +55,27 @@ def solve_sfa(
             f"({stats.n_frames} frames x {stats.n_positions} positions); fitting needs more "
             f"than {stats.dim}. Fit on more frames."
         )
+    tol = default_rank_tol(stats.dim) if rank_tol is None else rank_tol
     cov, diff_cov = stats.covariance, stats.difference_covariance
     evals, evecs = torch.linalg.eigh(cov)
-    keep = evals > rank_tol * evals[-1].clamp_min(torch.finfo(evals.dtype).tiny)
+    # the noise is added to every direction exactly; rounding is in the data's part only
+    data_evals = evals - stats.noise_variance
+    floor = tol * data_evals[-1].clamp_min(torch.finfo(evals.dtype).tiny)
+    keep = (data_evals > floor) | (stats.noise_variance > floor)
     rank = int(keep.sum())
     if rank < n_components:
         raise ValueError(
-            f"{name}: the input spans only {rank} non-degenerate directions but "
-            f"{n_components} slow features were asked for; fit on more varied data, add "
-            f"noise, or ask for fewer components"
+            f"{name}: the input spans only {rank} of its {stats.dim} directions above the "
+            f"statistics' precision (variance > {float(tol):.1e} x the largest) but "
+            f"{n_components} slow features were asked for; ask for at most {rank}, fit on "
+            "more varied data, or add noise"
         )
     whitening = evecs[:, keep] / evals[keep].sqrt()
     delta, rotation = torch.linalg.eigh(whitening.T @ diff_cov @ whitening)
     projection = whitening @ rotation[:, :n_components]
     sign = torch.sign(stats.time_covariance @ projection)
     sign[sign == 0] = 1
-    return projection * sign, delta[:n_components]
+    return projection * sign, delta[:n_components].clamp_min(0), rank
 
 
 def as_signal_chunks(
@@ -90,13 +112,15 @@ class SlowFeatureAnalysis(nn.Module):
     Args:
         in_features: D, the input dimension.
         n_components: number of slow features to keep.
-        rank_tol: relative eigenvalue below which input directions count as degenerate.
+        rank_tol: relative variance below which input directions count as degenerate
+            (default :func:`default_rank_tol`: ``in_features`` x float32's epsilon). After a
+            fit, ``input_rank`` says how many directions were kept.
 
     Shape:
         input (N, *, D) -> output (N, *, n_components).
     """
 
-    def __init__(self, in_features: int, n_components: int, rank_tol: float = 1e-10) -> None:
+    def __init__(self, in_features: int, n_components: int, rank_tol: float | None = None) -> None:
         super().__init__()
         if n_components > in_features:
             raise ValueError(
@@ -109,6 +133,7 @@ class SlowFeatureAnalysis(nn.Module):
         self.register_buffer("mean", torch.zeros(in_features))
         self.register_buffer("delta", torch.zeros(n_components))
         self.register_buffer("fitted", torch.tensor(False))
+        self.input_rank: int | None = None  # directions kept by the last fit
 
     @property
     def is_fitted(self) -> bool:
@@ -119,7 +144,9 @@ class SlowFeatureAnalysis(nn.Module):
         """Set the fitted state from accumulated statistics."""
         if stats.dim != self.in_features:
             raise ValueError(f"{name}: statistics of dim {stats.dim}, expected {self.in_features}")
-        projection, delta = solve_sfa(stats, self.n_components, self.rank_tol, name)
+        projection, delta, self.input_rank = solve_sfa(
+            stats, self.n_components, self.rank_tol, name
+        )
         mean = stats.mean
         self.weight.copy_(projection.T)
         self.bias.copy_(-(mean @ projection))
@@ -151,7 +178,9 @@ class SlowFeatureAnalysis(nn.Module):
                 raise ValueError(
                     f"expected a (T, {self.in_features}) signal, got shape {tuple(chunk.shape)}"
                 )
-            chunk = chunk.to(device=device, dtype=torch.float32)
+            # float64 stays float64: the statistics shift it before rounding to float32
+            dtype = torch.float64 if chunk.dtype == torch.float64 else torch.float32
+            chunk = chunk.to(device=device, dtype=dtype)
             _check_finite(chunk, "signal")
             if starts is not None and starts.shape != (chunk.shape[0],):
                 raise ValueError(
@@ -171,6 +200,8 @@ class SlowFeatureAnalysis(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         if not self.is_fitted:
             raise NotFittedError(f"{type(self).__name__} is not fitted: call fit() first")
+        if x.dtype == torch.float64:  # centre first: a large offset would swamp float32
+            return F.linear(x - self.mean.double(), self.weight.double())
         return F.linear(x, self.weight, self.bias)
 
     def extra_repr(self) -> str:

@@ -71,7 +71,8 @@ class SlownessStatistics:
         """Add a chunk.
 
         Args:
-            x: (T, ..., D) float tensor, time-ordered.
+            x: (T, ..., D) float tensor, time-ordered; float64 is shifted by the first
+                chunk's mean before it is rounded to float32 for the products.
             episode_starts: (T,) bool, True where a frame begins a new episode; no difference
                 ends at such a frame. None: the chunk continues the previous one.
             sample_weights: (T,) non-negative weights; a difference is weighted by the
@@ -87,7 +88,6 @@ class SlownessStatistics:
             raise ValueError(
                 f"chunk has {x.shape[1]} positions per frame, earlier chunks had {self.n_positions}"
             )
-        x = x.float()
         device = x.device
         if self._shift is None:
             self._shift = x.reshape(-1, self.dim).mean(0, dtype=torch.float64)
@@ -95,7 +95,10 @@ class SlownessStatistics:
             self._sum = torch.zeros(self.dim, dtype=torch.float64, device=device)
             self._gram, self._diff_gram = zeros, zeros.clone()
             self._time_sum = torch.zeros(self.dim, dtype=torch.float64, device=device)
-        xs = x - self._shift.to(x.dtype)
+        if x.dtype == torch.float64:  # shift before rounding, so an offset costs no precision
+            xs = (x - self._shift).float()
+        else:
+            xs = x.float() - self._shift.float()
         frame_sums = xs.sum(1).double()  # (T, D)
         self._sum += frame_sums.sum(0)
         times = torch.arange(self.n_frames, self.n_frames + t, device=device, dtype=torch.float64)

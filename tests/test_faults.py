@@ -1,0 +1,137 @@
+"""Degenerate and badly scaled data: errors that name the problem, never impossible features."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from torch_sfa import HSFA, LayerConfig, SlowFeatureAnalysis, default_rank_tol
+from torch_sfa.io import ModelFileError
+
+
+def _rank_two_mixture(n: int = 4000, dim: int = 50) -> tuple[torch.Tensor, torch.Tensor]:
+    """A slow sine and white noise mixed into ``dim`` channels (rank 2), and the sine."""
+    g = torch.Generator().manual_seed(0)
+    t = torch.linspace(0, 50, n)
+    sources = torch.stack([torch.sin(t), torch.randn(n, generator=g)], 1)
+    return sources @ torch.randn(2, dim, generator=g), torch.sin(t)
+
+
+def test_rank_deficient_input_is_refused_or_fitted_on_its_real_directions():
+    x, slow = _rank_two_mixture()
+    with pytest.raises(ValueError, match="spans only 2 of its 50 directions.*at most 2"):
+        SlowFeatureAnalysis(50, 5).fit(x)
+    sfa = SlowFeatureAnalysis(50, 2).fit(x)
+    assert sfa.input_rank == 2
+    assert (sfa.delta >= 0).all()
+    y = sfa(x)
+    torch.testing.assert_close(y.std(0), torch.ones(2), atol=1e-3, rtol=0)  # whitened
+    assert abs(torch.corrcoef(torch.stack([y[:, 0], slow]))[0, 1]) > 0.999
+    assert default_rank_tol(50) == 50 * torch.finfo(torch.float32).eps
+
+
+def test_float64_input_with_a_large_offset_keeps_its_signal():
+    t = torch.linspace(0, 50, 4000, dtype=torch.float64)
+    g = torch.Generator().manual_seed(1)
+    fast = torch.randn(4000, generator=g, dtype=torch.float64)
+    x = torch.stack([torch.sin(t), fast], 1) * 1e-3 + 1e4  # float32 would round 1e-3 away
+    sfa = SlowFeatureAnalysis(2, 2).fit(x)
+    y = sfa(x)
+    assert y.dtype == torch.float64
+    assert abs(torch.corrcoef(torch.stack([y[:, 0], torch.sin(t)]))[0, 1]) > 0.999
+    assert sfa.delta[0] < 0.01 and sfa.delta[1] > 1
+
+
+def _small_hsfa() -> HSFA:
+    return HSFA(
+        (3, 60, 80),
+        [LayerConfig(8, field=(5, 5), stride=(5, 5)), LayerConfig(8, field=(4, 4)), LayerConfig(8)],
+    )
+
+
+def test_grayscale_frames_stored_as_rgb_give_no_negative_delta(frames):
+    obs, starts = frames
+    gray = np.repeat(obs.mean(-1, keepdims=True).astype(np.uint8), 3, axis=-1)
+    model = _small_hsfa().fit(gray, starts, progress=False)
+    for layer in model.layers:
+        assert (layer.reduce.delta >= 0).all() and (layer.extract.delta >= 0).all()
+    # three equal channels: two thirds of layer 1's 75 patch directions are rounding only
+    assert model.dropped_directions["layer 1 reduction SFA"] >= 50
+    assert torch.isfinite(model(torch.from_numpy(gray[:8]).permute(0, 3, 1, 2))).all()
+
+
+def test_a_model_refuses_pixels_on_another_scale(frames, tmp_path):
+    obs, starts = frames
+    model = _small_hsfa().fit(obs[:600], starts[:600], progress=False)
+    assert model.input_max == pytest.approx(1.0, abs=1e-6)
+    batch = torch.from_numpy(obs[600:608]).permute(0, 3, 1, 2)
+    expected = model(batch)
+    torch.testing.assert_close(model(batch.float() / 255), expected)
+    with pytest.raises(
+        ValueError, match="fitted on pixels in \\[0, 1\\].*divide the floats by 255"
+    ):
+        model(batch.float())
+    model.save(tmp_path / "m.pt")
+    loaded = HSFA.load(tmp_path / "m.pt")
+    assert loaded.input_max == model.input_max
+    with pytest.raises(ValueError, match="divide the floats by 255"):
+        loaded(batch.float())
+
+
+def _tiny_fitted_hsfa() -> HSFA:
+    g = torch.Generator().manual_seed(0)
+    walk = torch.cumsum(torch.randn(400, 1, 10, 10, generator=g), 0)
+    frames = (walk - walk.min()) / (walk.max() - walk.min())
+    model = HSFA((1, 10, 10), [LayerConfig(3, field=(5, 5)), LayerConfig(3)])
+    return model.fit(frames, progress=False)
+
+
+def test_every_damaged_model_file_is_refused_or_loads_exactly(tmp_path):
+    model = _tiny_fitted_hsfa()
+    path = tmp_path / "m.pt"
+    model.save(path)
+    data = path.read_bytes()
+    probe = torch.rand(4, 1, 10, 10, generator=torch.Generator().manual_seed(1))
+    expected = model(probe)
+    rng = np.random.default_rng(0)
+    refused = 0
+    for i, bit in enumerate(rng.integers(0, 8 * len(data), 200)):
+        damaged = bytearray(data)
+        damaged[bit // 8] ^= 1 << (bit % 8)
+        copy = tmp_path / f"d{i}.pt"
+        copy.write_bytes(bytes(damaged))
+        try:
+            loaded = HSFA.load(copy)
+        except ModelFileError as err:
+            assert str(copy) in str(err)
+            refused += 1
+            continue
+        torch.testing.assert_close(loaded(probe), expected, rtol=0, atol=0)  # padding only
+    assert refused >= 50  # the rest hit bytes that torch.load does not read (zip metadata)
+    for name, content in [("cut.pt", data[: len(data) // 2]), ("empty.pt", b"")]:
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(ModelFileError, match=name):
+            HSFA.load(tmp_path / name)
+    np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
+    with pytest.raises(ModelFileError, match="foreign.npz"):
+        HSFA.load(tmp_path / "foreign.npz")
+
+
+def test_model_files_from_before_checksums_still_load(tmp_path):
+    model = _tiny_fitted_hsfa()
+    payload = {
+        "format": "torch-sfa/HSFA",
+        "version": 1,
+        "config": {k: v for k, v in model.config().items() if k != "input_max"},
+        "state_dict": model.state_dict(),
+    }
+    torch.save(payload, tmp_path / "old.pt")
+    loaded = HSFA.load(tmp_path / "old.pt")
+    probe = torch.rand(2, 1, 10, 10)
+    torch.testing.assert_close(loaded(probe), model(probe))
+    assert loaded.input_max is None  # not recorded then: nothing is checked
+    payload["state_dict"]["layers.0.reduce.weight"] = torch.zeros(1)
+    torch.save(payload, tmp_path / "edited.pt")
+    with pytest.raises(ModelFileError, match="does not describe a valid"):
+        HSFA.load(tmp_path / "edited.pt")
