@@ -28,7 +28,7 @@ def test_rank_deficient_input_is_refused_or_fitted_on_its_real_directions():
     y = sfa(x)
     torch.testing.assert_close(y.std(0), torch.ones(2), atol=1e-3, rtol=0)  # whitened
     assert abs(torch.corrcoef(torch.stack([y[:, 0], slow]))[0, 1]) > 0.999
-    assert default_rank_tol(50) == 50 * torch.finfo(torch.float32).eps
+    assert default_rank_tol(50) == 10 * torch.finfo(torch.float32).eps
 
 
 def test_float64_input_with_a_large_offset_keeps_its_signal():

@@ -19,14 +19,17 @@ class NotFittedError(RuntimeError):
 
 
 def default_rank_tol(dim: int) -> float:
-    """The rank threshold for ``dim`` inputs: ``dim`` times float32's machine epsilon.
+    """The rank threshold: ten times float32's machine epsilon (1.2e-6), whatever ``dim``.
 
-    The statistics sum float32 products in float64, so each covariance entry carries a
-    relative rounding error near float32's epsilon, and the eigenvalues of a (D, D) matrix
-    with such entries are uncertain by about D of them relative to the largest (the bound
-    ``numpy.linalg.matrix_rank`` uses). Directions below that are rounding, not signal.
+    The statistics sum float32 products in float64, so an eigenvalue of the covariance is
+    only known to within a few float32 epsilons of the largest: rounding-only directions (an
+    input of rank 2 spread over 50 channels) came out at 4e-8 of the largest eigenvalue, and
+    the eigenvalues of the paper's 300-dimensional pixel patches differed from exact float64
+    ones by 3e-9 of the largest, while their smallest real variances are above 1e-6 of it.
+    Directions below the threshold are rounding, not signal. (``dim`` is accepted for
+    thresholds that grow with the dimension.)
     """
-    return dim * torch.finfo(torch.float32).eps
+    return 10 * torch.finfo(torch.float32).eps
 
 
 def solve_sfa(
@@ -113,8 +116,8 @@ class SlowFeatureAnalysis(nn.Module):
         in_features: D, the input dimension.
         n_components: number of slow features to keep.
         rank_tol: relative variance below which input directions count as degenerate
-            (default :func:`default_rank_tol`: ``in_features`` x float32's epsilon). After a
-            fit, ``input_rank`` says how many directions were kept.
+            (default :func:`default_rank_tol`: 10 x float32's epsilon). After a fit,
+            ``input_rank`` says how many directions were kept.
 
     Shape:
         input (N, *, D) -> output (N, *, n_components).
