@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -135,9 +137,25 @@ def run_random_policy(
 _progress = None  # the worker processes' shared step counter, set by _init_worker
 
 
-def _init_worker(counter) -> None:
+def _die_with_parent(parent: int) -> None:
+    """Linux: have the kernel SIGKILL this process when the collecting process dies.
+
+    Without it a worker outlives a killed parent, blocked on the pipe its result goes to.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
+def _init_worker(counter, parent: int) -> None:
     global _progress
     _progress = counter
+    _die_with_parent(parent)
 
 
 def _report_shared(n: int) -> None:
@@ -160,6 +178,7 @@ def collect(
     workers: int = 1,
     scratch_dir: Path | None = None,
     progress: bool = True,
+    scratch_prefix: str = ".collect-",
 ) -> tuple[dict[str, np.ndarray], list[WorkerTiming]]:
     """Collect ``steps`` rows of a random walk in ``env_id``.
 
@@ -172,6 +191,7 @@ def collect(
             folder is made inside it and removed on return; the arrays returned then live in
             memory). Defaults to the system temp folder.
         progress: show a tqdm bar.
+        scratch_prefix: the start of that temporary folder's name.
 
     Returns:
         ``(arrays, timings)``: the five arrays documented in the module docstring, and each
@@ -193,7 +213,7 @@ def collect(
             timing = run_random_policy(env_id, seed, out, 0, steps, report=bar.update)
         return out, [timing]
 
-    scratch = Path(tempfile.mkdtemp(prefix=".collect-", dir=scratch_dir))
+    scratch = Path(tempfile.mkdtemp(prefix=scratch_prefix, dir=scratch_dir))
     try:
         shared = _allocate(steps, obs_shape, scratch)
         del shared  # created on disk; workers open them by path
@@ -202,7 +222,7 @@ def collect(
         with (
             bar,
             ProcessPoolExecutor(
-                workers, mp_context=ctx, initializer=_init_worker, initargs=(counter,)
+                workers, mp_context=ctx, initializer=_init_worker, initargs=(counter, os.getpid())
             ) as pool,
         ):
             futures = [
@@ -210,11 +230,15 @@ def collect(
                 for i in range(workers)
             ]
             pending = set(futures)
-            while pending:
-                done, pending = wait(pending, timeout=0.25, return_when=FIRST_EXCEPTION)
-                bar.update(counter.value - bar.n)
-                for future in done:
-                    future.result()  # re-raise a worker's exception here
+            try:
+                while pending:
+                    done, pending = wait(pending, timeout=0.25, return_when=FIRST_EXCEPTION)
+                    bar.update(counter.value - bar.n)
+                    for future in done:
+                        future.result()  # re-raise a worker's exception here
+            except BaseException:  # Ctrl-C, SIGTERM, a failed worker: stop the others now
+                _stop_workers(pool)
+                raise
             bar.update(counter.value - bar.n)
             timings = [f.result() for f in futures]
         out = {
@@ -223,6 +247,44 @@ def collect(
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return out, timings
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Kill a pool's worker processes at once (``shutdown`` would let them finish)."""
+    for process in list(getattr(pool, "_processes", {}).values()):  # no public API in 3.11
+        process.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _scratch_prefix(out: Path) -> str:
+    return f".{out.name}.collect-{os.getpid()}-"
+
+
+def remove_stale_scratch(out: Path) -> list[Path]:
+    """Remove the scratch folders that collections into ``out`` killed before they could
+    clean up (their process no longer exists); returns them."""
+    removed = []
+    for folder in out.parent.glob(f".{out.name}.collect-*-*"):
+        pid = folder.name.removeprefix(f".{out.name}.collect-").partition("-")[0]
+        if not pid.isdigit() or _alive(int(pid)):
+            continue
+        shutil.rmtree(folder, ignore_errors=True)
+        removed.append(folder)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 def _observation_shape(env_id: str) -> tuple[int, ...]:
@@ -275,6 +337,9 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> None:
     args = _parse_args(argv)
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    for folder in remove_stale_scratch(args.out):
+        print(f"removed {folder}, the scratch data of a collection that was killed")
+    signal.signal(signal.SIGTERM, _raise_interrupt)  # clean up as after Ctrl-C
     began = time.perf_counter()
     try:
         arrays, timings = collect(
@@ -284,9 +349,12 @@ def main(argv: list[str] | None = None) -> None:
             workers=args.workers,
             scratch_dir=args.out.parent,
             progress=not args.no_progress,
+            scratch_prefix=_scratch_prefix(args.out),
         )
     except ValueError as err:
         sys.exit(f"error: {err}")
+    except KeyboardInterrupt as err:
+        sys.exit(f"collection stopped ({err or 'SIGINT'}): {args.out} was not written")
     collected = time.perf_counter() - began
     arrays |= metadata(args.env, args.seed)
     write_dataset(args.out, arrays, overwrite=args.overwrite, compresslevel=args.compress_level)

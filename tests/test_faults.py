@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -135,3 +140,55 @@ def test_model_files_from_before_checksums_still_load(tmp_path):
     torch.save(payload, tmp_path / "edited.pt")
     with pytest.raises(ModelFileError, match="does not describe a valid"):
         HSFA.load(tmp_path / "edited.pt")
+
+
+def _dead(pid: int) -> bool:
+    """Gone, or a zombie nobody reaped (what a killed process is until its parent waits)."""
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            return any(line.split()[1] == "Z" for line in status if line.startswith("State:"))
+    except FileNotFoundError:
+        return True
+
+
+def _start_collection(out):
+    argv = [sys.executable, "-m", "envs.collect", "--env", "MiniWorld-StarMaze-v0", "--steps",
+            "400000", "--workers", "2", "--out", str(out), "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    for _ in range(300):  # until both workers run and the scratch folder exists
+        children = subprocess.run(
+            ["pgrep", "-P", str(proc.pid)], capture_output=True, text=True
+        ).stdout.split()
+        if len(children) >= 3 and list(out.parent.glob(f".{out.name}.collect-*")):
+            time.sleep(1.0)
+            return proc, [int(c) for c in children]
+        time.sleep(0.1)
+    proc.kill()
+    raise AssertionError("the collection did not start its workers")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the workers' PDEATHSIG")
+def test_killing_a_collection_leaves_no_worker_and_no_scratch(tmp_path):
+    out = tmp_path / "walk.npz"
+    proc, children = _start_collection(out)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(30) == 1 and "collection stopped (SIGTERM)" in proc.stdout.read()
+    time.sleep(0.5)
+    assert all(_dead(c) for c in children)
+    assert list(tmp_path.iterdir()) == []  # cleaned up
+
+    proc, children = _start_collection(out)
+    proc.kill()  # SIGKILL: nothing runs in the collector; the kernel stops its workers
+    proc.wait(30)
+    time.sleep(0.5)
+    assert all(_dead(c) for c in children)
+    assert len(list(tmp_path.glob(".walk.npz.collect-*"))) == 1  # left for the rerun
+    rerun = subprocess.run(
+        [sys.executable, "-m", "envs.collect", "--env", "MiniWorld-StarMaze-v0", "--steps",
+         "300", "--workers", "2", "--out", str(out), "--no-progress"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert rerun.returncode == 0 and "the scratch data of a collection that was killed" in (
+        rerun.stdout
+    )
+    assert [p.name for p in tmp_path.iterdir()] == ["walk.npz"]
