@@ -159,8 +159,8 @@ def read_dataset(
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(
-            f"no data at {path}: collect it with "
-            f"python -m envs.collect --env MiniWorld-StarMaze-v0 --steps 80000 --out {path}"
+            f"no data at {path}: collect it with python -m envs.collect --env ENV_ID --out "
+            f"{path} (the target-free environment of the layout, e.g. MiniWorld-StarMaze-v0)"
         )
     unknown = set(fields) - set(FIELDS)
     if unknown:

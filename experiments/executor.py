@@ -15,6 +15,8 @@ that every node shares, since each step reads the files earlier steps wrote.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import shlex
@@ -23,12 +25,12 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from experiments.study import Step, _duration, makespan
+from experiments.study import Step, duration, makespan
 
 __all__ = [
     "ClusterUnreachableError",
@@ -83,42 +85,60 @@ def _log_path(log_dir: Path, key: str) -> Path:
     return log_dir / (key.replace("/", "_") + ".log")
 
 
+#: runs ``python -m ...`` after asking the kernel to SIGKILL it when its parent (the Ray
+#: worker) dies (Linux), so that stopping the study or losing a worker leaves no step running
+_LAUNCH = (
+    "import ctypes, os, signal, sys\n"
+    "if sys.platform.startswith('linux'):\n"
+    "    ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG\n"
+    "    if os.getppid() != int(sys.argv[1]):\n"
+    "        sys.exit(1)\n"
+    "os.execv(sys.executable, [sys.executable, '-m', *sys.argv[2:]])"
+)
+
+
 def run_step(
     step: Step, cwd: str, log_dir: str, gpu: bool, cpus: int, *needed: StepResult
 ) -> StepResult:
     """Run ``step``'s command in ``cwd`` (the body of its Ray task; also callable directly).
 
     The command gets ``min(step.threads, cpus)`` torch threads (``OMP_NUM_THREADS``), so a
-    step given fewer cores than it asked for does not oversubscribe them.
+    step given fewer cores than it asked for does not oversubscribe them. Never raises: any
+    error becomes a "failed" result whose log says what happened.
     """
-    os.chdir(cwd)  # a Ray worker starts elsewhere; relative paths are the study's
-    log = _log_path(Path(log_dir), step.key)
+    log = _log_path(Path(cwd) / log_dir, step.key)
     failed = [r.key for r in needed if not r.ok]
     if failed and not step.despite_failures:
         return StepResult(step.key, "skipped", log=str(log), command=f"needs {', '.join(failed)}")
-    try:
-        args = step.module_args()
-    except (FileNotFoundError, ValueError) as err:  # a step planned from earlier results
-        log.parent.mkdir(parents=True, exist_ok=True)
-        log.write_text(f"could not build the command: {err}\n")
-        return StepResult(step.key, "failed", 1, log=str(log), node=socket.gethostname())
-    argv = [sys.executable, "-m", *args]
-    threads = str(max(1, min(step.threads, cpus)))
-    env = {
-        **os.environ,
-        "OMP_NUM_THREADS": threads,
-        "MKL_NUM_THREADS": threads,
-        "MPLBACKEND": "Agg",
-        "PYTHONUNBUFFERED": "1",
-    }
-    if not gpu:
-        env["CUDA_VISIBLE_DEVICES"] = ""
-    log.parent.mkdir(parents=True, exist_ok=True)
     began = time.perf_counter()
-    with open(log, "ab") as out:
-        out.write(f"$ {shlex.join(argv)}\n".encode())
-        out.flush()
-        done = subprocess.run(argv, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        os.chdir(cwd)  # a Ray worker starts elsewhere; relative paths are the study's
+        log.parent.mkdir(parents=True, exist_ok=True)
+        args = step.module_args()  # may read earlier results (the best NatureCNN run)
+        threads = str(max(1, min(step.threads, cpus)))
+        env = {
+            **os.environ,
+            "OMP_NUM_THREADS": threads,
+            "MKL_NUM_THREADS": threads,
+            "MPLBACKEND": "Agg",
+            "PYTHONUNBUFFERED": "1",
+        }
+        if not gpu:
+            env["CUDA_VISIBLE_DEVICES"] = ""
+        command = f"cd {shlex.quote(cwd)} && {shlex.join([sys.executable, '-m', *args])}"
+        with open(log, "ab") as out:
+            out.write(f"$ {command}\n".encode())
+            out.flush()
+            argv = [sys.executable, "-c", _LAUNCH, str(os.getpid()), *args]
+            done = subprocess.run(argv, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT)
+    except Exception as err:
+        with contextlib.suppress(OSError):
+            with open(log, "a") as out:
+                out.write(f"the step could not run: {type(err).__name__}: {err}\n")
+        return StepResult(
+            step.key, "failed", None, time.perf_counter() - began, str(log),
+            f"(no command: {type(err).__name__}: {err})", socket.gethostname(), _ray_node_id(),
+        )  # fmt: skip
     code = done.returncode
     return StepResult(
         step.key,
@@ -126,7 +146,7 @@ def run_step(
         code,
         time.perf_counter() - began,
         str(log),
-        f"cd {shlex.quote(cwd)} && {shlex.join(['python', '-m', *args])}",
+        command,
         socket.gethostname(),
         _ray_node_id(),
     )
@@ -164,71 +184,73 @@ def check_address(address: str, timeout: float = 5.0) -> None:
 
 
 class StudyLock:
-    """An exclusive claim on a study's runs folder: ``<folder>/.study.lock``, made with O_EXCL.
+    """An exclusive claim on a study's folder: ``<folder>/.study.lock``, held with ``flock``.
 
-    The file records the claiming process (host, pid, start time, command). A claim by a
-    process of this host that no longer exists is stale and taken over; a claim from another
-    host is refused, naming it (delete the file if that study is gone).
+    The kernel drops the claim when the holding process ends, however it ends, so the claim
+    of a killed study is taken over by the next one (``took_over`` then holds what the file
+    said of it). While held, the file names the holder (host, pid, start, command), and a
+    second study is refused with that. (``flock`` on a network file system only excludes
+    processes of one host on some systems: run one study per folder.)
     """
 
     def __init__(self, folder: Path) -> None:
         self.path = Path(folder) / ".study.lock"
         self.took_over: dict[str, Any] | None = None
-
-    def _holder(self) -> dict[str, Any]:
-        try:
-            return json.loads(self.path.read_text())
-        except (OSError, ValueError):
-            return {}
-
-    def _alive(self, holder: dict[str, Any]) -> bool:
-        if holder.get("host") != socket.gethostname():
-            return True  # cannot tell: assume it runs
-        try:
-            os.kill(int(holder.get("pid", -1)), 0)
-        except ProcessLookupError:
-            return False
-        except (PermissionError, ValueError, TypeError):
-            return True
-        return True
+        self._file: Any = None
 
     def acquire(self) -> StudyLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        me = {
-            "host": socket.gethostname(),
-            "pid": os.getpid(),
-            "started": time.strftime("%Y-%m-%d %H:%M:%S"),
-            "command": shlex.join(sys.argv),
-        }
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                holder = self._holder()
-                if self._alive(holder):
-                    raise StudyLockedError(
-                        f"{self.path.parent} is being written by another study (pid "
-                        f"{holder.get('pid', '?')} on {holder.get('host', '?')}, started "
-                        f"{holder.get('started', '?')}: {holder.get('command', '?')}); wait for "
-                        f"it to end, or delete {self.path} if it is gone"
-                    ) from None
-                self.took_over = holder
-                self.path.unlink(missing_ok=True)
-                continue
-            with os.fdopen(fd, "w") as f:
-                json.dump(me, f)
-            return self
-        raise StudyLockedError(f"could not claim {self.path}: another study claims it too")
+        handle = open(self.path, "a+")  # noqa: SIM115  (held open while the lock is)
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = _parse_json(handle.read())
+            handle.close()
+            raise StudyLockedError(
+                f"{self.path.parent} is being written by another study (pid "
+                f"{holder.get('pid', '?')} on {holder.get('host', '?')}, started "
+                f"{holder.get('started', '?')}: {holder.get('command', '?')}); wait for it "
+                "to end or stop it"
+            ) from None
+        handle.seek(0)
+        previous = _parse_json(handle.read())
+        self.took_over = previous or None
+        handle.seek(0)
+        handle.truncate()
+        json.dump(
+            {
+                "host": socket.gethostname(),
+                "pid": os.getpid(),
+                "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+                "command": shlex.join(sys.argv),
+            },
+            handle,
+        )
+        handle.flush()
+        self._file = handle
+        return self
 
     def release(self) -> None:
-        if self._holder().get("pid") == os.getpid():
-            self.path.unlink(missing_ok=True)
+        if self._file is not None:
+            self._file.seek(0)
+            self._file.truncate()  # a claim left in the file would read as a killed study's
+            self._file.close()  # closing drops the flock
+            self._file = None
 
     def __enter__(self) -> StudyLock:
         return self.acquire()
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def _parse_json(text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except ValueError:
+        return {}
+    return value if isinstance(value, dict) else {}
 
 
 class StudyRecord:
@@ -271,8 +293,30 @@ class StudyRecord:
             tmp.write_text(json.dumps(self.data, indent=1) + "\n")
 
 
+def _dependents(key: str, steps: Iterable[Step]) -> set[str]:
+    """Keys of the steps that need ``key``, directly or through others (despite_failures
+    steps still run and are not counted)."""
+    steps = list(steps)
+    found: set[str] = set()
+    frontier = {key}
+    while frontier:
+        frontier = {
+            s.key
+            for s in steps
+            if s.key not in found and not s.despite_failures and frontier & set(s.needs)
+        }
+        found |= frontier
+    return found
+
+
 def _init_ray(address: str | None, cpus: int | None) -> Any:
-    import ray
+    try:
+        import ray
+    except ImportError:
+        raise ImportError(
+            "experiments.reproduce runs its steps on Ray, which is not installed: "
+            "pip install -e '.[study]' (make install does)"
+        ) from None
 
     if address is not None:
         check_address(address)
@@ -321,25 +365,28 @@ def execute(
         return []
     ray = _init_ray(address, cpus)
     try:
-        resources = ray.cluster_resources()
-        total_cpus = int(resources.get("CPU", 1))
-        has_gpu = resources.get("GPU", 0) >= 1
-        # a task fits on one node: a step wanting more cores than the largest node has is
-        # given that node's cores (and shares them)
-        node_cpus = max(
-            (n["Resources"].get("CPU", 0) for n in ray.nodes() if n.get("Alive")), default=1
-        )
+        nodes = [n for n in ray.nodes() if n.get("Alive")]
+        cpu_nodes = [n["Resources"].get("CPU", 0) for n in nodes]
+        gpu_nodes = [n["Resources"].get("CPU", 0) for n in nodes if n["Resources"].get("GPU")]
+        total_cpus = int(sum(cpu_nodes))
+        if max(cpu_nodes, default=0) < 1:
+            raise ClusterUnreachableError(
+                "the Ray cluster has no node with a CPU to run steps on; start one with "
+                "`ray start --address HEAD:PORT --num-cpus N`"
+            )
         task = ray.remote(run_step)
         refs: dict[str, Any] = {}
         for step in todo:
-            gpu = has_gpu and step.gpu
+            gpu = bool(gpu_nodes) and step.gpu
+            # a task runs on one node: a step wanting more cores than the largest (GPU) node
+            # has gets that node's cores, and its threads are capped to them
+            cpus = int(min(step.cpus, max(gpu_nodes if gpu else cpu_nodes)))
             needed = [refs[n] for n in step.needs if n in refs]
-            cpus = int(min(step.cpus, node_cpus))
             refs[step.key] = task.options(
                 num_cpus=cpus, num_gpus=1 if gpu else 0, name=step.key, max_retries=0
             ).remote(step, str(cwd), str(log_dir), gpu, cpus, *needed)
         if record is not None:
-            record.start(total_cpus, sum(1 for n in ray.nodes() if n.get("Alive")))
+            record.start(total_cpus, len(nodes))
         by_ref = {ref: key for key, ref in refs.items()}
         remaining = {s.key: s for s in todo}
         results: dict[str, StepResult] = {}
@@ -347,25 +394,35 @@ def execute(
         pending = list(refs.values())
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
-            result: StepResult = ray.get(ready[0])
             key = by_ref[ready[0]]
+            try:
+                result: StepResult = ray.get(ready[0])
+            except ray.exceptions.RayError as err:  # its worker or node was lost
+                result = StepResult(key, "failed", None, log="", command=f"(Ray: {err})")
             results[key] = result
-            del remaining[key]
+            remaining.pop(key, None)  # dependents of a failure were dropped already
+            if not result.ok:  # what needs it will not run: leave it out of the estimate
+                for later in _dependents(key, remaining.values()):
+                    remaining.pop(later, None)
             if record is not None:
                 record.add(result)
             left = makespan(list(remaining.values()), total_cpus)
             progress = (
-                f"[{len(results)}/{len(todo)} done, {_duration(time.perf_counter() - began)} "
-                f"so far, about {_duration(left)} left]"
+                f"[{len(results)}/{len(todo)} done, {duration(time.perf_counter() - began)} "
+                f"so far, about {duration(left)} left]"
             )
             if result.status == "ok":
-                report(f"{progress} ok: {key} ({_duration(result.seconds)} on {result.node})")
+                report(f"{progress} ok: {key} ({duration(result.seconds)} on {result.node})")
             elif result.status == "failed":
-                code = result.returncode or 0
-                how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit {code}"
+                code = result.returncode
+                how = (
+                    "did not run" if code is None
+                    else f"killed by {signal.Signals(-code).name}" if code < 0
+                    else f"exit {code}"
+                )  # fmt: skip
                 report(
                     f"{progress} FAILED: {key} ({how}); its output: "
-                    f"{result.log}\n    rerun it with: {result.command}"
+                    f"{result.log or '-'}\n    rerun it with: {result.command}"
                 )
             else:
                 report(f"{progress} not run: {key} ({result.command})")

@@ -392,8 +392,8 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
     layouts = list(LAYOUTS) + sorted(
         {s.get("layout") or "unknown" for s in summaries} - set(LAYOUTS)
     )
-    # the order of the paper's representation figures: hSFA, then the baselines
-    known = ("hsfa", "pca", "naturecnn", "customcnn")
+    # the order of the paper's representation figures: the fitted ones, then the CNNs
+    known = sorted(EXTRACTORS, key=lambda name: not EXTRACTORS[name].fitted)
     extractor_order = [*known, *sorted({s["extractor"] for s in summaries} - set(known))]
 
     def key(s: dict[str, Any]) -> tuple[int, int, str]:

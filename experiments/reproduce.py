@@ -29,6 +29,7 @@ the project machine (2 cores, no GPU; :data:`experiments.study.RATES`).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -87,17 +88,22 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
             parser.error(f"{name} must be positive, got {value}")
     if args.collect_workers < 1:
         parser.error(f"--collect-workers must be positive, got {args.collect_workers}")
+    if args.cpus is not None and args.address is not None:
+        parser.error("--cpus sizes the local Ray; a cluster (--address) has its own CPUs")
     scale = SCALES[args.scale]
     steps = plan(scale, collect_workers=args.collect_workers)
-    print(describe(scale, steps, cores=[args.cpus or 2, *(args.cores or [])]), flush=True)
+    here = args.cpus or os.cpu_count() or 1
+    cores = [*([] if args.address else [here]), *(args.cores or [])]
+    print(describe(scale, steps, cores=cores or [here]), flush=True)
     if args.dry_run:
         return []
     try:
         if args.address is not None:
             check_address(args.address)
-        with StudyLock(scale.runs) as lock:
+        # the data folder too: scales with the paper's frames share it
+        with StudyLock(scale.runs) as lock, StudyLock(scale.path("data", "")):
             if lock.took_over:
-                print(f"taking over the stale claim of pid {lock.took_over.get('pid')}")
+                print(f"taking over the claim of a study that ended: {lock.took_over}")
             results = execute(
                 steps,
                 address=args.address,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import re
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -84,6 +85,14 @@ class RunFiles:
         """
         saved = [p for p in (self.final, self.checkpoint) if p.is_file()]
         return max(saved, key=lambda p: p.stat().st_mtime_ns, default=None)
+
+    def trained_steps(self) -> int:
+        """Environment steps the final agent was trained for (0 without a readable one)."""
+        try:
+            with zipfile.ZipFile(self.final) as zf:
+                return int(json.loads(zf.read("data")).get("num_timesteps", 0))
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+            return 0
 
     def read_settings(self) -> dict[str, Any]:
         return json.loads(self.settings.read_text())

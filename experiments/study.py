@@ -14,11 +14,22 @@ from __future__ import annotations
 import heapq
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 from experiments.registry import EXTRACTORS, FITTED, LAYOUTS, TASKS, run_name
 
-__all__ = ["RATES", "SCALES", "STARTUP_S", "Scale", "Step", "describe", "makespan", "plan"]
+__all__ = [
+    "RATES",
+    "SCALES",
+    "STARTUP_S",
+    "Scale",
+    "Step",
+    "describe",
+    "duration",
+    "makespan",
+    "plan",
+]
 
 # Throughput on the project machine (2-core Intel Xeon VM, no GPU), per second, rounded down,
 # since the machine's speed drifts. Frames, fits and analyses: from the step times of
@@ -162,6 +173,10 @@ class Step:
         gpu: whether it runs faster on a GPU where the cluster has one.
         always: run even if ``output`` exists (the report).
         despite_failures: run even if a step it needs failed (the report, of what there is).
+        finished: when given, decides instead of ``output``'s existence whether the step is
+            done (a training run: whether its agent has the steps asked for).
+        after: ``output`` counts only if it is newer than this file (an evaluation: than
+            the agent it evaluated).
     """
 
     key: str
@@ -175,10 +190,20 @@ class Step:
     gpu: bool = False
     always: bool = field(default=False)
     despite_failures: bool = False
+    finished: Callable[[], bool] | None = None
+    after: Path | None = None
 
     @property
     def done(self) -> bool:
-        return not self.always and self.output is not None and self.output.exists()
+        if self.always:
+            return False
+        if self.finished is not None:
+            return self.finished()
+        if self.output is None or not self.output.exists():
+            return False
+        if self.after is not None and self.after.exists():
+            return self.output.stat().st_mtime >= self.after.stat().st_mtime
+        return True
 
     @property
     def kind(self) -> str:
@@ -187,6 +212,13 @@ class Step:
     def module_args(self) -> list[str]:
         """The arguments after ``python -m``, resolved now."""
         return self.args() if callable(self.args) else list(self.args)
+
+
+def _trained(run: Path, n_steps: int) -> bool:
+    """Whether the agent of ``run`` was trained for ``n_steps`` (a shorter run is continued)."""
+    from experiments.runs import RunFiles
+
+    return RunFiles(run).trained_steps() >= n_steps
 
 
 def _best_run(runs_root: Path, task: str, extractor: str, seeds: Sequence[int]) -> Path:
@@ -285,6 +317,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                         cpus=TRAIN_CPUS,
                         threads=threads,
                         gpu=not fitted,
+                        finished=partial(_trained, run, n_steps),
                     )
                 )
                 evaluations.append(f"evaluate/{task_name}/{extractor}/s{seed}")
@@ -304,6 +337,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                         run / "evaluation.json",
                         scale.episodes / RATES["evaluate"] + STARTUP_S,
                         needs=(train_key,),
+                        after=run / "model.zip",
                     )
                 )
     analyses = [s.key for s in steps if s.kind == "analyze"]
@@ -391,7 +425,8 @@ def makespan(steps: Sequence[Step], cores: int) -> float:
     return max(finish.values(), default=0.0)
 
 
-def _duration(seconds: float) -> str:
+def duration(seconds: float) -> str:
+    """ "45 s", "12 min", "4.7 h", "4.7 days"."""
     if seconds < 90:
         return f"{seconds:.0f} s"
     if seconds < 90 * 60:
@@ -412,8 +447,8 @@ def describe(scale: Scale, steps: Sequence[Step], cores: Sequence[int] = (2,)) -
         "estimates from the project machine's rates (2-core CPU):",
     ]
     for i, step in enumerate(steps, 1):
-        state = "done" if step.done else _duration(step.seconds)
+        state = "done" if step.done else duration(step.seconds)
         lines.append(f"  {i:3d}. {step.name:<72} {state:>9}")
     for n in cores:
-        lines.append(f"expected time on {n} cores: {_duration(makespan(steps, n))}")
+        lines.append(f"expected time on {n} cores: {duration(makespan(steps, n))}")
     return "\n".join(lines)

@@ -12,12 +12,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from experiments import executor, reproduce, study
-from experiments.registry import EXTRACTORS
+from experiments.registry import EXTRACTORS, FITTED
 from experiments.runs import RunFiles, read_scalars
 
 
@@ -60,7 +59,8 @@ def test_small_plan_covers_the_study_and_skips_what_exists(tmp_path, monkeypatch
     assert not again[-1].done  # the report is always rewritten
 
 
-def test_scales_match_the_paper_and_say_what_is_reduced():
+def test_scales_match_the_paper_and_say_what_is_reduced(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # nothing done yet
     paper = study.SCALES["paper"]
     assert paper.frames == 80_000 and len(paper.seeds) == 5 and not paper.reduced
     assert paper.train_steps["StarMazeArm"] == 1_000_000
@@ -76,7 +76,8 @@ def _step(key, seconds, needs=(), cpus=1):
     return study.Step(key, key, ["x"], None, seconds, needs=needs, cpus=cpus)
 
 
-def test_makespan_respects_cores_and_dependencies():
+def test_makespan_respects_cores_and_dependencies(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     a, b = _step("a", 10), _step("b", 10)
     assert study.makespan([a, b], 2) == 10
     assert study.makespan([a, b], 1) == 20
@@ -104,7 +105,6 @@ def test_naturecnn_analysis_uses_the_best_run(tmp_path, monkeypatch):
     assert "train/StarMazeArm/naturecnn/s1" in steps[0].needs
     with pytest.raises(FileNotFoundError, match="no naturecnn run on WallGap"):
         steps[1].module_args()
-    assert np.isfinite(steps[0].seconds)
 
 
 def test_bad_scale_address_and_busy_runs_folder_fail_before_any_work(tmp_path, monkeypatch, capsys):
@@ -134,17 +134,42 @@ def test_bad_scale_address_and_busy_runs_folder_fail_before_any_work(tmp_path, m
 
 
 def test_study_lock_takes_over_the_claim_of_a_dead_process(tmp_path):
-    dead = subprocess.Popen(["true"])
-    dead.wait()
-    (tmp_path / ".study.lock").write_text(
-        json.dumps({"host": socket.gethostname(), "pid": dead.pid, "started": "then"})
-    )
+    killed = {"host": socket.gethostname(), "pid": 12345, "started": "then", "command": "x"}
+    (tmp_path / ".study.lock").write_text(json.dumps(killed))  # no process holds it
     with executor.StudyLock(tmp_path) as lock:
-        assert lock.took_over["pid"] == dead.pid
+        assert lock.took_over == killed
         assert json.loads((tmp_path / ".study.lock").read_text())["pid"] == os.getpid()
-        with pytest.raises(executor.StudyLockedError, match="being written by another study"):
+        with pytest.raises(executor.StudyLockedError, match=f"another study \\(pid {os.getpid()}"):
             executor.StudyLock(tmp_path).acquire()
-    assert not (tmp_path / ".study.lock").exists()
+    with executor.StudyLock(tmp_path) as again:  # released: free, and no claim left in it
+        assert again.took_over is None
+
+
+def test_a_failed_step_stops_only_what_needs_it(tmp_path, capsys):
+    fails = ["experiments.reproduce", "--scale", "nope"]  # exits 2 at once
+    works = ["json.tool", "--help"]
+    steps = [
+        study.Step("a", "fails", fails, None, 1),
+        study.Step("b", "needs a", works, None, 1, needs=("a",)),
+        study.Step("c", "independent", works, None, 1),
+        study.Step("r", "report", works, None, 1, needs=("b", "c"), despite_failures=True),
+    ]
+    results = executor.execute(steps, cpus=2, cwd=tmp_path, log_dir=Path("logs"))
+    assert [(r.key, r.status, r.returncode) for r in results] == [
+        ("a", "failed", 2),
+        ("b", "skipped", None),
+        ("c", "ok", 0),
+        ("r", "ok", 0),
+    ]
+    out = capsys.readouterr().out
+    assert (
+        "FAILED: a (exit 2); its output: " in out
+        and "invalid choice: 'nope'" in (tmp_path / "logs" / "a.log").read_text()
+    )
+    assert (
+        f"rerun it with: cd {tmp_path} && " in out and "experiments.reproduce --scale nope" in out
+    )
+    assert "not run: b (needs a)" in out
 
 
 @pytest.mark.slow
@@ -227,3 +252,4 @@ def test_registry_opens_no_gl_context_and_names_what_agents_build():
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert loaded.stdout.strip() == "[]", loaded.stderr
     assert set(EXTRACTORS) == set(agents.EXTRACTORS)
+    assert set(FITTED) == set(agents.FITTED_EXTRACTORS)
