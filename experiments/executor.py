@@ -16,7 +16,6 @@ that every node shares, since each step reads the files earlier steps wrote.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import shlex
@@ -35,8 +34,6 @@ from experiments.study import Step, duration, makespan
 __all__ = [
     "ClusterUnreachableError",
     "StepResult",
-    "StudyLock",
-    "StudyLockedError",
     "StudyRecord",
     "check_address",
     "execute",
@@ -45,10 +42,6 @@ __all__ = [
 
 class ClusterUnreachableError(ConnectionError):
     """No Ray cluster answers at the given address."""
-
-
-class StudyLockedError(RuntimeError):
-    """Another study is writing the same runs folder."""
 
 
 @dataclass(frozen=True)
@@ -181,76 +174,6 @@ def check_address(address: str, timeout: float = 5.0) -> None:
             f"no Ray cluster answers at {address} ({err.strerror or err}); start one with "
             "`ray start --head` on the head node, or leave out --address to run on this machine"
         ) from err
-
-
-class StudyLock:
-    """An exclusive claim on a study's folder: ``<folder>/.study.lock``, held with ``flock``.
-
-    The kernel drops the claim when the holding process ends, however it ends, so the claim
-    of a killed study is taken over by the next one (``took_over`` then holds what the file
-    said of it). While held, the file names the holder (host, pid, start, command), and a
-    second study is refused with that. (``flock`` on a network file system only excludes
-    processes of one host on some systems: run one study per folder.)
-    """
-
-    def __init__(self, folder: Path) -> None:
-        self.path = Path(folder) / ".study.lock"
-        self.took_over: dict[str, Any] | None = None
-        self._file: Any = None
-
-    def acquire(self) -> StudyLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        handle = open(self.path, "a+")  # noqa: SIM115  (held open while the lock is)
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.seek(0)
-            holder = _parse_json(handle.read())
-            handle.close()
-            raise StudyLockedError(
-                f"{self.path.parent} is being written by another study (pid "
-                f"{holder.get('pid', '?')} on {holder.get('host', '?')}, started "
-                f"{holder.get('started', '?')}: {holder.get('command', '?')}); wait for it "
-                "to end or stop it"
-            ) from None
-        handle.seek(0)
-        previous = _parse_json(handle.read())
-        self.took_over = previous or None
-        handle.seek(0)
-        handle.truncate()
-        json.dump(
-            {
-                "host": socket.gethostname(),
-                "pid": os.getpid(),
-                "started": time.strftime("%Y-%m-%d %H:%M:%S"),
-                "command": shlex.join(sys.argv),
-            },
-            handle,
-        )
-        handle.flush()
-        self._file = handle
-        return self
-
-    def release(self) -> None:
-        if self._file is not None:
-            self._file.seek(0)
-            self._file.truncate()  # a claim left in the file would read as a killed study's
-            self._file.close()  # closing drops the flock
-            self._file = None
-
-    def __enter__(self) -> StudyLock:
-        return self.acquire()
-
-    def __exit__(self, *exc: object) -> None:
-        self.release()
-
-
-def _parse_json(text: str) -> dict[str, Any]:
-    try:
-        value = json.loads(text)
-    except ValueError:
-        return {}
-    return value if isinstance(value, dict) else {}
 
 
 class StudyRecord:

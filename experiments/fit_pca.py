@@ -8,37 +8,53 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from stable_baselines3.common.utils import get_device
 
 from agents import ImagePCA
 from envs.dataset import read_dataset
+from experiments.runs import ClaimedError, claim_file
 
 __all__ = ["main"]
 
 
-def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m experiments.fit_pca",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--data", required=True, help="npz written by envs.collect")
     parser.add_argument("--out", required=True, help="where to save the fitted model (.pt)")
     parser.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     parser.add_argument("--components", type=int, default=32, help="number of components")
     parser.add_argument("--device", default="auto", help="torch device (auto: CUDA if available)")
-    return parser.parse_args(argv)
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    args = parse_args(argv)
-    walk = read_dataset(args.data, args.frames, fields=("observations",))
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.components < 1:
+        parser.error(f"--components must be positive, got {args.components}")
+    try:
+        walk = read_dataset(args.data, args.frames, fields=("observations",))
+        device = get_device(args.device)
+        model = ImagePCA(walk.input_shape, args.components).to(device)
+        claim = claim_file(Path(args.out)).acquire()  # a second fit to --out is refused
+    except (FileNotFoundError, ValueError, ClaimedError) as err:
+        parser.error(str(err))
     frames = walk.observations
-    device = get_device(args.device)
-    model = ImagePCA(walk.input_shape, args.components).to(device)
-    start = time.perf_counter()
-    model.fit(frames)
-    seconds = time.perf_counter() - start
-    model.cpu().save(args.out)  # atomic
+    try:
+        start = time.perf_counter()
+        model.fit(frames)
+        seconds = time.perf_counter() - start
+        model.cpu().save(args.out)  # atomic
+    except ValueError as err:
+        parser.error(str(err))
+    finally:
+        claim.release()
     explained = float(model.pca.explained_variance_ratio.sum())
     print(
         f"fitted PCA on {len(frames)} frames in {seconds:.0f} s ({device}); {args.components} "

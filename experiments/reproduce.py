@@ -37,12 +37,11 @@ from pathlib import Path
 from experiments.executor import (
     ClusterUnreachableError,
     StepResult,
-    StudyLock,
-    StudyLockedError,
     StudyRecord,
     check_address,
     execute,
 )
+from experiments.runs import Claim, ClaimedError
 from experiments.study import SCALES, describe, plan
 
 __all__ = ["build_parser", "main"]
@@ -101,7 +100,11 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
         if args.address is not None:
             check_address(args.address)
         # the data folder too: scales with the paper's frames share it
-        with StudyLock(scale.runs) as lock, StudyLock(scale.path("data", "")):
+        runs, data = scale.runs, scale.path("data", "")
+        with (
+            Claim(runs / ".study.lock", f"{runs} (a study)") as lock,
+            Claim(data / ".study.lock", f"{data} (a study)"),
+        ):
             if lock.took_over:
                 print(f"taking over the claim of a study that ended: {lock.took_over}")
             results = execute(
@@ -114,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
                     {"scale": scale.name, "reduced": scale.reduced},
                 ),
             )
-    except (ClusterUnreachableError, StudyLockedError) as err:
+    except (ClusterUnreachableError, ClaimedError) as err:
         parser.error(str(err))
     failed = [r for r in results if not r.ok]
     if failed:

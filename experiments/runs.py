@@ -10,8 +10,14 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import re
+import shlex
+import socket
+import sys
+import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +29,10 @@ from experiments.registry import run_name, short_name
 from torch_sfa.io import atomic_path
 
 __all__ = [
+    "Claim",
+    "ClaimedError",
+    "claim_file",
+    "claim_run",
     "DEFAULT_ROLLOUT",
     "TAG",
     "Run",
@@ -117,6 +127,88 @@ def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
     if target.is_file():
         return target, run
     raise FileNotFoundError(f"no run directory or SB3 model file at {target}")
+
+
+class ClaimedError(RuntimeError):
+    """Another process is writing the same output; the message names it."""
+
+
+class Claim:
+    """An exclusive claim on an output, held with ``flock`` on ``lock_file`` while in use.
+
+    ``what`` names the output in the refusal ("run folder runs/x"). The kernel drops the claim
+    when the holding process ends, however it ends, so the claim of a killed process is taken
+    over by the next one (``took_over`` then holds what the file said of it). While held, the
+    file names the holder (host, pid, start, command). (``flock`` on a network file system may
+    only exclude processes of one host.)
+    """
+
+    def __init__(self, lock_file: Path, what: str) -> None:
+        self.path, self.what = Path(lock_file), what
+        self.took_over: dict[str, Any] | None = None
+        self._file: Any = None
+
+    def acquire(self) -> Claim:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(self.path, "a+")  # noqa: SIM115  (held open while the claim is)
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = _parse_json(handle.read())
+            handle.close()
+            raise ClaimedError(
+                f"{self.what} is being written by another process (pid "
+                f"{holder.get('pid', '?')} on {holder.get('host', '?')}, started "
+                f"{holder.get('started', '?')}: {holder.get('command', '?')}); wait for it "
+                "to end or stop it"
+            ) from None
+        handle.seek(0)
+        self.took_over = _parse_json(handle.read()) or None
+        handle.seek(0)
+        handle.truncate()
+        me = {
+            "host": socket.gethostname(),
+            "pid": os.getpid(),
+            "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "command": shlex.join(sys.argv),
+        }
+        json.dump(me, handle)
+        handle.flush()
+        self._file = handle
+        return self
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.seek(0)
+            self._file.truncate()  # a claim left in the file would read as a killed one's
+            self._file.close()  # closing drops the flock
+            self._file = None
+
+    def __enter__(self) -> Claim:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _parse_json(text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except ValueError:
+        return {}
+    return value if isinstance(value, dict) else {}
+
+
+def claim_run(run_dir: Path) -> Claim:
+    """The claim a training run holds on its folder."""
+    return Claim(Path(run_dir) / ".claim", f"run folder {run_dir}")
+
+
+def claim_file(path: Path) -> Claim:
+    """The claim held on an output file while it is made (``.<name>.claim`` beside it)."""
+    path = Path(path)
+    return Claim(path.with_name(f".{path.name}.claim"), str(path))
 
 
 def default_run_dir(env_id: str, extractor: str, seed: int, root: Path = Path("runs")) -> Path:

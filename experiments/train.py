@@ -57,7 +57,7 @@ from agents import (
     pixel_agent,
 )
 from experiments.registry import EXTRACTORS, default_model_path
-from experiments.runs import RunFiles, default_run_dir
+from experiments.runs import ClaimedError, RunFiles, claim_run, default_run_dir
 from experiments.vec_env import VEC_ENVS, make_env, task_ids
 from torch_sfa.io import atomic_path
 
@@ -275,6 +275,20 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
     if args.threads:
         torch.set_num_threads(args.threads)
     run = RunFiles(args.run_dir)
+    claim = claim_run(run.root)  # a second training of this folder is refused at once
+    try:
+        claim.acquire()
+    except ClaimedError as err:
+        parser.error(str(err))
+    try:
+        return _train(parser, args, argv, run)
+    finally:
+        claim.release()
+
+
+def _train(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, argv: list[str], run: RunFiles
+) -> RunFiles:
     latest = run.training_state()
     resuming = args.resume and latest is not None
     if latest is not None and not args.resume:

@@ -192,3 +192,30 @@ def test_killing_a_collection_leaves_no_worker_and_no_scratch(tmp_path):
         rerun.stdout
     )
     assert [p.name for p in tmp_path.iterdir()] == ["walk.npz"]
+
+
+def test_a_second_writer_of_a_run_or_model_is_refused_at_once(tmp_path, capsys):
+    from experiments import fit_hsfa, fit_pca, train
+    from experiments.runs import claim_file, claim_run
+
+    run = tmp_path / "runs" / "StarMazeArm_naturecnn_s0"
+    with claim_run(run):  # as a training of this folder holds it
+        with pytest.raises(SystemExit):
+            train.main(["--extractor", "naturecnn", "--steps", "256", "--run-dir", str(run)])
+    err = capsys.readouterr().err
+    assert f"run folder {run} is being written by another process (pid" in err
+    assert not (run / "run.json").exists()  # nothing was started
+
+    data = tmp_path / "walk.npz"
+    np.savez(
+        data,
+        observations=np.zeros((50, 60, 80, 3), np.uint8),
+        episode_starts=np.eye(1, 50, dtype=bool)[0],
+    )
+    out = tmp_path / "model.pt"
+    for command in (fit_hsfa, fit_pca):
+        with claim_file(out):
+            with pytest.raises(SystemExit):
+                command.main(["--data", str(data), "--out", str(out)])
+        assert f"{out} is being written by another process" in capsys.readouterr().err
+    assert not out.exists()

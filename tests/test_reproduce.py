@@ -17,7 +17,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 from experiments import executor, reproduce, study
 from experiments.registry import EXTRACTORS, FITTED
-from experiments.runs import RunFiles, read_scalars
+from experiments.runs import Claim, ClaimedError, RunFiles, read_scalars
 
 
 def test_small_plan_covers_the_study_and_skips_what_exists(tmp_path, monkeypatch):
@@ -122,11 +122,11 @@ def test_bad_scale_address_and_busy_runs_folder_fail_before_any_work(tmp_path, m
         with pytest.raises(SystemExit):
             reproduce.main(["--scale", "smoke", "--address", address])
         assert message in capsys.readouterr().err
-    with executor.StudyLock(Path("runs/smoke")):
+    with Claim(Path("runs/smoke/.study.lock"), "runs/smoke (a study)"):
         with pytest.raises(SystemExit):
             reproduce.main(["--scale", "smoke"])
         err = capsys.readouterr().err
-        assert f"being written by another study (pid {os.getpid()}" in err
+        assert f"runs/smoke (a study) is being written by another process (pid {os.getpid()}" in err
     assert not Path("data").exists()  # nothing ran
     with pytest.raises(SystemExit):
         reproduce.main(["--scale", "smoke", "--dry-run", "--cores", "0"])
@@ -136,12 +136,15 @@ def test_bad_scale_address_and_busy_runs_folder_fail_before_any_work(tmp_path, m
 def test_study_lock_takes_over_the_claim_of_a_dead_process(tmp_path):
     killed = {"host": socket.gethostname(), "pid": 12345, "started": "then", "command": "x"}
     (tmp_path / ".study.lock").write_text(json.dumps(killed))  # no process holds it
-    with executor.StudyLock(tmp_path) as lock:
-        assert lock.took_over == killed
-        assert json.loads((tmp_path / ".study.lock").read_text())["pid"] == os.getpid()
-        with pytest.raises(executor.StudyLockedError, match=f"another study \\(pid {os.getpid()}"):
-            executor.StudyLock(tmp_path).acquire()
-    with executor.StudyLock(tmp_path) as again:  # released: free, and no claim left in it
+    lock = tmp_path / ".study.lock"
+    with Claim(lock, "the study") as claim:
+        assert claim.took_over == killed
+        assert json.loads(lock.read_text())["pid"] == os.getpid()
+        with pytest.raises(
+            ClaimedError, match=f"the study is .* another process \\(pid {os.getpid()}"
+        ):
+            Claim(lock, "the study").acquire()
+    with Claim(lock, "the study") as again:  # released: free, and no claim left in it
         assert again.took_over is None
 
 
