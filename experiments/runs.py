@@ -310,7 +310,11 @@ def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
     for tb_dir in tb_dirs:
         in_run = tb_dir.name == "tb" or (tb_dir.parent / "run.json").is_file()
         run_dir = tb_dir.parent if in_run else tb_dir
-        identity = _identify(run_dir)
+        try:
+            identity = _identify(run_dir)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            skipped.append(f"{run_dir}: unreadable run.json ({type(err).__name__}: {err})")
+            continue
         if identity is None:
             skipped.append(f"{run_dir}: name is not <Env>_<extractor>_s<seed> and no run.json")
             continue

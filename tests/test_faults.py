@@ -219,3 +219,34 @@ def test_a_second_writer_of_a_run_or_model_is_refused_at_once(tmp_path, capsys):
                 command.main(["--data", str(data), "--out", str(out)])
         assert f"{out} is being written by another process" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_slowness_measures_refuse_what_has_no_slowness():
+    from torch_sfa import delta_values, slowness_loss
+
+    y = torch.randn(10, 3)
+    starts = torch.ones(10, dtype=torch.bool)
+    for measure in (delta_values, slowness_loss):
+        with pytest.raises(ValueError, match="every frame after the first starts an episode"):
+            measure(y, starts)
+    y[:, 1] = 2.0
+    with pytest.raises(ValueError, match=r"features \[1\] are constant"):
+        delta_values(y)
+    assert torch.isfinite(delta_values(y, normalize=False)).all()
+    assert torch.isfinite(slowness_loss(y))  # a constant output is penalised, not NaN
+
+
+def test_a_corrupt_run_json_is_named_and_the_other_runs_reported(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    from experiments import report
+
+    for name, settings in [("StarMazeArm_hsfa_s0", None), ("StarMazeArm_hsfa_s1", "{")]:
+        writer = SummaryWriter(str(tmp_path / "runs" / name / "tb"))
+        writer.add_scalar("rollout/ep_len_mean", 100.0, 128)
+        writer.close()
+        if settings is not None:
+            (tmp_path / "runs" / name / "run.json").write_text(settings)
+    text = report.main([str(tmp_path / "runs"), "--out", str(tmp_path / "r.md")])
+    assert "StarMazeArm_hsfa_s1: unreadable run.json (JSONDecodeError" in text
+    assert "| StarMazeArm | hSFA | ? | 0 | 128 | 100.0 |" in text

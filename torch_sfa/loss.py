@@ -33,6 +33,12 @@ def slowness_loss(
     d = yc[1:] - yc[:-1]
     if episode_starts is not None:
         d = d[~episode_starts.to(torch.bool)[1:]]
-    corr = (yc.T @ yc / y.shape[0]) / torch.sqrt(var[:, None] * var[None, :])
+    if d.shape[0] == 0:
+        raise ValueError(
+            "no one-step differences: every frame after the first starts an episode; the "
+            "slowness loss needs consecutive frames of one episode"
+        )
+    z = yc / var.sqrt()  # standardised; a constant output stays 0 (sqrt(var_i var_j) underflows)
+    corr = z.T @ z / y.shape[0]
     eye = torch.eye(y.shape[1], dtype=y.dtype, device=y.device)
     return (d.pow(2).mean(0) / var).mean() + decorrelation * (corr - eye).pow(2).sum() / y.shape[1]

@@ -19,6 +19,10 @@ def delta_values(y: Tensor, episode_starts: Tensor | None = None, normalize: boo
 
     Returns:
         (F,) float64 delta values; smaller is slower.
+
+    Raises:
+        ValueError: when no difference is left (every frame starts an episode), or, with
+            ``normalize``, when a feature is constant (its variance is zero).
     """
     y = torch.as_tensor(y).double()
     if y.ndim != 2 or y.shape[0] < 2:
@@ -26,7 +30,19 @@ def delta_values(y: Tensor, episode_starts: Tensor | None = None, normalize: boo
     d = y[1:] - y[:-1]
     if episode_starts is not None:
         d = d[~torch.as_tensor(episode_starts, dtype=torch.bool, device=y.device)[1:]]
+    if d.shape[0] == 0:
+        raise ValueError(
+            "no one-step differences: every frame after the first starts an episode; delta "
+            "values need consecutive frames of one episode"
+        )
     delta = d.pow(2).mean(0)
     if normalize:
-        delta = delta / y.var(0, unbiased=False).clamp_min(torch.finfo(y.dtype).tiny)
+        var = y.var(0, unbiased=False)
+        constant = (var <= torch.finfo(y.dtype).tiny).nonzero().flatten().tolist()
+        if constant:
+            raise ValueError(
+                f"features {constant} are constant over these frames: their normalised delta "
+                "value is undefined (pass normalize=False for the raw mean squared difference)"
+            )
+        delta = delta / var
     return delta
