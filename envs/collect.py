@@ -21,10 +21,13 @@ consecutive blocks, each collected by its own process with its own episodes and 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import multiprocessing as mp
 import os
+import shlex
 import shutil
 import signal
+import socket
 import sys
 import tempfile
 import time
@@ -32,6 +35,7 @@ from collections.abc import Callable
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -283,6 +287,30 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def claim_output(out: Path) -> IO[str]:
+    """Hold an exclusive ``flock`` on ``.<out>.claim`` beside ``out`` for this collection.
+
+    Returns the open file (closing it, or the process ending, drops the claim). Raises
+    FileExistsError naming the holder if another collection into ``out`` runs.
+    """
+    path = out.with_name(f".{out.name}.claim")
+    handle = open(path, "a+")  # noqa: SIM115  (held open while the claim is)
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise FileExistsError(
+            f"{out} is being collected by {holder}; wait for it to end or stop it"
+        ) from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()} on {socket.gethostname()} ({shlex.join(sys.argv)})")
+    handle.flush()
+    return handle
+
+
 def _raise_interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
@@ -337,6 +365,12 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> None:
     args = _parse_args(argv)
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        claim = claim_output(args.out)  # a second collection into --out is refused at once
+    except FileExistsError as err:
+        sys.exit(f"error: {err}")
+    if args.out.exists() and not args.overwrite:  # finished by a collection that just ended
+        sys.exit(f"error: {args.out} exists; pass --overwrite to replace it")
     for folder in remove_stale_scratch(args.out):
         print(f"removed {folder}, the scratch data of a collection that was killed")
     signal.signal(signal.SIGTERM, _raise_interrupt)  # clean up as after Ctrl-C
@@ -369,6 +403,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     size = args.out.stat().st_size / 2**20
     print(f"wrote {args.out} ({size:.1f} MiB) in {total - collected:.1f} s")
+    claim.truncate(0)  # the (hidden) file stays: removing it would race with a new claim
+    claim.close()
 
 
 if __name__ == "__main__":

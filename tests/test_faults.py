@@ -175,7 +175,7 @@ def test_killing_a_collection_leaves_no_worker_and_no_scratch(tmp_path):
     assert proc.wait(30) == 1 and "collection stopped (SIGTERM)" in proc.stdout.read()
     time.sleep(0.5)
     assert all(_dead(c) for c in children)
-    assert list(tmp_path.iterdir()) == []  # cleaned up
+    assert not list(tmp_path.glob(".walk.npz.collect-*")) and not out.exists()  # cleaned up
 
     proc, children = _start_collection(out)
     proc.kill()  # SIGKILL: nothing runs in the collector; the kernel stops its workers
@@ -191,7 +191,7 @@ def test_killing_a_collection_leaves_no_worker_and_no_scratch(tmp_path):
     assert rerun.returncode == 0 and "the scratch data of a collection that was killed" in (
         rerun.stdout
     )
-    assert [p.name for p in tmp_path.iterdir()] == ["walk.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".walk.npz.claim", "walk.npz"]
 
 
 def test_a_second_writer_of_a_run_or_model_is_refused_at_once(tmp_path, capsys):
@@ -250,3 +250,18 @@ def test_a_corrupt_run_json_is_named_and_the_other_runs_reported(tmp_path):
     text = report.main([str(tmp_path / "runs"), "--out", str(tmp_path / "r.md")])
     assert "StarMazeArm_hsfa_s1: unreadable run.json (JSONDecodeError" in text
     assert "| StarMazeArm | hSFA | ? | 0 | 128 | 100.0 |" in text
+
+
+def test_a_second_collection_into_the_same_file_is_refused_at_once(tmp_path):
+    out = tmp_path / "walk.npz"
+    first, _ = _start_collection(out)
+    try:
+        second = subprocess.run(
+            [sys.executable, "-m", "envs.collect", "--steps", "300", "--out", str(out)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert second.returncode == 1
+        assert f"{out} is being collected by pid {first.pid}" in second.stderr
+    finally:
+        first.kill()
+        first.wait(30)
