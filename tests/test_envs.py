@@ -317,7 +317,9 @@ def test_collect_writes_the_documented_file(tmp_path, capsys):
     collect_mod.main([*argv, "--out", str(out), "--no-progress"])
     assert "steps/s per worker" in capsys.readouterr().out
     check_collected(out, "MiniWorld-FourColoredRoomsEmpty-v0", 600, [0, 250, 500])
-    assert sorted(p.name for p in out.parent.iterdir()) == ["walk.npz"]  # no temp files
+    # no temporary files; the emptied claim file stays (removing it would race a new claim)
+    assert sorted(p.name for p in out.parent.iterdir()) == [".walk.npz.claim", "walk.npz"]
+    assert (out.parent / ".walk.npz.claim").read_text() == ""
     with np.load(out) as data:  # where the frames came from
         assert str(data["env_id"]) == "MiniWorld-FourColoredRoomsEmpty-v0"
         assert int(data["seed"]) == 0 and not bool(data["has_target"])
