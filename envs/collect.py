@@ -329,7 +329,7 @@ def _observation_shape(env_id: str) -> tuple[int, ...]:
         env.close()
 
 
-def _parse_args(argv: list[str] | None) -> argparse.Namespace:
+def _parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     parser = argparse.ArgumentParser(
         prog="python -m envs.collect",
         description="Collect a random-walk data set (observations, positions, headings, "
@@ -359,18 +359,20 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error(f"--steps must be positive, got {args.steps}")
     if not 1 <= args.workers <= args.steps:
         parser.error(f"--workers must be between 1 and --steps, got {args.workers}")
-    return args
+    return parser, args
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = _parse_args(argv)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    parser, args = _parse_args(argv)
     try:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
         claim = claim_output(args.out)  # a second collection into --out is refused at once
-    except FileExistsError as err:
-        sys.exit(f"error: {err}")
+    except OSError as err:  # FileExistsError: another collection; others: cannot write there
+        parser.error(
+            str(err) if isinstance(err, FileExistsError) else f"cannot write {args.out}: {err}"
+        )
     if args.out.exists() and not args.overwrite:  # finished by a collection that just ended
-        sys.exit(f"error: {args.out} exists; pass --overwrite to replace it")
+        parser.error(f"{args.out} exists; pass --overwrite to replace it")
     for folder in remove_stale_scratch(args.out):
         print(f"removed {folder}, the scratch data of a collection that was killed")
     signal.signal(signal.SIGTERM, _raise_interrupt)  # clean up as after Ctrl-C
@@ -386,7 +388,7 @@ def main(argv: list[str] | None = None) -> None:
             scratch_prefix=_scratch_prefix(args.out),
         )
     except ValueError as err:
-        sys.exit(f"error: {err}")
+        parser.error(str(err))
     except KeyboardInterrupt as err:
         sys.exit(f"collection stopped ({err or 'SIGINT'}): {args.out} was not written")
     collected = time.perf_counter() - began

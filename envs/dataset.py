@@ -168,18 +168,25 @@ def read_dataset(
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"max_frames must be positive, got {max_frames}")
     rows = slice(None, max_frames)
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{path} is not an .npz data file (not a zip archive); collect it again")
+    damaged = (OSError, zipfile.BadZipFile, EOFError, ValueError)  # what np.load raises
     try:
-        with np.load(path, allow_pickle=False) as data:
-            missing = set(fields) - set(data.files)
-            if missing:
-                raise ValueError(
-                    f"{path} lacks {sorted(missing)}; it is not a data file of envs.collect"
-                )
-            wanted = [*fields, *(["actions"] if "actions" in data.files else [])]
+        data = np.load(path, allow_pickle=False)
+    except damaged as err:
+        raise ValueError(f"{path} is not a readable .npz data file ({err})") from err
+    with data:
+        missing = set(fields) - set(data.files)
+        if missing:
+            raise ValueError(
+                f"{path} lacks {sorted(missing)}; it is not a data file of envs.collect"
+            )
+        wanted = [*fields, *(["actions"] if "actions" in data.files else [])]
+        try:
             arrays = {key: data[key][rows] for key in dict.fromkeys(wanted)}
             meta = {key: data[key][()] for key in METADATA if key in data.files}
-    except (OSError, zipfile.BadZipFile, EOFError) as err:
-        raise ValueError(f"{path} is not a readable .npz data file ({err})") from err
+        except damaged as err:
+            raise ValueError(f"{path} is damaged ({err}); collect it again") from err
     observations = arrays.get("observations")
     if observations is not None and (observations.ndim != 4 or observations.dtype != np.uint8):
         raise ValueError(

@@ -43,6 +43,7 @@ from experiments.decoding import (
     reconstruct_heading,
     split_index,
 )
+from experiments.device import torch_device
 from experiments.features import (
     Extract,
     agent_features_extractor,
@@ -223,7 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
         "the hierarchy loses it (a minute or two more for 80,000 frames)",
     )
     parser.add_argument("--batch-size", type=int, default=512, help="frames per forward pass")
-    parser.add_argument("--device", default="cpu", help="torch device for the features")
+    parser.add_argument(
+        "--device", type=torch_device, default="cpu", help="torch device for the features"
+    )
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     return parser
 

@@ -35,6 +35,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv, ImagePCA, Rollout, make_ppo
 from envs.collect import collect
+from experiments.device import torch_device
 from experiments.vec_env import make_env
 from torch_sfa import HSFA
 
@@ -124,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=4096, help="environment steps per measurement")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="auto")
+    parser.add_argument("--device", type=torch_device, default="auto")
     parser.add_argument(
         "--threads",
         type=int,

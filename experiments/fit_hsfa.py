@@ -19,6 +19,7 @@ from pathlib import Path
 from stable_baselines3.common.utils import get_device
 
 from envs.dataset import read_dataset, valid_turn_weight
+from experiments.device import torch_device
 from experiments.runs import ClaimedError, claim_file
 from torch_sfa import HSFA
 
@@ -43,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="weight of the frames a turn reached (learning-rate adaptation; needs recorded "
         "actions; default: none, the paper's fit)",
     )
-    parser.add_argument("--device", default="auto", help="torch device (auto: CUDA if available)")
+    parser.add_argument(
+        "--device", type=torch_device, default="auto", help="torch device (auto: CUDA if available)"
+    )
     return parser
 
 
@@ -64,6 +67,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         claim = claim_file(Path(args.out)).acquire()  # a second fit to --out is refused
     except ClaimedError as err:
         parser.error(str(err))
+    except OSError as err:
+        parser.error(f"cannot write {args.out}: {err}")
     try:
         start = time.perf_counter()
         model.fit(frames, starts, weights, batch_size=args.batch_size, seed=args.seed)

@@ -14,6 +14,7 @@ from stable_baselines3.common.utils import get_device
 
 from agents import ImagePCA
 from envs.dataset import read_dataset
+from experiments.device import torch_device
 from experiments.runs import ClaimedError, claim_file
 
 __all__ = ["main"]
@@ -29,7 +30,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, help="where to save the fitted model (.pt)")
     parser.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     parser.add_argument("--components", type=int, default=32, help="number of components")
-    parser.add_argument("--device", default="auto", help="torch device (auto: CUDA if available)")
+    parser.add_argument(
+        "--device", type=torch_device, default="auto", help="torch device (auto: CUDA if available)"
+    )
     return parser
 
 
@@ -45,6 +48,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         claim = claim_file(Path(args.out)).acquire()  # a second fit to --out is refused
     except (FileNotFoundError, ValueError, ClaimedError) as err:
         parser.error(str(err))
+    except OSError as err:
+        parser.error(f"cannot write {args.out}: {err}")
     frames = walk.observations
     try:
         start = time.perf_counter()

@@ -56,6 +56,7 @@ from agents import (
     make_ppo,
     pixel_agent,
 )
+from experiments.device import torch_device
 from experiments.registry import EXTRACTORS, default_model_path
 from experiments.runs import ClaimedError, RunFiles, claim_run, default_run_dir
 from experiments.vec_env import VEC_ENVS, make_env, task_ids
@@ -122,7 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="hsfa/pca: compute the frozen features once per step (fast path, MlpPolicy)",
     )
     parser.add_argument("--trainable", action="store_true", help="hsfa: train the hSFA too")
-    parser.add_argument("--device", default="auto", help="torch device (auto: CUDA if available)")
+    parser.add_argument(
+        "--device", type=torch_device, default="auto", help="torch device (auto: CUDA if available)"
+    )
     parser.add_argument(
         "--threads",
         type=int,

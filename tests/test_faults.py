@@ -260,8 +260,74 @@ def test_a_second_collection_into_the_same_file_is_refused_at_once(tmp_path):
             [sys.executable, "-m", "envs.collect", "--steps", "300", "--out", str(out)],
             capture_output=True, text=True, timeout=120,
         )  # fmt: skip
-        assert second.returncode == 1
+        assert second.returncode == 2
         assert f"{out} is being collected by pid {first.pid}" in second.stderr
     finally:
         first.kill()
         first.wait(30)
+
+
+BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
+    ("envs.collect", ["--steps", "0", "--out", "a.npz"], "--steps must be positive"),
+    ("envs.collect", ["--out", "a.txt"], "--out must end in .npz"),
+    ("envs.collect", ["--env", "Nope-v0", "--steps", "9", "--out", "b.npz"], "unknown environ"),
+    ("envs.collect", ["--steps", "9", "--out", "/proc/x/b.npz"], "cannot write /proc/x/b.npz"),
+    ("experiments.fit_hsfa", ["--data", "missing.npz", "--out", "m.pt"], "no data at missing"),
+    ("experiments.fit_hsfa", ["--data", "text.npz", "--out", "m.pt"], "not an .npz data file"),
+    ("experiments.fit_hsfa", ["--data", "nokeys.npz", "--out", "m.pt"], "lacks ['episode_st"),
+    ("experiments.fit_hsfa", ["--data", "walk.npz", "--frames", "-5", "--out", "m.pt"], "max_f"),
+    ("experiments.fit_hsfa", ["--data", "walk.npz", "--out", "m.pt"], "too few frames: got 50"),
+    ("experiments.fit_hsfa", ["--data", "walk.npz", "--device", "cuda:7", "--out", "m.pt"], "CUDA"),
+    ("experiments.fit_pca", ["--data", "walk.npz", "--components", "0", "--out", "m.pt"], "--com"),
+    ("experiments.fit_pca", ["--data", "text.npz", "--out", "m.pt"], "not an .npz data file"),
+    ("experiments.fit_pca", ["--data", "walk.npz", "--components", "99", "--out", "m.pt"], "PCA o"),
+    ("experiments.train", ["--extractor", "nope"], "invalid choice: 'nope'"),
+    ("experiments.train", ["--n-envs", "3"], "does not divide the rollout"),
+    ("experiments.train", ["--extractor", "hsfa", "--model", "missing.pt"], "no fitted hsfa"),
+    ("experiments.train", ["--extractor", "hsfa", "--model", "text.npz"], "not a readable torch"),
+    ("experiments.train", ["--env", "Nope-v0", "--extractor", "naturecnn"], "unknown env 'Nope"),
+    ("experiments.train", ["--device", "cuda:x"], "is not a torch device"),
+    ("experiments.evaluate", ["missingrun"], "no run directory or SB3 model file at missingrun"),
+    ("experiments.evaluate", ["emptyrun"], "emptyrun holds no model.zip or checkpoint.zip"),
+    (
+        "experiments.analyze",
+        ["--extractor", "hsfa", "--model", "text.npz", "--data", "walk.npz", "--out", "o"],
+        "not a readable torch-sfa model file",
+    ),  # fmt: skip
+    (
+        "experiments.analyze",
+        ["--extractor", "pca", "--model", "m.pt", "--data", "missing.npz", "--out", "o"],
+        "no data at missing.npz",
+    ),  # fmt: skip
+    ("experiments.report", ["missingruns", "--out", "r.md"], "no run folder at missingruns"),
+    ("experiments.reproduce", ["--scale", "nope"], "invalid choice: 'nope'"),
+    ("experiments.reproduce", ["--address", "nohost"], "is not HOST:PORT"),
+    (
+        "experiments.hsfa_variants",
+        ["--train", "text.npz", "--test", "walk.npz", "--out", "v.json"],
+        "not an .npz data file",
+    ),  # fmt: skip
+]
+
+
+@pytest.fixture
+def bad_files(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "text.npz").write_text("not a zip")
+    np.savez(tmp_path / "nokeys.npz", x=np.zeros(3))
+    frames = np.zeros((50, 60, 80, 3), np.uint8)
+    starts = np.eye(1, 50, dtype=bool)[0]
+    np.savez(tmp_path / "walk.npz", observations=frames, episode_starts=starts,
+             positions=np.zeros((50, 2)), headings=np.zeros(50))  # fmt: skip
+    (tmp_path / "emptyrun").mkdir()
+
+
+@pytest.mark.parametrize(("command", "argv", "says"), BAD_COMMANDS)
+def test_every_command_ends_bad_input_in_one_error_line(command, argv, says, bad_files, capsys):
+    import importlib
+
+    with pytest.raises(SystemExit) as stopped:
+        importlib.import_module(command).main(argv)
+    assert stopped.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"python -m {command}: error: ") and says in err[-1], err

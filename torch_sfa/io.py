@@ -99,8 +99,9 @@ def load_model(
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch.load fails in many ways on damaged or foreign files
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else ""
         raise ModelFileError(
-            f"{path} is not a readable torch-sfa model file ({type(err).__name__}: {err}); "
+            f"{path} is not a readable torch-sfa model file ({type(err).__name__}: {reason}); "
             "if it was one, it is damaged: fit or copy it again"
         ) from None
     if not isinstance(payload, dict) or payload.get("format") != kind:
