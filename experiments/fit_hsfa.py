@@ -20,7 +20,7 @@ from stable_baselines3.common.utils import get_device
 
 from envs.dataset import read_dataset, valid_turn_weight
 from experiments.device import torch_device
-from experiments.runs import ClaimedError, claim_file
+from experiments.runs import writing
 from torch_sfa import HSFA
 
 __all__ = ["main"]
@@ -63,21 +63,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     frames, starts = walk.observations, walk.episode_starts
     device = get_device(args.device)
     model = HSFA.paper(input_shape=walk.input_shape).to(device)
-    try:
-        claim = claim_file(Path(args.out)).acquire()  # a second fit to --out is refused
-    except ClaimedError as err:
-        parser.error(str(err))
-    except OSError as err:
-        parser.error(f"cannot write {args.out}: {err}")
-    try:
+    with writing(Path(args.out), parser):  # a second fit to --out is refused
         start = time.perf_counter()
         model.fit(frames, starts, weights, batch_size=args.batch_size, seed=args.seed)
         seconds = time.perf_counter() - start
         model.cpu().save(args.out)  # atomic
-    except ValueError as err:
-        parser.error(str(err))
-    finally:
-        claim.release()
     deltas = model.delta_values
     weighted = "" if weights is None else f", turn weight {args.turn_weight:g} (weighted deltas)"
     print(

@@ -15,7 +15,7 @@ from stable_baselines3.common.utils import get_device
 from agents import ImagePCA
 from envs.dataset import read_dataset
 from experiments.device import torch_device
-from experiments.runs import ClaimedError, claim_file
+from experiments.runs import writing
 
 __all__ = ["main"]
 
@@ -45,21 +45,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         walk = read_dataset(args.data, args.frames, fields=("observations",))
         device = get_device(args.device)
         model = ImagePCA(walk.input_shape, args.components).to(device)
-        claim = claim_file(Path(args.out)).acquire()  # a second fit to --out is refused
-    except (FileNotFoundError, ValueError, ClaimedError) as err:
+    except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
-    except OSError as err:
-        parser.error(f"cannot write {args.out}: {err}")
     frames = walk.observations
-    try:
+    with writing(Path(args.out), parser):  # a second fit to --out is refused
         start = time.perf_counter()
         model.fit(frames)
         seconds = time.perf_counter() - start
         model.cpu().save(args.out)  # atomic
-    except ValueError as err:
-        parser.error(str(err))
-    finally:
-        claim.release()
     explained = float(model.pca.explained_variance_ratio.sum())
     print(
         f"fitted PCA on {len(frames)} frames in {seconds:.0f} s ({device}); {args.components} "

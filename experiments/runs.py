@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import argparse
 import fcntl
 import json
 import os
@@ -19,6 +20,8 @@ import socket
 import sys
 import time
 import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +44,7 @@ __all__ = [
     "find_runs",
     "read_scalars",
     "resolve_agent",
+    "writing",
     "rollout_label",
 ]
 
@@ -209,6 +213,27 @@ def claim_file(path: Path) -> Claim:
     """The claim held on an output file while it is made (``.<name>.claim`` beside it)."""
     path = Path(path)
     return Claim(path.with_name(f".{path.name}.claim"), str(path))
+
+
+@contextmanager
+def writing(out: Path, parser: argparse.ArgumentParser) -> Iterator[None]:
+    """Hold the claim on ``out`` while the body makes it, for a command's output file.
+
+    A claim held by another process, a place that cannot be written, or a ValueError from the
+    body end the command with ``parser.error`` (one line naming the problem).
+    """
+    try:
+        claim = claim_file(out).acquire()
+    except ClaimedError as err:
+        parser.error(str(err))
+    except OSError as err:
+        parser.error(f"cannot write {out}: {err}")
+    try:
+        yield
+    except ValueError as err:
+        parser.error(str(err))
+    finally:
+        claim.release()
 
 
 def default_run_dir(env_id: str, extractor: str, seed: int, root: Path = Path("runs")) -> Path:
