@@ -21,6 +21,7 @@ consecutive blocks, each collected by its own process with its own episodes and 
 from __future__ import annotations
 
 import argparse
+import errno
 import fcntl
 import multiprocessing as mp
 import os
@@ -393,7 +394,18 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(f"collection stopped ({err or 'SIGINT'}): {args.out} was not written")
     collected = time.perf_counter() - began
     arrays |= metadata(args.env, args.seed)
-    write_dataset(args.out, arrays, overwrite=args.overwrite, compresslevel=args.compress_level)
+    try:
+        write_dataset(args.out, arrays, overwrite=args.overwrite, compresslevel=args.compress_level)
+    except OSError as err:
+        raw = sum(a.nbytes for a in arrays.values()) / 2**20
+        full = err.errno in (errno.ENOSPC, errno.EDQUOT)
+        parser.error(
+            f"the disk of {args.out.parent} is full: the {args.steps:,} steps need up to "
+            f"{raw:,.0f} MiB (less once compressed); free space or write elsewhere, nothing "
+            "was written"
+            if full
+            else f"cannot write {args.out}: {err}"
+        )
     total = time.perf_counter() - began
     episodes = int(arrays["episode_starts"].sum())
     per_worker = np.mean([t.steps_per_s for t in timings])

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import fcntl
 import json
 import os
@@ -232,6 +233,14 @@ def writing(out: Path, parser: argparse.ArgumentParser) -> Iterator[None]:
         yield
     except ValueError as err:
         parser.error(str(err))
+    except OSError as err:
+        full = err.errno in (errno.ENOSPC, errno.EDQUOT)
+        parser.error(
+            f"the disk of {out.parent} is full; free space or write elsewhere ({out} was not "
+            "written)"
+            if full
+            else f"cannot write {out}: {err}"
+        )
     finally:
         claim.release()
 

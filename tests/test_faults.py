@@ -331,3 +331,25 @@ def test_every_command_ends_bad_input_in_one_error_line(command, argv, says, bad
     assert stopped.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"python -m {command}: error: ") and says in err[-1], err
+
+
+def test_a_full_disk_is_named(bad_files, monkeypatch, capsys):
+    import errno
+
+    from envs import collect
+    from torch_sfa import io
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(collect, "write_dataset", full)
+    with pytest.raises(SystemExit):
+        collect.main(["--steps", "60", "--out", "w.npz", "--no-progress"])
+    assert "the disk of . is full: the 60 steps need up to" in capsys.readouterr().err
+
+    from experiments import fit_pca
+
+    monkeypatch.setattr(io.torch, "save", full)
+    with pytest.raises(SystemExit):
+        fit_pca.main(["--data", "walk.npz", "--components", "4", "--out", "m.pt"])
+    assert "the disk of . is full; free space or write elsewhere" in capsys.readouterr().err
