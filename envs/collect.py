@@ -266,15 +266,22 @@ def _scratch_prefix(out: Path) -> str:
 
 
 def remove_stale_scratch(out: Path) -> list[Path]:
-    """Remove the scratch folders that collections into ``out`` killed before they could
-    clean up (their process no longer exists); returns them."""
+    """Remove the scratch folders and half-written files that collections into ``out`` left
+    when they were killed (their process no longer exists); returns them."""
     removed = []
-    for folder in out.parent.glob(f".{out.name}.collect-*-*"):
-        pid = folder.name.removeprefix(f".{out.name}.collect-").partition("-")[0]
+    left = [
+        *((p, f".{out.name}.collect-") for p in out.parent.glob(f".{out.name}.collect-*-*")),
+        *((p, f".{out.name}.") for p in out.parent.glob(f".{out.name}.*-*.tmp")),  # the write
+    ]
+    for path, prefix in left:
+        pid = path.name.removeprefix(prefix).partition("-")[0]
         if not pid.isdigit() or _alive(int(pid)):
             continue
-        shutil.rmtree(folder, ignore_errors=True)
-        removed.append(folder)
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+        removed.append(path)
     return removed
 
 
@@ -375,7 +382,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.out.exists() and not args.overwrite:  # finished by a collection that just ended
         parser.error(f"{args.out} exists; pass --overwrite to replace it")
     for folder in remove_stale_scratch(args.out):
-        print(f"removed {folder}, the scratch data of a collection that was killed")
+        print(f"removed {folder}, left by a collection that was killed")
     signal.signal(signal.SIGTERM, _raise_interrupt)  # clean up as after Ctrl-C
     began = time.perf_counter()
     try:
@@ -391,11 +398,15 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as err:
         parser.error(str(err))
     except KeyboardInterrupt as err:
-        sys.exit(f"collection stopped ({err or 'SIGINT'}): {args.out} was not written")
+        sys.exit(f"collection stopped ({str(err) or 'SIGINT'}): {args.out} was not written")
     collected = time.perf_counter() - began
     arrays |= metadata(args.env, args.seed)
     try:
         write_dataset(args.out, arrays, overwrite=args.overwrite, compresslevel=args.compress_level)
+    except KeyboardInterrupt as err:  # write_dataset removed its temporary file
+        sys.exit(
+            f"collection stopped while writing ({str(err) or 'SIGINT'}): {args.out} was not written"
+        )
     except OSError as err:
         raw = sum(a.nbytes for a in arrays.values()) / 2**20
         full = err.errno in (errno.ENOSPC, errno.EDQUOT)

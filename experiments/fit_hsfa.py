@@ -53,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> None:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if Path(args.out).resolve() == Path(args.data).resolve():
+        parser.error(f"--out {args.out} is the data file: write the model elsewhere")
     if args.turn_weight is not None and not valid_turn_weight(args.turn_weight):
         parser.error(f"--turn-weight must be a positive number, got {args.turn_weight}")
     try:

@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> None:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if Path(args.out).resolve() == Path(args.data).resolve():
+        parser.error(f"--out {args.out} is the data file: write the model elsewhere")
     if args.components < 1:
         parser.error(f"--components must be positive, got {args.components}")
     try:

@@ -533,7 +533,8 @@ def main(argv: Sequence[str] | None = None) -> str:
         skipped += passed_over
     folders = ", ".join(map(str, args.runs))
     if not runs and args.analyses is None:
-        parser.error(f"no run in {folders} has logged {args.tag}")
+        reasons = "".join(f"; {line}" for line in skipped)
+        parser.error(f"no run in {folders} has logged {args.tag}{reasons}")
     text = args.out.read_text() if args.out.is_file() else "# Results\n"
     curves = {}
     for env in _columns(runs):

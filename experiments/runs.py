@@ -110,7 +110,16 @@ class RunFiles:
             return 0
 
     def read_settings(self) -> dict[str, Any]:
-        return json.loads(self.settings.read_text())
+        """run.json as a dict; ValueError naming the file if it is unreadable or not a dict."""
+        try:
+            settings = json.loads(self.settings.read_text())
+        except (OSError, UnicodeDecodeError, ValueError) as err:
+            raise ValueError(
+                f"{self.settings} is unreadable ({err}); restore or remove it"
+            ) from None
+        if not isinstance(settings, dict) or "env" not in settings:
+            raise ValueError(f"{self.settings} is not a run's settings (no env); restore it")
+        return settings
 
     def write_settings(self, settings: dict[str, Any]) -> None:
         with atomic_path(self.settings) as tmp:

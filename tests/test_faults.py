@@ -183,14 +183,13 @@ def test_killing_a_collection_leaves_no_worker_and_no_scratch(tmp_path):
     time.sleep(0.5)
     assert all(_dead(c) for c in children)
     assert len(list(tmp_path.glob(".walk.npz.collect-*"))) == 1  # left for the rerun
+    (tmp_path / f".walk.npz.{proc.pid}-0a1b2c3d.tmp").write_bytes(b"half")  # as a killed write
     rerun = subprocess.run(
         [sys.executable, "-m", "envs.collect", "--env", "MiniWorld-StarMaze-v0", "--steps",
          "300", "--workers", "2", "--out", str(out), "--no-progress"],
         capture_output=True, text=True,
     )  # fmt: skip
-    assert rerun.returncode == 0 and "the scratch data of a collection that was killed" in (
-        rerun.stdout
-    )
+    assert rerun.returncode == 0 and "left by a collection that was killed" in (rerun.stdout)
     assert sorted(p.name for p in tmp_path.iterdir()) == [".walk.npz.claim", "walk.npz"]
 
 
@@ -320,6 +319,15 @@ def bad_files(tmp_path, monkeypatch):
     np.savez(tmp_path / "walk.npz", observations=frames, episode_starts=starts,
              positions=np.zeros((50, 2)), headings=np.zeros(50))  # fmt: skip
     (tmp_path / "emptyrun").mkdir()
+    (tmp_path / "badrun").mkdir()
+    (tmp_path / "badrun" / "model.zip").write_bytes(b"")
+    (tmp_path / "badrun" / "run.json").write_text("{")
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(tmp_path / "badruns" / "StarMazeArm_hsfa_s0" / "tb"))
+    writer.add_scalar("rollout/ep_len_mean", 1.0, 1)
+    writer.close()
+    (tmp_path / "badruns" / "StarMazeArm_hsfa_s0" / "run.json").write_text("[1]")
 
 
 @pytest.mark.parametrize(("command", "argv", "says"), BAD_COMMANDS)
