@@ -510,6 +510,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--tag", default=TAG, help=f"scalar to report (default {TAG})")
     parser.add_argument(
+        "--min-steps",
+        type=int,
+        default=0,
+        help="leave out (and list) runs that have not reached this many steps yet",
+    )
+    parser.add_argument(
         "--section",
         default="results-table",
         help="name of the marked section of --out that the table replaces (default "
@@ -529,7 +535,11 @@ def main(argv: Sequence[str] | None = None) -> str:
             found, passed_over = find_runs(root, args.tag)
         except FileNotFoundError as err:
             parser.error(str(err))
-        runs += found
+        for run in found:
+            if int(run.steps[-1]) >= args.min_steps:
+                runs.append(run)
+            else:
+                skipped.append(f"{run.path}: at step {int(run.steps[-1]):,} of {args.min_steps:,}")
         skipped += passed_over
     folders = ", ".join(map(str, args.runs))
     if not runs and args.analyses is None:

@@ -222,3 +222,9 @@ def test_several_run_folders_make_one_table(runs: Path, tmp_path: Path):
     assert pca in text  # the subfolder's WallGap run beside the others
     hsfa = "| hSFA | **69** (52, 82) | 69 (52, 82) | 277 (184, 300) | 277 (184, 300) | – |"
     assert hsfa in text
+
+
+def test_runs_short_of_the_study_length_are_listed_not_averaged(runs: Path, tmp_path: Path):
+    text = report.main([str(runs), "--out", str(tmp_path / "r.md"), "--min-steps", "1000"])
+    assert "my-pca-run: at step 640 of 1,000" in text
+    assert "| FourColoredRooms | PCA | 16x8 | 7 |" not in text
