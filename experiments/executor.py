@@ -251,6 +251,7 @@ def _init_ray(address: str | None, cpus: int | None) -> Any:
             ) from err
     else:
         ray.init(
+            address="local",  # a new cluster, even where another one runs on this machine
             num_cpus=cpus or os.cpu_count(),
             include_dashboard=False,
             log_to_driver=False,

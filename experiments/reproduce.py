@@ -119,6 +119,11 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
             )
     except (ClusterUnreachableError, ClaimedError) as err:
         parser.error(str(err))
+    except KeyboardInterrupt:
+        sys.exit(
+            "study stopped (Ctrl-C): its steps were stopped too; rerun the same command to "
+            "continue (finished steps are kept, training resumes from its checkpoint)"
+        )
     failed = [r for r in results if not r.ok]
     if failed:
         lines = [f"  {r.key}: {r.status} ({r.log})" for r in failed]

@@ -157,7 +157,13 @@ def test_a_failed_step_stops_only_what_needs_it(tmp_path, capsys):
         study.Step("c", "independent", works, None, 1),
         study.Step("r", "report", works, None, 1, needs=("b", "c"), despite_failures=True),
     ]
-    results = executor.execute(steps, cpus=2, cwd=tmp_path, log_dir=Path("logs"))
+    from ray.cluster_utils import Cluster
+
+    other = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})  # another study's
+    try:  # a local study starts its own Ray beside it
+        results = executor.execute(steps, cpus=2, cwd=tmp_path, log_dir=Path("logs"))
+    finally:
+        other.shutdown()
     assert [(r.key, r.status, r.returncode) for r in results] == [
         ("a", "failed", 2),
         ("b", "skipped", None),
