@@ -365,6 +365,8 @@ def _parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpar
         parser.error(f"{args.out} exists; pass --overwrite to replace it")
     if args.steps < 1:
         parser.error(f"--steps must be positive, got {args.steps}")
+    if not 0 <= args.seed < 2**32:
+        parser.error(f"--seed must be in 0 .. 2**32 - 1, got {args.seed}")
     if not 1 <= args.workers <= args.steps:
         parser.error(f"--workers must be between 1 and --steps, got {args.workers}")
     return parser, args

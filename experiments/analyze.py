@@ -43,7 +43,6 @@ from experiments.decoding import (
     reconstruct_heading,
     split_index,
 )
-from experiments.device import torch_device
 from experiments.features import (
     Extract,
     agent_features_extractor,
@@ -51,6 +50,7 @@ from experiments.features import (
     fitted_model,
     reduce_by_pca,
 )
+from experiments.options import non_negative_int, positive_int, torch_device
 from experiments.registry import EXTRACTORS, FITTED, layout_of
 from torch_sfa import HSFA, delta_values
 from torch_sfa.io import atomic_path
@@ -223,11 +223,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="hsfa only: also read heading linearly from every layer's output, to see where "
         "the hierarchy loses it (a minute or two more for 80,000 frames)",
     )
-    parser.add_argument("--batch-size", type=int, default=512, help="frames per forward pass")
+    parser.add_argument(
+        "--batch-size", type=positive_int, default=512, help="frames per forward pass"
+    )
     parser.add_argument(
         "--device", type=torch_device, default="cpu", help="torch device for the features"
     )
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    parser.add_argument(
+        "--threads", type=non_negative_int, default=0, help="torch CPU threads (0: default)"
+    )
     return parser
 
 

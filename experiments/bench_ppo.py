@@ -35,7 +35,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv, ImagePCA, Rollout, make_ppo
 from envs.collect import collect
-from experiments.device import torch_device
+from experiments.options import torch_device
 from experiments.vec_env import make_env
 from torch_sfa import HSFA
 

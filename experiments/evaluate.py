@@ -26,7 +26,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv
-from experiments.device import torch_device
+from experiments.options import random_seed, torch_device
 from experiments.runs import RunFiles, resolve_agent
 from experiments.vec_env import make_env, task_ids
 from torch_sfa.io import atomic_path
@@ -80,7 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("target", metavar="RUN_OR_MODEL", type=Path)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--env", default=None, help="gymnasium id (default: the run's)")
-    parser.add_argument("--seed", type=int, default=1000, help="seed of the evaluation episodes")
+    parser.add_argument(
+        "--seed", type=random_seed, default=1000, help="seed of the evaluation episodes"
+    )
     parser.add_argument("--deterministic", action="store_true", help="most likely actions")
     parser.add_argument("--no-random", action="store_true", help="skip the random baseline")
     parser.add_argument("--device", type=torch_device, default="auto")

@@ -19,7 +19,7 @@ from pathlib import Path
 from stable_baselines3.common.utils import get_device
 
 from envs.dataset import read_dataset, valid_turn_weight
-from experiments.device import torch_device
+from experiments.options import torch_device
 from experiments.runs import writing
 from torch_sfa import HSFA
 

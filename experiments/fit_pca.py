@@ -14,7 +14,7 @@ from stable_baselines3.common.utils import get_device
 
 from agents import ImagePCA
 from envs.dataset import read_dataset
-from experiments.device import torch_device
+from experiments.options import torch_device
 from experiments.runs import writing
 
 __all__ = ["main"]

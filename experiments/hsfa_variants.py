@@ -38,6 +38,7 @@ import torch
 from envs.dataset import read_dataset, valid_turn_weight
 from experiments.decoding import decode_position, reconstruct_heading
 from experiments.features import compute_features
+from experiments.options import non_negative_int, random_seed
 from torch_sfa import HSFA, delta_values
 from torch_sfa.io import atomic_path
 
@@ -98,8 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="weights of the frames a turn reached (1: none; needs recorded actions)",
     )
     parser.add_argument("--test-frames", type=int, default=None, help="first N test frames")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
+    parser.add_argument("--seed", type=random_seed, default=0)
+    parser.add_argument(
+        "--threads", type=non_negative_int, default=0, help="torch CPU threads (0: default)"
+    )
     return parser
 
 

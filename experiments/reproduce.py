@@ -83,10 +83,13 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
     parser = build_parser()
     args = parser.parse_args(argv)
     for name, value in (("--cores", min(args.cores or [1])), ("--cpus", args.cpus or 1)):
-        if value < 1:
-            parser.error(f"{name} must be positive, got {value}")
-    if args.collect_workers < 1:
-        parser.error(f"--collect-workers must be positive, got {args.collect_workers}")
+        if value < 1 or (name == "--cpus" and args.cpus == 0):
+            parser.error(f"{name} must be positive, got {0 if args.cpus == 0 else value}")
+    if not 1 <= args.collect_workers <= (os.cpu_count() or 1) * 4:
+        parser.error(
+            f"--collect-workers must be between 1 and {(os.cpu_count() or 1) * 4} (four per "
+            f"core of this machine), got {args.collect_workers}"
+        )
     if args.cpus is not None and args.address is not None:
         parser.error("--cpus sizes the local Ray; a cluster (--address) has its own CPUs")
     scale = SCALES[args.scale]

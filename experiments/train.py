@@ -56,7 +56,7 @@ from agents import (
     make_ppo,
     pixel_agent,
 )
-from experiments.device import torch_device
+from experiments.options import random_seed, torch_device
 from experiments.registry import EXTRACTORS, default_model_path
 from experiments.runs import ClaimedError, RunFiles, claim_run, default_run_dir
 from experiments.vec_env import VEC_ENVS, make_env, task_ids
@@ -84,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="fitted hSFA/PCA file for hsfa/pca (default models/<layout>_<extractor>.pt)",
     )
     parser.add_argument("--steps", type=int, default=1_000_000, help="total environment steps")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=random_seed, default=0)
     default = Rollout()
     parser.add_argument(
         "--n-envs",

@@ -306,6 +306,28 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
         ["--train", "text.npz", "--test", "walk.npz", "--out", "v.json"],
         "not an .npz data file",
     ),  # fmt: skip
+    ("experiments.fit_pca", ["--data", "walk.npz", "--out", "./walk.npz"], "is the data file"),
+    ("experiments.evaluate", ["badrun"], "badrun/run.json is unreadable"),
+    ("experiments.report", ["badruns", "--out", "r.md"], "unreadable run.json"),
+    ("experiments.train", ["--seed", "-1"], "a seed must be in 0 .. 2**32 - 1, got -1"),
+    (
+        "experiments.analyze",
+        [
+            "--extractor",
+            "pca",
+            "--model",
+            "m.pt",
+            "--data",
+            "walk.npz",
+            "--out",
+            "o",
+            "--batch-size",
+            "0",
+        ],
+        "must be at least 1, got 0",
+    ),  # fmt: skip
+    ("experiments.reproduce", ["--cpus", "0", "--dry-run"], "--cpus must be positive, got 0"),
+    ("envs.collect", ["--seed", "-1", "--out", "c.npz"], "--seed must be in 0 .. 2**32 - 1"),
 ]
 
 

@@ -1,4 +1,4 @@
-"""The ``--device`` option of the commands: a torch device that exists on this machine."""
+"""argparse types shared by the commands: a device this machine has, counts, seeds."""
 
 from __future__ import annotations
 
@@ -6,7 +6,38 @@ import argparse
 
 import torch
 
-__all__ = ["torch_device"]
+__all__ = ["non_negative_int", "positive_int", "random_seed", "torch_device"]
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+
+
+def positive_int(text: str) -> int:
+    """argparse ``type``: an integer >= 1."""
+    value = _int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """argparse ``type``: an integer >= 0."""
+    value = _int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
+
+
+def random_seed(text: str) -> int:
+    """argparse ``type``: a seed numpy and gymnasium accept, 0 to 2**32 - 1."""
+    value = _int(text)
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"a seed must be in 0 .. 2**32 - 1, got {value}")
+    return value
 
 
 def torch_device(name: str) -> str:
