@@ -59,6 +59,14 @@ from envs.textures import preload_texture
 TWO_PI = 2.0 * math.pi
 
 
+def agent_ground_truth(agent) -> dict:
+    """``{"pos": (x, z) float64, "heading": in [0, 2 pi)}`` of any Miniworld agent."""
+    return {
+        "pos": agent.pos[[0, 2]].astype(np.float64),
+        "heading": float(np.mod(agent.dir, TWO_PI)),
+    }
+
+
 @dataclass
 class _Layout:
     """The parts of a world that stay the same from reset to reset."""
@@ -104,10 +112,7 @@ class NavigationEnv(MiniWorldEnv):
 
     def ground_truth(self) -> dict:
         """The agent's ``pos`` (x, z) and ``heading`` in [0, 2 pi)."""
-        return {
-            "pos": self.agent.pos[[0, 2]].astype(np.float64),
-            "heading": float(np.mod(self.agent.dir, TWO_PI)),
-        }
+        return agent_ground_truth(self.agent)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = super().reset(seed=seed, options=options)

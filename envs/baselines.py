@@ -142,6 +142,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--episodes must be positive, got {args.episodes}")
     if args.workers < 1:
         parser.error(f"--workers must be positive, got {args.workers}")
+    if not 0 <= args.seed <= 2**32 - args.episodes:
+        parser.error(f"--seed must be in 0 .. 2**32 - --episodes, got {args.seed}")
     env_ids = args.env_ids or list(PAPER_RANDOM)
     import gymnasium as gym
 

@@ -102,6 +102,7 @@ def run_random_policy(
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the ids; must run in worker processes too)
+    from envs.base import agent_ground_truth  # for upstream Miniworld ids, whose info lacks it
 
     env = gym.make(env_id)
     try:
@@ -121,8 +122,9 @@ def run_random_policy(
         for t in range(steps):
             row = start + t
             obs_rows[row] = obs
-            pos_rows[row] = info["pos"]
-            heading_rows[row] = info["heading"]
+            truth = info if "pos" in info else agent_ground_truth(env.unwrapped.agent)
+            pos_rows[row] = truth["pos"]
+            heading_rows[row] = truth["heading"]
             start_rows[row] = new_episode
             obs, _, terminated, truncated, info = env.step(actions[t])
             new_episode = terminated or truncated
@@ -176,6 +178,17 @@ def _worker(env_id: str, seed: int, scratch: str, start: int, stop: int) -> Work
     return timing
 
 
+def _check_memory(steps: int, obs_shape: tuple[int, ...]) -> None:
+    """Refuse a collection whose arrays cannot fit in this machine's memory."""
+    need = steps * (int(np.prod(obs_shape)) + 2 * 8 + 8 + 8 + 1)  # the five FIELDS per row
+    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if need > have:
+        raise ValueError(
+            f"{steps:,} steps need {need / 2**30:,.1f} GiB of memory but this machine has "
+            f"{have / 2**30:,.1f} GiB; collect fewer steps (or several files with other seeds)"
+        )
+
+
 def collect(
     env_id: str,
     steps: int,
@@ -209,6 +222,7 @@ def collect(
     if not 1 <= workers <= steps:
         raise ValueError(f"workers must be between 1 and steps ({steps}), got {workers}")
     obs_shape = _observation_shape(env_id)
+    _check_memory(steps, obs_shape)
     bounds = np.linspace(0, steps, workers + 1).round().astype(int)
     bar = tqdm(total=steps, desc=env_id, unit="step", disable=not progress, smoothing=0.1)
 

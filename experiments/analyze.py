@@ -50,7 +50,7 @@ from experiments.features import (
     fitted_model,
     reduce_by_pca,
 )
-from experiments.options import non_negative_int, positive_int, torch_device
+from experiments.options import non_negative_int, output_folder, positive_int, torch_device
 from experiments.registry import EXTRACTORS, FITTED, layout_of
 from torch_sfa import HSFA, delta_values
 from torch_sfa.io import atomic_path
@@ -202,21 +202,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="hsfa/pca: the fitted model (.pt); naturecnn/customcnn: a run directory or SB3 zip",
     )
     parser.add_argument("--data", required=True, type=Path, help="test set from envs.collect")
-    parser.add_argument("--out", required=True, type=Path, help="folder for figures and summary")
+    parser.add_argument(
+        "--out", required=True, type=output_folder, help="folder for figures and summary"
+    )
     parser.add_argument(
         "--env",
         default=None,
         help="gymnasium id of the layout for the top view (default: from the --data file name, "
         "e.g. starmaze_test.npz -> MiniWorld-StarMaze-v0, or from the agent's run)",
     )
-    parser.add_argument("--frames", type=int, default=None, help="use the first N test frames")
+    parser.add_argument(
+        "--frames", type=positive_int, default=None, help="use the first N test frames"
+    )
     parser.add_argument(
         "--heading-feature",
-        type=int,
+        type=positive_int,
         default=None,
         help="1-based feature to split by heading (default: the one heading explains best)",
     )
-    parser.add_argument("--knn-neighbors", type=int, default=10, help="k of the kNN decoder")
+    parser.add_argument(
+        "--knn-neighbors", type=positive_int, default=10, help="k of the kNN decoder"
+    )
     parser.add_argument(
         "--per-layer",
         action="store_true",
@@ -283,13 +289,23 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.frames is not None and args.frames < 4:
-        parser.error("--frames must be at least 4")
+    least = max(4, 2 * args.knn_neighbors)  # the decoders fit on the first half
+    if args.frames is not None and args.frames < least:
+        parser.error(
+            f"--frames {args.frames} is too few: the read-outs fit on half of the frames, with "
+            f"{args.knn_neighbors} neighbours (--knn-neighbors); pass at least {least}"
+        )
     if args.per_layer and args.extractor != "hsfa":
         parser.error(f"--per-layer reads the layers of an hSFA, not of {args.extractor}")
     began = time.perf_counter()
     try:
         test_set = read_dataset(args.data, args.frames)
+        if len(test_set) < least:
+            raise ValueError(
+                f"{args.data} has {len(test_set)} frames, too few for the read-outs (they fit "
+                f"on half, with {args.knn_neighbors} neighbours); pass a test set of at least "
+                f"{least}"
+            )
         fit_rows = split_index(len(test_set))
         model_info: dict[str, Any] = {"model": str(args.model)}
         run_env = None

@@ -21,13 +21,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3 import PPO
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv
 from experiments.options import random_seed, torch_device
-from experiments.runs import RunFiles, resolve_agent
+from experiments.runs import RunFiles, load_agent, resolve_agent
 from experiments.vec_env import make_env, task_ids
 from torch_sfa.io import atomic_path
 
@@ -100,7 +99,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             raise ValueError(
                 f"unknown env {settings['env']!r}; choose one of: {', '.join(task_ids())}"
             )
-        agent = PPO.load(model_path, device=args.device)
+        agent = load_agent(model_path, device=args.device)
         agent_env: VecEnv = make_env(settings["env"], seed=args.seed)
         if len(agent.observation_space.shape) == 1:  # a checkpoint of a --precompute-features run
             if run is None:

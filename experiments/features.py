@@ -73,9 +73,7 @@ def agent_features_extractor(target: Path, device: str = "cpu") -> tuple[Extract
         ``{"model": zip path, "env": the run's env id or None, "extractor_class": its class,
         "agent_steps": environment steps the agent was trained for}``.
     """
-    from stable_baselines3 import PPO
-
-    from experiments.runs import resolve_agent
+    from experiments.runs import load_agent, resolve_agent
 
     zip_path, run = resolve_agent(target)
     settings = run.read_settings() if run.settings.is_file() else {}
@@ -85,7 +83,7 @@ def agent_features_extractor(target: Path, device: str = "cpu") -> tuple[Extract
             "policy has no image features extractor. Analyse the fitted model instead: "
             f"--extractor {settings.get('extractor')} --model {settings.get('model')}"
         )
-    agent = PPO.load(zip_path, device=device)
+    agent = load_agent(zip_path, device=device)
     policy = agent.policy.eval()
     extractor = policy.features_extractor
 

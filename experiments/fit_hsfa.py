@@ -19,7 +19,7 @@ from pathlib import Path
 from stable_baselines3.common.utils import get_device
 
 from envs.dataset import read_dataset, valid_turn_weight
-from experiments.options import torch_device
+from experiments.options import non_negative_int, output_file, positive_int, torch_device
 from experiments.runs import writing
 from torch_sfa import HSFA
 
@@ -33,10 +33,18 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--data", required=True, help="npz written by envs.collect")
-    parser.add_argument("--out", required=True, help="where to save the fitted model (.pt)")
-    parser.add_argument("--frames", type=int, default=None, help="use only the first N frames")
-    parser.add_argument("--batch-size", type=int, default=256, help="frames per fitting chunk")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the fitting noise")
+    parser.add_argument(
+        "--out", required=True, type=output_file, help="where to save the fitted model (.pt)"
+    )
+    parser.add_argument(
+        "--frames", type=positive_int, default=None, help="use only the first N frames"
+    )
+    parser.add_argument(
+        "--batch-size", type=positive_int, default=256, help="frames per fitting chunk"
+    )
+    parser.add_argument(
+        "--seed", type=non_negative_int, default=0, help="seed of the fitting noise"
+    )
     parser.add_argument(
         "--turn-weight",
         type=float,
@@ -60,11 +68,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     try:
         walk = read_dataset(args.data, args.frames, fields=("observations", "episode_starts"))
         weights = None if args.turn_weight is None else walk.turn_weights(args.turn_weight)
+        model = HSFA.paper(input_shape=walk.input_shape)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     frames, starts = walk.observations, walk.episode_starts
     device = get_device(args.device)
-    model = HSFA.paper(input_shape=walk.input_shape).to(device)
+    model = model.to(device)
     with writing(Path(args.out), parser):  # a second fit to --out is refused
         start = time.perf_counter()
         model.fit(frames, starts, weights, batch_size=args.batch_size, seed=args.seed)

@@ -14,7 +14,7 @@ from stable_baselines3.common.utils import get_device
 
 from agents import ImagePCA
 from envs.dataset import read_dataset
-from experiments.options import torch_device
+from experiments.options import output_file, positive_int, torch_device
 from experiments.runs import writing
 
 __all__ = ["main"]
@@ -27,9 +27,13 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--data", required=True, help="npz written by envs.collect")
-    parser.add_argument("--out", required=True, help="where to save the fitted model (.pt)")
-    parser.add_argument("--frames", type=int, default=None, help="use only the first N frames")
-    parser.add_argument("--components", type=int, default=32, help="number of components")
+    parser.add_argument(
+        "--out", required=True, type=output_file, help="where to save the fitted model (.pt)"
+    )
+    parser.add_argument(
+        "--frames", type=positive_int, default=None, help="use only the first N frames"
+    )
+    parser.add_argument("--components", type=positive_int, default=32, help="number of components")
     parser.add_argument(
         "--device", type=torch_device, default="auto", help="torch device (auto: CUDA if available)"
     )
@@ -41,8 +45,6 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if Path(args.out).resolve() == Path(args.data).resolve():
         parser.error(f"--out {args.out} is the data file: write the model elsewhere")
-    if args.components < 1:
-        parser.error(f"--components must be positive, got {args.components}")
     try:
         walk = read_dataset(args.data, args.frames, fields=("observations",))
         device = get_device(args.device)

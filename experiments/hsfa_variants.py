@@ -38,7 +38,13 @@ import torch
 from envs.dataset import read_dataset, valid_turn_weight
 from experiments.decoding import decode_position, reconstruct_heading
 from experiments.features import compute_features
-from experiments.options import non_negative_int, random_seed
+from experiments.options import (
+    non_negative_float,
+    non_negative_int,
+    output_file,
+    positive_int,
+    random_seed,
+)
 from torch_sfa import HSFA, delta_values
 from torch_sfa.io import atomic_path
 
@@ -86,11 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--train", required=True, type=Path, help="training set (envs.collect)")
     parser.add_argument("--test", required=True, type=Path, help="test set (envs.collect)")
-    parser.add_argument("--out", required=True, type=Path, help="results file (.json)")
-    parser.add_argument("--frames", type=int, nargs="+", default=[None], help="training frames")
-    parser.add_argument("--noise-std", type=float, nargs="+", default=[0.01])
+    parser.add_argument("--out", required=True, type=output_file, help="results file (.json)")
+    parser.add_argument(
+        "--frames", type=positive_int, nargs="+", default=[None], help="training frames"
+    )
+    parser.add_argument("--noise-std", type=non_negative_float, nargs="+", default=[0.01])
     parser.add_argument("--episodes", nargs="+", choices=("marked", "ignored"), default=["marked"])
-    parser.add_argument("--components", type=int, nargs="+", default=[32])
+    parser.add_argument("--components", type=positive_int, nargs="+", default=[32])
     parser.add_argument(
         "--turn-weight",
         type=float,
@@ -98,7 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=[1.0],
         help="weights of the frames a turn reached (1: none; needs recorded actions)",
     )
-    parser.add_argument("--test-frames", type=int, default=None, help="first N test frames")
+    parser.add_argument(
+        "--test-frames", type=positive_int, default=None, help="first N test frames"
+    )
     parser.add_argument("--seed", type=random_seed, default=0)
     parser.add_argument(
         "--threads", type=non_negative_int, default=0, help="torch CPU threads (0: default)"
@@ -118,7 +128,14 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         train = read_dataset(args.train)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
-    results = json.loads(args.out.read_text()) if args.out.is_file() else []
+    try:
+        results = json.loads(args.out.read_text()) if args.out.is_file() else []
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        parser.error(
+            f"{args.out} is not a results file of this command ({err}); choose another --out"
+        )
+    if not isinstance(results, list) or not all(isinstance(r, dict) for r in results):
+        parser.error(f"{args.out} is not a results file of this command; choose another --out")
     if train.actions is None and any(w != 1.0 for w in args.turn_weight):
         parser.error(
             f"{args.train} records no actions, which --turn-weight needs: collect it again "
@@ -147,7 +164,12 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         weights = None
         if turn_weight != 1.0:
             weights = train.turn_weights(turn_weight)[:n]
-        model = fit_variant(train.observations[:n], starts, noise, components, args.seed, weights)
+        try:
+            model = fit_variant(
+                train.observations[:n], starts, noise, components, args.seed, weights
+            )
+        except ValueError as err:
+            parser.error(f"{variant}: {err}")
         fitted = time.perf_counter() - began
         features = compute_features(model, test_set.observations, desc="test features")
         row = {**variant, "test": str(args.test), "test_frames": len(test_set)}

@@ -1,12 +1,23 @@
-"""argparse types shared by the commands: a device this machine has, counts, seeds."""
+"""argparse types shared by the commands: a device this machine has, counts, seeds, outputs."""
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
+from pathlib import Path
 
 import torch
 
-__all__ = ["non_negative_int", "positive_int", "random_seed", "torch_device"]
+__all__ = [
+    "non_negative_float",
+    "non_negative_int",
+    "output_file",
+    "output_folder",
+    "positive_int",
+    "random_seed",
+    "torch_device",
+]
 
 
 def _int(text: str) -> int:
@@ -29,6 +40,17 @@ def non_negative_int(text: str) -> int:
     value = _int(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    """argparse ``type``: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return value
 
 
@@ -70,3 +92,37 @@ def torch_device(name: str) -> str:
     ):
         raise argparse.ArgumentTypeError(f"{name}: not available here; use --device cpu or auto")
     return name
+
+
+def _writable_place(path: Path) -> None:
+    """Raise unless ``path`` can be created: its nearest existing ancestor is a writable folder."""
+    for folder in path.absolute().parents:
+        if folder.exists():
+            if not folder.is_dir():
+                raise argparse.ArgumentTypeError(f"{path}: {folder} is a file, not a folder")
+            if not os.access(folder, os.W_OK | os.X_OK):
+                raise argparse.ArgumentTypeError(f"{path}: no permission to write in {folder}")
+            return
+
+
+def output_file(text: str) -> Path:
+    """argparse ``type``: a file path that can be written (not a folder, not under a file)."""
+    path = Path(text)
+    if not text or path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder; name a file in it")
+    _writable_place(path)
+    return path
+
+
+def output_folder(text: str) -> Path:
+    """argparse ``type``: a folder path that exists or can be created (not a file)."""
+    path = Path(text)
+    if not text:
+        raise argparse.ArgumentTypeError("an empty folder name; name a folder")
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path} is a file; name a folder")
+    if not path.exists():
+        _writable_place(path)
+    elif not os.access(path, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{path}: no permission to write in it")
+    return path

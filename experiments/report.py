@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.options import output_file, output_folder
 from experiments.registry import EXTRACTORS, LAYOUTS, TASKS, extractor_title, layout_title
 from experiments.runs import DEFAULT_ROLLOUT, TAG, Run, find_runs, read_scalars
 from torch_sfa.io import atomic_path
@@ -501,9 +502,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "runs", type=Path, nargs="+", metavar="RUNS", help="folder(s) of training runs"
     )
-    parser.add_argument("--out", type=Path, default=Path("docs/results.md"))
+    parser.add_argument("--out", type=output_file, default=Path("docs/results.md"))
     parser.add_argument(
-        "--img-dir", type=Path, default=None, help="where plots go (default: img/ beside --out)"
+        "--img-dir",
+        type=output_folder,
+        default=None,
+        help="where plots go (default: img/ beside --out)",
     )
     parser.add_argument(
         "--analyses", type=Path, default=None, help="folder of experiments.analyze outputs"

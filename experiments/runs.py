@@ -119,11 +119,32 @@ class RunFiles:
             ) from None
         if not isinstance(settings, dict) or "env" not in settings:
             raise ValueError(f"{self.settings} is not a run's settings (no env); restore it")
+        for key, kind in SETTING_TYPES.items():
+            value = settings.get(key)
+            if value is None and key not in ("env", "extractor"):
+                continue
+            if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
+                raise ValueError(
+                    f"{self.settings}: {key!r} is {value!r}, expected a {kind.__name__}; "
+                    "restore the file or remove the run"
+                )
         return settings
 
     def write_settings(self, settings: dict[str, Any]) -> None:
         with atomic_path(self.settings) as tmp:
             tmp.write_text(json.dumps(settings, indent=2) + "\n")
+
+
+#: the types of the run.json entries that the commands read
+SETTING_TYPES: dict[str, type] = {
+    "env": str,
+    "extractor": str,
+    "model": str,
+    "seed": int,
+    "n_envs": int,
+    "ppo": dict,
+    "precompute_features": bool,
+}
 
 
 def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
@@ -141,6 +162,22 @@ def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
     if target.is_file():
         return target, run
     raise FileNotFoundError(f"no run directory or SB3 model file at {target}")
+
+
+def load_agent(path: Path, **kwargs: Any) -> Any:
+    """``PPO.load(path, **kwargs)``; a file that is not an SB3 agent raises ValueError naming it."""
+    from stable_baselines3 import PPO
+
+    try:
+        return PPO.load(path, **kwargs)
+    except (OSError, MemoryError):
+        raise
+    except Exception as err:  # SB3 fails with AssertionError, KeyError, BadZipFile, ...
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ValueError(
+            f"{path} is not a Stable-Baselines3 PPO agent ({reason}); pass a run folder or the "
+            "model.zip / checkpoint.zip that experiments.train wrote"
+        ) from None
 
 
 class ClaimedError(RuntimeError):
@@ -326,11 +363,12 @@ def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
 
 def _identify(run_dir: Path) -> tuple[str, str, int, str] | None:
     """(env, extractor, seed, rollout) from run.json, or from the folder's name."""
-    settings = run_dir / "run.json"
-    if settings.is_file():
-        saved = json.loads(settings.read_text())
-        env, extractor, seed = short_name(saved["env"]), saved["extractor"], saved["seed"]
-        return env, extractor, int(seed), rollout_label(saved)
+    files = RunFiles(run_dir)
+    if files.settings.is_file():
+        saved = files.read_settings()
+        if "seed" not in saved:
+            raise ValueError(f"{files.settings} has no seed; restore it or remove the run")
+        return short_name(saved["env"]), saved["extractor"], saved["seed"], rollout_label(saved)
     match = _RUN_NAME.match(run_dir.name)
     if match is None:
         return None
@@ -355,8 +393,11 @@ def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
         run_dir = tb_dir.parent if in_run else tb_dir
         try:
             identity = _identify(run_dir)
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            skipped.append(f"{run_dir}: unreadable run.json ({type(err).__name__}: {err})")
+        except ValueError as err:  # read_settings names the file and the problem
+            skipped.append(str(err))
+            continue
+        except OSError as err:
+            skipped.append(f"{run_dir}: unreadable run.json ({err})")
             continue
         if identity is None:
             skipped.append(f"{run_dir}: name is not <Env>_<extractor>_s<seed> and no run.json")

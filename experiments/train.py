@@ -56,9 +56,9 @@ from agents import (
     make_ppo,
     pixel_agent,
 )
-from experiments.options import random_seed, torch_device
+from experiments.options import output_folder, random_seed, torch_device
 from experiments.registry import EXTRACTORS, default_model_path
-from experiments.runs import ClaimedError, RunFiles, claim_run, default_run_dir
+from experiments.runs import ClaimedError, RunFiles, claim_run, default_run_dir, load_agent
 from experiments.vec_env import VEC_ENVS, make_env, task_ids
 from torch_sfa.io import atomic_path
 
@@ -113,7 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
         f"(default {default.workers})",
     )
     parser.add_argument(
-        "--run-dir", type=Path, default=None, help="default runs/<env>_<extractor>_s<seed>"
+        "--run-dir",
+        type=output_folder,
+        default=None,
+        help="default runs/<env>_<extractor>_s<seed>",
     )
     parser.add_argument("--checkpoint-every", type=int, default=50_000, help="steps")
     parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
@@ -229,7 +232,7 @@ def _resume(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
                 f"{run.root} is a run with {key}={saved[key]!r}, not {now[key]!r}; "
                 f"resume it with its own settings{own} or choose another --run-dir"
             )
-    return PPO.load(run.training_state(), env=env, device=args.device)
+    return load_agent(run.training_state(), env=env, device=args.device)
 
 
 def _purge_logs_after(tb_dir: Path, step: int) -> None:
@@ -283,6 +286,8 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
         claim.acquire()
     except ClaimedError as err:
         parser.error(str(err))
+    except OSError as err:
+        parser.error(f"cannot write the run folder {run.root}: {err.strerror or err}")
     try:
         return _train(parser, args, argv, run)
     finally:

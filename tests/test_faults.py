@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import signal
 import subprocess
 import sys
@@ -142,6 +143,137 @@ def test_model_files_from_before_checksums_still_load(tmp_path):
         HSFA.load(tmp_path / "edited.pt")
 
 
+def _edited_copy(tmp_path, model, name, config=None, state=None, version=2):
+    """``model``'s file with its config or tensors edited and the checksum recomputed."""
+    from torch_sfa.io import checksum
+
+    config = {**model.config(), **(config or {})}
+    tensors = {**model.state_dict(), **(state or {})}
+    payload = {"format": "torch-sfa/HSFA", "version": version, "config": config,
+               "state_dict": tensors, "checksum": checksum(config, tensors)}  # fmt: skip
+    torch.save(payload, tmp_path / name)
+    return tmp_path / name
+
+
+def test_edited_model_files_with_a_valid_checksum_are_still_refused(tmp_path):
+    model = _tiny_fitted_hsfa()
+    nan = model.state_dict()["layers.0.reduce.weight"].clone()
+    nan[0, 0] = float("nan")
+    for name, edit, says in [
+        ("clip.pt", {"config": {"clip": 0.0}}, "clip must be positive"),
+        ("nan.pt", {"state": {"layers.0.reduce.weight": nan}}, "NaN or inf in layers.0"),
+        ("version.pt", {"version": "2"}, "no valid file version"),
+        ("layers.pt", {"config": {"layers": [{"n_components": 2.5}]}}, "whole number"),
+    ]:
+        with pytest.raises(ModelFileError, match=says):
+            HSFA.load(_edited_copy(tmp_path, model, name, **edit))
+    with pytest.raises(IsADirectoryError, match="it is a folder"):
+        model.save(tmp_path)
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(NotADirectoryError, match="afile is a file, not a folder"):
+        model.save(tmp_path / "afile" / "m.pt")
+
+
+_NAN = float("nan")
+_G = torch.Generator().manual_seed(0)
+_SIGNAL = torch.sin(torch.linspace(0, 30, 400))[:, None] * torch.randn(1, 4, generator=_G)
+_SIGNAL = _SIGNAL + 0.1 * torch.randn(400, 4, generator=_G)  # (400, 4): a slow sine and noise
+
+BAD_LIBRARY_CALLS = [
+    ("SFA(5, -1)", lambda: SlowFeatureAnalysis(5, -1), ValueError, "n_components must be at le"),
+    ("SFA(5, 2.5)", lambda: SlowFeatureAnalysis(5, 2.5), TypeError, "must be a whole number"),
+    ("SFA(0, 0)", lambda: SlowFeatureAnalysis(0, 0), ValueError, "in_features must be at least"),
+    ("rank_tol<0", lambda: SlowFeatureAnalysis(4, 2, rank_tol=-1), ValueError, "must be >= 0"),
+    ("rank_tol nan", lambda: SlowFeatureAnalysis(4, 2, rank_tol=_NAN), ValueError, "finite"),
+    ("1e30 scale", lambda: SlowFeatureAnalysis(4, 2).fit(_SIGNAL * 1e30), ValueError, "overflow"),
+    ("1e-30 scale", lambda: SlowFeatureAnalysis(4, 2).fit(_SIGNAL * 1e-30), ValueError, "resolve"),
+    ("nested list", lambda: SlowFeatureAnalysis(4, 2).fit(_SIGNAL.tolist()), TypeError, "nested"),
+    ("strings", lambda: SlowFeatureAnalysis(1, 1).fit(np.array([["a"]] * 9)), TypeError, "real"),
+    (
+        "starts of 0.5",
+        lambda: SlowFeatureAnalysis(4, 2).fit(_SIGNAL, torch.full((400,), 0.5)),
+        ValueError,
+        "bool .* or 0/1",
+    ),
+    (
+        "weights 1e300",
+        lambda: SlowFeatureAnalysis(4, 2).fit(_SIGNAL, sample_weights=np.full(400, 1e300)),
+        ValueError,
+        "only their ratios matter",
+    ),
+    ("forward numpy", lambda: _fitted_sfa()(_SIGNAL.numpy()), TypeError, "as_tensor"),
+    ("forward wrong D", lambda: _fitted_sfa()(_SIGNAL[:, :3]), ValueError, r"\(N, \*, 4\)"),
+    ("stats numpy", lambda: _stats().update(_SIGNAL.numpy()), TypeError, "float tensor"),
+    ("stats wrong D", lambda: _stats().update(_SIGNAL[:, :3]), ValueError, r"\(T, \.\.\., 4\)"),
+    ("stats NaN", lambda: _stats().update(_SIGNAL * float("nan")), ValueError, "NaN or inf"),
+    ("PCA(5, -2)", lambda: _pca(5, -2), ValueError, "n_components must be at least 1"),
+    ("PCA whiten 'no'", lambda: _pca(4, 2, whiten="no"), TypeError, "True or False"),
+    ("PCA constant", lambda: _pca(4, 2).fit(torch.ones(50, 4)), ValueError, "are constant"),
+    ("PCA generator", lambda: _pca(4, 2).fit(iter([_SIGNAL])), TypeError, "one-shot"),
+    ("delta NaN", lambda: _delta(_SIGNAL * float("nan")), ValueError, "NaN or inf"),
+    ("delta starts", lambda: _delta(_SIGNAL, torch.zeros(3, dtype=bool)), ValueError, r"\(400,\)"),
+    ("loss NaN", lambda: _loss(_SIGNAL * float("nan")), ValueError, "not finite"),
+    ("loss numpy", lambda: _loss(_SIGNAL.numpy()), TypeError, "float outputs"),
+    ("LayerConfig(0)", lambda: LayerConfig(0), ValueError, "n_components must be at least 1"),
+    ("noise_std nan", lambda: HSFA((1, 4, 4), [LayerConfig(2)], noise_std=_NAN), ValueError, "fin"),
+    ("clip 0", lambda: HSFA((1, 4, 4), [LayerConfig(2)], clip=0), ValueError, "positive"),
+    ("HSFA int64", lambda: _hsfa_on(torch.zeros(2, 1, 10, 10).long()), TypeError, "uint8"),
+    ("HSFA NaN", lambda: _hsfa_on(torch.full((2, 1, 10, 10), _NAN)), ValueError, "NaN or inf"),
+]  # fmt: skip
+
+
+def _hsfa_on(x):
+    return _tiny_fitted_hsfa()(x)
+
+
+def _fitted_sfa():
+    return SlowFeatureAnalysis(4, 2).fit(_SIGNAL)
+
+
+def _stats():
+    from torch_sfa import SlownessStatistics
+
+    return SlownessStatistics(4)
+
+
+def _pca(*args, **kwargs):
+    from torch_sfa import PrincipalComponents
+
+    return PrincipalComponents(*args, **kwargs)
+
+
+def _delta(*args):
+    from torch_sfa import delta_values
+
+    return delta_values(*args)
+
+
+def _loss(*args):
+    from torch_sfa import slowness_loss
+
+    return slowness_loss(*args)
+
+
+@pytest.mark.parametrize(("case", "call", "error", "says"), BAD_LIBRARY_CALLS)
+def test_bad_library_input_gets_an_error_that_names_it(case, call, error, says):
+    with pytest.raises(error, match=says):
+        call()
+
+
+def test_odd_but_valid_input_gives_the_right_answer():
+    sfa = _fitted_sfa()
+    expected = sfa(_SIGNAL)
+    torch.testing.assert_close(sfa(_SIGNAL.half()), expected, atol=2e-2, rtol=0)  # as float32
+    torch.testing.assert_close(sfa(_SIGNAL.double()).float(), expected, atol=1e-4, rtol=0)
+    assert _tiny_fitted_hsfa()(torch.zeros(0, 1, 10, 10)).shape == (0, 3)  # an empty batch
+    starts = [False] * 400
+    torch.testing.assert_close(_delta(_SIGNAL, starts), _delta(_SIGNAL))  # a list of flags
+    # PCA keeps a float64 signal that rides on a large offset
+    plain = _pca(4, 2).fit(_SIGNAL.double()).explained_variance
+    shifted = _pca(4, 2).fit(_SIGNAL.double() + 1e8).explained_variance
+    torch.testing.assert_close(shifted, plain, rtol=1e-4, atol=0)
+
+
 def _dead(pid: int) -> bool:
     """Gone, or a zombie nobody reaped (what a killed process is until its parent waits)."""
     try:
@@ -247,7 +379,7 @@ def test_a_corrupt_run_json_is_named_and_the_other_runs_reported(tmp_path):
         if settings is not None:
             (tmp_path / "runs" / name / "run.json").write_text(settings)
     text = report.main([str(tmp_path / "runs"), "--out", str(tmp_path / "r.md")])
-    assert "StarMazeArm_hsfa_s1: unreadable run.json (JSONDecodeError" in text
+    assert "StarMazeArm_hsfa_s1/run.json is unreadable (Expecting property name" in text
     assert "| StarMazeArm | hSFA | ? | 0 | 128 | 100.0 |" in text
 
 
@@ -274,7 +406,11 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.fit_hsfa", ["--data", "missing.npz", "--out", "m.pt"], "no data at missing"),
     ("experiments.fit_hsfa", ["--data", "text.npz", "--out", "m.pt"], "not an .npz data file"),
     ("experiments.fit_hsfa", ["--data", "nokeys.npz", "--out", "m.pt"], "lacks ['episode_st"),
-    ("experiments.fit_hsfa", ["--data", "walk.npz", "--frames", "-5", "--out", "m.pt"], "max_f"),
+    (
+        "experiments.fit_hsfa",
+        ["--data", "walk.npz", "--frames", "-5", "--out", "m.pt"],
+        "at least 1",
+    ),
     ("experiments.fit_hsfa", ["--data", "walk.npz", "--out", "m.pt"], "too few frames: got 50"),
     ("experiments.fit_hsfa", ["--data", "walk.npz", "--device", "cuda:7", "--out", "m.pt"], "CUDA"),
     ("experiments.fit_pca", ["--data", "walk.npz", "--components", "0", "--out", "m.pt"], "--com"),
@@ -308,7 +444,7 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ),  # fmt: skip
     ("experiments.fit_pca", ["--data", "walk.npz", "--out", "./walk.npz"], "is the data file"),
     ("experiments.evaluate", ["badrun"], "badrun/run.json is unreadable"),
-    ("experiments.report", ["badruns", "--out", "r.md"], "unreadable run.json"),
+    ("experiments.report", ["badruns", "--out", "r.md"], "run.json is not a run's settings"),
     ("experiments.train", ["--seed", "-1"], "a seed must be in 0 .. 2**32 - 1, got -1"),
     (
         "experiments.analyze",
@@ -328,6 +464,33 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ),  # fmt: skip
     ("experiments.reproduce", ["--cpus", "0", "--dry-run"], "--cpus must be positive, got 0"),
     ("envs.collect", ["--seed", "-1", "--out", "c.npz"], "--seed must be in 0 .. 2**32 - 1"),
+    ("envs.collect", ["--steps", "10" + "0" * 12, "--out", "c.npz"], "GiB of memory but this"),
+    ("envs.baselines", ["--seed", "-1"], "--seed must be in 0 .. 2**32"),
+    ("experiments.report", ["badruns", "--out", "emptyrun"], "'emptyrun' is a folder"),
+    ("experiments.report", ["typedruns", "--out", "r.md"], "'env' is 5, expected a str"),
+    ("experiments.train", ["--run-dir", "text.npz/run"], "text.npz is a file, not a folder"),
+    ("experiments.evaluate", ["text.npz", "--env", "MiniWorld-StarMazeArm-v0"], "is not a Stable"),
+    (
+        "experiments.analyze",
+        [
+            "--extractor",
+            "pca",
+            "--model",
+            "m.pt",
+            "--data",
+            "walk.npz",
+            "--out",
+            "o",
+            "--frames",
+            "4",
+        ],
+        "--frames 4 is too few",
+    ),  # fmt: skip
+    (
+        "experiments.hsfa_variants",
+        ["--train", "walk.npz", "--test", "walk.npz", "--out", "v.json", "--noise-std", "nan"],
+        "must be a finite number >= 0, got nan",
+    ),  # fmt: skip
 ]
 
 
@@ -336,7 +499,7 @@ def bad_files(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "text.npz").write_text("not a zip")
     np.savez(tmp_path / "nokeys.npz", x=np.zeros(3))
-    frames = np.zeros((50, 60, 80, 3), np.uint8)
+    frames = np.random.default_rng(0).integers(0, 256, (50, 60, 80, 3), np.uint8)
     starts = np.eye(1, 50, dtype=bool)[0]
     np.savez(tmp_path / "walk.npz", observations=frames, episode_starts=starts,
              positions=np.zeros((50, 2)), headings=np.zeros(50))  # fmt: skip
@@ -350,6 +513,9 @@ def bad_files(tmp_path, monkeypatch):
     writer.add_scalar("rollout/ep_len_mean", 1.0, 1)
     writer.close()
     (tmp_path / "badruns" / "StarMazeArm_hsfa_s0" / "run.json").write_text("[1]")
+    typed = tmp_path / "typedruns" / "StarMazeArm_hsfa_s0"
+    shutil.copytree(tmp_path / "badruns" / "StarMazeArm_hsfa_s0" / "tb", typed / "tb")
+    (typed / "run.json").write_text('{"env": 5, "extractor": "hsfa", "seed": 0}')
 
 
 @pytest.mark.parametrize(("command", "argv", "says"), BAD_COMMANDS)

@@ -6,9 +6,10 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor
+
+from .checks import check_count, episode_start_mask, real_tensor, sample_weight_vector
 
 __all__ = ["Chunk", "FrameSource", "to_network_input"]
 
@@ -37,17 +38,6 @@ def to_network_input(frames: Tensor) -> Tensor:
     return frames.float()
 
 
-def _as_tensor(a: Any) -> Tensor:
-    if isinstance(a, Tensor):
-        return a
-    a = np.asarray(a)
-    if a.dtype == np.bool_:
-        return torch.from_numpy(a)
-    if not a.flags.writeable:  # e.g. a memory-mapped npz member; torch warns otherwise
-        a = a.copy()
-    return torch.from_numpy(a)
-
-
 class FrameSource:
     """Re-iterable chunks of (T, C, H, W) frames, accepting the forms ``HSFA.fit`` takes.
 
@@ -67,9 +57,8 @@ class FrameSource:
         device: torch.device | str = "cpu",
     ) -> None:
         self.input_shape = tuple(input_shape)
-        self.batch_size, self.device = batch_size, torch.device(device)
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be positive, got {batch_size}")
+        self.batch_size = check_count(batch_size, "batch_size")
+        self.device = torch.device(device)
         self._single = isinstance(frames, Tensor) or hasattr(frames, "__array__")
         if self._single:
             self._parts = [self._validate(frames, episode_starts, sample_weights)]
@@ -100,7 +89,7 @@ class FrameSource:
         )
 
     def _validate(self, frames: Any, starts: Any, weights: Any) -> tuple:
-        frames = _as_tensor(frames)
+        frames = real_tensor(frames, "frames")
         layout = self._layout(frames.shape)
         if layout == "hwc":
             frames = frames.permute(0, 3, 1, 2)  # a view, copied chunk by chunk
@@ -108,20 +97,9 @@ class FrameSource:
             raise ValueError(f"frames must be uint8 pixels or floats, got {frames.dtype}")
         t = frames.shape[0]
         if starts is not None:
-            starts = _as_tensor(starts)
-            if starts.shape != (t,):
-                raise ValueError(
-                    f"episode_starts must be a ({t},) bool array, got shape {tuple(starts.shape)}"
-                )
-            starts = starts.bool()
+            starts = episode_start_mask(starts, t)
         if weights is not None:
-            weights = _as_tensor(weights).double()
-            if weights.shape != (t,):
-                raise ValueError(
-                    f"sample_weights must have shape ({t},), got {tuple(weights.shape)}"
-                )
-            if not torch.isfinite(weights).all() or (weights < 0).any():
-                raise ValueError("sample_weights must be finite and non-negative")
+            weights = sample_weight_vector(weights, t)
         return frames, starts, weights
 
     def __iter__(self) -> Iterator[Chunk]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -127,7 +128,14 @@ class HSFA(nn.Module):
     def check_input(self, x: Tensor) -> None:
         """Raise a ValueError naming the problem if ``x`` is not a (N, C, H, W) batch."""
         if not isinstance(x, Tensor):
-            raise TypeError(f"expected a torch.Tensor, got {type(x).__name__}")
+            raise TypeError(
+                f"expected a torch.Tensor, got {type(x).__name__}; pass torch.as_tensor(x)"
+            )
+        if not (x.dtype == torch.uint8 or x.is_floating_point()):
+            raise TypeError(
+                f"expected uint8 pixels or float frames, got {x.dtype}; pass pixels as "
+                "x.to(torch.uint8), or floats scaled as the fitting frames were"
+            )
         if x.ndim != 4 or tuple(x.shape[1:]) != self.input_shape:
             c, h, w = self.input_shape
             hint = ""
@@ -141,6 +149,8 @@ class HSFA(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         self._check_ready(x)
+        if len(x) == 0:
+            return self._empty_outputs(x)[-1]
         if len(x) > self.chunk_frames:
             return torch.cat([self._forward(part) for part in x.split(self.chunk_frames)])
         return self._forward(x)
@@ -160,8 +170,13 @@ class HSFA(nn.Module):
             the top layer, whose output is :meth:`forward`'s.
         """
         self._check_ready(x)
+        if len(x) == 0:
+            return self._empty_outputs(x)
         parts = [self._layer_outputs(part) for part in x.split(self.chunk_frames)]
         return [torch.cat(outputs) for outputs in zip(*parts, strict=True)]
+
+    def _empty_outputs(self, x: Tensor) -> list[Tensor]:
+        return [x.new_zeros(0, *layer.out_shape, dtype=torch.float32) for layer in self.layers]
 
     def _layer_outputs(self, x: Tensor) -> list[Tensor]:
         outputs, y = [], to_network_input(x)
@@ -184,6 +199,9 @@ class HSFA(nn.Module):
             return
         peak = float(x.detach().abs().amax()) if x.numel() else 0.0
         self._scale_checked = True
+        if not math.isfinite(peak):
+            bad = (~torch.isfinite(x)).flatten(1).any(1).nonzero()[0, 0].item()
+            raise ValueError(f"the frames contain NaN or inf (first at frame {bad}); clean them")
         if peak <= 2 * self.input_max + 1e-6:
             return
         if self.input_max <= 1.5:

@@ -36,6 +36,15 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     the body raises, the temporary file is removed and ``path`` is left as it was.
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"cannot write {str(path)!r}: it is a folder; name a file in it")
+    for folder in path.parents:
+        if folder.exists():
+            if not folder.is_dir():
+                raise NotADirectoryError(
+                    f"cannot write {path}: {folder} is a file, not a folder; choose another path"
+                )
+            break
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
     os.close(fd)
@@ -108,7 +117,9 @@ def load_model(
         found = payload.get("format") if isinstance(payload, dict) else None
         raise ModelFileError(f"{path} is not a {kind} file (its format: {found!r})")
     found = payload.get("version")
-    if not isinstance(found, int) or found > version:
+    if isinstance(found, bool) or not isinstance(found, int) or found < 1:
+        raise ModelFileError(f"{path} has no valid file version ({found!r}); it is damaged")
+    if found > version:
         raise ModelFileError(
             f"{path} has {kind} file version {found}; this torch-sfa reads up to version "
             f"{version}: upgrade torch-sfa"
@@ -124,6 +135,9 @@ def load_model(
             f"{path} is damaged: its tensors or config do not match the checksum saved with "
             "them; fit or copy it again"
         )
+    for name, tensor in state.items():
+        if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+            raise ModelFileError(f"{path} holds NaN or inf in {name}; it is damaged: fit it again")
     if map_location is not None:
         state = {k: v.to(map_location) for k, v in state.items()}
     return config, state
@@ -146,8 +160,10 @@ def load_module(
         module = from_config(config)
         module.load_state_dict(state)
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        reason = "; ".join(lines[:2])[:300]  # load_state_dict lists every mismatch
         raise ModelFileError(
-            f"{path} does not describe a valid {kind} model ({type(err).__name__}: {err}); "
+            f"{path} does not describe a valid {kind} model ({type(err).__name__}: {reason}); "
             "it is damaged or was edited: fit it again"
         ) from None
     return module.to(map_location) if map_location is not None else module

@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .checks import check_count, check_non_negative
 from .derived import derived
 from .expansion import QuadraticExpansion
 from .receptive_field import output_grid, receptive_field
@@ -32,6 +33,18 @@ class LayerConfig:
     stride: tuple[int, int] | None = None
     degree: int = 2
 
+    def __post_init__(self) -> None:
+        check_count(self.n_components, "LayerConfig.n_components")
+        check_count(self.degree, "LayerConfig.degree")
+        for name in ("field", "stride"):
+            value = getattr(self, name)
+            if value is not None and (
+                len(value) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in value)
+            ):
+                raise ValueError(
+                    f"LayerConfig.{name} must be (rows, cols) whole numbers or None, got {value!r}"
+                )
+
     def to_dict(self) -> dict:
         return {
             "n_components": self.n_components,
@@ -43,10 +56,10 @@ class LayerConfig:
     @classmethod
     def from_dict(cls, d: dict) -> LayerConfig:
         return cls(
-            n_components=int(d["n_components"]),
+            n_components=d["n_components"],
             field=None if d.get("field") is None else tuple(d["field"]),
             stride=None if d.get("stride") is None else tuple(d["stride"]),
-            degree=int(d.get("degree", 2)),
+            degree=d.get("degree", 2),
         )
 
 
@@ -85,7 +98,8 @@ class HSFALayer(nn.Module):
         super().__init__()
         c, h, w = in_shape
         self.in_shape, self.config, self.name = tuple(in_shape), config, name
-        self.noise_std, self.clip = noise_std, clip
+        self.noise_std = check_non_negative(noise_std, "noise_std")
+        self.clip = check_non_negative(clip, "clip", positive=True)
         n = config.n_components
         if config.field is None:
             self.field = self.stride = None
@@ -114,7 +128,7 @@ class HSFALayer(nn.Module):
     def patches(self, x: Tensor) -> Tensor:
         """(N, C, H, W) -> (N, L, D) flattened receptive fields (L = 1 when fully connected)."""
         if self.field is None:
-            return x.reshape(x.shape[0], 1, -1)
+            return x.reshape(x.shape[0], 1, self.reduce.in_features)
         return receptive_field(x, self.field, self.stride)
 
     def reduced(self, x: Tensor) -> Tensor:
@@ -126,7 +140,7 @@ class HSFALayer(nn.Module):
     def _reduced(self, x: Tensor) -> Tensor:
         reduce, n = self.reduce, x.shape[0]
         if self.field is None:
-            return F.linear(x.reshape(n, 1, -1), reduce.weight, reduce.bias)
+            return F.linear(x.reshape(n, 1, reduce.in_features), reduce.weight, reduce.bias)
         kernel = reduce.weight.view(-1, self.in_shape[0], *self.field)
         if n * self.n_positions * reduce.in_features <= self.patch_copy_limit:
             # patches flattened channel-last (contiguous runs in the channels-last maps
@@ -139,11 +153,11 @@ class HSFALayer(nn.Module):
                 lambda: kernel.permute(2, 3, 1, 0).reshape(-1, kernel.shape[0]).contiguous(),
             )
             y = torch.addmm(reduce.bias, p.reshape(-1, reduce.in_features), weight)
-            return y.view(n, self.n_positions, -1)
+            return y.view(n, self.n_positions, reduce.n_components)
         # a shared linear map over all patches is a strided convolution; permute + reshape
         # is "n c h w -> n (h w) c" (einops costs more than the kernels at batch 1)
         y = F.conv2d(x, kernel, reduce.bias, stride=self.stride)
-        return y.permute(0, 2, 3, 1).reshape(n, -1, y.shape[1])
+        return y.permute(0, 2, 3, 1).reshape(n, self.n_positions, y.shape[1])
 
     def expanded(self, x: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """(N, C, H, W) -> (N, L, expanded): with noise when a generator is given (fitting)."""
@@ -168,7 +182,7 @@ class HSFALayer(nn.Module):
             return y[:, 0]
         # "n (h w) c -> n c h w" as a view: channels-last strides, which the next layer's
         # convolution takes as they are
-        return y.view(x.shape[0], *self.grid, -1).permute(0, 3, 1, 2)
+        return y.view(x.shape[0], *self.grid, extract.n_components).permute(0, 3, 1, 2)
 
     def extra_repr(self) -> str:
         return (

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .checks import episode_start_mask
+
 __all__ = ["slowness_loss"]
 
 
@@ -25,14 +27,23 @@ def slowness_loss(
 
     Returns:
         A scalar tensor.
+
+    Raises:
+        ValueError: for outputs that are not (T, F) floats, or hold NaN or inf (checked on the
+            loss, one device sync; not while compiling).
     """
-    if y.ndim != 2 or y.shape[0] < 2:
-        raise ValueError(f"expected (T, F) outputs with T >= 2, got shape {tuple(y.shape)}")
+    if not isinstance(y, Tensor) or not y.is_floating_point():
+        what = f"a {y.dtype} tensor" if isinstance(y, Tensor) else type(y).__name__
+        raise TypeError(f"slowness_loss takes the float outputs of a network, got {what}")
+    if y.ndim != 2 or y.shape[0] < 2 or y.shape[1] < 1:
+        raise ValueError(
+            f"expected (T, F) outputs with T >= 2 and F >= 1, got shape {tuple(y.shape)}"
+        )
     yc = y - y.mean(0)
     var = yc.pow(2).mean(0).clamp_min(torch.finfo(y.dtype).tiny)
     d = yc[1:] - yc[:-1]
     if episode_starts is not None:
-        d = d[~episode_starts.to(torch.bool)[1:]]
+        d = d[~episode_start_mask(episode_starts, y.shape[0], y.device)[1:]]
     if d.shape[0] == 0:
         raise ValueError(
             "no one-step differences: every frame after the first starts an episode; the "
@@ -41,4 +52,10 @@ def slowness_loss(
     z = yc / var.sqrt()  # standardised; a constant output stays 0 (sqrt(var_i var_j) underflows)
     corr = z.T @ z / y.shape[0]
     eye = torch.eye(y.shape[1], dtype=y.dtype, device=y.device)
-    return (d.pow(2).mean(0) / var).mean() + decorrelation * (corr - eye).pow(2).sum() / y.shape[1]
+    loss = (d.pow(2).mean(0) / var).mean() + decorrelation * (corr - eye).pow(2).sum() / y.shape[1]
+    if not torch.compiler.is_compiling() and not torch.isfinite(loss):
+        raise ValueError(
+            "the slowness loss is not finite: the outputs contain NaN or inf (or overflow); "
+            "check the network's input and its learning rate"
+        )
+    return loss

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .checks import check_finite, episode_start_mask, real_tensor
+
 __all__ = ["delta_values"]
 
 
@@ -24,12 +26,15 @@ def delta_values(y: Tensor, episode_starts: Tensor | None = None, normalize: boo
         ValueError: when no difference is left (every frame starts an episode), or, with
             ``normalize``, when a feature is constant (its variance is zero).
     """
-    y = torch.as_tensor(y).double()
-    if y.ndim != 2 or y.shape[0] < 2:
-        raise ValueError(f"expected (T, F) features with T >= 2, got shape {tuple(y.shape)}")
+    y = real_tensor(y, "features").double()
+    if y.ndim != 2 or y.shape[0] < 2 or y.shape[1] < 1:
+        raise ValueError(
+            f"expected (T, F) features with T >= 2 and F >= 1, got shape {tuple(y.shape)}"
+        )
+    check_finite(y, "features")
     d = y[1:] - y[:-1]
     if episode_starts is not None:
-        d = d[~torch.as_tensor(episode_starts, dtype=torch.bool, device=y.device)[1:]]
+        d = d[~episode_start_mask(episode_starts, y.shape[0], y.device)[1:]]
     if d.shape[0] == 0:
         raise ValueError(
             "no one-step differences: every frame after the first starts an episode; delta "

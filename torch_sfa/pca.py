@@ -8,7 +8,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .sfa import NotFittedError, as_signal_chunks
+from .checks import check_count
+from .sfa import FLOAT32_RESOLVED, NotFittedError, as_signal_chunks, feature_input
 from .statistics import symmetric_gram
 
 __all__ = ["PrincipalComponents"]
@@ -39,8 +40,14 @@ class PrincipalComponents(nn.Module):
         seed: int = 0,
     ) -> None:
         super().__init__()
+        in_features = check_count(in_features, "in_features")
+        n_components = check_count(n_components, "n_components")
         if n_components > in_features:
             raise ValueError(f"n_components={n_components} exceeds in_features={in_features}")
+        if not isinstance(whiten, bool):
+            raise TypeError(f"whiten must be True or False, got {whiten!r}")
+        exact_max_dim = check_count(exact_max_dim, "exact_max_dim", minimum=0)
+        n_iter = check_count(n_iter, "n_iter", minimum=0)
         self.in_features, self.n_components, self.whiten = in_features, n_components, whiten
         self.exact_max_dim, self.n_iter, self.seed = exact_max_dim, n_iter, seed
         self.register_buffer("mean", torch.zeros(in_features))
@@ -59,14 +66,16 @@ class PrincipalComponents(nn.Module):
         return self.explained_variance / self.total_variance.float()
 
     def _chunks(self, x: Any):
+        """(n, D) float32 or float64 parts of the data (float64 stays float64 until centred)."""
         device = self.mean.device
         for chunk, _, _ in as_signal_chunks(x):
             if chunk.ndim != 2 or chunk.shape[1] != self.in_features:
                 raise ValueError(
                     f"expected (N, {self.in_features}) data, got shape {tuple(chunk.shape)}"
                 )
+            dtype = torch.float64 if chunk.dtype == torch.float64 else torch.float32
             for i in range(0, chunk.shape[0], 1024):
-                part = chunk[i : i + 1024].to(device=device, dtype=torch.float32)
+                part = chunk[i : i + 1024].to(device=device, dtype=dtype)
                 if not torch.isfinite(part).all():
                     raise ValueError("data contain NaN or inf; clean the data before fitting")
                 yield part
@@ -76,6 +85,11 @@ class PrincipalComponents(nn.Module):
         """Fit on (N, D) data: an array, a tensor or a re-iterable of (n, D) chunks."""
         d, k = self.in_features, self.n_components
         dev = self.mean.device
+        if not (isinstance(x, Tensor) or hasattr(x, "__array__")) and iter(x) is x:
+            raise TypeError(
+                "x is a one-shot iterator (e.g. a generator), but fitting reads the data "
+                "several times; pass a list of chunks or an object whose __iter__ starts over"
+            )
         count, total = 0, torch.zeros(d, dtype=torch.float64, device=dev)
         sq = torch.zeros((), dtype=torch.float64, device=dev)
         for part in self._chunks(x):
@@ -84,12 +98,15 @@ class PrincipalComponents(nn.Module):
         if count <= k:
             raise ValueError(f"PCA of {k} components needs more than {k} samples, got {count}")
         mean = total / count
-        mean32 = mean.float()
+
+        def centred(part: Tensor) -> Tensor:  # float64 is centred before it is rounded
+            return (part - mean.to(part.dtype)).float()
+
         if d <= self.exact_max_dim:
             gram = torch.zeros(d, d, dtype=torch.float64, device=dev)
             for part in self._chunks(x):
-                gram += symmetric_gram(part - mean32).double()
-            cov = gram / count
+                gram += symmetric_gram(centred(part)).double()
+            cov = _finite(gram / count)
             evals, evecs = torch.linalg.eigh(cov)
             evals, evecs = evals.flip(0)[:k], evecs.flip(1)[:, :k]
             sq = cov.trace()
@@ -102,17 +119,22 @@ class PrincipalComponents(nn.Module):
                 z = torch.zeros_like(q)
                 q32 = q.float()
                 for part in self._chunks(x):
-                    xc = part - mean32
+                    xc = centred(part)
                     z += (xc.T @ (xc @ q32)).double()
                     if it == 0:
                         sq += xc.double().pow(2).sum()
-                z /= count
+                z = _finite(z / count)
                 if it < self.n_iter:
                     q = torch.linalg.qr(z).Q
             # Rayleigh-Ritz on the final subspace: q^T C q from z = C q
             evals, rot = torch.linalg.eigh(q.T @ z)
             evals, evecs = evals.flip(0)[:k], (q @ rot).flip(1)[:, :k]
             sq = sq / count
+        if not float(evals[0]) > FLOAT32_RESOLVED:
+            raise ValueError(
+                f"the data are constant (largest variance {float(evals[0]):.1e}), or too small "
+                "for float32 products: PCA needs varying data; rescale it or fit on other data"
+            )
         # deterministic orientation: largest-magnitude coefficient positive
         sign = torch.sign(evecs.gather(0, evecs.abs().argmax(0, keepdim=True)))
         self.mean.copy_(mean)
@@ -125,7 +147,11 @@ class PrincipalComponents(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         if not self.is_fitted:
             raise NotFittedError("PrincipalComponents is not fitted: call fit() first")
-        y = F.linear(x - self.mean, self.components)
+        x = feature_input(x, self.in_features, type(self).__name__)
+        if x.dtype == torch.float64:
+            y = F.linear(x - self.mean.double(), self.components.double())
+        else:
+            y = F.linear(x - self.mean, self.components)
         if self.whiten:
             y = y / self.explained_variance.clamp_min(1e-12).sqrt()
         return y
@@ -135,3 +161,12 @@ class PrincipalComponents(nn.Module):
             f"in_features={self.in_features}, n_components={self.n_components}, "
             f"whiten={self.whiten}"
         )
+
+
+def _finite(moments: Tensor) -> Tensor:
+    if not torch.isfinite(moments).all():
+        raise ValueError(
+            "the data's second moments overflow float32 products; rescale the data, e.g. "
+            "divide it by its standard deviation"
+        )
+    return moments

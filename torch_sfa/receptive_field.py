@@ -45,6 +45,6 @@ def receptive_field(
     patches = x.unfold(2, field[0], stride[0]).unfold(3, field[1], stride[1])
     if channels_last:
         # "n c h w fh fw -> n (h w) (fh fw c)" (einops costs more than the copy at batch 1)
-        d = x.shape[1] * field[0] * field[1]
-        return patches.permute(0, 2, 3, 4, 5, 1).reshape(x.shape[0], -1, d)
+        n, c, rows, cols = patches.shape[:4]
+        return patches.permute(0, 2, 3, 4, 5, 1).reshape(n, rows * cols, c * field[0] * field[1])
     return rearrange(patches, "n c h w fh fw -> n (h w) (c fh fw)")

@@ -9,6 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .checks import check_count, check_rank_tol, real_tensor
 from .statistics import SlownessStatistics
 
 __all__ = ["NotFittedError", "SlowFeatureAnalysis", "default_rank_tol", "solve_sfa"]
@@ -30,6 +31,11 @@ def default_rank_tol(dim: int) -> float:
     thresholds that grow with the dimension.)
     """
     return 10 * torch.finfo(torch.float32).eps
+
+
+#: the smallest variance that float32 products represent to a few digits (normal float32s
+#: end at 1.2e-38; squares of values below about 1e-19 lose their precision)
+FLOAT32_RESOLVED = 1e-30
 
 
 def solve_sfa(
@@ -60,10 +66,23 @@ def solve_sfa(
         )
     tol = default_rank_tol(stats.dim) if rank_tol is None else rank_tol
     cov, diff_cov = stats.covariance, stats.difference_covariance
+    if not (torch.isfinite(cov).all() and torch.isfinite(diff_cov).all()):
+        raise ValueError(
+            f"{name}: the signal's second moments overflow float32 products (values up to "
+            f"about {stats.peak:.1e}); rescale the signal, e.g. divide it by its standard "
+            "deviation"
+        )
     evals, evecs = torch.linalg.eigh(cov)
     # the noise is added to every direction exactly; rounding is in the data's part only
     data_evals = evals - stats.noise_variance
-    floor = tol * data_evals[-1].clamp_min(torch.finfo(evals.dtype).tiny)
+    largest = float(data_evals[-1])
+    if 0 < largest < FLOAT32_RESOLVED and stats.noise_variance < FLOAT32_RESOLVED:
+        raise ValueError(
+            f"{name}: the signal's variance ({largest:.1e}) is below what float32 products "
+            f"resolve ({FLOAT32_RESOLVED:.0e}); rescale the signal, e.g. divide it by its "
+            "standard deviation"
+        )
+    floor = tol * max(largest, torch.finfo(evals.dtype).tiny)
     keep = (data_evals > floor) | (stats.noise_variance > floor)
     rank = int(keep.sum())
     if rank < n_components:
@@ -84,24 +103,35 @@ def solve_sfa(
 def as_signal_chunks(
     x: Any, episode_starts: Any = None, sample_weights: Any = None
 ) -> Iterable[tuple[Tensor, Tensor | None, Tensor | None]]:
-    """Normalise the accepted inputs of :meth:`SlowFeatureAnalysis.fit` to (x, starts, w) chunks."""
+    """Normalise the accepted inputs of :meth:`SlowFeatureAnalysis.fit` to (x, starts, w) chunks.
+
+    Starts and weights are passed on as given; :meth:`SlownessStatistics.update` checks them.
+    """
     if isinstance(x, Tensor) or hasattr(x, "__array__"):
-        yield (
-            torch.as_tensor(x),
-            None if episode_starts is None else torch.as_tensor(episode_starts),
-            None if sample_weights is None else torch.as_tensor(sample_weights),
-        )
+        yield real_tensor(x, "the signal"), episode_starts, sample_weights
         return
     if episode_starts is not None or sample_weights is not None:
         raise ValueError(
             "with an iterable of chunks, pass episode starts and weights inside the chunks "
             "as (x, episode_starts[, sample_weights]) tuples"
         )
+    if not hasattr(x, "__iter__") or isinstance(x, (str, bytes, dict)):
+        raise TypeError(
+            f"expected a (T, D) tensor or array, or an iterable of them, got {type(x).__name__}"
+        )
     for chunk in x:
-        if isinstance(chunk, tuple):
-            yield from as_signal_chunks(*chunk)
+        if isinstance(chunk, tuple) and 1 <= len(chunk) <= 3:
+            parts = (*chunk, None, None)[:3]
+        elif isinstance(chunk, Tensor) or hasattr(chunk, "__array__"):
+            parts = (chunk, None, None)
         else:
-            yield from as_signal_chunks(chunk)
+            raise TypeError(
+                "each chunk must be a (T, D) tensor or array, or an (x, episode_starts"
+                f"[, sample_weights]) tuple; got {type(chunk).__name__}"
+                + (f" of length {len(chunk)}" if isinstance(chunk, tuple) else "")
+                + ("; for a nested list pass np.asarray(x)" if isinstance(chunk, list) else "")
+            )
+        yield real_tensor(parts[0], "the signal"), parts[1], parts[2]
 
 
 class SlowFeatureAnalysis(nn.Module):
@@ -125,12 +155,15 @@ class SlowFeatureAnalysis(nn.Module):
 
     def __init__(self, in_features: int, n_components: int, rank_tol: float | None = None) -> None:
         super().__init__()
+        in_features = check_count(in_features, "in_features")
+        n_components = check_count(n_components, "n_components")
         if n_components > in_features:
             raise ValueError(
                 f"n_components={n_components} exceeds in_features={in_features}: SFA cannot "
                 "extract more features than its input has dimensions"
             )
-        self.in_features, self.n_components, self.rank_tol = in_features, n_components, rank_tol
+        self.in_features, self.n_components = in_features, n_components
+        self.rank_tol = check_rank_tol(rank_tol)
         self.weight = nn.Parameter(torch.zeros(n_components, in_features), requires_grad=False)
         self.bias = nn.Parameter(torch.zeros(n_components), requires_grad=False)
         self.register_buffer("mean", torch.zeros(in_features))
@@ -183,26 +216,13 @@ class SlowFeatureAnalysis(nn.Module):
                 )
             # float64 stays float64: the statistics shift it before rounding to float32
             dtype = torch.float64 if chunk.dtype == torch.float64 else torch.float32
-            chunk = chunk.to(device=device, dtype=dtype)
-            _check_finite(chunk, "signal")
-            if starts is not None and starts.shape != (chunk.shape[0],):
-                raise ValueError(
-                    f"episode_starts must have shape ({chunk.shape[0]},), got {tuple(starts.shape)}"
-                )
-            if weights is not None:
-                if weights.shape != (chunk.shape[0],):
-                    raise ValueError(
-                        f"sample_weights must have shape ({chunk.shape[0]},), "
-                        f"got {tuple(weights.shape)}"
-                    )
-                if not torch.isfinite(weights).all() or (weights < 0).any():
-                    raise ValueError("sample_weights must be finite and non-negative")
-            stats.update(chunk, starts, weights)
+            stats.update(chunk.to(device=device, dtype=dtype), starts, weights)
         return self.fit_statistics(stats)
 
     def forward(self, x: Tensor) -> Tensor:
         if not self.is_fitted:
             raise NotFittedError(f"{type(self).__name__} is not fitted: call fit() first")
+        x = feature_input(x, self.in_features, type(self).__name__)
         if x.dtype == torch.float64:  # centre first: a large offset would swamp float32
             return F.linear(x - self.mean.double(), self.weight.double())
         return F.linear(x, self.weight, self.bias)
@@ -211,7 +231,16 @@ class SlowFeatureAnalysis(nn.Module):
         return f"in_features={self.in_features}, n_components={self.n_components}"
 
 
-def _check_finite(x: Tensor, what: str) -> None:
-    if x.is_floating_point() and not torch.isfinite(x).all():
-        bad = (~torch.isfinite(x)).reshape(x.shape[0], -1).any(1).nonzero()[0, 0].item()
-        raise ValueError(f"{what} contains NaN or inf (first at index {bad}); clean the data")
+def feature_input(x: Tensor, in_features: int, owner: str) -> Tensor:
+    """A (N, *, in_features) tensor for a forward pass, floats other than float64 as float32."""
+    if not isinstance(x, Tensor):
+        raise TypeError(
+            f"{owner} expects a torch.Tensor, got {type(x).__name__}; pass torch.as_tensor(x)"
+        )
+    if x.ndim == 0 or x.shape[-1] != in_features:
+        raise ValueError(f"{owner} expects (N, *, {in_features}) input, got shape {tuple(x.shape)}")
+    if x.dtype in (torch.float32, torch.float64):
+        return x
+    if x.is_complex():
+        raise TypeError(f"{owner} expects real input, got {x.dtype}")
+    return x.float()

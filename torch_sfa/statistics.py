@@ -8,8 +8,12 @@ devices). Differences are never taken across an episode start.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
+
+from .checks import check_count, check_finite, episode_start_mask, sample_weight_vector
 
 __all__ = ["SlownessStatistics", "symmetric_gram"]
 
@@ -47,7 +51,8 @@ class SlownessStatistics:
     """
 
     def __init__(self, dim: int) -> None:
-        self.dim = dim
+        self.dim = check_count(dim, "dim")
+        self.peak = 0.0  # the largest absolute shifted value, for messages
         self.count = 0  # samples (frames x positions)
         self.n_frames = 0
         self.n_positions: int | None = None
@@ -78,6 +83,11 @@ class SlownessStatistics:
             sample_weights: (T,) non-negative weights; a difference is weighted by the
                 geometric mean of the weights of its two frames (learning-rate adaptation).
         """
+        if not isinstance(x, Tensor) or not x.is_floating_point():
+            what = type(x).__name__ if not isinstance(x, Tensor) else f"a {x.dtype} tensor"
+            raise TypeError(f"update() takes a float tensor, got {what}; convert it with .float()")
+        if x.ndim < 2 or x.shape[-1] != self.dim:
+            raise ValueError(f"expected a (T, ..., {self.dim}) chunk, got shape {tuple(x.shape)}")
         t = x.shape[0]
         if t == 0:
             return
@@ -99,13 +109,23 @@ class SlownessStatistics:
             xs = (x - self._shift).float()
         else:
             xs = x.float() - self._shift.float()
+        peak = float(xs.abs().amax())  # one pass: NaN and inf propagate into it
+        if not math.isfinite(peak):
+            check_finite(x if x.dtype == torch.float64 else xs, "signal")
+            raise ValueError(
+                f"the signal's values (up to {float(x.abs().amax()):.3g}) overflow float32 once "
+                "centred; rescale the signal, e.g. divide it by its standard deviation"
+            )
+        self.peak = max(self.peak, peak)
         frame_sums = xs.sum(1).double()  # (T, D)
         self._sum += frame_sums.sum(0)
         times = torch.arange(self.n_frames, self.n_frames + t, device=device, dtype=torch.float64)
         self._time_sum += times @ frame_sums
 
-        starts = None if episode_starts is None else episode_starts.to(device, torch.bool)
-        weights = None if sample_weights is None else sample_weights.to(device, torch.float64)
+        starts = None if episode_starts is None else episode_start_mask(episode_starts, t, device)
+        weights = (
+            None if sample_weights is None else sample_weight_vector(sample_weights, t, device)
+        )
         if weights is None and t > 1:
             self._add_paired(xs, starts)
         else:
