@@ -197,5 +197,34 @@ def test_bad_input_errors(fitted, blob):
     assert HSFA.paper().min_frames() == 801  # the top layer's 800-dimensional input
     with pytest.raises(TypeError, match="one-shot iterator"):
         small_network().fit(iter([frames]), progress=False)
-    with pytest.raises(ValueError, match="episode_starts must be"):
+    with pytest.raises(ValueError, match="episode_starts must have shape"):
         small_network().fit(frames, np.zeros(3, bool), progress=False)
+
+
+def test_torch_sfa_works_without_the_rl_extras(tmp_path):
+    """The library's own requirements are torch, numpy, einops and tqdm (pyproject's rl extra
+    holds the rest): with SB3, gymnasium, Miniworld, TensorBoard, matplotlib and scikit-learn
+    unimportable, it still imports, fits, saves and loads."""
+    import subprocess
+    import sys
+
+    code = f"""
+import sys
+BLOCKED = ("stable_baselines3", "gymnasium", "miniworld", "tensorboard", "matplotlib", "sklearn",
+           "pyglet", "agents", "envs", "experiments")
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in BLOCKED:
+            raise ImportError(f"{{name}} is blocked")
+sys.meta_path.insert(0, Block())
+import torch
+from torch_sfa import HSFA, LayerConfig
+frames = torch.rand(200, 1, 10, 10, generator=torch.Generator().manual_seed(0))
+model = HSFA((1, 10, 10), [LayerConfig(3, field=(5, 5)), LayerConfig(2)]).fit(frames)
+model.save({str(tmp_path / "m.pt")!r})
+assert torch.equal(HSFA.load({str(tmp_path / "m.pt")!r})(frames), model(frames))
+print("ok", sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED))
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[-2:] == ["ok", "[]"]
