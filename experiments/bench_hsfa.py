@@ -8,11 +8,15 @@ held-out frames. A second process fits 80,000 frames and reports its peak memory
     python -m experiments.bench_hsfa [--data data/starmaze_train.npz] [--memory-frames 80000]
 
 sklearn-sfa is an optional extra (``pip install -e '.[bench]'``, or ``make bench``).
+``--reference DIR`` also times the forward of another version of the library (a ``torch_sfa``
+package folder, e.g. from ``git worktree add /tmp/ref <commit>``) on the same fitted weights,
+in the same process, for a before/after ratio.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import platform
 import resource
@@ -92,6 +96,20 @@ def per_frame_rates(
     return {k: len(runs[k][1]) / best[k] for k in runs}
 
 
+def import_reference(package: Path):
+    """The ``torch_sfa`` package in folder ``package``, imported as ``torch_sfa_reference``."""
+    init = package / "__init__.py"
+    if not init.is_file():
+        raise FileNotFoundError(f"{package} is not a torch_sfa package folder (no __init__.py)")
+    spec = importlib.util.spec_from_file_location(
+        "torch_sfa_reference", init, submodule_search_locations=[str(package)]
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
 def memory_run(path: Path | None, frames: int, env_id: str) -> None:
     """In this process: fit ``frames`` frames and print peak RSS as JSON (used via --_memory)."""
     if path is not None:
@@ -125,6 +143,11 @@ def main(argv: list[str] | None = None) -> None:
         "--rounds", type=int, default=5, help="interleaved rounds of the transform timings"
     )
     parser.add_argument("--skip-sksfa", action="store_true", help="torch_sfa and NatureCNN only")
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        help="a torch_sfa package folder of another version: its forward on the same weights",
+    )
     parser.add_argument("--json", type=Path, help="also write the figures here")
     parser.add_argument("--_memory", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -171,6 +194,21 @@ def main(argv: list[str] | None = None) -> None:
         "cnn_fps_b1": (cnn_forward, test[:300], 1),
         "cnn_fps_b256": (cnn_forward, test, 256),
     }
+
+    if args.reference is not None:
+        reference = import_reference(args.reference).HSFA.paper()
+        reference.load_state_dict(model.state_dict())
+        reference.input_max = model.input_max
+        reference.eval()
+
+        def reference_transform(batch: np.ndarray) -> torch.Tensor:
+            with torch.no_grad():
+                return reference(torch.from_numpy(batch).permute(0, 3, 1, 2))
+
+        same = torch.equal(reference_transform(test[:64]), torch_transform(test[:64]))
+        print(f"reference {args.reference}: {'the same' if same else 'DIFFERENT'} outputs")
+        runs["ref_fps_b1"] = (reference_transform, test[:300], 1)
+        runs["ref_fps_b256"] = (reference_transform, test, 256)
 
     if not args.skip_sksfa:
         if not hasattr(np, "product"):
@@ -250,6 +288,14 @@ def report(f: dict[str, float], args: argparse.Namespace) -> None:
         f"({f['fit_gflops_nominal'] / f['matmul_gflops']:.0%}; above 100% is possible since "
         "only the upper triangle of each symmetric product is computed)"
     )
+    if "ref_fps_b1" in f:
+        print(f"\n| forward | this torch_sfa | reference ({args.reference}) | ratio |")
+        print("| --- | ---: | ---: | ---: |")
+        for b in ("b1", "b256"):
+            print(
+                f"| batch {b[1:]}, frames/s | {val('torch_fps_' + b)} | {val('ref_fps_' + b)} | "
+                f"{f['torch_fps_' + b] / f['ref_fps_' + b]:.2f}x |"
+            )
 
 
 if __name__ == "__main__":

@@ -1,5 +1,7 @@
 """Hierarchical SFA: fitting, invariances, persistence and error messages."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -228,3 +230,42 @@ print("ok", sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED))
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split()[-2:] == ["ok", "[]"]
+
+
+def test_folded_weights_follow_training_freezing_and_loading(fitted, blob):
+    frames, _ = blob
+    x = torch.from_numpy(frames[:6]).permute(0, 3, 1, 2)
+    model = copy.deepcopy(fitted).requires_grad_(True)
+    optimizer = torch.optim.SGD(model.parameters(), lr=1e-3)
+    before = model(x).detach()
+    model(x).pow(2).mean().backward()
+    optimizer.step()
+    trained = model(x).detach()  # trainable weights are folded in the forward itself
+    assert not torch.allclose(trained, before)
+    with torch.no_grad():
+        torch.testing.assert_close(model(x), trained, atol=0, rtol=0)
+        model.requires_grad_(False)  # freezing folds the trained weights into the buffers
+        torch.testing.assert_close(model(x), trained, atol=1e-5, rtol=0)
+        reloaded = small_network()
+        assert not reloaded.is_fitted
+        reloaded.load_state_dict(model.state_dict())  # loading folds, and sets is_fitted
+        assert reloaded.is_fitted and isinstance(reloaded.layers[0].reduce.is_fitted, bool)
+        torch.testing.assert_close(reloaded(x), trained, atol=1e-5, rtol=0)
+    assert "layers.0.folded" not in model.state_dict()  # derived, never saved
+
+
+def test_compiled_forward_has_no_graph_break_and_matches_eager(fitted, blob):
+    frames, _ = blob
+    x = torch.from_numpy(frames[:8]).permute(0, 3, 1, 2)
+    compiled = torch.compile(fitted, fullgraph=True)  # a graph break raises
+    with torch.no_grad():
+        eager = fitted(x)
+        try:
+            out = compiled(x)
+        except Exception as err:  # no C++ compiler or an unsupported platform
+            from torch._dynamo.exc import Unsupported
+
+            if isinstance(err, Unsupported):
+                raise
+            pytest.skip(f"torch.compile is unavailable here: {type(err).__name__}: {err}")
+    torch.testing.assert_close(out, eager, atol=1e-5, rtol=0)

@@ -10,8 +10,6 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import Tensor, nn
 
-from .derived import derived
-
 __all__ = ["QuadraticExpansion", "expanded_features"]
 
 
@@ -72,7 +70,9 @@ class QuadraticExpansion(nn.Module):
             terms.append(x[..., getattr(self, f"index{k}")].prod(-1))
         return torch.cat(terms, dim=-1)
 
-    def linear(self, x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+    def linear(
+        self, x: Tensor, weight: Tensor, bias: Tensor | None = None, folded: Tensor | None = None
+    ) -> Tensor:
         """``F.linear(self(x), weight, bias)``, without materialising the expansion.
 
         For degree 2, with ``x~ = [1, x]``, output k is the quadratic form ``x~^T M_k x~`` of
@@ -80,13 +80,18 @@ class QuadraticExpansion(nn.Module):
         matrix product ``x~ @ [M_1 ... M_m]`` and one batched dot with ``x~``: three kernels,
         done in blocks of :attr:`block_rows` rows that stay in cache.
 
+        Args:
+            folded: ``self.fold(weight, bias)`` computed beforehand (it costs more than the
+                product at batch 1); built here when None.
+
         Shape:
             x (*, n), weight (m, out_features) -> (*, m).
         """
         n = self.in_features
         if self.degree != 2:
             return F.linear(self(x), weight, bias)
-        folded = self._folded(weight, bias)
+        if folded is None:
+            folded = self.fold(weight, bias)
         flat = F.pad(x.reshape(-1, n), (1, 0), value=1.0)
         out = [
             torch.bmm(part[:, None, :], (part @ folded).view(len(part), n + 1, -1))
@@ -95,24 +100,18 @@ class QuadraticExpansion(nn.Module):
         y = out[0] if len(out) == 1 else torch.cat(out)
         return y.view(*x.shape[:-1], weight.shape[0])
 
-    def _folded(self, weight: Tensor, bias: Tensor | None) -> Tensor:
-        """(n + 1, (n + 1) * m): ``P[b, a * m + k] = M_k[a, b]`` for :meth:`linear`.
+    def fold(self, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+        """(n + 1, (n + 1) * m): ``P[b, a * m + k] = M_k[a, b]`` for :meth:`linear` (degree 2).
 
         ``M_k`` holds output k's bias at (0, 0), its linear weights in row 0 and its pair
-        weights above the diagonal of the rest. Cached while the weights do not change, since
-        building it costs more than using it at batch 1.
+        weights above the diagonal of the rest. Differentiable in ``weight`` and ``bias``.
         """
         n, m = self.in_features, weight.shape[0]
-
-        def build() -> Tensor:
-            # [bias, linear, pairs] are the upper triangle of x~ x~^T in row-major order
-            b = weight.new_zeros(m) if bias is None else bias
-            values = torch.cat([b[:, None], weight], 1)
-            folded = weight.new_zeros(m, (n + 1) ** 2).index_copy(1, self.triangle, values)
-            return rearrange(folded, "k (a b) -> b (a k)", a=n + 1).contiguous()
-
-        sources = (weight,) if bias is None else (weight, bias)
-        return derived(self, "folded" if bias is None else "folded_bias", sources, build)
+        # [bias, linear, pairs] are the upper triangle of x~ x~^T in row-major order
+        b = weight.new_zeros(m) if bias is None else bias
+        values = torch.cat([b[:, None], weight], 1)
+        folded = weight.new_zeros(m, (n + 1) ** 2).index_copy(1, self.triangle, values)
+        return rearrange(folded, "k (a b) -> b (a k)", a=n + 1).contiguous()
 
     def extra_repr(self) -> str:
         return f"in_features={self.in_features}, degree={self.degree}"

@@ -103,6 +103,14 @@ class HSFA(nn.Module):
         """(out_features,) delta values of the outputs on the training data, ascending."""
         return self.layers[-1].extract.delta
 
+    def requires_grad_(self, requires_grad: bool = True) -> HSFA:
+        """Make the weights trainable or frozen; freezing folds the (maybe trained) weights."""
+        super().requires_grad_(requires_grad)
+        if not requires_grad:
+            for layer in self.layers:
+                layer.fold_weights()
+        return self
+
     def config(self) -> dict[str, Any]:
         """Plain-data description from which :meth:`from_config` rebuilds the network."""
         return {
@@ -271,6 +279,7 @@ class HSFA(nn.Module):
                     source, layer.reduce.in_features, layer.patches, bar, peak if i == 0 else None
                 )
                 layer.reduce.fit_statistics(stats, name=f"{layer.name} reduction SFA")
+                layer.fold_weights()
                 if bar.total is None and source.n_frames is not None:
                     bar.total = source.n_frames * n_passes
                 bar.set_description(f"hSFA {where} extract")
@@ -284,6 +293,7 @@ class HSFA(nn.Module):
                 if not sampled_noise:
                     stats.add_noise(layer.noise_std)
                 layer.extract.fit_statistics(stats, name=f"{layer.name} SFA")
+                layer.fold_weights()
                 if i + 1 < len(self.layers):
                     bar.set_description(f"hSFA {where} output")
                     source = self._cache_outputs(source, layer, bar)

@@ -9,7 +9,6 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .checks import check_count, check_non_negative
-from .derived import derived
 from .expansion import QuadraticExpansion
 from .receptive_field import output_grid, receptive_field
 from .sfa import NotFittedError, SlowFeatureAnalysis
@@ -120,10 +119,43 @@ class HSFALayer(nn.Module):
         self.reduce = SlowFeatureAnalysis(in_features, n)
         self.expand = QuadraticExpansion(n, config.degree)
         self.extract = SlowFeatureAnalysis(self.expand.out_features, n)
+        # the forward's re-laid-out copies of the frozen weights: buffers (moved by .to(),
+        # never saved), renewed by fold_weights() after a fit or a load
+        self.register_buffer("patch_weight", self._patch_weight(), persistent=False)
+        self.register_buffer("folded", self._folded(), persistent=False)
+        self.register_load_state_dict_post_hook(_fold_after_load)
 
     @property
     def n_positions(self) -> int:
         return self.grid[0] * self.grid[1]
+
+    @property
+    def trainable(self) -> bool:
+        """Whether autograd tracks a weight; the forward then folds the weights itself."""
+        return self.reduce.weight.requires_grad or self.extract.weight.requires_grad
+
+    @torch.no_grad()
+    def fold_weights(self) -> None:
+        """Renew :attr:`patch_weight` and :attr:`folded` from the SFAs' weights.
+
+        Done by fitting and loading; needed after writing frozen weights any other way (an
+        optimiser step on trainable weights needs nothing: those are folded in the forward).
+        """
+        self.patch_weight = self._patch_weight()
+        self.folded = self._folded()
+
+    def _patch_weight(self) -> Tensor:
+        """(field_h * field_w * C, n): the first SFA's weight in channels-last patch order."""
+        if self.field is None:
+            return self.reduce.weight.new_zeros(0)
+        kernel = self.reduce.weight.view(-1, self.in_shape[0], *self.field)
+        return kernel.permute(2, 3, 1, 0).reshape(-1, kernel.shape[0]).contiguous()
+
+    def _folded(self) -> Tensor:
+        """The second SFA folded into the expansion (:meth:`QuadraticExpansion.fold`)."""
+        if self.expand.degree != 2:
+            return self.extract.weight.new_zeros(0)
+        return self.expand.fold(self.extract.weight, self.extract.bias)
 
     def patches(self, x: Tensor) -> Tensor:
         """(N, C, H, W) -> (N, L, D) flattened receptive fields (L = 1 when fully connected)."""
@@ -146,12 +178,7 @@ class HSFALayer(nn.Module):
             # patches flattened channel-last (contiguous runs in the channels-last maps
             # that frames and layer outputs arrive in) against the weight in that order
             p = receptive_field(x, self.field, self.stride, channels_last=True)
-            weight = derived(
-                self,
-                "patch_weight",
-                (reduce.weight,),
-                lambda: kernel.permute(2, 3, 1, 0).reshape(-1, kernel.shape[0]).contiguous(),
-            )
+            weight = self._patch_weight() if reduce.weight.requires_grad else self.patch_weight
             y = torch.addmm(reduce.bias, p.reshape(-1, reduce.in_features), weight)
             return y.view(n, self.n_positions, reduce.n_components)
         # a shared linear map over all patches is a strided convolution; permute + reshape
@@ -176,7 +203,9 @@ class HSFALayer(nn.Module):
         """:meth:`forward` without the check that the layer is fitted."""
         extract = self.extract
         # extract(expand(...)), computed without the wide expanded tensor
-        e = self.expand.linear(self._reduced(x), extract.weight, extract.bias)
+        trained = extract.weight.requires_grad or extract.bias.requires_grad
+        folded = None if trained or self.expand.degree != 2 else self.folded
+        e = self.expand.linear(self._reduced(x), extract.weight, extract.bias, folded)
         y = e.clamp_(-self.clip, self.clip)
         if self.field is None:
             return y[:, 0]
@@ -189,3 +218,7 @@ class HSFALayer(nn.Module):
             f"name={self.name!r}, in_shape={self.in_shape}, field={self.field}, "
             f"stride={self.stride}, out_shape={self.out_shape}"
         )
+
+
+def _fold_after_load(layer: HSFALayer, incompatible_keys: object) -> None:
+    layer.fold_weights()

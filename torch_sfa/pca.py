@@ -6,16 +6,16 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 
 from .checks import check_count
-from .sfa import FLOAT32_RESOLVED, NotFittedError, as_signal_chunks, feature_input
+from .sfa import FLOAT32_RESOLVED, FittedModule, NotFittedError, as_signal_chunks, feature_input
 from .statistics import symmetric_gram
 
 __all__ = ["PrincipalComponents"]
 
 
-class PrincipalComponents(nn.Module):
+class PrincipalComponents(FittedModule):
     """The leading principal components of (N, D) data, whitened by default.
 
     Fitted from streamed float64-accumulated moments with ``torch.linalg.eigh``. For wide
@@ -54,11 +54,6 @@ class PrincipalComponents(nn.Module):
         self.register_buffer("components", torch.zeros(n_components, in_features))
         self.register_buffer("explained_variance", torch.zeros(n_components))
         self.register_buffer("total_variance", torch.zeros((), dtype=torch.float64))
-        self.register_buffer("fitted", torch.tensor(False))
-
-    @property
-    def is_fitted(self) -> bool:
-        return bool(self.fitted)
 
     @property
     def explained_variance_ratio(self) -> Tensor:
@@ -141,7 +136,7 @@ class PrincipalComponents(nn.Module):
         self.components.copy_((evecs * sign).T)
         self.explained_variance.copy_(evals.clamp_min(0))
         self.total_variance.copy_(sq)
-        self.fitted.fill_(True)
+        self._mark_fitted()
         return self
 
     def forward(self, x: Tensor) -> Tensor:

@@ -12,7 +12,13 @@ from torch import Tensor, nn
 from .checks import check_count, check_rank_tol, real_tensor
 from .statistics import SlownessStatistics
 
-__all__ = ["NotFittedError", "SlowFeatureAnalysis", "default_rank_tol", "solve_sfa"]
+__all__ = [
+    "FittedModule",
+    "NotFittedError",
+    "SlowFeatureAnalysis",
+    "default_rank_tol",
+    "solve_sfa",
+]
 
 
 class NotFittedError(RuntimeError):
@@ -134,7 +140,33 @@ def as_signal_chunks(
         yield real_tensor(parts[0], "the signal"), parts[1], parts[2]
 
 
-class SlowFeatureAnalysis(nn.Module):
+class FittedModule(nn.Module):
+    """A module with closed-form fitted state: ``is_fitted`` is a Python bool (no device read).
+
+    The ``fitted`` buffer carries the flag through ``state_dict``; loading one sets the bool.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("fitted", torch.tensor(False))
+        self._fitted = False
+
+    @property
+    def is_fitted(self) -> bool:
+        return self._fitted
+
+    def _mark_fitted(self) -> None:
+        self.fitted.fill_(True)
+        self._fitted = True
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        flag = state_dict.get(prefix + "fitted")
+        if isinstance(flag, Tensor) and flag.numel() == 1:
+            self._fitted = bool(flag)  # read once, when loading
+
+
+class SlowFeatureAnalysis(FittedModule):
     """Linear SFA: ``y = (x - mean) @ W``, the slowest decorrelated unit-variance projections.
 
     Fitted state: ``weight`` (n_components, in_features) and ``bias`` (n_components,) as
@@ -168,12 +200,7 @@ class SlowFeatureAnalysis(nn.Module):
         self.bias = nn.Parameter(torch.zeros(n_components), requires_grad=False)
         self.register_buffer("mean", torch.zeros(in_features))
         self.register_buffer("delta", torch.zeros(n_components))
-        self.register_buffer("fitted", torch.tensor(False))
         self.input_rank: int | None = None  # directions kept by the last fit
-
-    @property
-    def is_fitted(self) -> bool:
-        return bool(self.fitted)
 
     @torch.no_grad()
     def fit_statistics(self, stats: SlownessStatistics, name: str = "SFA") -> SlowFeatureAnalysis:
@@ -188,7 +215,7 @@ class SlowFeatureAnalysis(nn.Module):
         self.bias.copy_(-(mean @ projection))
         self.mean.copy_(mean)
         self.delta.copy_(delta)
-        self.fitted.fill_(True)
+        self._mark_fitted()
         return self
 
     def fit(
