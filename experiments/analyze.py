@@ -52,7 +52,7 @@ from experiments.features import (
 )
 from experiments.options import non_negative_int, output_folder, positive_int, torch_device
 from experiments.registry import EXTRACTORS, FITTED, layout_of
-from torch_sfa import HSFA, delta_values
+from torch_sfa import HSFA, delta_values, whitened_slowness
 from torch_sfa.io import atomic_path
 
 __all__ = ["analyze", "heading_by_layer", "main"]
@@ -129,7 +129,9 @@ def analyze(
         heading_feature = int(np.argmax(r2_heading)) + 1
     elif not 1 <= heading_feature <= n_features:
         raise ValueError(f"heading_feature must be in 1..{n_features}, got {heading_feature}")
-    deltas = delta_values(torch.from_numpy(features), torch.from_numpy(test_set.episode_starts))
+    starts = torch.from_numpy(test_set.episode_starts)
+    deltas = delta_values(torch.from_numpy(features), starts)
+    whitened = whitened_slowness(torch.from_numpy(features), starts)
 
     figures.plot_feature_maps(
         out / "feature_maps.png",
@@ -179,6 +181,7 @@ def analyze(
         },
         "heading_r2_per_feature": [round(float(v), 4) for v in r2_heading],
         "delta_values": [round(float(v), 6) for v in deltas],
+        "whitened_slowness": round(whitened, 6),
         "figures": {
             "feature_maps": "feature_maps.png",
             "heading_maps": "heading_maps.png",
@@ -273,7 +276,8 @@ def print_summary(summary: dict[str, Any]) -> None:
         f"  position, {p['knn_neighbors']}-NN    R^2 {p['r2_knn']:.3f}, "
         f"mean error {p['mean_error_knn']:.2f} (guessing the mean: {p['mean_error_constant']:.2f})"
         f"\n  delta values       {d[0]:.4f} (feature 1) .. {d[-1]:.4f} (feature {len(d)}), "
-        f"median {np.median(d):.4f}\n"
+        f"median {np.median(d):.4f}; whitened together {summary['whitened_slowness']:.4f} "
+        "(trace(C^-1 C_dot) / F)\n"
         f"  heading maps       feature {summary['heading_feature']['feature']} "
         f"(heading explains {summary['heading_feature']['r2']:.0%} of its variance)"
     )
@@ -311,6 +315,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         run_env = None
         if args.extractor in FITTED:
             model = fitted_model(args.extractor, args.model).to(args.device)
+            if getattr(model, "finetune_result", None) is not None:
+                model_info["finetuned"] = model.finetune_result.summary()
             extract: Extract = model
         else:
             extract, model_info = agent_features_extractor(args.model, args.device)

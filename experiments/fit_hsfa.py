@@ -7,6 +7,15 @@ rotations (the data must record ``actions``): the frames a turn reached get weig
 others 1, and a temporal difference the geometric mean of its two frames' weights, so that
 changes of heading count as slower. Per-frame weights only approximate per-difference ones: a
 lone turn gets sqrt(W), as does the forward step after it.
+
+``--finetune`` then trains the fitted network end to end by gradient (``HSFA.finetune``: the
+whitened slowness of random transitions, early stopping on the last 10% of the frames, a
+closed-form refit of the top SFA); the closed-form fit then leaves those 10% out.
+``--init MODEL`` fine-tunes a saved fit instead of fitting (one that did not see the last 10%
+of ``--data``: otherwise early stopping sees no gain):
+
+    python -m experiments.fit_hsfa --data data/starmaze_train.npz \
+        --init models/starmaze_hsfa.pt --finetune --out models/starmaze_hsfa_finetuned.pt
 """
 
 from __future__ import annotations
@@ -16,12 +25,19 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from stable_baselines3.common.utils import get_device
+import torch
 
 from envs.dataset import read_dataset, valid_turn_weight
-from experiments.options import non_negative_int, output_file, positive_int, torch_device
+from experiments.options import (
+    non_negative_int,
+    output_file,
+    positive_float,
+    positive_int,
+    torch_device,
+)
 from experiments.runs import writing
 from torch_sfa import HSFA
+from torch_sfa.finetune import held_out_start
 
 __all__ = ["main"]
 
@@ -55,6 +71,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--device", type=torch_device, default="auto", help="torch device (auto: CUDA if available)"
     )
+    tune = parser.add_argument_group("fine-tuning by gradient (HSFA.finetune)")
+    tune.add_argument("--finetune", action="store_true", help="fine-tune after fitting")
+    tune.add_argument(
+        "--init", type=Path, default=None, help="start from this fitted model instead of fitting"
+    )
+    tune.add_argument("--lr", type=positive_float, default=3e-4, help="Adam's learning rate")
+    tune.add_argument("--max-steps", type=positive_int, default=2000, help="gradient steps at most")
+    tune.add_argument(
+        "--max-minutes", type=positive_float, default=10.0, help="training time at most"
+    )
+    tune.add_argument("--threads", type=non_negative_int, default=0, help="torch threads (0: all)")
     return parser
 
 
@@ -65,28 +92,62 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error(f"--out {args.out} is the data file: write the model elsewhere")
     if args.turn_weight is not None and not valid_turn_weight(args.turn_weight):
         parser.error(f"--turn-weight must be a positive number, got {args.turn_weight}")
+    if args.init is not None and not args.finetune:
+        parser.error("--init starts the fine-tuning from a saved fit: pass --finetune too")
+    if args.threads:
+        torch.set_num_threads(args.threads)
     try:
         walk = read_dataset(args.data, args.frames, fields=("observations", "episode_starts"))
         weights = None if args.turn_weight is None else walk.turn_weights(args.turn_weight)
-        model = HSFA.paper(input_shape=walk.input_shape)
+        if args.init is not None:
+            model = HSFA.load(args.init)
+            if model.input_shape != walk.input_shape:
+                raise ValueError(
+                    f"{args.init} takes frames of shape {model.input_shape}, {args.data} holds "
+                    f"{walk.input_shape}"
+                )
+        else:
+            model = HSFA.paper(input_shape=walk.input_shape)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     frames, starts = walk.observations, walk.episode_starts
-    device = get_device(args.device)
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if args.device != "auto":
+        device = torch.device(args.device)
     model = model.to(device)
     with writing(Path(args.out), parser):  # a second fit to --out is refused
-        start = time.perf_counter()
-        model.fit(frames, starts, weights, batch_size=args.batch_size, seed=args.seed)
-        seconds = time.perf_counter() - start
+        if args.init is None:
+            # with --finetune the fit leaves out the frames that fine-tuning holds out
+            cut = held_out_start(len(frames)) if args.finetune else len(frames)
+            start = time.perf_counter()
+            model.fit(
+                frames[:cut],
+                starts[:cut],
+                None if weights is None else weights[:cut],
+                batch_size=args.batch_size,
+                seed=args.seed,
+            )
+            seconds = time.perf_counter() - start
+            deltas = model.delta_values
+            weighted = "" if weights is None else f", turn weight {args.turn_weight:g}"
+            print(
+                f"fitted hSFA on {cut} frames in {seconds:.0f} s ({device}{weighted}); "
+                f"delta values {deltas[0]:.4f} .. {deltas[-1]:.4f}"
+            )
+            for sfa, n in model.dropped_directions.items():
+                print(f"  {sfa}: dropped {n} input directions below the statistics' precision")
+        if args.finetune:
+            model.finetune(
+                frames,
+                starts,
+                lr=args.lr,
+                max_steps=args.max_steps,
+                max_seconds=60 * args.max_minutes,
+                seed=args.seed,
+            )
+            print(model.finetune_result.summary())
         model.cpu().save(args.out)  # atomic
-    deltas = model.delta_values
-    weighted = "" if weights is None else f", turn weight {args.turn_weight:g} (weighted deltas)"
-    print(
-        f"fitted hSFA on {len(frames)} frames in {seconds:.0f} s ({device}{weighted}); "
-        f"delta values {deltas[0]:.4f} .. {deltas[-1]:.4f}; saved {args.out}"
-    )
-    for sfa, n in model.dropped_directions.items():
-        print(f"  {sfa}: dropped {n} input directions below the statistics' precision")
+    print(f"saved {args.out}")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ __all__ = [
     "non_negative_int",
     "output_file",
     "output_folder",
+    "positive_float",
     "positive_int",
     "random_seed",
     "torch_device",
@@ -51,6 +52,14 @@ def non_negative_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not math.isfinite(value) or value < 0:
         raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """argparse ``type``: a finite number > 0."""
+    value = non_negative_float(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError("must be positive, got 0")
     return value
 
 

@@ -417,6 +417,8 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
         features = extractor_title(s["extractor"])
         if "agent_steps" in s:
             features += f" (agent of {s['agent_steps']:,} steps)"
+        if "finetuned" in s:
+            features += " (fine-tuned)"
         rows.append(
             [
                 layout,
@@ -430,6 +432,7 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
                 f"{p['mean_error_linear']:.2f}",
                 f"{p['mean_error_knn']:.2f}",
                 f"{p['mean_error_constant']:.2f}",
+                f"{s['whitened_slowness']:.4f}" if "whitened_slowness" in s else "–",
             ]
         )
         if "heading_by_layer" in s:
@@ -458,6 +461,7 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
         "error, linear",
         "error, kNN",
         "error, guessing the mean",
+        "whitened slowness",
     ]
     lines = [
         "<!-- written by python -m experiments.report --analyses; edits inside are lost -->",
@@ -467,7 +471,9 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
         "(`python -m experiments.analyze`). Heading: the paper's two linear regressions to sin "
         "and cos (mean, median absolute error), and a k-nearest-neighbour regressor instead "
         "(how much heading information a linear read-out leaves unused). Position: R² and mean "
-        "error in world units of a linear map and of kNN, beside guessing the mean position.",
+        "error in world units of a linear map and of kNN, beside guessing the mean position. "
+        "Whitened slowness: the mean delta value of the features once whitened together on "
+        "the test set, trace(C^-1 C_dot) / F (lower is slower; independent of scale and mixing).",
         "",
         *_markdown_table(header, rows),
         "",

@@ -269,3 +269,45 @@ def test_compiled_forward_has_no_graph_break_and_matches_eager(fitted, blob):
                 raise
             pytest.skip(f"torch.compile is unavailable here: {type(err).__name__}: {err}")
     torch.testing.assert_close(out, eager, atol=1e-5, rtol=0)
+
+
+def test_finetune_makes_held_out_outputs_slower_and_is_saved(fitted, blob, tmp_path):
+    from torch_sfa import whitened_slowness
+
+    frames, _ = blob
+    starts = np.arange(len(frames)) % 500 == 0  # five episodes
+    model = copy.deepcopy(fitted)
+    result = model.finetune(frames, starts, max_steps=150, eval_every=30, progress=False)
+    assert result is model and model.finetune_result.steps > 0
+    r = model.finetune_result
+    assert r.held_out_best < r.held_out_before and r.best_step > 0
+    # the kept weights score what the history says, and the top SFA is whitened again
+    cut = len(frames) - round(0.1 * len(frames))
+    held = torch.from_numpy(frames[cut:]).permute(0, 3, 1, 2)
+    with torch.no_grad():
+        y = model(held)
+        assert abs(whitened_slowness(y) - r.held_out_refit) < 1e-6 * max(1, r.held_out_refit)
+        train = model(torch.from_numpy(frames[:cut]).permute(0, 3, 1, 2))
+    torch.testing.assert_close(train.std(0), torch.ones(4), atol=0.05, rtol=0)
+    assert torch.all(model.delta_values[1:] >= model.delta_values[:-1])
+    assert not any(p.requires_grad for p in model.parameters())
+    model.save(tmp_path / "tuned.pt")
+    loaded = HSFA.load(tmp_path / "tuned.pt")
+    assert loaded.finetune_result == model.finetune_result
+    torch.testing.assert_close(loaded(held), y)
+
+
+def test_finetune_refuses_what_it_cannot_do_and_restores_the_weights(fitted, blob):
+    frames, _ = blob
+    starts = np.arange(len(frames)) % 500 == 0
+    with pytest.raises(NotFittedError, match="call fit"):
+        small_network().finetune(frames, starts)
+    with pytest.raises(ValueError, match="too few frames for a held-out split"):
+        copy.deepcopy(fitted).finetune(frames[:40], starts[:40], progress=False)
+    model = copy.deepcopy(fitted)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    with pytest.raises(ValueError, match="non-finite .* restored"):
+        model.finetune(frames, starts, lr=1e30, max_steps=20, progress=False)
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(v, before[k], atol=0, rtol=0)
+    assert not any(p.requires_grad for p in model.parameters())

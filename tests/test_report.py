@@ -186,7 +186,9 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
         }
         if extractor == "naturecnn":
             summary["agent_steps"] = 100096
-        if extractor == "hsfa":  # analysed with --per-layer
+        if extractor == "hsfa":  # analysed with --per-layer, fine-tuned
+            summary["whitened_slowness"] = 0.25
+            summary["finetuned"] = "fine-tuned 100 steps"
             summary["heading_by_layer"] = [
                 {"layer": i + 1, "n_values": n, "mean_error_deg": e, "median_error_deg": e / 2}
                 for i, (n, e) in enumerate([(5280, 35.0), (800, 28.0), (32, error)])
@@ -197,10 +199,11 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
     rows = [line for line in text.splitlines() if line.startswith("| StarMaze |")]
     rows = [line for line in rows if "| 40,000 |" in line]  # the per-layer table aside
     assert rows == [
-        "| StarMaze | hSFA | 40,000 | 31.0 | 15.5 | – | 0.500 | 0.900 | 2.00 | 0.80 | 4.00 |",
-        "| StarMaze | PCA | 40,000 | 34.0 | 17.0 | – | 0.500 | 0.900 | 2.00 | 0.80 | 4.00 |",
+        "| StarMaze | hSFA (fine-tuned) | 40,000 | 31.0 | 15.5 | – | 0.500 | 0.900 | 2.00 | 0.80 "
+        "| 4.00 | 0.2500 |",
+        "| StarMaze | PCA | 40,000 | 34.0 | 17.0 | – | 0.500 | 0.900 | 2.00 | 0.80 | 4.00 | – |",
         "| StarMaze | NatureCNN (agent of 100,096 steps) | 40,000 | 60.0 | 30.0 | – | 0.500 "
-        "| 0.900 | 2.00 | 0.80 | 4.00 |",
+        "| 0.900 | 2.00 | 0.80 | 4.00 | – |",
     ]
     assert (out.parent / "img" / "starmaze_hsfa_feature_maps.png").read_bytes() == b"\x89PNG fake"
     assert "](img/starmaze_hsfa_feature_maps.png)" in text
@@ -210,7 +213,10 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
     ) in text
     assert "--out " + str(analyses / "starmaze_pca") + "\n" in text  # no --per-layer for PCA
     assert "| layout | features | layer 1 | layer 2 | layer 3 |" in text
-    by_layer = "| StarMaze | hSFA | 35.0 / 17.5 (5,280) | 28.0 / 14.0 (800) | 31.0 / 15.5 (32) |"
+    by_layer = (
+        "| StarMaze | hSFA (fine-tuned) | 35.0 / 17.5 (5,280) | 28.0 / 14.0 (800) "
+        "| 31.0 / 15.5 (32) |"
+    )
     assert by_layer in text
     assert text.index("<!-- results-table:end -->") < text.index("<!-- representations:start -->")
 

@@ -234,14 +234,42 @@ def test_gradient_sfa_loss():
     assert optimum == pytest.approx(closed.delta.mean().item(), rel=1e-3)
     torch.manual_seed(0)
     layer = torch.nn.Linear(4, 2)
-    opt = torch.optim.Adam(layer.parameters(), lr=0.05)
-    start = slowness_loss(layer(x)).item()
-    for _ in range(200):
+    opt = torch.optim.LBFGS(layer.parameters(), max_iter=200, line_search_fn="strong_wolfe")
+
+    def closure():
         opt.zero_grad()
         loss = slowness_loss(layer(x))
         loss.backward()
-        opt.step()
-    # gradient steps approach the closed-form solution, which no linear map beats
-    assert optimum <= loss.item() < 0.3 * start
+        return loss
+
+    start = slowness_loss(layer(x)).item()
+    opt.step(closure)
+    loss = slowness_loss(layer(x)).item()
+    # the loss alone trains the encoder to the closed-form slowness (which no linear map beats)
+    assert start > 10 * optimum and 0.999 * optimum <= loss <= 1.05 * optimum
     with pytest.raises(ValueError, match=r"\(T, F\)"):
         slowness_loss(torch.zeros(5))
+
+
+def test_paired_slowness_is_the_whitened_delta_and_trains_a_linear_encoder():
+    from torch_sfa import paired_slowness, whitened_slowness
+
+    x, _ = mixed_sinusoids(t=2000, dim=4, seed=8)
+    x = torch.from_numpy((x - x.mean(0)) / x.std(0))
+    closed = SlowFeatureAnalysis(4, 2).fit(x)
+    y = closed(x)
+    optimum = paired_slowness(y[:-1], y[1:]).item()
+    assert optimum == pytest.approx(closed.delta.mean().item(), rel=1e-3)
+    assert whitened_slowness(y) == pytest.approx(optimum, rel=1e-3)
+    mix = torch.tensor([[2.0, 1.0], [-0.5, 3.0]])  # any invertible map of the outputs
+    assert paired_slowness(y[:-1] @ mix, y[1:] @ mix).item() == pytest.approx(optimum, rel=1e-6)
+    torch.manual_seed(0)
+    layer = torch.nn.Linear(4, 2)
+    opt = torch.optim.Adam(layer.parameters(), lr=0.05)
+    for _ in range(200):
+        opt.zero_grad()
+        out = layer(x)
+        loss = paired_slowness(out[:-1], out[1:])
+        loss.backward()
+        opt.step()
+    assert optimum * 0.999 <= loss.item() <= 1.01 * optimum

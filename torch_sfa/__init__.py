@@ -1,6 +1,7 @@
 """torch_sfa: slow feature analysis and hierarchical SFA as PyTorch modules."""
 
 from .expansion import QuadraticExpansion, expanded_features
+from .finetune import FinetuneResult, finetune, paired_slowness, whitened_slowness
 from .hsfa import HSFA
 from .layer import HSFALayer, LayerConfig
 from .loss import slowness_loss
@@ -11,6 +12,7 @@ from .sfa import NotFittedError, SlowFeatureAnalysis, default_rank_tol, solve_sf
 from .statistics import SlownessStatistics
 
 __all__ = [
+    "FinetuneResult",
     "HSFA",
     "HSFALayer",
     "LayerConfig",
@@ -22,8 +24,11 @@ __all__ = [
     "default_rank_tol",
     "delta_values",
     "expanded_features",
+    "finetune",
     "output_grid",
+    "paired_slowness",
     "receptive_field",
     "slowness_loss",
     "solve_sfa",
+    "whitened_slowness",
 ]

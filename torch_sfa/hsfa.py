@@ -5,12 +5,14 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
+from dataclasses import asdict
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
+from .finetune import FinetuneResult, finetune
 from .frames import Chunk, FrameSource, to_network_input
 from .io import load_module, save_model
 from .layer import HSFALayer, LayerConfig
@@ -77,6 +79,8 @@ class HSFA(nn.Module):
         #: float input far beyond it is refused (None: not recorded, nothing is checked)
         self.input_max: float | None = None
         self._scale_checked = False
+        #: what :meth:`finetune` did (saved with the model), None for a closed-form fit
+        self.finetune_result: FinetuneResult | None = None
 
     @classmethod
     def paper(cls, input_shape: Sequence[int] = (3, 60, 80), n_components: int = 32) -> HSFA:
@@ -119,6 +123,7 @@ class HSFA(nn.Module):
             "noise_std": self.noise_std,
             "clip": self.clip,
             "input_max": self.input_max,
+            "finetuned": None if self.finetune_result is None else asdict(self.finetune_result),
         }
 
     @classmethod
@@ -131,6 +136,8 @@ class HSFA(nn.Module):
         )
         input_max = config.get("input_max")  # files written before it was recorded lack it
         model.input_max = None if input_max is None else float(input_max)
+        finetuned = config.get("finetuned")
+        model.finetune_result = None if finetuned is None else FinetuneResult(**finetuned)
         return model
 
     def check_input(self, x: Tensor) -> None:
@@ -299,6 +306,14 @@ class HSFA(nn.Module):
                     source = self._cache_outputs(source, layer, bar)
         self.train(was_training)
         self.input_max, self._scale_checked = peak[0], False
+        self.finetune_result = None  # a fresh closed-form fit
+        return self
+
+    def finetune(self, frames: Any, episode_starts: Any = None, **kwargs: Any) -> HSFA:
+        """Fine-tune the fitted network end to end by gradient; see :func:`torch_sfa.finetune`
+        for the objective and the keyword arguments. Returns self; ``self.finetune_result``
+        says what was done."""
+        finetune(self, frames, episode_starts, **kwargs)
         return self
 
     @property

@@ -1,0 +1,323 @@
+"""Fine-tuning a fitted hSFA end to end by gradient on a whitened slowness objective.
+
+The greedy closed-form fit makes each layer's outputs the slowest given the frozen layers
+below. Here all layers move together: random one-step transitions ``(x_t, x_t+1)`` of the
+training video go through the whole network, and the loss is the mean delta value of the
+outputs after whitening them on the batch, ``trace(C^-1 C_dot) / F`` (:func:`paired_slowness`).
+That is SFA's objective itself, invariant to any linear map of the outputs, so the gradient
+only changes what the network can express and never fights the whitening. A held-out tail of
+the video is scored the same way (over all its transitions) every ``eval_every`` steps; the
+best weights are kept and training stops once they stop improving. Finally the top layer's
+last SFA is refitted in closed form on the training part, so the outputs are again whitened
+and ordered by slowness.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm.auto import tqdm
+
+from .checks import check_count, check_non_negative, episode_start_mask, real_tensor
+from .frames import to_network_input
+from .sfa import NotFittedError
+from .statistics import SlownessStatistics
+
+if TYPE_CHECKING:
+    from .hsfa import HSFA
+
+__all__ = [
+    "FinetuneResult",
+    "finetune",
+    "held_out_start",
+    "paired_slowness",
+    "whitened_slowness",
+]
+
+
+def held_out_start(n_frames: int, held_out: float = 0.1) -> int:
+    """The first held-out frame of :func:`finetune`: the last ``held_out`` of ``n_frames``.
+
+    The closed-form fit that fine-tuning starts from should end before it (``fit_hsfa
+    --finetune`` fits on ``frames[:held_out_start(len(frames))]``): a fit that saw the held-out
+    frames scores better on them than on new ones, so early stopping would stop at once.
+    """
+    return n_frames - int(round(n_frames * held_out))
+
+
+def paired_slowness(y0: Tensor, y1: Tensor, ridge: float = 1e-6) -> Tensor:
+    """Mean delta value of whitened outputs from B transition pairs: ``trace(C^-1 C_dot) / F``.
+
+    ``C`` is the covariance of the 2B outputs, ``C_dot`` the mean of ``(y1 - y0)(y1 - y0)^T``;
+    ``ridge`` times the mean variance is added to ``C``'s diagonal so that it stays invertible.
+    Differentiable; invariant to any invertible linear map of the outputs.
+
+    Shape:
+        y0, y1: (B, F) outputs at times t and t + 1 -> scalar.
+    """
+    both = torch.cat([y0, y1]).double()
+    centred = both - both.mean(0)
+    cov = centred.T @ centred / len(both)
+    eye = torch.eye(len(cov), dtype=cov.dtype, device=cov.device)
+    cov = cov + ridge * cov.diagonal().mean() * eye
+    d = (y1 - y0).double()
+    diff_cov = d.T @ d / len(d)
+    return torch.linalg.solve(cov, diff_cov).diagonal().sum() / y0.shape[1]
+
+
+def whitened_slowness(y: Tensor, episode_starts: Tensor | None = None) -> float:
+    """``trace(C^-1 C_dot) / F`` of (T, F) outputs: their mean delta value once whitened.
+
+    The measure of a set of features that does not depend on their scale, order or mixing;
+    differences ending at an episode start are left out.
+    """
+    stats = SlownessStatistics(y.shape[1])
+    stats.update(y.double(), episode_starts)
+    cov, diff_cov = stats.covariance, stats.difference_covariance
+    return float(torch.linalg.solve(cov, diff_cov).diagonal().sum() / y.shape[1])
+
+
+@dataclass
+class FinetuneResult:
+    """What :func:`finetune` did, also kept as ``model.finetune_result``.
+
+    Attributes:
+        steps: gradient steps taken.
+        seconds: wall time of the training loop (the final refit excluded).
+        held_out_before, held_out_best: held-out whitened slowness before and at the best
+            evaluation (the weights kept).
+        best_step: the step of the weights kept (0: none improved on the fit).
+        history: ``(step, held-out slowness)`` of every evaluation.
+        stopped: why training ended ("patience", "max_steps", "max_seconds").
+        held_out_refit: held-out whitened slowness after the closed-form refit of the top
+            SFA (NaN without a refit).
+    """
+
+    steps: int = 0
+    seconds: float = 0.0
+    held_out_before: float = math.nan
+    held_out_best: float = math.nan
+    best_step: int = 0
+    history: list[tuple[int, float]] = field(default_factory=list)
+    stopped: str = ""
+    held_out_refit: float = math.nan
+
+    def summary(self) -> str:
+        """One line: steps, time, and the held-out slowness before, at best and after refit."""
+        change = self.held_out_best / self.held_out_before - 1
+        line = (
+            f"fine-tuned {self.steps} steps in {self.seconds:.0f} s (stopped: {self.stopped}); "
+            f"held-out whitened slowness {self.held_out_before:.4f} -> {self.held_out_best:.4f} "
+            f"({change:+.1%}) at step {self.best_step}"
+        )
+        if math.isfinite(self.held_out_refit):
+            line += f", {self.held_out_refit:.4f} after the closed-form refit of the top SFA"
+        return line
+
+
+class _Video:
+    """Frames (T, C, H, W) or (T, H, W, C) in memory, any dtype the network takes, with starts."""
+
+    def __init__(self, frames: Any, starts: Any, input_shape: tuple[int, int, int]) -> None:
+        frames = real_tensor(frames, "frames")
+        c, h, w = input_shape
+        if frames.ndim == 4 and tuple(frames.shape[1:]) == (h, w, c):
+            frames = frames.permute(0, 3, 1, 2)
+        if frames.ndim != 4 or tuple(frames.shape[1:]) != (c, h, w):
+            raise ValueError(
+                f"frames of shape {tuple(frames.shape)} do not fit this network: expected "
+                f"(T, {c}, {h}, {w}) or channels-last (T, {h}, {w}, {c})"
+            )
+        if not (frames.dtype == torch.uint8 or frames.is_floating_point()):
+            raise ValueError(f"frames must be uint8 pixels or floats, got {frames.dtype}")
+        self.frames = frames
+        n = len(frames)
+        self.starts = (
+            torch.zeros(n, dtype=torch.bool) if starts is None else episode_start_mask(starts, n)
+        )
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def transitions(self, lo: int, hi: int) -> np.ndarray:
+        """Indices t in [lo, hi - 1) whose frame t + 1 continues the same episode."""
+        t = torch.arange(lo, hi - 1)
+        return t[~self.starts[lo + 1 : hi]].numpy()
+
+    def batch(self, index: np.ndarray, device: torch.device) -> Tensor:
+        return to_network_input(self.frames[torch.from_numpy(index)].to(device))
+
+
+def _outputs(model: HSFA, video: _Video, lo: int, hi: int, device, batch: int) -> Tensor:
+    with torch.no_grad():
+        parts = [
+            model._forward(video.batch(np.arange(i, min(i + batch, hi)), device))
+            for i in range(lo, hi, batch)
+        ]
+    return torch.cat(parts).cpu()
+
+
+def finetune(
+    model: HSFA,
+    frames: Any,
+    episode_starts: Any = None,
+    *,
+    held_out: float = 0.1,
+    batch_pairs: int = 256,
+    lr: float = 3e-4,
+    max_steps: int = 2000,
+    max_seconds: float | None = None,
+    eval_every: int = 100,
+    patience: int = 4,
+    seed: int = 0,
+    refit: bool = True,
+    progress: bool = True,
+) -> FinetuneResult:
+    """Train all layers of a fitted ``model`` jointly, then refit its top SFA; see the module.
+
+    The held-out frames are the last ``held_out`` of ``frames`` (:func:`held_out_start`); the
+    closed-form fit should not have seen them.
+
+    Args:
+        frames: (T, C, H, W) or channels-last (T, H, W, C) uint8 pixels or floats, time-ordered.
+        episode_starts: (T,) bool, True at the first frame of each episode.
+        held_out: fraction of frames at the end scored for early stopping (not trained on).
+        batch_pairs: transitions per step (2 x as many frames go through the network).
+        lr: Adam's learning rate.
+        max_steps, max_seconds: limits of the training loop.
+        eval_every: steps between held-out evaluations.
+        patience: evaluations without improvement before stopping.
+        seed: seed of the transition sampling.
+        refit: end with the closed-form refit of the top layer's last SFA on the training
+            part (its outputs whitened and ordered by slowness again).
+        progress: show a progress bar.
+
+    Raises:
+        NotFittedError: the model is not fitted (fit it in closed form first).
+        ValueError: too few frames for the held-out split, bad arguments, or a loss that is
+            not finite (the weights are then restored to those the call started from).
+    """
+    if not model.is_fitted:
+        raise NotFittedError("finetune() starts from the closed-form fit: call fit() first")
+    check_non_negative(held_out, "held_out", positive=True)
+    if held_out >= 1:
+        raise ValueError(f"held_out is a fraction of the frames, below 1; got {held_out}")
+    batch_pairs = check_count(batch_pairs, "batch_pairs", minimum=2)
+    check_non_negative(lr, "lr", positive=True)
+    max_steps = check_count(max_steps, "max_steps")
+    eval_every = check_count(eval_every, "eval_every")
+    patience = check_count(patience, "patience")
+    if max_seconds is not None:
+        check_non_negative(max_seconds, "max_seconds", positive=True)
+
+    video = _Video(frames, episode_starts, model.input_shape)
+    cut = held_out_start(len(video), held_out)
+    need = max(model.min_frames(), 2 * model.out_features + 2)
+    if cut < need or len(video) - cut < need:
+        raise ValueError(
+            f"too few frames for a held-out split: got {len(video)}, {held_out:.0%} held out; "
+            f"both parts need at least {need} frames: fit on more frames or change held_out"
+        )
+    train_pairs = video.transitions(0, cut)
+    if len(train_pairs) < batch_pairs:
+        raise ValueError(
+            f"the training part has {len(train_pairs)} transitions, fewer than batch_pairs="
+            f"{batch_pairs}; pass a smaller batch_pairs or more frames"
+        )
+    device = model.layers[0].reduce.weight.device
+    rng = np.random.default_rng(seed)
+    result = FinetuneResult()
+    held_starts = video.starts[cut:].clone()
+    held_starts[0] = True
+
+    def held_out_slowness() -> float:
+        return whitened_slowness(_outputs(model, video, cut, len(video), device, 256), held_starts)
+
+    start_state = copy.deepcopy(model.state_dict())
+    was_training = model.training
+    model.eval()  # no layer behaves differently in training; eval keeps the fit's semantics
+    result.held_out_before = result.held_out_best = held_out_slowness()
+    result.history.append((0, result.held_out_before))
+    best_state = start_state
+    model.requires_grad_(True)
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    began = time.perf_counter()
+    stale = 0
+    bar = tqdm(total=max_steps, desc="hSFA finetune", unit="step", disable=not progress)
+    try:
+        for step in range(1, max_steps + 1):
+            t = np.sort(rng.choice(train_pairs, batch_pairs, replace=False))
+            y = model._forward(video.batch(np.concatenate([t, t + 1]), device))
+            loss = paired_slowness(y[:batch_pairs], y[batch_pairs:])
+            if not torch.isfinite(loss):
+                raise FloatingPointError(step)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            result.steps = step
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss.item():.4f}", held_out=f"{result.held_out_best:.4f}")
+            out_of_time = max_seconds is not None and time.perf_counter() - began > max_seconds
+            if step % eval_every == 0 or step == max_steps or out_of_time:
+                score = held_out_slowness()
+                if not math.isfinite(score):
+                    raise FloatingPointError(step)
+                result.history.append((step, score))
+                if score < result.held_out_best:
+                    result.held_out_best, result.best_step, stale = score, step, 0
+                    best_state = copy.deepcopy(model.state_dict())
+                else:
+                    stale += 1
+                if stale >= patience:
+                    result.stopped = "patience"
+                    break
+            if out_of_time:
+                result.stopped = "max_seconds"
+                break
+        else:
+            result.stopped = "max_steps"
+    except FloatingPointError as err:
+        model.load_state_dict(start_state)
+        model.requires_grad_(False)
+        model.train(was_training)
+        raise ValueError(
+            f"the slowness loss became non-finite at step {err.args[0]} with lr={lr:g}; the "
+            "weights were restored to those finetune() started from: use a smaller lr"
+        ) from None
+    finally:
+        bar.close()
+    result.seconds = time.perf_counter() - began
+    model.load_state_dict(best_state)
+    model.requires_grad_(False)
+    if result.best_step > 0 and refit:
+        refit_top(model, video, cut, device)
+        result.held_out_refit = held_out_slowness()
+    model.train(was_training)
+    model.finetune_result = result
+    return result
+
+
+@torch.no_grad()
+def refit_top(
+    model: HSFA, video: _Video, stop: int, device: torch.device, batch: int = 256
+) -> None:
+    """Refit the top layer's last SFA in closed form on frames ``[0, stop)``: its outputs are
+    whitened and ordered by slowness again, given the fine-tuned layers below it."""
+    top = model.layers[-1]
+    stats = SlownessStatistics(top.extract.in_features)
+    for i in range(0, stop, batch):
+        index = np.arange(i, min(i + batch, stop))
+        x = video.batch(index, device)
+        for layer in model.layers[:-1]:
+            x = layer._forward(x)
+        stats.update(top.expanded(x), video.starts[torch.from_numpy(index)].to(device))
+    stats.add_noise(top.noise_std)
+    top.extract.fit_statistics(stats, name=f"{top.name} SFA (refit after fine-tuning)")
+    top.fold_weights()
