@@ -146,7 +146,9 @@ def _rebuild_from_saved_config(
     if not saved:
         return  # a strict load reports the missing key
     config = saved["model_config"]
-    if extractor.model is not None and extractor.model.config() == config:
+    if extractor.model is not None and _architecture(extractor.model.config()) == _architecture(
+        config
+    ):
         return
     if extractor.trainable:
         raise RuntimeError(
@@ -188,3 +190,8 @@ class PCAExtractor(FittedFeaturesExtractor):
         super().__init__(
             observation_space, model, trainable=False, normalized_image=normalized_image
         )
+
+
+def _architecture(config: dict[str, Any]) -> dict[str, Any]:
+    """A model config without its provenance (fine-tuning record), for comparisons."""
+    return {k: v for k, v in config.items() if k != "finetuned"}

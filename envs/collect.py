@@ -346,6 +346,11 @@ def _observation_shape(env_id: str) -> tuple[int, ...]:
         raise ValueError(f"unknown environment {env_id!r}; known: {', '.join(envs.ENV_IDS)}")
     env = gym.make(env_id)
     try:
+        if not hasattr(env.unwrapped, "agent") or len(env.observation_space.shape) != 3:
+            raise ValueError(
+                f"{env_id} is not a Miniworld environment: a collection records images and the "
+                f"agent's position and heading; choose one of {', '.join(envs.ENV_IDS)}"
+            )
         return tuple(env.observation_space.shape)
     finally:
         env.close()
@@ -375,6 +380,17 @@ def _parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpar
     args = parser.parse_args(argv)
     if args.out.suffix != ".npz":
         parser.error(f"--out must end in .npz, got {args.out}")
+    if args.out.is_dir():
+        parser.error(f"--out {args.out} is a folder; name a file in it")
+    for folder in args.out.absolute().parents:  # the nearest existing folder must take files
+        if folder.exists():
+            if not folder.is_dir():
+                parser.error(f"--out {args.out}: {folder} is a file, not a folder")
+            try:
+                tempfile.TemporaryFile(dir=folder).close()
+            except OSError as err:
+                parser.error(f"--out {args.out}: cannot create files in {folder} ({err.strerror})")
+            break
     if args.out.exists() and not args.overwrite:
         parser.error(f"{args.out} exists; pass --overwrite to replace it")
     if args.steps < 1:
@@ -387,6 +403,13 @@ def _parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpar
 
 
 def main(argv: list[str] | None = None) -> None:
+    try:
+        _main(argv)
+    except KeyboardInterrupt as err:  # before the collection's own handling (e.g. GL start-up)
+        sys.exit(f"collection stopped ({str(err) or 'SIGINT'}): nothing was written")
+
+
+def _main(argv: list[str] | None) -> None:
     parser, args = _parse_args(argv)
     try:
         args.out.parent.mkdir(parents=True, exist_ok=True)

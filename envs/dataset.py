@@ -157,6 +157,8 @@ def read_dataset(
     With ``warn_target``, data recorded with the red box placed gets a warning on stderr.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder, not a data file: name an .npz of envs.collect")
     if not path.is_file():
         raise FileNotFoundError(
             f"no data at {path}: collect it with python -m envs.collect --env ENV_ID --out "

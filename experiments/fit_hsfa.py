@@ -37,7 +37,7 @@ from experiments.options import (
 )
 from experiments.runs import writing
 from torch_sfa import HSFA
-from torch_sfa.finetune import held_out_start
+from torch_sfa.finetune import check_split, held_out_start
 
 __all__ = ["main"]
 
@@ -94,6 +94,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error(f"--turn-weight must be a positive number, got {args.turn_weight}")
     if args.init is not None and not args.finetune:
         parser.error("--init starts the fine-tuning from a saved fit: pass --finetune too")
+    if args.finetune and args.turn_weight is not None:
+        parser.error("--turn-weight weights the closed-form fit only; fine-tuning ignores it")
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
@@ -107,7 +109,16 @@ def main(argv: Sequence[str] | None = None) -> None:
                     f"{walk.input_shape}"
                 )
         else:
-            model = HSFA.paper(input_shape=walk.input_shape)
+            try:
+                model = HSFA.paper(input_shape=walk.input_shape)
+            except ValueError as err:
+                c, h, w = walk.input_shape
+                raise ValueError(
+                    f"{args.data} holds {h} x {w} frames with {c} channels, which the paper's "
+                    f"receptive fields do not tile ({err}); collect 60 x 80 RGB frames"
+                ) from None
+        if args.finetune:
+            check_split(model, len(walk.observations))  # before the fit, not after
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     frames, starts = walk.observations, walk.episode_starts

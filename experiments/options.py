@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
+import tempfile
 from pathlib import Path
 
 import torch
@@ -109,8 +109,12 @@ def _writable_place(path: Path) -> None:
         if folder.exists():
             if not folder.is_dir():
                 raise argparse.ArgumentTypeError(f"{path}: {folder} is a file, not a folder")
-            if not os.access(folder, os.W_OK | os.X_OK):
-                raise argparse.ArgumentTypeError(f"{path}: no permission to write in {folder}")
+            try:  # permissions alone miss /proc, read-only mounts and the like
+                tempfile.TemporaryFile(dir=folder).close()
+            except OSError as err:
+                raise argparse.ArgumentTypeError(
+                    f"{path}: cannot create files in {folder} ({err.strerror})"
+                ) from None
             return
 
 
@@ -130,8 +134,5 @@ def output_folder(text: str) -> Path:
         raise argparse.ArgumentTypeError("an empty folder name; name a folder")
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"{path} is a file; name a folder")
-    if not path.exists():
-        _writable_place(path)
-    elif not os.access(path, os.W_OK | os.X_OK):
-        raise argparse.ArgumentTypeError(f"{path}: no permission to write in it")
+    _writable_place(path / "x")  # the folder itself, or where it would be made
     return path

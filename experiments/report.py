@@ -34,7 +34,7 @@ import numpy as np
 
 from experiments.options import output_file, output_folder
 from experiments.registry import EXTRACTORS, LAYOUTS, TASKS, extractor_title, layout_title
-from experiments.runs import DEFAULT_ROLLOUT, TAG, Run, find_runs, read_scalars
+from experiments.runs import DEFAULT_ROLLOUT, TAG, Run, find_runs, read_scalars, writing
 from torch_sfa.io import atomic_path
 
 __all__ = [
@@ -555,33 +555,34 @@ def main(argv: Sequence[str] | None = None) -> str:
     if not runs and args.analyses is None:
         reasons = "".join(f"; {line}" for line in skipped)
         parser.error(f"no run in {folders} has logged {args.tag}{reasons}")
-    text = args.out.read_text() if args.out.is_file() else "# Results\n"
-    curves = {}
-    for env in _columns(runs):
-        if any(r.env == env for r in runs):
-            prefix = "" if args.section == "results-table" else f"{args.section}_"
-            curves[env] = img_dir / f"{prefix}curves_{env}.png"
-            plot_curves(curves[env], env, runs)
-    try:
-        if runs:
-            notes = [line for root in args.runs for line in study_note(root)]
-            section = results_section(
-                runs, skipped, curves, args.out, args.tag, args.section, notes
-            )
-            text = replace_section(text, args.section, section)
-        else:
-            print(f"no run in {folders} has logged {args.tag}: results table left as it is")
-        if args.analyses is not None:
-            summaries = read_analyses(args.analyses)
-            if not summaries:
-                parser.error(f"no experiments.analyze summary.json under {args.analyses}")
-            text = replace_section(
-                text, "representations", representations_section(summaries, img_dir, args.out)
-            )
-    except ValueError as err:
-        parser.error(f"{args.out}: {err}")
-    with atomic_path(args.out) as tmp:
-        tmp.write_text(text)
+    with writing(args.out, parser):  # one writer of --out at a time: sections are merged
+        text = args.out.read_text() if args.out.is_file() else "# Results\n"
+        curves = {}
+        for env in _columns(runs):
+            if any(r.env == env for r in runs):
+                prefix = "" if args.section == "results-table" else f"{args.section}_"
+                curves[env] = img_dir / f"{prefix}curves_{env}.png"
+                plot_curves(curves[env], env, runs)
+        try:
+            if runs:
+                notes = [line for root in args.runs for line in study_note(root)]
+                section = results_section(
+                    runs, skipped, curves, args.out, args.tag, args.section, notes
+                )
+                text = replace_section(text, args.section, section)
+            else:
+                print(f"no run in {folders} has logged {args.tag}: results table left as it is")
+            if args.analyses is not None:
+                summaries = read_analyses(args.analyses)
+                if not summaries:
+                    parser.error(f"no experiments.analyze summary.json under {args.analyses}")
+                text = replace_section(
+                    text, "representations", representations_section(summaries, img_dir, args.out)
+                )
+        except ValueError as err:
+            parser.error(f"{args.out}: {err}")
+        with atomic_path(args.out) as tmp:
+            tmp.write_text(text)
     if runs:
         print("\n".join(results_table(runs)))
     print(f"{len(runs)} runs; wrote {args.out} and {len(curves)} curve plots in {img_dir}")

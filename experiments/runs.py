@@ -111,6 +111,8 @@ class RunFiles:
 
     def read_settings(self) -> dict[str, Any]:
         """run.json as a dict; ValueError naming the file if it is unreadable or not a dict."""
+        if self.settings.is_dir():
+            raise ValueError(f"{self.settings} is a folder, not a run's settings; remove it")
         try:
             settings = json.loads(self.settings.read_text())
         except (OSError, UnicodeDecodeError, ValueError) as err:
@@ -168,9 +170,11 @@ def load_agent(path: Path, **kwargs: Any) -> Any:
     """``PPO.load(path, **kwargs)``; a file that is not an SB3 agent raises ValueError naming it."""
     from stable_baselines3 import PPO
 
+    from torch_sfa.io import ModelFileError
+
     try:
         return PPO.load(path, **kwargs)
-    except (OSError, MemoryError):
+    except (OSError, MemoryError, ModelFileError):  # these name their file and cause
         raise
     except Exception as err:  # SB3 fails with AssertionError, KeyError, BadZipFile, ...
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
@@ -279,6 +283,8 @@ def writing(out: Path, parser: argparse.ArgumentParser) -> Iterator[None]:
         yield
     except ValueError as err:
         parser.error(str(err))
+    except KeyboardInterrupt:
+        parser.exit(130, f"{parser.prog}: interrupted; {out} was not written\n")
     except OSError as err:
         full = err.errno in (errno.ENOSPC, errno.EDQUOT)
         parser.error(
@@ -364,10 +370,13 @@ def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
 def _identify(run_dir: Path) -> tuple[str, str, int, str] | None:
     """(env, extractor, seed, rollout) from run.json, or from the folder's name."""
     files = RunFiles(run_dir)
-    if files.settings.is_file():
+    if files.settings.exists():
         saved = files.read_settings()
-        if "seed" not in saved:
-            raise ValueError(f"{files.settings} has no seed; restore it or remove the run")
+        if isinstance(saved.get("seed"), bool) or not isinstance(saved.get("seed"), int):
+            raise ValueError(
+                f"{files.settings}: 'seed' is {saved.get('seed')!r}, expected a whole number; "
+                "restore the file or remove the run"
+            )
         return short_name(saved["env"]), saved["extractor"], saved["seed"], rollout_label(saved)
     match = _RUN_NAME.match(run_dir.name)
     if match is None:

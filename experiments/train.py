@@ -167,6 +167,10 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
     fitted = args.extractor in FITTED_EXTRACTORS
     if fitted and args.model is None:
         args.model = default_model_path(args.env, args.extractor)
+    if fitted and args.model.is_dir():
+        parser.error(
+            f"--model {args.model} is a folder: name the .pt file fit_{args.extractor} wrote"
+        )
     if fitted and not args.model.is_file() and not args.resume:
         parser.error(
             f"no fitted {args.extractor} model at {args.model}: fit one with "

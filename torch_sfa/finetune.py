@@ -42,7 +42,11 @@ __all__ = [
 ]
 
 
-def held_out_start(n_frames: int, held_out: float = 0.1) -> int:
+#: the share of frames at the end that :func:`finetune` holds out by default
+HELD_OUT = 0.1
+
+
+def held_out_start(n_frames: int, held_out: float = HELD_OUT) -> int:
     """The first held-out frame of :func:`finetune`: the last ``held_out`` of ``n_frames``.
 
     The closed-form fit that fine-tuning starts from should end before it (``fit_hsfa
@@ -50,6 +54,22 @@ def held_out_start(n_frames: int, held_out: float = 0.1) -> int:
     frames scores better on them than on new ones, so early stopping would stop at once.
     """
     return n_frames - int(round(n_frames * held_out))
+
+
+def check_split(model: HSFA, n_frames: int, held_out: float = HELD_OUT) -> int:
+    """The first held-out frame, after checking that both parts of ``n_frames`` are large
+    enough to fit and to score ``model`` (ValueError naming the fix otherwise)."""
+    check_non_negative(held_out, "held_out", positive=True)
+    if held_out >= 1:
+        raise ValueError(f"held_out is a fraction of the frames, below 1; got {held_out}")
+    cut = held_out_start(n_frames, held_out)
+    need = max(model.min_frames(), 4 * model.out_features)
+    if cut < need or n_frames - cut < need:
+        raise ValueError(
+            f"too few frames for a held-out split: got {n_frames}, {held_out:.0%} held out; "
+            f"both parts need at least {need} frames: fit on more frames or change held_out"
+        )
+    return cut
 
 
 def paired_slowness(y0: Tensor, y1: Tensor, ridge: float = 1e-6) -> Tensor:
@@ -78,10 +98,25 @@ def whitened_slowness(y: Tensor, episode_starts: Tensor | None = None) -> float:
     The measure of a set of features that does not depend on their scale, order or mixing;
     differences ending at an episode start are left out.
     """
-    stats = SlownessStatistics(y.shape[1])
+    n, f = y.shape
+    if n <= 2 * f:
+        raise ValueError(
+            f"{n} frames are too few to whiten {f} features (more than {2 * f} are needed); "
+            "score them on more frames"
+        )
+    stats = SlownessStatistics(f)
     stats.update(y.double(), episode_starts)
     cov, diff_cov = stats.covariance, stats.difference_covariance
-    return float(torch.linalg.solve(cov, diff_cov).diagonal().sum() / y.shape[1])
+    evals, evecs = torch.linalg.eigh(cov)
+    floor = 1e-10 * float(evals[-1])
+    if not float(evals[0]) > floor:
+        rank = int((evals > floor).sum())
+        raise ValueError(
+            f"the {f} features span only {rank} directions, so their whitened slowness is "
+            "undefined: drop the redundant (constant or collinear) features"
+        )
+    white = evecs / evals.sqrt()
+    return float((white.T @ diff_cov @ white).diagonal().sum() / f)
 
 
 @dataclass
@@ -97,7 +132,7 @@ class FinetuneResult:
         history: ``(step, held-out slowness)`` of every evaluation.
         stopped: why training ended ("patience", "max_steps", "max_seconds").
         held_out_refit: held-out whitened slowness after the closed-form refit of the top
-            SFA (NaN without a refit).
+            SFA (None without a refit).
     """
 
     steps: int = 0
@@ -107,7 +142,7 @@ class FinetuneResult:
     best_step: int = 0
     history: list[tuple[int, float]] = field(default_factory=list)
     stopped: str = ""
-    held_out_refit: float = math.nan
+    held_out_refit: float | None = None
 
     def summary(self) -> str:
         """One line: steps, time, and the held-out slowness before, at best and after refit."""
@@ -117,9 +152,13 @@ class FinetuneResult:
             f"held-out whitened slowness {self.held_out_before:.4f} -> {self.held_out_best:.4f} "
             f"({change:+.1%}) at step {self.best_step}"
         )
-        if math.isfinite(self.held_out_refit):
+        if self.held_out_refit is not None:
             line += f", {self.held_out_refit:.4f} after the closed-form refit of the top SFA"
         return line
+
+
+class _NonFinite(Exception):
+    """Raised inside :func:`finetune` when the loss, a gradient or the outputs are not finite."""
 
 
 class _Video:
@@ -140,7 +179,9 @@ class _Video:
         self.frames = frames
         n = len(frames)
         self.starts = (
-            torch.zeros(n, dtype=torch.bool) if starts is None else episode_start_mask(starts, n)
+            torch.zeros(n, dtype=torch.bool)
+            if starts is None
+            else episode_start_mask(starts, n).cpu()
         )
 
     def __len__(self) -> int:
@@ -169,7 +210,7 @@ def finetune(
     frames: Any,
     episode_starts: Any = None,
     *,
-    held_out: float = 0.1,
+    held_out: float = HELD_OUT,
     batch_pairs: int = 256,
     lr: float = 3e-4,
     max_steps: int = 2000,
@@ -206,10 +247,12 @@ def finetune(
     """
     if not model.is_fitted:
         raise NotFittedError("finetune() starts from the closed-form fit: call fit() first")
-    check_non_negative(held_out, "held_out", positive=True)
-    if held_out >= 1:
-        raise ValueError(f"held_out is a fraction of the frames, below 1; got {held_out}")
-    batch_pairs = check_count(batch_pairs, "batch_pairs", minimum=2)
+    if not any(True for _ in model.parameters()):
+        raise ValueError(
+            "the model has no parameters to train (its weights were turned into buffers, as a "
+            "frozen features extractor does): fine-tune the model loaded from its file"
+        )
+    batch_pairs = check_count(batch_pairs, "batch_pairs", minimum=model.out_features + 1)
     check_non_negative(lr, "lr", positive=True)
     max_steps = check_count(max_steps, "max_steps")
     eval_every = check_count(eval_every, "eval_every")
@@ -218,13 +261,7 @@ def finetune(
         check_non_negative(max_seconds, "max_seconds", positive=True)
 
     video = _Video(frames, episode_starts, model.input_shape)
-    cut = held_out_start(len(video), held_out)
-    need = max(model.min_frames(), 2 * model.out_features + 2)
-    if cut < need or len(video) - cut < need:
-        raise ValueError(
-            f"too few frames for a held-out split: got {len(video)}, {held_out:.0%} held out; "
-            f"both parts need at least {need} frames: fit on more frames or change held_out"
-        )
+    cut = check_split(model, len(video), held_out)
     train_pairs = video.transitions(0, cut)
     if len(train_pairs) < batch_pairs:
         raise ValueError(
@@ -251,24 +288,34 @@ def finetune(
     began = time.perf_counter()
     stale = 0
     bar = tqdm(total=max_steps, desc="hSFA finetune", unit="step", disable=not progress)
+
+    def restore(state: dict) -> None:
+        model.load_state_dict(state)
+        model.requires_grad_(False)
+        model.train(was_training)
+
     try:
         for step in range(1, max_steps + 1):
             t = np.sort(rng.choice(train_pairs, batch_pairs, replace=False))
             y = model._forward(video.batch(np.concatenate([t, t + 1]), device))
             loss = paired_slowness(y[:batch_pairs], y[batch_pairs:])
             if not torch.isfinite(loss):
-                raise FloatingPointError(step)
+                raise _NonFinite(step)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            grads = [p.grad.isfinite().all() for p in model.parameters() if p.grad is not None]
+            if not torch.stack(grads).all():
+                raise _NonFinite(step)
             optimizer.step()
             result.steps = step
             bar.update(1)
             bar.set_postfix(loss=f"{loss.item():.4f}", held_out=f"{result.held_out_best:.4f}")
             out_of_time = max_seconds is not None and time.perf_counter() - began > max_seconds
             if step % eval_every == 0 or step == max_steps or out_of_time:
-                score = held_out_slowness()
-                if not math.isfinite(score):
-                    raise FloatingPointError(step)
+                try:
+                    score = held_out_slowness()
+                except ValueError:  # NaN outputs, or features that collapsed together
+                    raise _NonFinite(step) from None
                 result.history.append((step, score))
                 if score < result.held_out_best:
                     result.held_out_best, result.best_step, stale = score, step, 0
@@ -283,14 +330,16 @@ def finetune(
                 break
         else:
             result.stopped = "max_steps"
-    except FloatingPointError as err:
-        model.load_state_dict(start_state)
-        model.requires_grad_(False)
-        model.train(was_training)
+    except _NonFinite as err:
+        restore(start_state)
         raise ValueError(
-            f"the slowness loss became non-finite at step {err.args[0]} with lr={lr:g}; the "
-            "weights were restored to those finetune() started from: use a smaller lr"
+            f"the slowness loss or its gradient became non-finite at step {err.args[0]} with "
+            f"lr={lr:g}; the weights were restored to those finetune() started from: use a "
+            "smaller lr"
         ) from None
+    except BaseException:  # Ctrl-C, out of memory, ...: keep the best weights so far, frozen
+        restore(best_state)
+        raise
     finally:
         bar.close()
     result.seconds = time.perf_counter() - began

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from typing import Any
 
 import torch
@@ -115,6 +115,10 @@ class HSFA(nn.Module):
                 layer.fold_weights()
         return self
 
+    def __setstate__(self, state: dict) -> None:  # networks pickled before fine-tuning existed
+        super().__setstate__(state)
+        self.__dict__.setdefault("finetune_result", None)
+
     def config(self) -> dict[str, Any]:
         """Plain-data description from which :meth:`from_config` rebuilds the network."""
         return {
@@ -135,9 +139,14 @@ class HSFA(nn.Module):
             clip=config["clip"],
         )
         input_max = config.get("input_max")  # files written before it was recorded lack it
+        if input_max is not None and not (isinstance(input_max, (int, float)) and input_max > 0):
+            raise ValueError(f"input_max must be a positive number, got {input_max!r}")
         model.input_max = None if input_max is None else float(input_max)
         finetuned = config.get("finetuned")
-        model.finetune_result = None if finetuned is None else FinetuneResult(**finetuned)
+        if finetuned is not None:  # fields a later version may add are left out
+            known = {f.name for f in fields(FinetuneResult)}
+            finetuned = FinetuneResult(**{k: v for k, v in finetuned.items() if k in known})
+        model.finetune_result = finetuned
         return model
 
     def check_input(self, x: Tensor) -> None:

@@ -158,6 +158,10 @@ def load_module(
     config, state = load_model(path, kind, version, map_location)
     try:
         module = from_config(config)
+        expected = module.state_dict()
+        for name, tensor in state.items():
+            if name in expected and tensor.dtype != expected[name].dtype:
+                raise TypeError(f"{name} is {tensor.dtype}, the model's is {expected[name].dtype}")
         module.load_state_dict(state)
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         lines = [line.strip() for line in str(err).splitlines() if line.strip()]
@@ -166,4 +170,6 @@ def load_module(
             f"{path} does not describe a valid {kind} model ({type(err).__name__}: {reason}); "
             "it is damaged or was edited: fit it again"
         ) from None
+    if getattr(module, "is_fitted", True) is False:
+        raise ModelFileError(f"{path} holds a model that is not fitted: fit it again")
     return module.to(map_location) if map_location is not None else module

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from numbers import Integral
 
 import torch
 import torch.nn.functional as F
@@ -38,7 +39,9 @@ class LayerConfig:
         for name in ("field", "stride"):
             value = getattr(self, name)
             if value is not None and (
-                len(value) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in value)
+                not isinstance(value, (tuple, list))
+                or len(value) != 2
+                or any(isinstance(v, bool) or not isinstance(v, Integral) for v in value)
             ):
                 raise ValueError(
                     f"LayerConfig.{name} must be (rows, cols) whole numbers or None, got {value!r}"
@@ -123,26 +126,54 @@ class HSFALayer(nn.Module):
         # never saved), renewed by fold_weights() after a fit or a load
         self.register_buffer("patch_weight", self._patch_weight(), persistent=False)
         self.register_buffer("folded", self._folded(), persistent=False)
+        self._folded_key = self._weights_key()
         self.register_load_state_dict_post_hook(_fold_after_load)
 
     @property
     def n_positions(self) -> int:
         return self.grid[0] * self.grid[1]
 
-    @property
-    def trainable(self) -> bool:
-        """Whether autograd tracks a weight; the forward then folds the weights itself."""
-        return self.reduce.weight.requires_grad or self.extract.weight.requires_grad
-
     @torch.no_grad()
     def fold_weights(self) -> None:
         """Renew :attr:`patch_weight` and :attr:`folded` from the SFAs' weights.
 
-        Done by fitting and loading; needed after writing frozen weights any other way (an
-        optimiser step on trainable weights needs nothing: those are folded in the forward).
+        Done by fitting, loading and freezing, and by the forward when a frozen weight was
+        written in place since (its version counter moved). Writes through ``tensor.data``
+        bypass that counter: call this after them.
         """
         self.patch_weight = self._patch_weight()
         self.folded = self._folded()
+        self._folded_key = self._weights_key()
+
+    def __setstate__(self, state: dict) -> None:  # layers pickled before the folded buffers
+        super().__setstate__(state)
+        if "folded" not in self._buffers:
+            self.register_buffer("patch_weight", self._patch_weight(), persistent=False)
+            self.register_buffer("folded", self._folded(), persistent=False)
+            self.register_load_state_dict_post_hook(_fold_after_load)
+            self.fold_weights()
+
+    def _weights_key(self) -> tuple:
+        return tuple(
+            (t._version, t.data_ptr())
+            for t in (self.reduce.weight, self.extract.weight, self.extract.bias)
+        )
+
+    def _forward_weights(self) -> tuple[Tensor, Tensor | None]:
+        """(patch weight, folded or None) for the forward: the buffers while the weights are
+        frozen (renewed first if one changed in place), built afresh while autograd tracks
+        them, so that gradients flow through the folding."""
+        reduce, extract = self.reduce, self.extract
+        degree_two = self.expand.degree == 2
+        if (
+            reduce.weight.requires_grad
+            or extract.weight.requires_grad
+            or extract.bias.requires_grad
+        ):
+            return self._patch_weight(), self._folded() if degree_two else None
+        if not torch.compiler.is_compiling() and self._weights_key() != self._folded_key:
+            self.fold_weights()
+        return self.patch_weight, self.folded if degree_two else None
 
     def _patch_weight(self) -> Tensor:
         """(field_h * field_w * C, n): the first SFA's weight in channels-last patch order."""
@@ -167,9 +198,9 @@ class HSFALayer(nn.Module):
         """(N, C, H, W) -> (N, L, n_components): the first SFA applied to every patch."""
         if not self.reduce.is_fitted:
             self.reduce(x)  # raises NotFittedError
-        return self._reduced(x)
+        return self._reduced(x, self._forward_weights()[0])
 
-    def _reduced(self, x: Tensor) -> Tensor:
+    def _reduced(self, x: Tensor, patch_weight: Tensor) -> Tensor:
         reduce, n = self.reduce, x.shape[0]
         if self.field is None:
             return F.linear(x.reshape(n, 1, reduce.in_features), reduce.weight, reduce.bias)
@@ -178,8 +209,7 @@ class HSFALayer(nn.Module):
             # patches flattened channel-last (contiguous runs in the channels-last maps
             # that frames and layer outputs arrive in) against the weight in that order
             p = receptive_field(x, self.field, self.stride, channels_last=True)
-            weight = self._patch_weight() if reduce.weight.requires_grad else self.patch_weight
-            y = torch.addmm(reduce.bias, p.reshape(-1, reduce.in_features), weight)
+            y = torch.addmm(reduce.bias, p.reshape(-1, reduce.in_features), patch_weight)
             return y.view(n, self.n_positions, reduce.n_components)
         # a shared linear map over all patches is a strided convolution; permute + reshape
         # is "n c h w -> n (h w) c" (einops costs more than the kernels at batch 1)
@@ -202,10 +232,9 @@ class HSFALayer(nn.Module):
     def _forward(self, x: Tensor) -> Tensor:
         """:meth:`forward` without the check that the layer is fitted."""
         extract = self.extract
+        patch_weight, folded = self._forward_weights()
         # extract(expand(...)), computed without the wide expanded tensor
-        trained = extract.weight.requires_grad or extract.bias.requires_grad
-        folded = None if trained or self.expand.degree != 2 else self.folded
-        e = self.expand.linear(self._reduced(x), extract.weight, extract.bias, folded)
+        e = self.expand.linear(self._reduced(x, patch_weight), extract.weight, extract.bias, folded)
         y = e.clamp_(-self.clip, self.clip)
         if self.field is None:
             return y[:, 0]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from .checks import episode_start_mask
+from .checks import check_non_negative, episode_start_mask
 
 __all__ = ["slowness_loss"]
 
@@ -32,6 +32,7 @@ def slowness_loss(
         ValueError: for outputs that are not (T, F) floats, or hold NaN or inf (checked on the
             loss, one device sync; not while compiling).
     """
+    check_non_negative(decorrelation, "decorrelation")
     if not isinstance(y, Tensor) or not y.is_floating_point():
         what = f"a {y.dtype} tensor" if isinstance(y, Tensor) else type(y).__name__
         raise TypeError(f"slowness_loss takes the float outputs of a network, got {what}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import torch
@@ -9,7 +10,14 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .checks import check_count
-from .sfa import FLOAT32_RESOLVED, FittedModule, NotFittedError, as_signal_chunks, feature_input
+from .sfa import (
+    FLOAT32_RESOLVED,
+    FittedModule,
+    NotFittedError,
+    as_signal_chunks,
+    default_rank_tol,
+    feature_input,
+)
 from .statistics import symmetric_gram
 
 __all__ = ["PrincipalComponents"]
@@ -130,6 +138,14 @@ class PrincipalComponents(FittedModule):
                 f"the data are constant (largest variance {float(evals[0]):.1e}), or too small "
                 "for float32 products: PCA needs varying data; rescale it or fit on other data"
             )
+        weak = int((evals <= default_rank_tol(d) * float(evals[0])).sum())
+        if weak and self.whiten:
+            warnings.warn(
+                f"the last {weak} of the {k} components have variance below the statistics' "
+                "precision, so their whitened outputs are rounding noise; ask for fewer "
+                "components or pass whiten=False",
+                stacklevel=2,
+            )
         # deterministic orientation: largest-magnitude coefficient positive
         sign = torch.sign(evecs.gather(0, evecs.abs().argmax(0, keepdim=True)))
         self.mean.copy_(mean)
@@ -142,7 +158,7 @@ class PrincipalComponents(FittedModule):
     def forward(self, x: Tensor) -> Tensor:
         if not self.is_fitted:
             raise NotFittedError("PrincipalComponents is not fitted: call fit() first")
-        x = feature_input(x, self.in_features, type(self).__name__)
+        x = feature_input(x, self.in_features, type(self).__name__, self.components.dtype)
         if x.dtype == torch.float64:
             y = F.linear(x - self.mean.double(), self.components.double())
         else:

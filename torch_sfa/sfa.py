@@ -159,6 +159,11 @@ class FittedModule(nn.Module):
         self.fitted.fill_(True)
         self._fitted = True
 
+    def __setstate__(self, state: dict) -> None:  # modules pickled before the bool existed
+        super().__setstate__(state)
+        if "_fitted" not in self.__dict__:
+            self._fitted = bool(self._buffers["fitted"])
+
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
         flag = state_dict.get(prefix + "fitted")
@@ -249,7 +254,7 @@ class SlowFeatureAnalysis(FittedModule):
     def forward(self, x: Tensor) -> Tensor:
         if not self.is_fitted:
             raise NotFittedError(f"{type(self).__name__} is not fitted: call fit() first")
-        x = feature_input(x, self.in_features, type(self).__name__)
+        x = feature_input(x, self.in_features, type(self).__name__, self.weight.dtype)
         if x.dtype == torch.float64:  # centre first: a large offset would swamp float32
             return F.linear(x - self.mean.double(), self.weight.double())
         return F.linear(x, self.weight, self.bias)
@@ -258,16 +263,17 @@ class SlowFeatureAnalysis(FittedModule):
         return f"in_features={self.in_features}, n_components={self.n_components}"
 
 
-def feature_input(x: Tensor, in_features: int, owner: str) -> Tensor:
-    """A (N, *, in_features) tensor for a forward pass, floats other than float64 as float32."""
+def feature_input(x: Tensor, in_features: int, owner: str, dtype: torch.dtype) -> Tensor:
+    """A (N, *, in_features) tensor for a forward pass: float64 as it is (it is centred in
+    float64), anything else in the module's ``dtype``."""
     if not isinstance(x, Tensor):
         raise TypeError(
             f"{owner} expects a torch.Tensor, got {type(x).__name__}; pass torch.as_tensor(x)"
         )
     if x.ndim == 0 or x.shape[-1] != in_features:
         raise ValueError(f"{owner} expects (N, *, {in_features}) input, got shape {tuple(x.shape)}")
-    if x.dtype in (torch.float32, torch.float64):
-        return x
     if x.is_complex():
         raise TypeError(f"{owner} expects real input, got {x.dtype}")
-    return x.float()
+    if x.dtype in (torch.float64, dtype):
+        return x
+    return x.to(dtype)

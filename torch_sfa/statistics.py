@@ -13,7 +13,13 @@ import math
 import torch
 from torch import Tensor
 
-from .checks import check_count, check_finite, episode_start_mask, sample_weight_vector
+from .checks import (
+    check_count,
+    check_finite,
+    check_non_negative,
+    episode_start_mask,
+    sample_weight_vector,
+)
 
 __all__ = ["SlownessStatistics", "symmetric_gram"]
 
@@ -111,7 +117,7 @@ class SlownessStatistics:
             xs = x.float() - self._shift.float()
         peak = float(xs.abs().amax())  # one pass: NaN and inf propagate into it
         if not math.isfinite(peak):
-            check_finite(x if x.dtype == torch.float64 else xs, "signal")
+            check_finite(x, "signal")  # the chunk as given: a NaN shift would hide the index
             raise ValueError(
                 f"the signal's values (up to {float(x.abs().amax()):.3g}) overflow float32 once "
                 "centred; rescale the signal, e.g. divide it by its standard deviation"
@@ -206,7 +212,7 @@ class SlownessStatistics:
         the difference second moment by 2 s^2 I; adding that directly gives the statistics the
         noise would give on average, without drawing it.
         """
-        self.noise_variance += std**2
+        self.noise_variance += check_non_negative(std, "noise std") ** 2
 
     def _check(self) -> None:
         if self.count == 0:
