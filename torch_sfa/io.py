@@ -45,8 +45,13 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
                     f"cannot write {path}: {folder} is a file, not a folder; choose another path"
                 )
             break
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    except OSError as err:  # /proc, /sys, read-only mounts, no permission
+        raise type(err)(
+            err.errno, f"cannot write {path}: cannot create files in {path.parent}"
+        ) from None
     os.close(fd)
     umask = os.umask(0)
     os.umask(umask)
