@@ -214,6 +214,10 @@ BAD_LIBRARY_CALLS = [
     ("delta starts", lambda: _delta(_SIGNAL, torch.zeros(3, dtype=bool)), ValueError, r"\(400,\)"),
     ("loss NaN", lambda: _loss(_SIGNAL * float("nan")), ValueError, "not finite"),
     ("loss numpy", lambda: _loss(_SIGNAL.numpy()), TypeError, "float outputs"),
+    ("loss weight", lambda: _loss(_SIGNAL, None, _NAN), ValueError, "decorrelation must be"),
+    ("noise -1", lambda: _stats().add_noise(-1.0), ValueError, "noise std must be >= 0"),
+    ("whiten 5 frames", lambda: _whitened(_SIGNAL[:5]), ValueError, "too few to whiten"),
+    ("collinear", lambda: _whitened(_SIGNAL[:, [0, 0]]), ValueError, "span only 1 directions"),
     ("LayerConfig(0)", lambda: LayerConfig(0), ValueError, "n_components must be at least 1"),
     ("noise_std nan", lambda: HSFA((1, 4, 4), [LayerConfig(2)], noise_std=_NAN), ValueError, "fin"),
     ("clip 0", lambda: HSFA((1, 4, 4), [LayerConfig(2)], clip=0), ValueError, "positive"),
@@ -248,6 +252,12 @@ def _delta(*args):
     return delta_values(*args)
 
 
+def _whitened(*args):
+    from torch_sfa import whitened_slowness
+
+    return whitened_slowness(*args)
+
+
 def _loss(*args):
     from torch_sfa import slowness_loss
 
@@ -265,6 +275,8 @@ def test_odd_but_valid_input_gives_the_right_answer():
     expected = sfa(_SIGNAL)
     torch.testing.assert_close(sfa(_SIGNAL.half()), expected, atol=2e-2, rtol=0)  # as float32
     torch.testing.assert_close(sfa(_SIGNAL.double()).float(), expected, atol=1e-4, rtol=0)
+    half = _fitted_sfa().half()  # a float16 module takes float16 input
+    assert half(_SIGNAL.half()).dtype == torch.float16
     assert _tiny_fitted_hsfa()(torch.zeros(0, 1, 10, 10)).shape == (0, 3)  # an empty batch
     starts = [False] * 400
     torch.testing.assert_close(_delta(_SIGNAL, starts), _delta(_SIGNAL))  # a list of flags
@@ -402,7 +414,7 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("envs.collect", ["--steps", "0", "--out", "a.npz"], "--steps must be positive"),
     ("envs.collect", ["--out", "a.txt"], "--out must end in .npz"),
     ("envs.collect", ["--env", "Nope-v0", "--steps", "9", "--out", "b.npz"], "unknown environ"),
-    ("envs.collect", ["--steps", "9", "--out", "/proc/x/b.npz"], "cannot write /proc/x/b.npz"),
+    ("envs.collect", ["--steps", "9", "--out", "/proc/x/b.npz"], "cannot create files in /proc"),
     ("experiments.fit_hsfa", ["--data", "missing.npz", "--out", "m.pt"], "no data at missing"),
     ("experiments.fit_hsfa", ["--data", "text.npz", "--out", "m.pt"], "not an .npz data file"),
     ("experiments.fit_hsfa", ["--data", "nokeys.npz", "--out", "m.pt"], "lacks ['episode_st"),
@@ -469,6 +481,13 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.report", ["badruns", "--out", "emptyrun"], "'emptyrun' is a folder"),
     ("experiments.report", ["typedruns", "--out", "r.md"], "'env' is 5, expected a str"),
     ("experiments.train", ["--run-dir", "text.npz/run"], "text.npz is a file, not a folder"),
+    ("experiments.train", ["--run-dir", "/proc/r"], "cannot create files in /proc"),
+    ("experiments.train", ["--extractor", "hsfa", "--model", "emptyrun"], "is a folder"),
+    ("experiments.fit_hsfa", ["--data", "emptyrun", "--out", "m.pt"], "emptyrun is a folder"),
+    ("experiments.report", ["nullseed", "--out", "r.md"], "'seed' is None, expected a whole"),
+    ("envs.collect", ["--out", "emptyrun", "--steps", "9"], "--out must end in .npz"),
+    ("envs.collect", ["--out", "text.npz/c.npz", "--steps", "9"], "text.npz is a file, not a"),
+    ("envs.collect", ["--env", "CartPole-v1", "--out", "c.npz"], "is not a Miniworld environ"),
     ("experiments.evaluate", ["text.npz", "--env", "MiniWorld-StarMazeArm-v0"], "is not a Stable"),
     (
         "experiments.analyze",
@@ -516,6 +535,9 @@ def bad_files(tmp_path, monkeypatch):
     typed = tmp_path / "typedruns" / "StarMazeArm_hsfa_s0"
     shutil.copytree(tmp_path / "badruns" / "StarMazeArm_hsfa_s0" / "tb", typed / "tb")
     (typed / "run.json").write_text('{"env": 5, "extractor": "hsfa", "seed": 0}')
+    nulled = tmp_path / "nullseed" / "StarMazeArm_hsfa_s0"
+    shutil.copytree(typed / "tb", nulled / "tb")
+    (nulled / "run.json").write_text('{"env": "MiniWorld-StarMazeArm-v0", "extractor": "hsfa"}')
 
 
 @pytest.mark.parametrize(("command", "argv", "says"), BAD_COMMANDS)

@@ -246,11 +246,18 @@ def test_folded_weights_follow_training_freezing_and_loading(fitted, blob):
         torch.testing.assert_close(model(x), trained, atol=0, rtol=0)
         model.requires_grad_(False)  # freezing folds the trained weights into the buffers
         torch.testing.assert_close(model(x), trained, atol=1e-5, rtol=0)
+        for layer in model.layers:  # frozen weights written in place are folded again
+            layer.extract.weight.mul_(1.1)
+        scaled = copy.deepcopy(model)
+        for layer in scaled.layers:
+            layer.fold_weights()
+        torch.testing.assert_close(model(x), scaled(x), atol=0, rtol=0)
+        assert not torch.allclose(model(x), trained)
         reloaded = small_network()
         assert not reloaded.is_fitted
         reloaded.load_state_dict(model.state_dict())  # loading folds, and sets is_fitted
         assert reloaded.is_fitted and isinstance(reloaded.layers[0].reduce.is_fitted, bool)
-        torch.testing.assert_close(reloaded(x), trained, atol=1e-5, rtol=0)
+        torch.testing.assert_close(reloaded(x), model(x), atol=1e-5, rtol=0)
     assert "layers.0.folded" not in model.state_dict()  # derived, never saved
 
 
