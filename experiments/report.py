@@ -448,7 +448,7 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
             target = img_dir / f"{s['_dir'].name}_feature_maps.png"
             with atomic_path(target) as tmp:
                 shutil.copyfile(source, tmp)
-            images.append((f"{extractor_title(s['extractor'])}, {layout}", target))
+            images.append((f"{features}, {layout}", target))
     header = [
         "layout",
         "features",
@@ -506,7 +506,11 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
-        "runs", type=Path, nargs="+", metavar="RUNS", help="folder(s) of training runs"
+        "runs",
+        type=Path,
+        nargs="*",
+        metavar="RUNS",
+        help="folder(s) of training runs (none: only the --analyses section)",
     )
     parser.add_argument("--out", type=output_file, default=Path("docs/results.md"))
     parser.add_argument(
@@ -538,6 +542,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> str:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if not args.runs and args.analyses is None:
+        parser.error("name a folder of runs, or --analyses FOLDER, or both")
     img_dir = args.img_dir or args.out.parent / "img"
     runs, skipped = [], []
     for root in args.runs:
@@ -571,7 +577,8 @@ def main(argv: Sequence[str] | None = None) -> str:
                 )
                 text = replace_section(text, args.section, section)
             else:
-                print(f"no run in {folders} has logged {args.tag}: results table left as it is")
+                if args.runs:
+                    print(f"no run in {folders} has logged {args.tag}: results table left as is")
             if args.analyses is not None:
                 summaries = read_analyses(args.analyses)
                 if not summaries:
