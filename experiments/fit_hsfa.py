@@ -33,6 +33,8 @@ from experiments.options import (
     output_file,
     positive_float,
     positive_int,
+    random_seed,
+    resolve_device,
     torch_device,
 )
 from experiments.runs import writing
@@ -59,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--batch-size", type=positive_int, default=256, help="frames per fitting chunk"
     )
     parser.add_argument(
-        "--seed", type=non_negative_int, default=0, help="seed of the fitting noise"
+        "--seed", type=random_seed, default=0, help="seed of the fitting noise and sampling"
     )
     parser.add_argument(
         "--turn-weight",
@@ -122,9 +124,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     frames, starts = walk.observations, walk.episode_starts
-    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if args.device != "auto":
-        device = torch.device(args.device)
+    device = resolve_device(args.device)
     model = model.to(device)
     with writing(Path(args.out), parser):  # a second fit to --out is refused
         if args.init is None:

@@ -10,11 +10,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from stable_baselines3.common.utils import get_device
-
 from agents import ImagePCA
 from envs.dataset import read_dataset
-from experiments.options import output_file, positive_int, torch_device
+from experiments.options import output_file, positive_int, resolve_device, torch_device
 from experiments.runs import writing
 
 __all__ = ["main"]
@@ -47,7 +45,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error(f"--out {args.out} is the data file: write the model elsewhere")
     try:
         walk = read_dataset(args.data, args.frames, fields=("observations",))
-        device = get_device(args.device)
+        device = resolve_device(args.device)
         model = ImagePCA(walk.input_shape, args.components).to(device)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))

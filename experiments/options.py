@@ -17,6 +17,7 @@ __all__ = [
     "positive_float",
     "positive_int",
     "random_seed",
+    "resolve_device",
     "torch_device",
 ]
 
@@ -69,6 +70,13 @@ def random_seed(text: str) -> int:
     if not 0 <= value < 2**32:
         raise argparse.ArgumentTypeError(f"a seed must be in 0 .. 2**32 - 1, got {value}")
     return value
+
+
+def resolve_device(name: str) -> torch.device:
+    """The device a ``torch_device`` value names ("auto": CUDA if present, else the CPU)."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
 
 
 def torch_device(name: str) -> str:
