@@ -410,6 +410,8 @@ def test_a_second_collection_into_the_same_file_is_refused_at_once(tmp_path):
         first.wait(30)
 
 
+_PCA_ANALYSIS = ["--extractor", "pca", "--model", "m.pt", "--data", "walk.npz", "--out", "o"]
+
 BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("envs.collect", ["--steps", "0", "--out", "a.npz"], "--steps must be positive"),
     ("envs.collect", ["--out", "a.txt"], "--out must end in .npz"),
@@ -458,22 +460,7 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.evaluate", ["badrun"], "badrun/run.json is unreadable"),
     ("experiments.report", ["badruns", "--out", "r.md"], "run.json is not a run's settings"),
     ("experiments.train", ["--seed", "-1"], "a seed must be in 0 .. 2**32 - 1, got -1"),
-    (
-        "experiments.analyze",
-        [
-            "--extractor",
-            "pca",
-            "--model",
-            "m.pt",
-            "--data",
-            "walk.npz",
-            "--out",
-            "o",
-            "--batch-size",
-            "0",
-        ],
-        "must be at least 1, got 0",
-    ),  # fmt: skip
+    ("experiments.analyze", [*_PCA_ANALYSIS, "--batch-size", "0"], "must be at least 1, got 0"),
     ("experiments.reproduce", ["--cpus", "0", "--dry-run"], "--cpus must be positive, got 0"),
     ("envs.collect", ["--seed", "-1", "--out", "c.npz"], "--seed must be in 0 .. 2**32 - 1"),
     ("envs.collect", ["--steps", "10" + "0" * 12, "--out", "c.npz"], "GiB of memory but this"),
@@ -489,22 +476,7 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("envs.collect", ["--out", "text.npz/c.npz", "--steps", "9"], "text.npz is a file, not a"),
     ("envs.collect", ["--env", "CartPole-v1", "--out", "c.npz"], "is not a Miniworld environ"),
     ("experiments.evaluate", ["text.npz", "--env", "MiniWorld-StarMazeArm-v0"], "is not a Stable"),
-    (
-        "experiments.analyze",
-        [
-            "--extractor",
-            "pca",
-            "--model",
-            "m.pt",
-            "--data",
-            "walk.npz",
-            "--out",
-            "o",
-            "--frames",
-            "4",
-        ],
-        "--frames 4 is too few",
-    ),  # fmt: skip
+    ("experiments.analyze", [*_PCA_ANALYSIS, "--frames", "4"], "--frames 4 is too few"),
     (
         "experiments.hsfa_variants",
         ["--train", "walk.npz", "--test", "walk.npz", "--out", "v.json", "--noise-std", "nan"],
