@@ -154,26 +154,24 @@ class HSFALayer(nn.Module):
             self.fold_weights()
 
     def _weights_key(self) -> tuple:
-        return tuple(
-            (t._version, t.data_ptr())
-            for t in (self.reduce.weight, self.extract.weight, self.extract.bias)
-        )
+        return _key(self.reduce.weight, self.extract.weight, self.extract.bias)
 
     def _forward_weights(self) -> tuple[Tensor, Tensor | None]:
         """(patch weight, folded or None) for the forward: the buffers while the weights are
         frozen (renewed first if one changed in place), built afresh while autograd tracks
         them, so that gradients flow through the folding."""
-        reduce, extract = self.reduce, self.extract
-        degree_two = self.expand.degree == 2
-        if (
-            reduce.weight.requires_grad
-            or extract.weight.requires_grad
-            or extract.bias.requires_grad
-        ):
+        modules = self._modules  # direct lookups: this runs three times per frame at batch 1
+        w_reduce, w_extract = modules["reduce"].weight, modules["extract"].weight
+        b_extract = modules["extract"].bias
+        degree_two = modules["expand"].degree == 2
+        if w_reduce.requires_grad or w_extract.requires_grad or b_extract.requires_grad:
             return self._patch_weight(), self._folded() if degree_two else None
-        if not torch.compiler.is_compiling() and self._weights_key() != self._folded_key:
+        if not torch.compiler.is_compiling() and (
+            _key(w_reduce, w_extract, b_extract) != self._folded_key
+        ):
             self.fold_weights()
-        return self.patch_weight, self.folded if degree_two else None
+        buffers = self._buffers
+        return buffers["patch_weight"], buffers["folded"] if degree_two else None
 
     def _patch_weight(self) -> Tensor:
         """(field_h * field_w * C, n): the first SFA's weight in channels-last patch order."""
@@ -251,3 +249,8 @@ class HSFALayer(nn.Module):
 
 def _fold_after_load(layer: HSFALayer, incompatible_keys: object) -> None:
     layer.fold_weights()
+
+
+def _key(*tensors: Tensor) -> tuple:
+    """What changes when a tensor is written in place or replaced: version and address."""
+    return tuple((t._version, t.data_ptr()) for t in tensors)
