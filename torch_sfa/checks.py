@@ -72,11 +72,13 @@ def real_tensor(x: Any, what: str) -> Tensor:
     return t
 
 
-def check_finite(x: Tensor, what: str) -> None:
-    """Raise naming the first sample (index along axis 0) holding a NaN or inf."""
+def check_finite(
+    x: Tensor, what: str, offset: int = 0, unit: str = "index", fix: str = "clean the data"
+) -> None:
+    """Raise naming the first sample (along axis 0, counted from ``offset``) with a NaN or inf."""
     if x.is_floating_point() and x.numel() and not torch.isfinite(x).all():
         bad = (~torch.isfinite(x)).reshape(x.shape[0], -1).any(1).nonzero()[0, 0].item()
-        raise ValueError(f"{what} contains NaN or inf (first at index {bad}); clean the data")
+        raise ValueError(f"{what} contain NaN or inf (first at {unit} {offset + bad}); {fix}")
 
 
 def episode_start_mask(starts: Any, length: int, device: torch.device | None = None) -> Tensor:

@@ -25,8 +25,8 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from .checks import check_count, check_non_negative, episode_start_mask, real_tensor
-from .frames import to_network_input
+from .checks import check_count, check_non_negative, episode_start_mask
+from .frames import to_network_input, video_frames
 from .sfa import NotFittedError
 from .statistics import SlownessStatistics
 
@@ -165,19 +165,8 @@ class _Video:
     """Frames (T, C, H, W) or (T, H, W, C) in memory, any dtype the network takes, with starts."""
 
     def __init__(self, frames: Any, starts: Any, input_shape: tuple[int, int, int]) -> None:
-        frames = real_tensor(frames, "frames")
-        c, h, w = input_shape
-        if frames.ndim == 4 and tuple(frames.shape[1:]) == (h, w, c):
-            frames = frames.permute(0, 3, 1, 2)
-        if frames.ndim != 4 or tuple(frames.shape[1:]) != (c, h, w):
-            raise ValueError(
-                f"frames of shape {tuple(frames.shape)} do not fit this network: expected "
-                f"(T, {c}, {h}, {w}) or channels-last (T, {h}, {w}, {c})"
-            )
-        if not (frames.dtype == torch.uint8 or frames.is_floating_point()):
-            raise ValueError(f"frames must be uint8 pixels or floats, got {frames.dtype}")
-        self.frames = frames
-        n = len(frames)
+        self.frames = video_frames(frames, input_shape)
+        n = len(self.frames)
         self.starts = (
             torch.zeros(n, dtype=torch.bool)
             if starts is None

@@ -9,9 +9,15 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .checks import check_count, episode_start_mask, real_tensor, sample_weight_vector
+from .checks import (
+    check_count,
+    check_finite,
+    episode_start_mask,
+    real_tensor,
+    sample_weight_vector,
+)
 
-__all__ = ["Chunk", "FrameSource", "to_network_input"]
+__all__ = ["Chunk", "FrameSource", "to_network_input", "video_frames"]
 
 
 @dataclass
@@ -36,6 +42,23 @@ def to_network_input(frames: Tensor) -> Tensor:
     if frames.dtype == torch.uint8:
         return frames / 255.0  # promotes to float32 in the same kernel
     return frames.float()
+
+
+def video_frames(frames: Any, input_shape: tuple[int, int, int]) -> Tensor:
+    """``frames`` as a (T, C, H, W) tensor (a view of channels-last (T, H, W, C) input, nothing
+    copied) of uint8 pixels or floats; ValueError naming the expected shapes otherwise."""
+    frames = real_tensor(frames, "frames")
+    c, h, w = input_shape
+    if frames.ndim == 4 and tuple(frames.shape[1:]) == (h, w, c):
+        frames = frames.permute(0, 3, 1, 2)
+    elif frames.ndim != 4 or tuple(frames.shape[1:]) != (c, h, w):
+        raise ValueError(
+            f"frames of shape {tuple(frames.shape)} do not fit this network: expected "
+            f"(T, {c}, {h}, {w}) or channels-last (T, {h}, {w}, {c})"
+        )
+    if not (frames.dtype == torch.uint8 or frames.is_floating_point()):
+        raise ValueError(f"frames must be uint8 pixels or floats, got {frames.dtype}")
+    return frames
 
 
 class FrameSource:
@@ -77,24 +100,8 @@ class FrameSource:
                 )
             self._parts, self.n_frames = frames, None
 
-    def _layout(self, shape: tuple[int, ...]) -> str:
-        c, h, w = self.input_shape
-        if len(shape) == 4 and tuple(shape[1:]) == (c, h, w):
-            return "chw"
-        if len(shape) == 4 and tuple(shape[1:]) == (h, w, c):
-            return "hwc"
-        raise ValueError(
-            f"frames of shape {tuple(shape)} do not fit this network: expected (T, {c}, {h}, {w}) "
-            f"or channels-last (T, {h}, {w}, {c})"
-        )
-
     def _validate(self, frames: Any, starts: Any, weights: Any) -> tuple:
-        frames = real_tensor(frames, "frames")
-        layout = self._layout(frames.shape)
-        if layout == "hwc":
-            frames = frames.permute(0, 3, 1, 2)  # a view, copied chunk by chunk
-        if not (frames.dtype == torch.uint8 or frames.is_floating_point()):
-            raise ValueError(f"frames must be uint8 pixels or floats, got {frames.dtype}")
+        frames = video_frames(frames, self.input_shape)
         t = frames.shape[0]
         if starts is not None:
             starts = episode_start_mask(starts, t)
@@ -114,12 +121,7 @@ class FrameSource:
             for i in range(0, frames.shape[0], self.batch_size):
                 j = i + self.batch_size
                 x = to_network_input(frames[i:j].to(self.device, non_blocking=True))
-                if x.is_floating_point() and not torch.isfinite(x).all():
-                    bad = (~torch.isfinite(x)).flatten(1).any(1).nonzero()[0, 0].item()
-                    raise ValueError(
-                        f"frames contain NaN or inf (first at frame {offset + i + bad}); "
-                        "clean or drop those frames before fitting"
-                    )
+                check_finite(x, "frames", offset + i, "frame", "clean or drop those frames")
                 yield Chunk(
                     x.contiguous(),
                     None if starts is None else starts[i:j].to(self.device),

@@ -12,6 +12,7 @@ import torch
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
+from .checks import check_finite
 from .finetune import FinetuneResult, finetune
 from .frames import Chunk, FrameSource, to_network_input
 from .io import load_module, save_model
@@ -224,8 +225,7 @@ class HSFA(nn.Module):
         peak = float(x.detach().abs().amax()) if x.numel() else 0.0
         self._scale_checked = True
         if not math.isfinite(peak):
-            bad = (~torch.isfinite(x)).flatten(1).any(1).nonzero()[0, 0].item()
-            raise ValueError(f"the frames contain NaN or inf (first at frame {bad}); clean them")
+            check_finite(x, "the frames", unit="frame", fix="clean them")
         if peak <= 2 * self.input_max + 1e-6:
             return
         if self.input_max <= 1.5:

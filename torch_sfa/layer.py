@@ -122,12 +122,7 @@ class HSFALayer(nn.Module):
         self.reduce = SlowFeatureAnalysis(in_features, n)
         self.expand = QuadraticExpansion(n, config.degree)
         self.extract = SlowFeatureAnalysis(self.expand.out_features, n)
-        # the forward's re-laid-out copies of the frozen weights: buffers (moved by .to(),
-        # never saved), renewed by fold_weights() after a fit or a load
-        self.register_buffer("patch_weight", self._patch_weight(), persistent=False)
-        self.register_buffer("folded", self._folded(), persistent=False)
-        self._folded_key = self._weights_key()
-        self.register_load_state_dict_post_hook(_fold_after_load)
+        self._register_folded()
 
     @property
     def n_positions(self) -> int:
@@ -148,10 +143,15 @@ class HSFALayer(nn.Module):
     def __setstate__(self, state: dict) -> None:  # layers pickled before the folded buffers
         super().__setstate__(state)
         if "folded" not in self._buffers:
-            self.register_buffer("patch_weight", self._patch_weight(), persistent=False)
-            self.register_buffer("folded", self._folded(), persistent=False)
-            self.register_load_state_dict_post_hook(_fold_after_load)
-            self.fold_weights()
+            self._register_folded()
+
+    def _register_folded(self) -> None:
+        """The forward's re-laid-out copies of the frozen weights: buffers (moved by .to(),
+        never saved), renewed by fold_weights() after a fit or a load."""
+        self.register_buffer("patch_weight", self._patch_weight(), persistent=False)
+        self.register_buffer("folded", self._folded(), persistent=False)
+        self._folded_key = self._weights_key()
+        self.register_load_state_dict_post_hook(_fold_after_load)
 
     def _weights_key(self) -> tuple:
         return _key(self.reduce.weight, self.extract.weight, self.extract.bias)

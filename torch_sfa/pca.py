@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .checks import check_count
+from .checks import check_count, check_finite
 from .sfa import (
     FLOAT32_RESOLVED,
     FittedModule,
@@ -79,8 +79,7 @@ class PrincipalComponents(FittedModule):
             dtype = torch.float64 if chunk.dtype == torch.float64 else torch.float32
             for i in range(0, chunk.shape[0], 1024):
                 part = chunk[i : i + 1024].to(device=device, dtype=dtype)
-                if not torch.isfinite(part).all():
-                    raise ValueError("data contain NaN or inf; clean the data before fitting")
+                check_finite(part, "the data", i, "row", "clean the data before fitting")
                 yield part
 
     @torch.no_grad()
