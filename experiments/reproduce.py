@@ -42,7 +42,7 @@ from experiments.executor import (
     execute,
 )
 from experiments.runs import Claim, ClaimedError
-from experiments.study import SCALES, describe, plan
+from experiments.study import SCALES, describe, plan, select
 
 __all__ = ["build_parser", "main"]
 
@@ -60,6 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         action="append",
         help="also print the expected time on N cores (repeatable)",
+    )
+    parser.add_argument(
+        "--only",
+        action="append",
+        metavar="GLOB",
+        help="run only the steps whose key matches (repeatable; e.g. 'evaluate/StarMazeArm/*'), "
+        "with the steps they need; --dry-run shows the keys",
     )
     parser.add_argument(
         "--address",
@@ -94,6 +101,11 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
         parser.error("--cpus sizes the local Ray; a cluster (--address) has its own CPUs")
     scale = SCALES[args.scale]
     steps = plan(scale, collect_workers=args.collect_workers)
+    if args.only:
+        try:
+            steps = select(steps, args.only)
+        except ValueError as err:
+            parser.error(str(err))
     here = args.cpus or os.cpu_count() or 1
     cores = [*([] if args.address else [here]), *(args.cores or [])]
     print(describe(scale, steps, cores=cores or [here]), flush=True)

@@ -11,6 +11,7 @@ machine from :data:`RATES`. :mod:`experiments.executor` runs the graph; this mod
 
 from __future__ import annotations
 
+import fnmatch
 import heapq
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ __all__ = [
     "duration",
     "makespan",
     "plan",
+    "select",
 ]
 
 # Throughput on the project machine (2-core Intel Xeon VM, no GPU), per second, rounded down,
@@ -290,11 +292,12 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                 )
             )  # fmt: skip
     evaluations = []
+    # seeds outermost: a study stopped part-way has every (task, extractor) cell at least once
     for task_name in scale.tasks:
         task, n_steps = TASKS[task_name], scale.train_steps[task_name]
-        for extractor in EXTRACTORS:
-            fitted = EXTRACTORS[extractor].fitted
-            for seed in scale.seeds:
+        for seed in scale.seeds:
+            for extractor in EXTRACTORS:
+                fitted = EXTRACTORS[extractor].fitted
                 run = scale.runs / run_name(task_name, extractor, seed)
                 args = ["experiments.train", "--env", task.env_id, "--extractor", extractor,
                         "--steps", str(n_steps), "--seed", str(seed), "--run-dir", str(run),
@@ -389,6 +392,33 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
     return steps
 
 
+def select(steps: Sequence[Step], patterns: Sequence[str]) -> list[Step]:
+    """The steps whose key matches a glob of ``patterns``, and every step they need, in order.
+
+    ``select(plan(scale), ["evaluate/StarMazeArm/*"])`` is StarMazeArm's trainings and
+    evaluations with the collections and fits they need. Raises ValueError, listing the step
+    kinds, for a pattern that matches no step.
+    """
+    by_key = {s.key: s for s in steps}
+    wanted: set[str] = set()
+    for pattern in patterns:
+        matched = fnmatch.filter(by_key, pattern)
+        if not matched:
+            kinds = sorted({s.kind for s in steps})
+            raise ValueError(
+                f"no step matches {pattern!r}; keys look like 'train/StarMazeArm/hsfa/s0' "
+                f"(kinds: {', '.join(kinds)}); --dry-run lists them"
+            )
+        wanted.update(matched)
+    todo = list(wanted)
+    while todo:
+        for need in by_key[todo.pop()].needs:
+            if need not in wanted and need in by_key:
+                wanted.add(need)
+                todo.append(need)
+    return [s for s in steps if s.key in wanted]
+
+
 def makespan(steps: Sequence[Step], cores: int) -> float:
     """Expected wall time of ``steps`` on ``cores`` CPUs, dependencies and CPU needs respected.
 
@@ -448,7 +478,7 @@ def describe(scale: Scale, steps: Sequence[Step], cores: Sequence[int] = (2,)) -
     ]
     for i, step in enumerate(steps, 1):
         state = "done" if step.done else duration(step.seconds)
-        lines.append(f"  {i:3d}. {step.name:<72} {state:>9}")
+        lines.append(f"  {i:3d}. {step.key:<34} {step.name:<72} {state:>9}")
     for n in cores:
         lines.append(f"expected time on {n} cores: {duration(makespan(steps, n))}")
     return "\n".join(lines)
