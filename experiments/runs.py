@@ -85,6 +85,13 @@ class RunFiles:
     def feature_model(self) -> Path:
         return self.root / "feature_model.pt"
 
+    @property
+    def curve(self) -> Path:
+        """curve.json: the run's :data:`TAG` curve and step count, written at the end of
+        training; a few tens of KB, so it can be kept (committed, copied back from a cluster)
+        when the agents and TensorBoard files are not."""
+        return self.root / "curve.json"
+
     def training_state(self) -> Path | None:
         """The file a resumed run continues from: the checkpoint (written at the end too).
 
@@ -102,12 +109,42 @@ class RunFiles:
         return max(saved, key=lambda p: p.stat().st_mtime_ns, default=None)
 
     def trained_steps(self) -> int:
-        """Environment steps the final agent was trained for (0 without a readable one)."""
+        """Environment steps the final agent was trained for; without a readable agent, the
+        steps its curve.json records (0 without either)."""
         try:
             with zipfile.ZipFile(self.final) as zf:
                 return int(json.loads(zf.read("data")).get("num_timesteps", 0))
         except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+            pass
+        try:
+            return int(self.read_curve()["trained_steps"])
+        except (ValueError, KeyError, TypeError):
             return 0
+
+    def write_curve(self, trained_steps: int, tag: str = TAG) -> None:
+        """Write curve.json from the run's TensorBoard logs (atomically)."""
+        steps, values = read_scalars(self.tensorboard, tag)
+        record = {
+            "tag": tag,
+            "trained_steps": int(trained_steps),
+            "steps": steps.tolist(),
+            "values": [round(v, 3) for v in values.tolist()],
+        }
+        with atomic_path(self.curve) as tmp:
+            tmp.write_text(json.dumps(record) + "\n")
+
+    def read_curve(self) -> dict[str, Any]:
+        """curve.json as a dict; ValueError naming the file if it is missing or malformed."""
+        try:
+            record = json.loads(self.curve.read_text())
+            steps, values = record["steps"], record["values"]
+            if not (isinstance(steps, list) and isinstance(values, list)):
+                raise TypeError("steps and values must be lists")
+            if len(steps) != len(values):
+                raise ValueError(f"{len(steps)} steps but {len(values)} values")
+            return record
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as err:
+            raise ValueError(f"{self.curve} is unreadable ({err}); restore or remove it") from None
 
     def read_settings(self) -> dict[str, Any]:
         """run.json as a dict; ValueError naming the file if it is unreadable or not a dict."""
@@ -302,7 +339,7 @@ def default_run_dir(env_id: str, extractor: str, seed: int, root: Path = Path("r
     return root / run_name(env_id, extractor, seed)
 
 
-_RUN_NAME = re.compile(r"^(?P<env>.+)_(?P<extractor>[a-z0-9]+)_s(?P<seed>\d+)$")
+_RUN_NAME = re.compile(r"^(?P<env>.+)_(?P<extractor>[a-z0-9-]+)_s(?P<seed>\d+)$")
 
 
 @dataclass(frozen=True)
@@ -388,21 +425,32 @@ def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
     """Every run in ``root`` that logged ``tag``; returns ``(runs, skipped)``.
 
     A run is a folder directly inside ``root`` with TensorBoard event files in it or in its
-    ``tb/`` (where ``experiments.train`` logs); deeper folders (``runs/small/...``) are other
-    studies and are not read. ``skipped`` explains each folder with event files that could not
-    be used.
+    ``tb/`` (where ``experiments.train`` logs), or, for the default tag, a curve.json and a
+    run.json (a run kept without its logs); deeper folders (``runs/small/...``) are other
+    studies and are not read. ``skipped`` explains each folder that could not be used.
     """
     if not root.is_dir():
         raise FileNotFoundError(f"no run folder at {root}: train with python -m experiments.train")
     events = [*root.glob("*/events.out.tfevents.*"), *root.glob("*/tb/events.out.tfevents.*")]
-    tb_dirs = sorted({p.parent for p in events})
-    runs, skipped = [], []
-    for tb_dir in tb_dirs:
+    sources: list[tuple[Path | None, Path]] = []  # (TensorBoard folder or None, run folder)
+    for tb_dir in sorted({p.parent for p in events}):
         in_run = tb_dir.name == "tb" or (tb_dir.parent / "run.json").is_file()
-        run_dir = tb_dir.parent if in_run else tb_dir
+        sources.append((tb_dir, tb_dir.parent if in_run else tb_dir))
+    if tag == TAG:  # runs kept as run.json + curve.json, without their logs
+        logged = {run_dir for _, run_dir in sources}
+        kept = {p.parent for p in root.glob("*/curve.json")} - logged
+        sources += [(None, run_dir) for run_dir in kept if (run_dir / "run.json").is_file()]
+    runs, skipped = [], []
+    for tb_dir, run_dir in sorted(sources, key=lambda s: s[1]):
         try:
             identity = _identify(run_dir)
-        except ValueError as err:  # read_settings names the file and the problem
+            if tb_dir is None:
+                curve = RunFiles(run_dir).read_curve()
+                steps = np.asarray(curve["steps"], dtype=np.int64)
+                values = np.asarray(curve["values"], dtype=np.float64)
+            else:
+                steps, values = read_scalars(tb_dir, tag)
+        except ValueError as err:  # read_settings/read_curve name the file and the problem
             skipped.append(str(err))
             continue
         except OSError as err:
@@ -411,7 +459,6 @@ def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
         if identity is None:
             skipped.append(f"{run_dir}: name is not <Env>_<extractor>_s<seed> and no run.json")
             continue
-        steps, values = read_scalars(tb_dir, tag)
         if len(steps) == 0:
             skipped.append(f"{run_dir}: no {tag} logged yet")
             continue

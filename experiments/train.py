@@ -16,6 +16,8 @@ paper's literal setting, one environment x 128 steps in this process. A run dire
     model.zip         the final agent: PPO.load("model.zip") acts on raw image observations
                       (with --precompute-features too: a CnnPolicy carrying the fitted model)
     tb/               TensorBoard logs: episode length and reward, fps, losses
+    curve.json        the episode-length curve and the step count, written at the end: what
+                      experiments.report needs when the agent and logs are not kept
     monitor/          per-episode lengths and rewards (SB3 Monitor csv)
     feature_model.pt  with --precompute-features: the fitted model the features come from
 
@@ -327,6 +329,8 @@ def _train(
             model = _resume(args, run, env)
             if model.num_timesteps >= args.steps:
                 print(f"{run.root} has {model.num_timesteps} >= {args.steps} steps already")
+                if not run.curve.is_file():
+                    run.write_curve(model.num_timesteps)
                 env.close()
                 return run
             print(f"resuming {run.root} at step {model.num_timesteps}")
@@ -376,6 +380,7 @@ def _train(
     _save_agent(args, run, model, env)
     model.logger.close()
     env.close()
+    run.write_curve(model.num_timesteps)
 
     lengths = [info["l"] for info in model.ep_info_buffer]
     print(

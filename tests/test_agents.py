@@ -20,6 +20,7 @@ from agents import (
     make_ppo,
 )
 from experiments import evaluate, train, vec_env
+from experiments.runs import read_scalars
 from torch_sfa import HSFA, LayerConfig
 
 ENV = "MiniWorld-StarMazeArm-v0"
@@ -246,6 +247,13 @@ def test_train_resumes_the_step_count_and_the_logs(hsfa_file, tmp_path):
     logs = EventAccumulator(str(run.tensorboard)).Reload()
     assert [e.step for e in logs.Scalars("time/fps")] == [128, 256, 384, 512]
     assert "train/value_loss" in logs.Tags()["scalars"]
+    # the small record kept without the agent and logs: step count and the curve as logged
+    curve = run.read_curve()
+    assert curve["trained_steps"] == 512 and curve["tag"] == "rollout/ep_len_mean"
+    assert curve["steps"] == read_scalars(run.tensorboard)[0].tolist()
+    for path in (run.final, run.checkpoint):
+        path.unlink()
+    assert run.trained_steps() == 512
 
 
 def test_vectorised_training_then_evaluation_beside_random(

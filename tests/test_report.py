@@ -10,7 +10,7 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from experiments import report
-from experiments.runs import Run, find_runs
+from experiments.runs import Run, RunFiles, find_runs
 
 # final mean episode lengths per (env, extractor), one per seed, chosen to give known cells
 FINALS = {
@@ -234,3 +234,25 @@ def test_runs_short_of_the_study_length_are_listed_not_averaged(runs: Path, tmp_
     text = report.main([str(runs), "--out", str(tmp_path / "r.md"), "--min-steps", "1000"])
     assert "my-pca-run: at step 640 of 1,000" in text
     assert "| FourColoredRooms | PCA | 16x8 | 7 |" not in text
+
+
+def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: Path):
+    logged = {r.path.name: r for r in find_runs(runs)[0]}["StarMazeArm_hsfa_s9"]
+    kept = tmp_path / "kept" / "StarMazeArm_hsfa_s9"
+    kept.mkdir(parents=True)
+    for name in ("run.json", "evaluation.json"):
+        (kept / name).write_bytes((logged.path / name).read_bytes())
+    RunFiles(logged.path).write_curve(trained_steps=1920)
+    (kept / "curve.json").write_bytes((logged.path / "curve.json").read_bytes())
+    (run,), skipped = find_runs(kept.parent)
+    assert not skipped and (run.env, run.extractor, run.seed, run.agent) == (
+        "StarMazeArm", "hsfa", 9, "hsfa, paper-exact")  # fmt: skip
+    np.testing.assert_array_equal(run.steps, logged.steps)
+    np.testing.assert_allclose(run.values, logged.values, atol=1e-3)
+    assert RunFiles(kept).trained_steps() == 1920
+    text = report.main([str(kept.parent), "--out", str(tmp_path / "results.md")])
+    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 80.0 | 61.5 (100) |" in text
+    # a damaged record is named, not a traceback
+    (kept / "curve.json").write_text('{"steps": [1, 2], "values": [3]}')
+    runs_found, skipped = find_runs(kept.parent)
+    assert not runs_found and "curve.json is unreadable (2 steps but 1 values)" in skipped[0]

@@ -59,6 +59,32 @@ def test_small_plan_covers_the_study_and_skips_what_exists(tmp_path, monkeypatch
     assert not again[-1].done  # the report is always rewritten
 
 
+def test_only_selects_steps_with_what_they_need_and_kept_runs_count_as_trained(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)
+    steps = study.plan(study.SCALES["small"])
+    chosen = study.select(steps, ["evaluate/WallGap/hsfa/*"])
+    assert [s.key for s in chosen] == [
+        "collect/wallgap/train", "fit/wallgap/hsfa",
+        "train/WallGap/hsfa/s0", "evaluate/WallGap/hsfa/s0",
+        "train/WallGap/hsfa/s1", "evaluate/WallGap/hsfa/s1",
+    ]  # fmt: skip
+    with pytest.raises(ValueError, match="no step matches 'train/wallgap/\\*'"):
+        study.select(steps, ["train/wallgap/*"])  # layouts are lower case, tasks are not
+    with pytest.raises(SystemExit):
+        reproduce.main(["--scale", "small", "--dry-run", "--only", "nope"])
+    assert "no step matches 'nope'" in capsys.readouterr().err
+    # a run kept as its records (no agent) is trained, and its kept evaluation is current
+    run = RunFiles(Path("runs/small/WallGap_hsfa_s0"))
+    run.root.mkdir(parents=True)
+    run.curve.write_text(json.dumps({"trained_steps": 15_000, "steps": [], "values": []}))
+    (run.root / "evaluation.json").write_text("{}")
+    done = {s.key for s in study.plan(study.SCALES["small"]) if s.done}
+    assert {"train/WallGap/hsfa/s0", "evaluate/WallGap/hsfa/s0"} <= done
+    assert "train/WallGap/hsfa/s1" not in done
+
+
 def test_scales_match_the_paper_and_say_what_is_reduced(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # nothing done yet
     paper = study.SCALES["paper"]
