@@ -1,7 +1,9 @@
 """agents: Stable-Baselines3 features extractors and PPO glue for torch-sfa.
 
 Extractors: :class:`HSFAExtractor` and :class:`PCAExtractor` (fitted offline, frozen),
-:class:`CustomCNN` and SB3's own :class:`NatureCNN` (trained end to end).
+:class:`CustomCNN` and SB3's own :class:`NatureCNN` (trained end to end). Without a dataset:
+:class:`OnlineHSFAVecEnv` fits hSFA on the agent's own frames while it trains, and
+:class:`SlownessPPO` trains NatureCNN with an auxiliary slowness loss.
 :class:`FeatureVecEnv` is the fast path that computes frozen features once per step,
 :class:`WorkerVecEnv` steps environments (and those features) in a few worker processes, and
 :func:`pixel_agent` turns a policy trained on features into one self-contained pixel agent.
@@ -14,10 +16,12 @@ from .cnn import CustomCNN
 from .extractors import N_FEATURES, FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
 from .image_pca import ImagePCA
+from .online import DEFAULT_REFITS, DEFAULT_WINDOW, OnlineHSFALogger, OnlineHSFAVecEnv
 from .pixel_agent import pixel_agent
 from .pixels import PixelInput
 from .ppo import (
     ADAM_KWARGS,
+    DEFAULT_SLOWNESS_COEF,
     EXTRACTORS,
     FITTED_EXTRACTORS,
     PAPER_PPO_KWARGS,
@@ -25,10 +29,14 @@ from .ppo import (
     Rollout,
     make_ppo,
 )
+from .slowness_ppo import SlownessCnnPolicy, SlownessPPO
 from .worker_env import WorkerDiedError, WorkerVecEnv
 
 __all__ = [
     "ADAM_KWARGS",
+    "DEFAULT_REFITS",
+    "DEFAULT_SLOWNESS_COEF",
+    "DEFAULT_WINDOW",
     "EXTRACTORS",
     "FITTED_EXTRACTORS",
     "N_FEATURES",
@@ -41,10 +49,14 @@ __all__ = [
     "HSFAExtractor",
     "ImagePCA",
     "NatureCNN",
+    "OnlineHSFALogger",
+    "OnlineHSFAVecEnv",
     "PCAExtractor",
     "PixelInput",
     "ProgressBar",
     "Rollout",
+    "SlownessCnnPolicy",
+    "SlownessPPO",
     "WorkerDiedError",
     "WorkerVecEnv",
     "make_ppo",

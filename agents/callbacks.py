@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from stable_baselines3.common.callbacks import BaseCallback
@@ -37,20 +38,25 @@ class AtomicCheckpoint(BaseCallback):
     """Save the model to ``path`` every ``every`` environment steps, atomically.
 
     Saves happen between a training update and the next rollout, so a resumed run loses no
-    collected experience. The file at ``path`` is always a complete SB3 zip.
+    collected experience. The file at ``path`` is always a complete SB3 zip. ``also`` is
+    called just before each save, e.g. to save an online hSFA's state beside it.
     """
 
-    def __init__(self, path: str | os.PathLike, every: int) -> None:
+    def __init__(
+        self, path: str | os.PathLike, every: int, also: Callable[[], None] | None = None
+    ) -> None:
         super().__init__()
         if every < 1:
             raise ValueError(f"checkpoint interval must be positive, got {every}")
-        self.path, self.every = Path(path), every
+        self.path, self.every, self.also = Path(path), every, also
 
     def _on_training_start(self) -> None:
         self.next_save = (self.model.num_timesteps // self.every + 1) * self.every
 
     def _on_rollout_start(self) -> None:
         if self.model.num_timesteps >= self.next_save:
+            if self.also is not None:  # state that lives outside the model, saved first
+                self.also()
             with atomic_path(self.path) as tmp:
                 self.model.save(tmp)
             self.next_save = (self.model.num_timesteps // self.every + 1) * self.every

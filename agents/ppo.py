@@ -3,22 +3,28 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecEnv
 
 from .cnn import CustomCNN
 from .extractors import FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
+from .online import OnlineHSFAVecEnv, find_online
+from .slowness_ppo import SlownessPPO
 
 __all__ = [
     "ADAM_KWARGS",
     "EXTRACTORS",
     "FITTED_EXTRACTORS",
     "PAPER_PPO_KWARGS",
+    "DEFAULT_SLOWNESS_COEF",
     "ROLLOUT_STEPS",
     "Rollout",
     "make_ppo",
@@ -34,7 +40,10 @@ FITTED_EXTRACTORS: dict[str, type[FittedFeaturesExtractor]] = {
     "hsfa": HSFAExtractor,
     "pca": PCAExtractor,
 }
-EXTRACTORS = ("hsfa", "pca", "customcnn", "naturecnn")
+#: hsfa-online: an hSFA fitted on the agent's own frames while it trains (agents.online);
+#: naturecnn-slow: NatureCNN trained with PPO plus a slowness loss (agents.slowness_ppo)
+EXTRACTORS = ("hsfa", "pca", "customcnn", "naturecnn", "hsfa-online", "naturecnn-slow")
+DEFAULT_SLOWNESS_COEF = 0.1
 # SB3's Adam (eps 1e-5) as one fused kernel per update instead of a dozen per parameter:
 # the same algorithm, and about an eighth off PPO's update on the small MLP heads (torch >= 2.4
 # on CPU; saved zips record it)
@@ -104,6 +113,8 @@ def make_ppo(
     precompute_features: bool = False,
     trainable: bool = False,
     device: torch.device | str = "auto",
+    online: dict[str, Any] | None = None,
+    slowness_coef: float = DEFAULT_SLOWNESS_COEF,
     **ppo_kwargs: Any,
 ) -> PPO:
     """PPO with the paper's settings and one of :data:`EXTRACTORS`.
@@ -111,13 +122,21 @@ def make_ppo(
     Args:
         env: image-observation VecEnv. With ``precompute_features`` it may also give the
             features already (a :class:`WorkerVecEnv` whose workers wrap a FeatureVecEnv).
-        extractor: "hsfa", "pca" (fitted, frozen), "customcnn" or "naturecnn" (trained).
+        extractor: "hsfa", "pca" (fitted, frozen), "customcnn" or "naturecnn" (trained),
+            "hsfa-online" (an hSFA fitted on the agent's own frames as it trains: ``env`` is
+            wrapped in an :class:`OnlineHSFAVecEnv`, the policy is an MlpPolicy on its
+            features; pass :class:`OnlineHSFALogger` to ``learn`` for its TensorBoard
+            curves) or "naturecnn-slow" (:class:`SlownessPPO`: NatureCNN trained with PPO
+            plus ``slowness_coef`` x the slowness of its features).
         model: the fitted model (module or path) for "hsfa" and "pca".
         precompute_features: for "hsfa" and "pca": compute the features once per step in a
             :class:`FeatureVecEnv` and train an MlpPolicy on them (the fast path); the model
             is then not part of the saved PPO zip.
         trainable: for "hsfa": train the hSFA with the policy.
         device: torch device for the policy (and the features).
+        online: for "hsfa-online": arguments of :class:`OnlineHSFAVecEnv` (``refit_at``,
+            ``window``, ``align``, ...).
+        slowness_coef: for "naturecnn-slow": the auxiliary loss's weight.
         **ppo_kwargs: override PPO settings (e.g. ``seed``, ``verbose``, ``n_epochs``).
     """
     if extractor not in EXTRACTORS:
@@ -133,10 +152,19 @@ def make_ppo(
         raise ValueError("precomputed features need a frozen fitted extractor (hsfa or pca)")
 
     # n_envs x n_steps = the paper's 128 steps per update, unless n_steps is given
+    if online is not None and extractor != "hsfa-online":
+        raise ValueError("online= is for the hsfa-online extractor")
     n_steps = ppo_kwargs.pop("n_steps", None) or Rollout(env.num_envs, workers=0).n_steps
     model = str(model) if isinstance(model, os.PathLike) else model
     policy_kwargs: dict[str, Any] = dict(optimizer_kwargs=dict(ADAM_KWARGS))
-    if precompute_features:
+    algorithm: Callable[..., PPO] = PPO
+    if extractor == "hsfa-online":
+        if find_online(env) is None:
+            env = OnlineHSFAVecEnv(env, **(online or {}), device=get_device(device))
+        policy = "MlpPolicy"
+    elif extractor == "naturecnn-slow":
+        policy, algorithm = "CnnPolicy", partial(SlownessPPO, slowness_coef=slowness_coef)
+    elif precompute_features:
         if len(env.observation_space.shape) > 1:  # images: compute the features here
             env = FeatureVecEnv(env, fitted, device=device, model=model)
         policy = "MlpPolicy"
@@ -149,7 +177,7 @@ def make_ppo(
             if trainable:
                 kwargs["trainable"] = True
             policy_kwargs.update(features_extractor_class=fitted, features_extractor_kwargs=kwargs)
-    return PPO(
+    return algorithm(
         policy,
         env,
         policy_kwargs=policy_kwargs,

@@ -202,7 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--model",
         required=True,
         type=Path,
-        help="hsfa/pca: the fitted model (.pt); naturecnn/customcnn: a run directory or SB3 zip",
+        help="hsfa/pca: the fitted model (.pt); hsfa-online: its run directory (or the run's "
+        "feature_model.pt); the CNNs: a run directory or SB3 zip",
     )
     parser.add_argument("--data", required=True, type=Path, help="test set from envs.collect")
     parser.add_argument(
@@ -299,7 +300,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             f"--frames {args.frames} is too few: the read-outs fit on half of the frames, with "
             f"{args.knn_neighbors} neighbours (--knn-neighbors); pass at least {least}"
         )
-    if args.per_layer and args.extractor != "hsfa":
+    network = EXTRACTORS[args.extractor].architecture  # hsfa-online: an hSFA model file
+    if args.per_layer and network != "hsfa":
         parser.error(f"--per-layer reads the layers of an hSFA, not of {args.extractor}")
     began = time.perf_counter()
     try:
@@ -313,8 +315,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         fit_rows = split_index(len(test_set))
         model_info: dict[str, Any] = {"model": str(args.model)}
         run_env = None
-        if args.extractor in FITTED:
-            model = fitted_model(args.extractor, args.model).to(args.device)
+        if network in FITTED:
+            path = args.model
+            if path.is_dir() and (path / "feature_model.pt").is_file():  # a run's hSFA
+                path = path / "feature_model.pt"
+            model = fitted_model(network, path).to(args.device)
             if getattr(model, "finetune_result", None) is not None:
                 model_info["finetuned"] = model.finetune_result.summary()
             extract: Extract = model
@@ -322,7 +327,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             extract, model_info = agent_features_extractor(args.model, args.device)
             run_env = model_info.pop("env")
             found = model_info["extractor_class"]
-            if found.lower() != args.extractor:
+            if found.lower() != network:
                 raise ValueError(
                     f"{args.model} has a {found} features extractor, not {args.extractor}"
                     + (f"; pass --extractor {found.lower()}" if found.lower() in EXTRACTORS else "")
@@ -337,7 +342,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         sys.exit(f"error: the {args.extractor} features contain NaN or inf")
 
     extra: dict[str, Any] = {}
-    if args.extractor not in FITTED:
+    if network not in FITTED:
         extra["raw_features"] = features.shape[1]
         features, ratio = reduce_by_pca(features, fit_rows)
         extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]

@@ -107,10 +107,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                     f"{model_path} acts on precomputed features: evaluate it through its run "
                     "directory, or evaluate the run's model.zip"
                 )
-            extractor = FITTED_EXTRACTORS[settings["extractor"]]
-            agent_env = FeatureVecEnv(
-                agent_env, extractor, device=args.device, model=run.feature_model
-            )
+            # an online hSFA's checkpoint acts on the features of the hSFA saved beside it
+            online = settings["extractor"] == "hsfa-online"
+            extractor = FITTED_EXTRACTORS["hsfa" if online else settings["extractor"]]
+            model = run.root / "online_hsfa.pt" if online else run.feature_model
+            agent_env = FeatureVecEnv(agent_env, extractor, device=args.device, model=model)
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))
 

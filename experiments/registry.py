@@ -19,6 +19,7 @@ from pathlib import Path
 __all__ = [
     "EXTRACTORS",
     "FITTED",
+    "PAPER_EXTRACTORS",
     "LAYOUTS",
     "TASKS",
     "Extractor",
@@ -76,12 +77,23 @@ class Extractor:
         name: the ``--extractor`` value (``agents.make_ppo`` builds it).
         title: as tables write it ("hSFA").
         fitted: fitted on a layout's random-walk frames before PPO (hSFA, PCA) rather than
-            trained by PPO (the CNNs); fitted ones run PPO on precomputed features.
+            trained by PPO (the CNNs) or learnt while it trains (online hSFA); fitted ones
+            run PPO on precomputed features.
+        paper: one of the paper's four rows (the study's scales train these).
+        network: the kind of network that computes its features, for the analysis ("hsfa"
+            for the online hSFA, "naturecnn" for NatureCNN with the slowness loss);
+            "" for its own name.
     """
 
     name: str
     title: str
     fitted: bool
+    paper: bool = True
+    network: str = ""
+
+    @property
+    def architecture(self) -> str:
+        return self.network or self.name
 
 
 LAYOUTS = {
@@ -110,9 +122,17 @@ EXTRACTORS = {
         Extractor("naturecnn", "NatureCNN", fitted=False),
         Extractor("customcnn", "CustomCNN", fitted=False),
         Extractor("pca", "PCA", fitted=True),
+        # without a dataset: hSFA fitted on the agent's own frames as it trains, and NatureCNN
+        # trained with an auxiliary slowness loss
+        Extractor("hsfa-online", "hSFA online", fitted=False, paper=False, network="hsfa"),
+        Extractor(
+            "naturecnn-slow", "NatureCNN + slowness", fitted=False, paper=False,
+            network="naturecnn",
+        ),
     )
-}
+}  # fmt: skip
 FITTED = tuple(name for name, e in EXTRACTORS.items() if e.fitted)
+PAPER_EXTRACTORS = tuple(name for name, e in EXTRACTORS.items() if e.paper)
 
 
 def short_name(env_id: str) -> str:

@@ -203,14 +203,15 @@ def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
     raise FileNotFoundError(f"no run directory or SB3 model file at {target}")
 
 
-def load_agent(path: Path, **kwargs: Any) -> Any:
-    """``PPO.load(path, **kwargs)``; a file that is not an SB3 agent raises ValueError naming it."""
+def load_agent(path: Path, cls: Any = None, **kwargs: Any) -> Any:
+    """``cls.load(path, **kwargs)`` (default SB3's PPO); a file that is not an SB3 agent
+    raises ValueError naming it."""
     from stable_baselines3 import PPO
 
     from torch_sfa.io import ModelFileError
 
     try:
-        return PPO.load(path, **kwargs)
+        return (cls or PPO).load(path, **kwargs)
     except (OSError, MemoryError, ModelFileError):  # these name their file and cause
         raise
     except Exception as err:  # SB3 fails with AssertionError, KeyError, BadZipFile, ...

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
-from experiments.registry import EXTRACTORS, FITTED, LAYOUTS, TASKS, run_name
+from experiments.registry import EXTRACTORS, FITTED, LAYOUTS, PAPER_EXTRACTORS, TASKS, run_name
 
 __all__ = [
     "RATES",
@@ -54,6 +54,8 @@ RATES = {
     "ppo_pca": 450.0,
     "ppo_naturecnn": 250.0,
     "ppo_customcnn": 250.0,
+    "ppo_hsfa-online": 500.0,
+    "ppo_naturecnn-slow": 200.0,
     "evaluate": 2.0,
 }
 STARTUP_S = 5.0  # per command: imports, environment and model start-up
@@ -78,6 +80,7 @@ class Scale:
         reduced: what makes it smaller than the paper, for the report ("" for the paper).
         analysed: layouts whose data, fits and analyses the study makes besides its tasks'
             (the representation analysis does not need PPO).
+        extractors: the agents trained on every task (default the paper's four).
     """
 
     name: str
@@ -91,6 +94,7 @@ class Scale:
     report: Path
     reduced: str = ""
     analysed: tuple[str, ...] = ()
+    extractors: tuple[str, ...] = PAPER_EXTRACTORS
 
     def path(self, kind: str, name: str) -> Path:
         return Path(kind) / self.data_dir / name if self.data_dir else Path(kind) / name
@@ -142,6 +146,20 @@ SCALES = {
         "300,000 PPO steps (the paper: 1M on StarMazeArm, 2M on StarMazeRandom), 3 seeds "
         "(the paper: 5), the StarMaze tasks only",
         tuple(LAYOUTS),
+    ),
+    # slow features without a dataset, beside hSFA and NatureCNN: the medium scale's runs
+    "online": Scale(
+        "online",
+        80_000,
+        {"StarMazeArm": 300_000},
+        (0, 1),
+        ("StarMazeArm",),
+        100,
+        "",
+        Path("runs/medium"),
+        Path("docs/results.md"),
+        "300,000 PPO steps (the paper: 1M), 2 seeds (the paper: 5), StarMazeArm only",
+        extractors=("hsfa", "naturecnn", "hsfa-online", "naturecnn-slow"),
     ),
     # the paper: 80,000 frames; 1M steps on StarMazeArm, 2M on the others; 5 seeds
     "paper": Scale(
@@ -262,7 +280,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
             )  # fmt: skip
     for layout in scale.layouts:
         train = scale.path("data", f"{layout}_train.npz")
-        for extractor in FITTED:
+        for extractor in (e for e in FITTED if e in scale.extractors):
             out = scale.path("models", f"{layout}_{extractor}.pt")
             steps.append(
                 Step(
@@ -276,7 +294,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                 )
             )
     for layout in scale.layouts:
-        for extractor in FITTED:
+        for extractor in (e for e in FITTED if e in scale.extractors):
             out = scale.path("reports", f"{layout}_{extractor}")
             steps.append(
                 Step(
@@ -296,7 +314,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
     for task_name in scale.tasks:
         task, n_steps = TASKS[task_name], scale.train_steps[task_name]
         for seed in scale.seeds:
-            for extractor in EXTRACTORS:
+            for extractor in scale.extractors:
                 fitted = EXTRACTORS[extractor].fitted
                 run = scale.runs / run_name(task_name, extractor, seed)
                 args = ["experiments.train", "--env", task.env_id, "--extractor", extractor,
@@ -307,7 +325,9 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                     model = scale.path("models", f"{task.layout.name}_{extractor}.pt")
                     args += ["--model", str(model), "--precompute-features"]
                     needs = (f"fit/{task.layout.name}/{extractor}",)
-                threads = 1 if fitted else TRAIN_CPUS
+                # 1 where the training process only runs an MLP beside feature-computing
+                # workers; the online hSFA computes its features and fits in that process too
+                threads = 1 if fitted or extractor == "hsfa-online" else TRAIN_CPUS
                 train_key = f"train/{task_name}/{extractor}/s{seed}"
                 steps.append(
                     Step(
@@ -319,7 +339,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                         needs=needs,
                         cpus=TRAIN_CPUS,
                         threads=threads,
-                        gpu=not fitted,
+                        gpu=EXTRACTORS[extractor].architecture not in FITTED,
                         finished=partial(_trained, run, n_steps),
                     )
                 )
@@ -344,9 +364,35 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                     )
                 )
     analyses = [s.key for s in steps if s.kind == "analyze"]
+    for layout in scale.layouts:  # the online hSFA's features, beside the fitted one's
+        task = next((t for t in scale.tasks if TASKS[t].layout.name == layout), None)
+        if task is None or "hsfa-online" not in scale.extractors:
+            continue
+        out = scale.path("reports", f"{layout}_hsfa-online")
+        data = scale.path("data", f"{layout}_test.npz")
+
+        def online_args(task: str = task, out: Path = out, data: Path = data) -> list[str]:
+            best = _best_run(scale.runs, task, "hsfa-online", scale.seeds)
+            return ["experiments.analyze", "--extractor", "hsfa-online", "--model", str(best),
+                    "--data", str(data), "--out", str(out), "--per-layer"]  # fmt: skip
+
+        analyses.append(f"analyze/{layout}/hsfa-online")
+        steps.append(
+            Step(
+                analyses[-1],
+                f"analyze the best online hSFA of {task} on {layout}",
+                online_args,
+                out / "summary.json",
+                scale.frames / RATES["analyze_hsfa"] + STARTUP_S,
+                needs=(
+                    f"collect/{layout}/test",
+                    *(f"train/{task}/hsfa-online/s{seed}" for seed in scale.seeds),
+                ),
+            )
+        )
     for layout in scale.layouts:
         task = next((t for t in scale.tasks if TASKS[t].layout.name == layout), None)
-        if task is None:  # no agent trained there
+        if task is None or "naturecnn" not in scale.extractors:  # no agent trained there
             continue
         out = scale.path("reports", f"{layout}_naturecnn")
         data = scale.path("data", f"{layout}_test.npz")
@@ -471,14 +517,14 @@ def describe(scale: Scale, steps: Sequence[Step], cores: Sequence[int] = (2,)) -
     todo = [s for s in steps if not s.done]
     lines = [
         f"reproduce at {scale.name} scale: {scale.frames:,} training and test frames per layout, "
-        f"PPO {len(scale.seeds)} seed(s) x {len(EXTRACTORS)} extractors x "
+        f"PPO {len(scale.seeds)} seed(s) x {len(scale.extractors)} extractors x "
         f"{len(scale.tasks)} task(s) ({', '.join(scale.tasks)})",
         f"{len(steps)} steps, {len(steps) - len(todo)} already done; "
         "estimates from the project machine's rates (2-core CPU):",
     ]
     for i, step in enumerate(steps, 1):
         state = "done" if step.done else duration(step.seconds)
-        lines.append(f"  {i:3d}. {step.key:<34} {step.name:<72} {state:>9}")
+        lines.append(f"  {i:3d}. {step.key:<40} {step.name:<72} {state:>9}")
     for n in cores:
         lines.append(f"expected time on {n} cores: {duration(makespan(steps, n))}")
     return "\n".join(lines)

@@ -48,12 +48,19 @@ from torch.utils.tensorboard import SummaryWriter
 
 from agents import (
     ADAM_KWARGS,
+    DEFAULT_REFITS,
+    DEFAULT_SLOWNESS_COEF,
+    DEFAULT_WINDOW,
     FITTED_EXTRACTORS,
     PAPER_PPO_KWARGS,
     AtomicCheckpoint,
     FeatureVecEnv,
+    HSFAExtractor,
+    OnlineHSFALogger,
+    OnlineHSFAVecEnv,
     ProgressBar,
     Rollout,
+    SlownessPPO,
     WorkerDiedError,
     make_ppo,
     pixel_agent,
@@ -129,6 +136,31 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--trainable", action="store_true", help="hsfa: train the hSFA too")
     parser.add_argument(
+        "--refit-at",
+        type=_step_list,
+        default=DEFAULT_REFITS,
+        help="hsfa-online: the steps after which the hSFA is fitted on the agent's frames "
+        f"(default {','.join(map(str, DEFAULT_REFITS))})",
+    )
+    parser.add_argument(
+        "--window",
+        type=int,
+        default=DEFAULT_WINDOW,
+        help=f"hsfa-online: the latest frames the fits use (default {DEFAULT_WINDOW:,})",
+    )
+    parser.add_argument(
+        "--no-align",
+        action="store_true",
+        help="hsfa-online: do not rotate a refit's features onto the previous ones",
+    )
+    parser.add_argument(
+        "--slowness-coef",
+        type=float,
+        default=None,
+        help="naturecnn-slow: weight of the auxiliary slowness loss "
+        f"(default {DEFAULT_SLOWNESS_COEF})",
+    )
+    parser.add_argument(
         "--device", type=torch_device, default="auto", help="torch device (auto: CUDA if available)"
     )
     parser.add_argument(
@@ -141,6 +173,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--verbose", action="store_true", help="print SB3's training tables")
     return parser
+
+
+def _step_list(text: str) -> tuple[int, ...]:
+    """ "10000,20000,40000" -> (10000, 20000, 40000): ascending positive step counts."""
+    try:
+        steps = tuple(int(part.replace("_", "")) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated step counts such as 10000,20000,40000, got {text!r}"
+        ) from None
+    if steps[0] < 1 or any(b <= a for a, b in zip(steps, steps[1:], strict=False)):
+        raise argparse.ArgumentTypeError(f"the steps must be positive and ascending, got {text}")
+    return steps
 
 
 def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -181,6 +226,22 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         )
     if not fitted and (args.model is not None or args.precompute_features or args.trainable):
         parser.error("--model, --precompute-features and --trainable are for hsfa/pca only")
+    online = args.extractor == "hsfa-online"
+    if not online and (
+        args.refit_at != DEFAULT_REFITS or args.window != DEFAULT_WINDOW or args.no_align
+    ):
+        parser.error("--refit-at, --window and --no-align are for --extractor hsfa-online")
+    if online and args.window < args.rollout.n_envs:
+        parser.error(f"--window must hold a frame per environment, got {args.window}")
+    if online and args.steps < args.refit_at[0]:
+        parser.error(
+            f"--steps {args.steps} ends before the online hSFA's first fit at step "
+            f"{args.refit_at[0]}: train longer or pass an earlier --refit-at"
+        )
+    if args.slowness_coef is not None and args.extractor != "naturecnn-slow":
+        parser.error("--slowness-coef is for --extractor naturecnn-slow")
+    if args.slowness_coef is not None and not (0 <= args.slowness_coef < float("inf")):
+        parser.error(f"--slowness-coef must be finite and >= 0, got {args.slowness_coef}")
     if args.run_dir is None:
         args.run_dir = default_run_dir(args.env, args.extractor, args.seed)
 
@@ -201,7 +262,19 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "optimizer": {"class": "Adam", **ADAM_KWARGS},
         "vec_env": args.vec_env,
         "workers": rollout.workers,
-    }
+        **(
+            {"online": {"refit_at": list(args.refit_at), "window": args.window,
+                        "align": not args.no_align}}
+            if args.extractor == "hsfa-online" else {}
+        ),
+        **(
+            {"slowness_coef": _slowness_coef(args)} if args.extractor == "naturecnn-slow" else {}
+        ),
+    }  # fmt: skip
+
+
+def _slowness_coef(args: argparse.Namespace) -> float:
+    return DEFAULT_SLOWNESS_COEF if args.slowness_coef is None else args.slowness_coef
 
 
 def _feature_wrap(args: argparse.Namespace, model: Path) -> Callable[[VecEnv], VecEnv] | None:
@@ -238,6 +311,8 @@ def _resume(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
                 f"{run.root} is a run with {key}={saved[key]!r}, not {now[key]!r}; "
                 f"resume it with its own settings{own} or choose another --run-dir"
             )
+    if args.extractor == "naturecnn-slow":
+        return load_agent(run.training_state(), env=env, device=args.device, cls=SlownessPPO)
     return load_agent(run.training_state(), env=env, device=args.device)
 
 
@@ -259,7 +334,11 @@ def _save_agent(args: argparse.Namespace, run: RunFiles, model: PPO, env: VecEnv
     with atomic_path(run.checkpoint) as tmp:
         model.save(tmp)
     agent = model
-    if args.precompute_features:
+    if isinstance(env, OnlineHSFAVecEnv):  # the agent carries the online hSFA as it is now
+        env.save_state(run.root)
+        env.hsfa.save(run.feature_model)
+        agent = pixel_agent(model, env.venv.observation_space, run.feature_model, HSFAExtractor)
+    elif args.precompute_features:
         pixels = env.get_attr("observation_space", indices=[0])[0]
         extractor = FITTED_EXTRACTORS[args.extractor]
         agent = pixel_agent(model, pixels, run.feature_model, extractor)
@@ -283,7 +362,9 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
     args = parser.parse_args(argv)
     _check_args(parser, args)
     if args.threads is None:
-        args.threads = args.rollout.training_threads(args.precompute_features)
+        # the online hSFA's features and fits run in this process, beside rendering workers
+        online = args.extractor == "hsfa-online"
+        args.threads = args.rollout.training_threads(args.precompute_features or online)
     if args.threads:
         torch.set_num_threads(args.threads)
     run = RunFiles(args.run_dir)
@@ -322,6 +403,12 @@ def _train(
             workers=args.rollout.workers,
             wrap=_feature_wrap(args, feature_model),
         )
+        if args.extractor == "hsfa-online":
+            env = OnlineHSFAVecEnv(
+                env, args.refit_at, args.window, not args.no_align, device=get_device(args.device)
+            )
+            if resuming:
+                env.load_state(run.root)
     except (ValueError, FileNotFoundError, TypeError, WorkerDiedError) as err:
         parser.error(str(err))
     try:
@@ -344,6 +431,11 @@ def _train(
                 trainable=args.trainable,
                 device=args.device,
                 seed=args.seed,
+                **(
+                    {"slowness_coef": _slowness_coef(args)}
+                    if args.extractor == "naturecnn-slow"
+                    else {}
+                ),
             )
             run.root.mkdir(parents=True, exist_ok=True)
             if args.precompute_features:
@@ -357,7 +449,11 @@ def _train(
     model.set_logger(
         configure(str(run.tensorboard), ["tensorboard"] + (["stdout"] if args.verbose else []))
     )
-    callbacks = [AtomicCheckpoint(run.checkpoint, args.checkpoint_every)]
+    online = env if isinstance(env, OnlineHSFAVecEnv) else None
+    save_online = None if online is None else partial(online.save_state, run.root)
+    callbacks = [AtomicCheckpoint(run.checkpoint, args.checkpoint_every, also=save_online)]
+    if online is not None:
+        callbacks.append(OnlineHSFALogger())
     if not args.no_progress:
         callbacks.append(ProgressBar())
     print(f"training {run.root}: {args.rollout.describe()}")

@@ -6,6 +6,7 @@ from .hsfa import HSFA
 from .layer import HSFALayer, LayerConfig
 from .loss import slowness_loss
 from .metrics import delta_values
+from .online import VideoWindow, orthogonal_alignment
 from .pca import PrincipalComponents
 from .receptive_field import output_grid, receptive_field
 from .sfa import NotFittedError, SlowFeatureAnalysis, default_rank_tol, solve_sfa
@@ -21,10 +22,12 @@ __all__ = [
     "QuadraticExpansion",
     "SlowFeatureAnalysis",
     "SlownessStatistics",
+    "VideoWindow",
     "default_rank_tol",
     "delta_values",
     "expanded_features",
     "finetune",
+    "orthogonal_alignment",
     "output_grid",
     "paired_slowness",
     "receptive_field",

@@ -100,7 +100,7 @@ class FrameSource:
                 )
             self._parts, self.n_frames = frames, None
 
-    def _validate(self, frames: Any, starts: Any, weights: Any) -> tuple:
+    def _validate(self, frames: Any, starts: Any = None, weights: Any = None) -> tuple:
         frames = video_frames(frames, self.input_shape)
         t = frames.shape[0]
         if starts is not None:
@@ -115,6 +115,11 @@ class FrameSource:
             if self._single:
                 frames, starts, weights = part
             elif isinstance(part, tuple):
+                if not 1 <= len(part) <= 3:
+                    raise ValueError(
+                        f"a chunk tuple is (frames, episode_starts[, sample_weights]), got "
+                        f"{len(part)} items"
+                    )
                 frames, starts, weights = self._validate(*part)
             else:
                 frames, starts, weights = self._validate(part, None, None)

@@ -325,6 +325,16 @@ class HSFA(nn.Module):
         finetune(self, frames, episode_starts, **kwargs)
         return self
 
+    @torch.no_grad()
+    def rotate_outputs_(self, rotation: Tensor) -> HSFA:
+        """Make the network's features ``features @ rotation``, ``rotation`` orthogonal (F, F),
+        by rotating the top SFA (see :meth:`SlowFeatureAnalysis.rotate_`); e.g. to align a
+        refit with earlier features (:func:`torch_sfa.orthogonal_alignment`)."""
+        top = self.layers[-1]
+        top.extract.rotate_(rotation)
+        top.fold_weights()
+        return self
+
     @property
     def dropped_directions(self) -> dict[str, int]:
         """Input directions each SFA of the last :meth:`fit` dropped as degenerate (below the

@@ -223,6 +223,20 @@ class SlowFeatureAnalysis(FittedModule):
         self._mark_fitted()
         return self
 
+    @torch.no_grad()
+    def rotate_(self, rotation: Tensor) -> SlowFeatureAnalysis:
+        """Make the outputs ``y @ rotation`` (an orthogonal (F, F) matrix keeps them
+        decorrelated with unit variance). The delta values become those of the rotated
+        features, ``diag(R^T diag(delta) R)``, and are no longer sorted."""
+        f = self.n_components
+        if rotation.shape != (f, f):
+            raise ValueError(f"expected a ({f}, {f}) rotation, got {tuple(rotation.shape)}")
+        r = rotation.to(self.weight)
+        self.weight.copy_(r.T @ self.weight)
+        self.bias.copy_(self.bias @ r)
+        self.delta.copy_((rotation.double().pow(2).T @ self.delta.double()).to(self.delta))
+        return self
+
     def fit(
         self,
         x: Any,

@@ -1,0 +1,232 @@
+"""Online slow features: the frame window, aligned refits, and the agents built on them."""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from agents import SlownessCnnPolicy, SlownessPPO
+from agents.slowness_ppo import IndexedRolloutBuffer, time_order
+from experiments import evaluate, train
+from torch_sfa import HSFA, LayerConfig, VideoWindow, orthogonal_alignment, slowness_loss
+
+LAYERS = [LayerConfig(6, field=(4, 4), stride=(4, 4)), LayerConfig(8)]
+
+
+def _videos(n_streams: int, steps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(n_streams, steps, 12, 16, 3) uint8 drifting blobs and (n_streams, steps) starts."""
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[:12, :16]
+    pos = np.cumsum(rng.normal(0, 0.7, (n_streams, steps, 2)), axis=1) % [12, 16]
+    blob = np.exp(-((y - pos[..., :1, None]) ** 2 + (x - pos[..., 1:, None]) ** 2) / 8)
+    noise = rng.integers(0, 30, (n_streams, steps, 12, 16, 3))
+    frames = (blob[..., None] * 200 + noise).astype(np.uint8)
+    starts = rng.random((n_streams, steps)) < 0.02
+    return frames, starts
+
+
+def test_window_fit_equals_an_offline_fit_of_each_streams_video():
+    frames, starts = _videos(3, 400)
+    window = VideoWindow(capacity=3 * 300, n_streams=3, batch_size=64)
+    for t in range(400):  # one frame of every stream per step, as a VecEnv delivers them
+        window.add(frames[:, t], starts[:, t])
+    assert len(window) == 900
+    online = HSFA((3, 12, 16), LAYERS).fit(window, progress=False)
+    # offline: the last 300 frames of each stream, one after another, each a new episode
+    kept, kept_starts = frames[:, -300:], starts[:, -300:].copy()
+    kept_starts[:, 0] = True
+    offline = HSFA((3, 12, 16), LAYERS).fit(
+        kept.reshape(-1, 12, 16, 3), kept_starts.reshape(-1), progress=False
+    )
+    x = torch.as_tensor(frames[0, :50]).permute(0, 3, 1, 2)
+    torch.testing.assert_close(online(x), offline(x), rtol=1e-4, atol=1e-4)
+    # joining the streams without the starts would pair frames of different streams
+    joined = HSFA((3, 12, 16), LAYERS).fit(
+        kept.reshape(-1, 12, 16, 3), starts[:, -300:].reshape(-1), progress=False
+    )
+    assert not torch.allclose(online.layers[0].reduce.mean, joined.layers[0].reduce.mean) or (
+        not torch.allclose(online(x), joined(x), atol=1e-4)
+    )
+
+    restored = VideoWindow.from_state(window.state(), batch_size=64)
+    for (a, sa), (b, sb) in zip(window, restored, strict=True):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(sa, sb)
+    restored.add(frames[:, 0], starts[:, 0])  # and it goes on as the original would
+    window.add(frames[:, 0], starts[:, 0])
+    np.testing.assert_array_equal(window.latest(6), restored.latest(6))
+
+
+def test_window_rejects_frames_that_do_not_fit():
+    window = VideoWindow(capacity=10, n_streams=2)
+    with pytest.raises(ValueError, match=r"expected \(2, \.\.\.\) frames, one per stream"):
+        window.add(np.zeros((3, 4, 4, 3), np.uint8), [False] * 3)
+    window.add(np.zeros((2, 4, 4, 3), np.uint8), [True, False])
+    with pytest.raises(ValueError, match="frames of shape"):
+        window.add(np.zeros((2, 5, 4, 3), np.uint8), [False, False])
+    with pytest.raises(ValueError, match="less than one frame per stream"):
+        VideoWindow(capacity=1, n_streams=2)
+
+
+def test_alignment_undoes_a_rotation_and_rotating_the_hsfa_applies_one():
+    frames, starts = _videos(1, 600, seed=1)
+    hsfa = HSFA((3, 12, 16), LAYERS).fit(frames[0], starts[0], progress=False)
+    x = torch.as_tensor(frames[0, :200]).permute(0, 3, 1, 2)
+    before = hsfa(x)
+    q, _ = torch.linalg.qr(torch.randn(8, 8, generator=torch.Generator().manual_seed(0)))
+    delta = hsfa.delta_values.clone()
+    hsfa.rotate_outputs_(q)
+    after = hsfa(x)
+    inside = (before.abs() < 3.5).all(1)  # the top layer clips after the rotation
+    torch.testing.assert_close(after[inside], (before @ q)[inside], rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(hsfa.delta_values.sum(), delta.sum(), rtol=1e-5, atol=1e-6)
+    rotation = orthogonal_alignment(after, before)
+    torch.testing.assert_close(rotation, q.T, rtol=1e-3, atol=1e-3)
+    torch.testing.assert_close(rotation @ rotation.T, torch.eye(8), rtol=1e-5, atol=1e-5)
+
+
+class _Blobs(gym.Env):
+    """A tiny image task: random frames, episodes of 5 steps (so rollouts hold starts)."""
+
+    observation_space = spaces.Box(0, 255, (40, 40, 3), np.uint8)
+    action_space = spaces.Discrete(3)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.np_random.integers(0, 255, (40, 40, 3), dtype=np.uint8), {}
+
+    def step(self, action):
+        self.t += 1
+        frame = self.np_random.integers(0, 255, (40, 40, 3), dtype=np.uint8)
+        return frame, float(action == 1), self.t >= 5, False, {}
+
+
+def test_time_order_breaks_at_episode_starts_and_between_environments():
+    starts = np.zeros((4, 2), dtype=bool)  # 4 steps x 2 envs
+    starts[2, 0] = True
+    indices = np.array([5, 0, 7, 2, 1, 6, 3])  # env-major positions, 4 (env 1, step 0) missing
+    order, breaks = time_order(indices, 4, starts)
+    np.testing.assert_array_equal(indices[order], [0, 1, 2, 3, 5, 6, 7])
+    # 2 starts an episode, 5 follows a missing sample, nothing joins env 0 to env 1
+    np.testing.assert_array_equal(breaks, [True, False, True, False, True, False, False])
+
+
+def _first_gradients(model: SlownessPPO, coef: float) -> list[torch.Tensor]:
+    """The gradients of the first minibatch step of ``model.train()`` with ``coef``; the
+    parameters are restored afterwards."""
+    model.slowness_coef = coef
+    model.rollout_buffer.full = True  # train on the last rollout again
+    grads: list[list[torch.Tensor]] = []
+    hook = model.policy.optimizer.register_step_pre_hook(
+        lambda *_: grads.append([p.grad.clone() for p in model.policy.parameters()])
+    )
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    np.random.seed(0)  # the same minibatch order
+    model.train()
+    hook.remove()
+    with torch.no_grad():
+        for p, b in zip(model.policy.parameters(), before, strict=True):
+            p.copy_(b)
+    return grads[0]
+
+
+def test_the_slowness_loss_is_added_to_ppos_gradient_in_time_order():
+    model = SlownessPPO(
+        "CnnPolicy", DummyVecEnv([_Blobs] * 4), slowness_coef=0.5, n_steps=8, batch_size=16,
+        n_epochs=1, max_grad_norm=1e9, seed=0, device="cpu",
+    )  # fmt: skip
+    model.set_logger(configure(None, []))
+    model.learn(32)  # one rollout of 4 envs x 8 steps, one update
+    with_loss, without = _first_gradients(model, 0.5), _first_gradients(model, 0.0)
+    np.random.seed(0)
+    first = np.random.permutation(32)[:16]  # the first minibatch, as SB3 draws it
+    # what the auxiliary term's gradient should be: the rollout's features in time order
+    buffer = model.rollout_buffer
+    positions = np.sort(first)
+    obs = torch.as_tensor(buffer.observations[positions])  # flattened env-major by get()
+    env, step = np.divmod(positions, buffer.buffer_size)
+    starts = buffer.episode_starts[step, env].astype(bool) | (step == 0)
+    starts[1:] |= np.diff(positions) != 1
+    assert starts[1:].any() and not starts[1:].all()  # some differences kept, some not
+    policy = model.policy
+    policy.zero_grad()
+    loss = slowness_loss(policy.extract_features(obs), torch.as_tensor(starts))
+    (0.5 * loss).backward()
+    expected = [p.grad for p in policy.parameters()]
+    cnn = [i for i, (n, _) in enumerate(policy.named_parameters()) if "features_extractor" in n]
+    assert cnn
+    for i, (a, b, e) in enumerate(zip(with_loss, without, expected, strict=True)):
+        e = torch.zeros_like(a) if e is None else e
+        torch.testing.assert_close(a - b, e, rtol=1e-3, atol=1e-5, msg=f"parameter {i}")
+    assert any(e is not None and e.abs().sum() > 0 for e in (expected[i] for i in cnn))
+    # an agent saved and loaded keeps its coefficient and its indexed buffer
+    path = Path(tempfile.mkdtemp()) / "agent.zip"
+    model.slowness_coef = 0.5
+    model.save(path)
+    again = SlownessPPO.load(path, env=DummyVecEnv([_Blobs] * 4))
+    assert again.slowness_coef == 0.5 and isinstance(again.rollout_buffer, IndexedRolloutBuffer)
+    assert isinstance(PPO.load(path).policy, SlownessCnnPolicy)  # plain PPO acts with it too
+
+
+def _scalars(tb_dir: Path, tag: str) -> list[tuple[int, float]]:
+    logs = EventAccumulator(str(tb_dir))
+    logs.Reload()
+    return [(e.step, e.value) for e in logs.Scalars(tag)]
+
+
+def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_path):
+    run = tmp_path / "run"
+    args = ["--extractor", "hsfa-online", "--refit-at", "1024,1536", "--run-dir", str(run),
+            "--checkpoint-every", "1280", "--no-progress"]  # fmt: skip
+    train.main([*args, "--steps", "1280"])  # stops between the two fits
+    saved = json.loads((run / "online.json").read_text())
+    assert [r["step"] for r in saved["refits"]] == [1024] and saved["window"]
+    assert (run / "online_window.npz").is_file()
+    train.main([*args, "--steps", "2048", "--resume"])
+    saved = json.loads((run / "online.json").read_text())
+    # the second fit used the frames from before the resume too: 16 envs x (97 steps and the
+    # two resets)
+    assert [(r["step"], r["frames"]) for r in saved["refits"]] == [(1024, 1040), (1536, 1568)]
+    assert saved["refits"][1]["residual"] is not None and not saved["window"]
+    assert not (run / "online_window.npz").exists()  # freed after the last fit
+    refits = _scalars(run / "tb", "online/refits")
+    assert [s for s, v in refits if v == 1][0] == 1024 and refits[-1] == (2048, 2.0)
+    assert _scalars(run / "tb", "online/slowness")
+    # the saved agent acts on pixels through the last online hSFA
+    agent = PPO.load(run / "model.zip")
+    hsfa = HSFA.load(run / "online_hsfa.pt")
+    carried = agent.policy.features_extractor.model.state_dict()
+    assert carried.keys() == hsfa.state_dict().keys()
+    for key, value in hsfa.state_dict().items():
+        torch.testing.assert_close(carried[key], value, msg=key)
+    assert agent.num_timesteps == 2048
+    result = evaluate.main([str(run), "--episodes", "1", "--no-random"])
+    assert result["agent"]["mean"] > 0
+
+
+def test_online_and_slowness_options_are_checked(tmp_path, capsys):
+    base = ["--run-dir", str(tmp_path / "r"), "--steps", "20000", "--no-progress"]
+    cases = [
+        (["--extractor", "hsfa", "--refit-at", "1000"], "are for --extractor hsfa-online"),
+        (["--extractor", "hsfa-online", "--refit-at", "2000,1000"], "positive and ascending"),
+        (["--extractor", "hsfa-online", "--refit-at", "ten"], "comma-separated step counts"),
+        (["--extractor", "hsfa-online", "--refit-at", "30000"], "ends before the online"),
+        (["--extractor", "naturecnn", "--slowness-coef", "1"], "is for --extractor naturecnn-slow"),
+        (["--extractor", "naturecnn-slow", "--slowness-coef", "-1"], "finite and >= 0"),
+    ]
+    for extra, message in cases:
+        with pytest.raises(SystemExit):
+            train.main([*extra, *base])
+        assert message in capsys.readouterr().err, extra
