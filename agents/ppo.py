@@ -17,7 +17,7 @@ from .cnn import CustomCNN
 from .extractors import FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
 from .online import OnlineHSFAVecEnv, find_online
-from .slowness_ppo import SlownessPPO
+from .slowness_ppo import DEFAULT_SLOWNESS_COEF, SlownessPPO
 
 __all__ = [
     "ADAM_KWARGS",
@@ -43,7 +43,7 @@ FITTED_EXTRACTORS: dict[str, type[FittedFeaturesExtractor]] = {
 #: hsfa-online: an hSFA fitted on the agent's own frames while it trains (agents.online);
 #: naturecnn-slow: NatureCNN trained with PPO plus a slowness loss (agents.slowness_ppo)
 EXTRACTORS = ("hsfa", "pca", "customcnn", "naturecnn", "hsfa-online", "naturecnn-slow")
-DEFAULT_SLOWNESS_COEF = 0.1
+
 # SB3's Adam (eps 1e-5) as one fused kernel per update instead of a dozen per parameter:
 # the same algorithm, and about an eighth off PPO's update on the small MLP heads (torch >= 2.4
 # on CPU; saved zips record it)

@@ -4,7 +4,7 @@ Every gradient step minimises PPO's loss plus ``slowness_coef`` times
 :func:`torch_sfa.slowness_loss` of the encoder's features of that minibatch, taken in the
 rollout's time order, with no difference between two environments or across an episode start.
 
-    model = SlownessPPO("CnnPolicy", env, slowness_coef=0.1)   # NatureCNN + slowness
+    model = SlownessPPO("CnnPolicy", env, slowness_coef=0.01)   # NatureCNN + slowness
 
 SB3's PPO draws each minibatch from the rollout in shuffled order. :class:`IndexedRolloutBuffer`
 remembers which samples it drew; the policy puts their features back in time order and adds
@@ -26,12 +26,18 @@ from torch import Tensor
 from torch_sfa import slowness_loss
 
 __all__ = [
+    "DEFAULT_SLOWNESS_COEF",
     "IndexedRolloutBuffer",
     "SlownessCnnPolicy",
     "SlownessPPO",
     "add_to_objective",
     "time_order",
 ]
+
+
+#: the auxiliary loss's weight: at 0.01 it is of the order of PPO's own loss terms on
+#: StarMazeArm (slowness loss 1.3 to 5 over the first updates, PPO's loss about 0.015)
+DEFAULT_SLOWNESS_COEF = 0.01
 
 
 class IndexedRolloutBuffer(RolloutBuffer):
@@ -132,7 +138,9 @@ class SlownessPPO(PPO):
     each update's minibatches.
     """
 
-    def __init__(self, policy: Any, env: Any, slowness_coef: float = 0.1, **kwargs: Any) -> None:
+    def __init__(
+        self, policy: Any, env: Any, slowness_coef: float = DEFAULT_SLOWNESS_COEF, **kwargs: Any
+    ) -> None:
         if not np.isfinite(slowness_coef) or slowness_coef < 0:
             raise ValueError(f"slowness_coef must be finite and >= 0, got {slowness_coef}")
         self.slowness_coef = float(slowness_coef)
