@@ -159,7 +159,7 @@ SCALES = {
         Path("runs/medium"),
         Path("docs/results.md"),
         "300,000 PPO steps (the paper: 1M), 2 seeds (the paper: 5), StarMazeArm only",
-        extractors=("hsfa", "naturecnn", "hsfa-online", "naturecnn-slow"),
+        extractors=("hsfa-online", "naturecnn-slow", "hsfa", "naturecnn"),
     ),
     # the paper: 80,000 frames; 1M steps on StarMazeArm, 2M on the others; 5 seeds
     "paper": Scale(
