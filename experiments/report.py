@@ -241,7 +241,7 @@ def runs_table(runs: Sequence[Run], tag: str = TAG) -> list[str]:
     rows = [
         [
             run.env,
-            extractor_title(run.extractor),
+            extractor_title(run.extractor) + (f", {run.variant}" if run.variant else ""),
             run.rollout or "?",
             str(run.seed),
             f"{int(run.steps[-1]):,}",

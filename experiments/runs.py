@@ -357,6 +357,8 @@ class Run:
         rollout: how each update's 128 steps were collected: :data:`DEFAULT_ROLLOUT`
             ("16x8", 16 environments x 8 steps), "paper-exact" (1 x 128), or "NxS"; "" when
             the run has no run.json.
+        variant: the agent's own settings where they are not the defaults (e.g. "no
+            alignment" for an online hSFA, see :func:`variant_label`).
     """
 
     env: str
@@ -366,6 +368,7 @@ class Run:
     steps: np.ndarray
     values: np.ndarray
     rollout: str = ""
+    variant: str = ""
 
     @property
     def final(self) -> float:
@@ -373,16 +376,40 @@ class Run:
 
     @property
     def agent(self) -> str:
-        """The row this run belongs to: the extractor, with a rollout other than the default."""
-        if self.rollout in ("", DEFAULT_ROLLOUT):
-            return self.extractor
-        return f"{self.extractor}, {self.rollout}"
+        """The row this run belongs to: the extractor, with a rollout other than the default
+        and its variant."""
+        parts = [self.extractor]
+        if self.rollout not in ("", DEFAULT_ROLLOUT):
+            parts.append(self.rollout)
+        return ", ".join([*parts, *([self.variant] if self.variant else [])])
 
 
 def rollout_label(settings: dict[str, Any]) -> str:
     """ "paper-exact" for one environment x 128 steps, else "<n_envs>x<n_steps>" (run.json)."""
     n_envs, n_steps = settings.get("n_envs", 1), settings.get("ppo", {}).get("n_steps", 128)
     return "paper-exact" if (n_envs, n_steps) == (1, 128) else f"{n_envs}x{n_steps}"
+
+
+def variant_label(settings: dict[str, Any]) -> str:
+    """The agent settings of run.json that differ from their defaults, as a row label:
+    "no alignment, fits at 20k" for an online hSFA, "slowness 0.1" for NatureCNN + slowness,
+    "" for the defaults."""
+    from agents import DEFAULT_REFITS, DEFAULT_SLOWNESS_COEF, DEFAULT_WINDOW
+
+    parts = []
+    online = settings.get("online")
+    if isinstance(online, dict):
+        if not online.get("align", True):
+            parts.append("no alignment")
+        refit_at = list(online.get("refit_at", DEFAULT_REFITS))
+        if refit_at != list(DEFAULT_REFITS):
+            parts.append("fits at " + "/".join(f"{s / 1000:g}k" for s in refit_at))
+        if online.get("window", DEFAULT_WINDOW) != DEFAULT_WINDOW:
+            parts.append(f"window {online['window']:,}")
+    coef = settings.get("slowness_coef")
+    if isinstance(coef, (int, float)) and coef != DEFAULT_SLOWNESS_COEF:
+        parts.append(f"slowness {coef:g}")
+    return ", ".join(parts)
 
 
 def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
@@ -405,8 +432,8 @@ def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
     return steps, np.array([by_step[s] for s in steps], dtype=np.float64)
 
 
-def _identify(run_dir: Path) -> tuple[str, str, int, str] | None:
-    """(env, extractor, seed, rollout) from run.json, or from the folder's name."""
+def _identify(run_dir: Path) -> tuple[str, str, int, str, str] | None:
+    """(env, extractor, seed, rollout, variant) from run.json, or from the folder's name."""
     files = RunFiles(run_dir)
     if files.settings.exists():
         saved = files.read_settings()
@@ -415,11 +442,12 @@ def _identify(run_dir: Path) -> tuple[str, str, int, str] | None:
                 f"{files.settings}: 'seed' is {saved.get('seed')!r}, expected a whole number; "
                 "restore the file or remove the run"
             )
-        return short_name(saved["env"]), saved["extractor"], saved["seed"], rollout_label(saved)
+        env, extractor = short_name(saved["env"]), saved["extractor"]
+        return env, extractor, saved["seed"], rollout_label(saved), variant_label(saved)
     match = _RUN_NAME.match(run_dir.name)
     if match is None:
         return None
-    return short_name(match["env"]), match["extractor"], int(match["seed"]), ""
+    return short_name(match["env"]), match["extractor"], int(match["seed"]), "", ""
 
 
 def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
@@ -463,6 +491,7 @@ def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
         if len(steps) == 0:
             skipped.append(f"{run_dir}: no {tag} logged yet")
             continue
-        env, extractor, seed, rollout = identity
-        runs.append(Run(env, extractor, seed, run_dir, steps, values, rollout))
+        runs.append(
+            Run(identity[0], identity[1], identity[2], run_dir, steps, values, *identity[3:])
+        )
     return runs, skipped
