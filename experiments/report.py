@@ -33,7 +33,14 @@ from typing import Any
 import numpy as np
 
 from experiments.options import output_file, output_folder
-from experiments.registry import EXTRACTORS, LAYOUTS, TASKS, extractor_title, layout_title
+from experiments.registry import (
+    EXTRACTORS,
+    LAYOUTS,
+    PAPER_EXTRACTORS,
+    TASKS,
+    extractor_title,
+    layout_title,
+)
 from experiments.runs import DEFAULT_ROLLOUT, TAG, Run, find_runs, read_scalars, writing
 from torch_sfa.io import atomic_path
 
@@ -219,7 +226,7 @@ def paper_table() -> list[str]:
     rows = [
         [extractor_title(agent) if agent in EXTRACTORS else agent.capitalize()]
         + [_cell(*PAPER_TABLE[agent][env]) for env in TASKS]
-        for agent in (*EXTRACTORS, "random", "optimal")
+        for agent in (*PAPER_EXTRACTORS, "random", "optimal")
     ]
     return _markdown_table(["agent", *TASKS], rows)
 

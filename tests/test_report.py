@@ -256,3 +256,26 @@ def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: P
     (kept / "curve.json").write_text('{"steps": [1, 2], "values": [3]}')
     runs_found, skipped = find_runs(kept.parent)
     assert not runs_found and "curve.json is unreadable (2 steps but 1 values)" in skipped[0]
+
+
+def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
+    base = {"env": "MiniWorld-StarMazeArm-v0", "seed": 0, "n_envs": 16, "ppo": {"n_steps": 8}}
+    online = {"refit_at": [10000, 20000, 40000, 80000, 160000], "window": 80000, "align": True}
+    variants = {
+        "StarMazeArm_hsfa-online_s0": {"extractor": "hsfa-online", "online": online},
+        "noalign": {"extractor": "hsfa-online", "online": {**online, "align": False}},
+        "warmup": {"extractor": "hsfa-online", "online": {**online, "refit_at": [20000]}},
+        "slow": {"extractor": "naturecnn-slow", "slowness_coef": 0.1},
+    }
+    for i, (name, settings) in enumerate(variants.items()):
+        run = tmp_path / name
+        run.mkdir()
+        (run / "run.json").write_text(json.dumps(base | settings))
+        curve = {"trained_steps": 256, "steps": [128, 256], "values": [900.0, 100.0 + i]}
+        (run / "curve.json").write_text(json.dumps(curve))
+    table = report.results_table(find_runs(tmp_path)[0])
+    rows = [line.split(" | ")[0].lstrip("| ") for line in table[2:]]
+    assert rows[:4] == [
+        "hSFA online", "hSFA online, fits at 20k", "hSFA online, no alignment",
+        "NatureCNN + slowness, slowness 0.1",
+    ]  # fmt: skip

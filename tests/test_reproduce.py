@@ -16,7 +16,7 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from experiments import executor, reproduce, study
-from experiments.registry import EXTRACTORS, FITTED
+from experiments.registry import EXTRACTORS, FITTED, PAPER_EXTRACTORS
 from experiments.runs import Claim, ClaimedError, RunFiles, read_scalars
 
 
@@ -26,7 +26,7 @@ def test_small_plan_covers_the_study_and_skips_what_exists(tmp_path, monkeypatch
     steps = study.plan(scale)
     keys = [s.key for s in steps]
     assert len(set(keys)) == len(keys)
-    n_train = len(scale.tasks) * len(EXTRACTORS) * len(scale.seeds)
+    n_train = len(scale.tasks) * len(PAPER_EXTRACTORS) * len(scale.seeds)
     assert len(steps) == 6 + 6 + 6 + 2 * n_train + 3 + 1
     assert sum(s.kind == "train" for s in steps) == n_train
     known = set()
