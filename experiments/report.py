@@ -23,6 +23,7 @@ curves.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import sys
@@ -506,6 +507,13 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
     return "\n".join(lines)
 
 
+def up_to(run: Run, step: int) -> Run:
+    """``run`` as if it had been trained for ``step`` steps: its curve ends at the first
+    value logged at or after ``step`` (the update that reached it)."""
+    end = int(np.searchsorted(run.steps, step)) + 1
+    return dataclasses.replace(run, steps=run.steps[:end], values=run.values[:end])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m experiments.report",
@@ -537,6 +545,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="leave out (and list) runs that have not reached this many steps yet",
     )
     parser.add_argument(
+        "--at-steps",
+        type=int,
+        default=None,
+        help="compare runs at this step: each curve ends at its last value logged by then "
+        "(runs that have not reached it are left out and listed)",
+    )
+    parser.add_argument(
         "--section",
         default="results-table",
         help="name of the marked section of --out that the table replaces (default "
@@ -551,7 +566,10 @@ def main(argv: Sequence[str] | None = None) -> str:
     args = parser.parse_args(argv)
     if not args.runs and args.analyses is None:
         parser.error("name a folder of runs, or --analyses FOLDER, or both")
+    if args.at_steps is not None and args.at_steps < 1:
+        parser.error(f"--at-steps must be positive, got {args.at_steps}")
     img_dir = args.img_dir or args.out.parent / "img"
+    least = max(args.min_steps, args.at_steps or 0)
     runs, skipped = [], []
     for root in args.runs:
         try:
@@ -559,10 +577,10 @@ def main(argv: Sequence[str] | None = None) -> str:
         except FileNotFoundError as err:
             parser.error(str(err))
         for run in found:
-            if int(run.steps[-1]) >= args.min_steps:
-                runs.append(run)
+            if int(run.steps[-1]) >= least:
+                runs.append(run if args.at_steps is None else up_to(run, args.at_steps))
             else:
-                skipped.append(f"{run.path}: at step {int(run.steps[-1]):,} of {args.min_steps:,}")
+                skipped.append(f"{run.path}: at step {int(run.steps[-1]):,} of {least:,}")
         skipped += passed_over
     folders = ", ".join(map(str, args.runs))
     if not runs and args.analyses is None:

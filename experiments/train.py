@@ -20,6 +20,14 @@ paper's literal setting, one environment x 128 steps in this process. A run dire
                       experiments.report needs when the agent and logs are not kept
     monitor/          per-episode lengths and rewards (SB3 Monitor csv)
     feature_model.pt  with --precompute-features: the fitted model the features come from
+                      (hsfa-online: the last online hSFA)
+    online.json, online_hsfa.pt, online_window.npz
+                      hsfa-online: the online hSFA's state at the last checkpoint (the
+                      window only while fits remain)
+
+--extractor hsfa-online needs no data or model file: an hSFA is fitted on the agent's own
+frames after the steps of --refit-at (agents.OnlineHSFAVecEnv); --extractor naturecnn-slow
+trains NatureCNN with PPO plus --slowness-coef x a slowness loss (agents.SlownessPPO).
 
 --resume continues a run from its checkpoint: the step count and the TensorBoard curves go on
 where the checkpoint left them. A run stopped by Ctrl-C, SIGTERM or a dead environment worker
@@ -301,14 +309,15 @@ def _resume(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
     now = _settings(args)
     # runs from before the setting was recorded had n_steps 128, so one env was paper-exact
     saved.setdefault("paper_exact", saved.get("n_envs") == 1)
-    for key in ("env", "extractor", "precompute_features", "trainable", "n_envs", "paper_exact"):
-        if saved[key] != now[key]:
+    keys = ("env", "extractor", "precompute_features", "trainable", "n_envs", "paper_exact")
+    for key in (*keys, "online", "slowness_coef"):
+        if saved.get(key) != now.get(key):
             own = ""
             if key in ("n_envs", "paper_exact"):
                 flag = "--paper-exact" if saved["paper_exact"] else f"--n-envs {saved['n_envs']}"
                 own = f" ({flag})"
             raise ValueError(
-                f"{run.root} is a run with {key}={saved[key]!r}, not {now[key]!r}; "
+                f"{run.root} is a run with {key}={saved.get(key)!r}, not {now.get(key)!r}; "
                 f"resume it with its own settings{own} or choose another --run-dir"
             )
     if args.extractor == "naturecnn-slow":
