@@ -72,6 +72,9 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
         architecture: builds the unfitted network for (C, H, W) input (default
             :meth:`torch_sfa.HSFA.paper`).
         device: where the hSFA runs.
+        fit_threads: torch CPU threads for the fits (default: as many as the process has);
+            the environments wait while the hSFA is fitted, so the cores their workers
+            use are free.
 
     Observations: (n_envs, n_features) float32; zeros before the first fit.
     """
@@ -84,8 +87,12 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
         align: bool = True,
         architecture: Callable[[tuple[int, int, int]], HSFA] = HSFA.paper,
         device: torch.device | str = "cpu",
+        fit_threads: int | None = None,
     ) -> None:
         refit_at = [int(s) for s in refit_at]
+        if fit_threads is not None and fit_threads < 1:
+            raise ValueError(f"fit_threads must be at least 1, got {fit_threads}")
+        self.fit_threads = fit_threads
         if not refit_at or refit_at[0] < 1 or any(np.diff(refit_at) <= 0):
             raise ValueError(
                 f"refit_at must be ascending positive step counts, got {refit_at}; e.g. "
@@ -152,7 +159,12 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
             )
         began = time.perf_counter()
         network = self.architecture(self.input_shape).to(self.device)
-        network.fit(self.window, progress=False)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(self.fit_threads or threads)
+        try:
+            network.fit(self.window, progress=False)
+        finally:
+            torch.set_num_threads(threads)
         record: dict[str, float | None] = {
             "step": self.steps, "frames": len(self.window), "residual": None
         }  # fmt: skip

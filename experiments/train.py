@@ -413,8 +413,14 @@ def _train(
             wrap=_feature_wrap(args, feature_model),
         )
         if args.extractor == "hsfa-online":
+            # the fits may use the cores of the worker processes, which wait meanwhile
             env = OnlineHSFAVecEnv(
-                env, args.refit_at, args.window, not args.no_align, device=get_device(args.device)
+                env,
+                args.refit_at,
+                args.window,
+                not args.no_align,
+                device=get_device(args.device),
+                fit_threads=max(args.threads or 1, args.rollout.workers),
             )
             if resuming:
                 env.load_state(run.root)
