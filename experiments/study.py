@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import fnmatch
 import heapq
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -259,6 +259,38 @@ def _best_run(runs_root: Path, task: str, extractor: str, seeds: Sequence[int]) 
     raise FileNotFoundError(f"no {extractor} run on {task} under {runs_root}")
 
 
+def _best_agent_analyses(
+    scale: Scale, extractor: str, rate: str, flags: Sequence[str]
+) -> Iterator[Step]:
+    """For each layout with a task that trains ``extractor``: analyse its best agent's features."""
+    if extractor not in scale.extractors:
+        return
+    title = EXTRACTORS[extractor].title
+    for layout in scale.layouts:
+        task = next((t for t in scale.tasks if TASKS[t].layout.name == layout), None)
+        if task is None:  # no agent trained there
+            continue
+        out = scale.path("reports", f"{layout}_{extractor}")
+        data = scale.path("data", f"{layout}_test.npz")
+
+        def args(task: str = task, out: Path = out, data: Path = data) -> list[str]:
+            best = _best_run(scale.runs, task, extractor, scale.seeds)
+            return ["experiments.analyze", "--extractor", extractor, "--model", str(best),
+                    "--data", str(data), "--out", str(out), *flags]  # fmt: skip
+
+        yield Step(
+            f"analyze/{layout}/{extractor}",
+            f"analyze the best {title} agent of {task} on {layout}",
+            args,
+            out / "summary.json",
+            scale.frames / RATES[rate] + STARTUP_S,
+            needs=(
+                f"collect/{layout}/test",
+                *(f"train/{task}/{extractor}/s{seed}" for seed in scale.seeds),
+            ),
+        )
+
+
 def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
     """The steps of the study at ``scale``, each after the steps it needs."""
     steps: list[Step] = []
@@ -364,58 +396,15 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                     )
                 )
     analyses = [s.key for s in steps if s.kind == "analyze"]
-    for layout in scale.layouts:  # the online hSFA's features, beside the fitted one's
-        task = next((t for t in scale.tasks if TASKS[t].layout.name == layout), None)
-        if task is None or "hsfa-online" not in scale.extractors:
-            continue
-        out = scale.path("reports", f"{layout}_hsfa-online")
-        data = scale.path("data", f"{layout}_test.npz")
-
-        def online_args(task: str = task, out: Path = out, data: Path = data) -> list[str]:
-            best = _best_run(scale.runs, task, "hsfa-online", scale.seeds)
-            return ["experiments.analyze", "--extractor", "hsfa-online", "--model", str(best),
-                    "--data", str(data), "--out", str(out), "--per-layer"]  # fmt: skip
-
-        analyses.append(f"analyze/{layout}/hsfa-online")
-        steps.append(
-            Step(
-                analyses[-1],
-                f"analyze the best online hSFA of {task} on {layout}",
-                online_args,
-                out / "summary.json",
-                scale.frames / RATES["analyze_hsfa"] + STARTUP_S,
-                needs=(
-                    f"collect/{layout}/test",
-                    *(f"train/{task}/hsfa-online/s{seed}" for seed in scale.seeds),
-                ),
-            )
-        )
-    for layout in scale.layouts:
-        task = next((t for t in scale.tasks if TASKS[t].layout.name == layout), None)
-        if task is None or "naturecnn" not in scale.extractors:  # no agent trained there
-            continue
-        out = scale.path("reports", f"{layout}_naturecnn")
-        data = scale.path("data", f"{layout}_test.npz")
-
-        def args(task: str = task, out: Path = out, data: Path = data) -> list[str]:
-            best = _best_run(scale.runs, task, "naturecnn", scale.seeds)
-            return ["experiments.analyze", "--extractor", "naturecnn", "--model", str(best),
-                    "--data", str(data), "--out", str(out)]  # fmt: skip
-
-        analyses.append(f"analyze/{layout}/naturecnn")
-        steps.append(
-            Step(
-                analyses[-1],
-                f"analyze the best NatureCNN agent of {task} on {layout}",
-                args,
-                out / "summary.json",
-                scale.frames / RATES["analyze_naturecnn"] + STARTUP_S,
-                needs=(
-                    f"collect/{layout}/test",
-                    *(f"train/{task}/naturecnn/s{seed}" for seed in scale.seeds),
-                ),
-            )
-        )
+    # the features of the best agent of each trained layout: the online hSFA beside the
+    # fitted one's, NatureCNN's as the paper shows them
+    for extractor, rate, flags in (
+        ("hsfa-online", "analyze_hsfa", ["--per-layer"]),
+        ("naturecnn", "analyze_naturecnn", []),
+    ):
+        for step in _best_agent_analyses(scale, extractor, rate, flags):
+            analyses.append(step.key)
+            steps.append(step)
     steps.append(
         Step(
             "report",
