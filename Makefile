@@ -105,13 +105,16 @@ compare-schedules: $(STARMAZE_HSFA) | $(STAMP)  ## default rollout vs --paper-ex
 # Plan only: $(PY) -m experiments.reproduce --scale paper --dry-run --cores 64
 ADDRESS ?=
 STUDY_FLAGS = $(if $(ADDRESS),--address $(ADDRESS),)
-.PHONY: reproduce reproduce-medium reproduce-small reproduce-smoke results
+.PHONY: reproduce reproduce-medium reproduce-online reproduce-small reproduce-smoke results
 
 reproduce: $(STAMP)  ## the whole study at the paper's size (80k frames, 5 seeds, 1-2M steps: days on a CPU)
 	$(PY) -m experiments.reproduce --scale paper $(STUDY_FLAGS)
 
 reproduce-medium: $(STAMP)  ## the StarMaze tasks, 4 extractors x 3 seeds x 300k steps, into docs/results.md (hours)
 	$(PY) -m experiments.reproduce --scale medium $(STUDY_FLAGS)
+
+reproduce-online: $(STAMP)  ## no dataset: online hSFA and NatureCNN + slowness beside hSFA and NatureCNN, StarMazeArm, 2 seeds x 300k steps (hours)
+	$(PY) -m experiments.reproduce --scale online $(STUDY_FLAGS)
 
 reproduce-small: $(STAMP)  ## the study at reduced size (20k frames, 2 seeds, 15k steps)
 	$(PY) -m experiments.reproduce --scale small $(STUDY_FLAGS)
