@@ -13,11 +13,14 @@ system; see :mod:`experiments.executor`).
 
 A step whose output exists is skipped, training resumes from its checkpoint, and a failed
 step (its log and the command to rerun it are printed) stops only the steps that need it, so
-rerunning the study continues where it stopped. Scales:
+rerunning the study continues where it stopped; ``--only GLOB`` runs part of it (the
+matching steps and what they need). Scales:
 
     smoke    1,000 frames, 512 PPO steps, StarMazeArm, 1 seed     (minutes; measures nothing)
     small    20,000 frames, 15,000 steps, all four tasks, 2 seeds
     medium   the paper's 80,000 frames, 300,000 steps, StarMazeArm and StarMazeRandom, 3 seeds
+    online   no dataset: hSFA online and NatureCNN + slowness beside hSFA and NatureCNN,
+             300,000 steps, StarMazeArm, 2 seeds (shares medium's runs)
     paper    80,000 frames, 1M (StarMazeArm) / 2M steps, all four tasks, 5 seeds: days on a CPU
 
 smoke and small keep their data, models, runs and report under ``smoke/`` and ``small/``
