@@ -18,7 +18,9 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from agents import SlownessCnnPolicy, SlownessPPO
 from agents.slowness_ppo import IndexedRolloutBuffer, time_order
-from experiments import evaluate, train
+from envs.collect import collect
+from envs.dataset import write_dataset
+from experiments import analyze, evaluate, train
 from torch_sfa import HSFA, LayerConfig, VideoWindow, orthogonal_alignment, slowness_loss
 
 LAYERS = [LayerConfig(6, field=(4, 4), stride=(4, 4)), LayerConfig(8)]
@@ -214,6 +216,14 @@ def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_
     assert agent.num_timesteps == 2048
     result = evaluate.main([str(run), "--episodes", "1", "--no-random"])
     assert result["agent"]["mean"] > 0
+    # its features are analysed from the run folder, as an hSFA's, under their own name
+    data, _ = collect("MiniWorld-StarMaze-v0", 400, seed=1, progress=False)
+    write_dataset(tmp_path / "test.npz", data)
+    summary = analyze.main(["--extractor", "hsfa-online", "--model", str(run), "--data",
+                            str(tmp_path / "test.npz"), "--out", str(tmp_path / "an"),
+                            "--per-layer", "--knn-neighbors", "5"])  # fmt: skip
+    assert summary["extractor"] == "hsfa-online" and len(summary["heading_by_layer"]) == 3
+    assert summary["model"] == str(run)
 
 
 def test_online_and_slowness_options_are_checked(tmp_path, capsys):
