@@ -15,8 +15,10 @@ see docs/agents.md for the options that were measured.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
+import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -109,6 +111,11 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
             )
         self.refit_at, self.align = refit_at, align
         self.window: VideoWindow | None = VideoWindow(window, venv.num_envs)
+        if self.window.length * venv.num_envs < self.min_frames:
+            raise ValueError(
+                f"a window of {window} frames ({self.window.length} per environment) is "
+                f"fewer than the {self.min_frames} frames the hSFA needs; keep more frames"
+            )
         self.extractor: HSFAExtractor | None = None
         self.steps = 0  # environment steps seen (all environments)
         self.refits: list[dict[str, float | None]] = []  # one record per fit
@@ -201,13 +208,15 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
         if self.window is None:  # no fits left: a saved window is stale
             (folder / "online_window.npz").unlink(missing_ok=True)
         else:
-            state = self.window.state()
+            state = {**self.window.state(), "steps": self.steps}
             with atomic_path(folder / "online_window.npz") as tmp, open(tmp, "wb") as f:
                 arrays = {k: v for k, v in state.items() if v is not None}
                 np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
         if self.hsfa is not None:
             self.hsfa.save(folder / "online_hsfa.pt")
+        # written last, naming what the files before it hold: load_state checks they match
         meta = {
+            "hsfa_sha256": None if self.hsfa is None else _sha256(folder / "online_hsfa.pt"),
             "steps": self.steps,
             "refit_at": self.refit_at,
             "align": self.align,
@@ -218,27 +227,43 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
             tmp.write_text(json.dumps(meta, indent=2) + "\n")
 
     def load_state(self, folder: Path) -> None:
-        """Continue from what :meth:`save_state` wrote into ``folder``."""
+        """Continue from what :meth:`save_state` wrote into ``folder``; ValueError, naming
+        the file, if a file is missing, damaged, or from another save than online.json."""
+        meta_path = folder / "online.json"
         try:
-            meta = json.loads((folder / "online.json").read_text())
-            self.steps, self.refits = int(meta["steps"]), list(meta["refits"])
-        except (OSError, ValueError, KeyError, TypeError) as err:
+            meta = json.loads(meta_path.read_text())
+            steps, refits, keeps_window = int(meta["steps"]), list(meta["refits"]), meta["window"]
+            if refits:
+                hsfa_path = folder / "online_hsfa.pt"
+                if _sha256(hsfa_path) != meta["hsfa_sha256"]:
+                    raise ValueError(f"{hsfa_path} is not the hSFA that online.json names")
+                network = HSFA.load(hsfa_path, map_location=self.device)
+            window = None
+            if keeps_window:
+                with np.load(folder / "online_window.npz") as saved:
+                    state = {k: saved[k] for k in saved.files}
+                if int(state.pop("steps")) != steps:
+                    raise ValueError(f"{folder / 'online_window.npz'} is from another step")
+                state.setdefault("frames", None)
+                window = VideoWindow.from_state(state)
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as err:
             raise ValueError(
-                f"{folder / 'online.json'} is missing or unreadable ({err}): the run's online "
-                "hSFA cannot be restored; start the run afresh"
+                f"the online hSFA's state in {folder} cannot be restored ({err}); the run "
+                "was stopped while saving it, or its files were changed: start the run afresh"
             ) from None
-        if self.refits:
-            network = HSFA.load(folder / "online_hsfa.pt", map_location=self.device)
+        self.steps, self.refits, self.window = steps, refits, window
+        if refits:
             self.extractor = HSFAExtractor(
                 self.venv.observation_space, network, normalized_image=True
             ).to(self.device)
-        if meta["window"]:
-            with np.load(folder / "online_window.npz") as saved:
-                state = {k: saved[k] for k in saved.files}
-            state.setdefault("frames", None)
-            self.window = VideoWindow.from_state(state)
-        else:
-            self.window = None
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 class _RunningSlowness:

@@ -160,7 +160,11 @@ def make_ppo(
     algorithm: Callable[..., PPO] = PPO
     if extractor == "hsfa-online":
         if find_online(env) is None:
-            env = OnlineHSFAVecEnv(env, **(online or {}), device=get_device(device))
+            env = OnlineHSFAVecEnv(env, **{"device": get_device(device), **(online or {})})
+        elif online is not None:
+            raise ValueError(
+                "env already holds an OnlineHSFAVecEnv: configure it there, not by online="
+            )
         policy = "MlpPolicy"
     elif extractor == "naturecnn-slow":
         policy, algorithm = "CnnPolicy", partial(SlownessPPO, slowness_coef=slowness_coef)

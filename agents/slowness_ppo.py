@@ -113,7 +113,7 @@ class SlownessCnnPolicy(ActorCriticCnnPolicy):
         values, log_prob, entropy = super().evaluate_actions(obs, actions)
         rollout = self.rollout
         if self.slowness_coef and rollout is not None and rollout.last_indices is not None:
-            features = self._features
+            features, self._features = self._features, None  # no graph kept past the update
             if isinstance(features, tuple):  # separate actor and critic extractors: the actor's
                 features = features[0]
             order, starts = time_order(

@@ -548,8 +548,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--at-steps",
         type=int,
         default=None,
-        help="compare runs at this step: each curve ends at its last value logged by then "
-        "(runs that have not reached it are left out and listed)",
+        help="compare runs at this step: each curve ends at the first value logged at or "
+        "after it, the update that reached it (runs that have not are left out and listed); "
+        "evaluations are of the final agents",
     )
     parser.add_argument(
         "--section",

@@ -250,7 +250,11 @@ def _best_run(runs_root: Path, task: str, extractor: str, seeds: Sequence[int]) 
     from experiments.runs import find_runs
 
     runs, _ = find_runs(runs_root)
-    candidates = [r for r in runs if r.env == task and r.extractor == extractor]
+    candidates = [
+        r
+        for r in runs
+        if (r.env, r.extractor, r.agent) == (task, extractor, extractor) and r.seed in seeds
+    ]  # the study's own runs: its seeds, default settings and rollout
     if candidates:
         return min(candidates, key=lambda r: r.final).path
     first = runs_root / run_name(task, extractor, seeds[0])

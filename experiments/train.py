@@ -304,7 +304,8 @@ def _feature_wrap(args: argparse.Namespace, model: Path) -> Callable[[VecEnv], V
     )
 
 
-def _resume(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
+def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
+    """ValueError unless the run in ``run`` was trained with the settings asked for now."""
     saved = run.read_settings()
     now = _settings(args)
     # runs from before the setting was recorded had n_steps 128, so one env was paper-exact
@@ -320,9 +321,19 @@ def _resume(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
                 f"{run.root} is a run with {key}={saved.get(key)!r}, not {now.get(key)!r}; "
                 f"resume it with its own settings{own} or choose another --run-dir"
             )
-    if args.extractor == "naturecnn-slow":
-        return load_agent(run.training_state(), env=env, device=args.device, cls=SlownessPPO)
-    return load_agent(run.training_state(), env=env, device=args.device)
+
+
+def _resume(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
+    cls = SlownessPPO if args.extractor == "naturecnn-slow" else None
+    model = load_agent(run.training_state(), env=env, device=args.device, cls=cls)
+    online = env if isinstance(env, OnlineHSFAVecEnv) else None
+    if online is not None and online.steps != model.num_timesteps:
+        raise ValueError(
+            f"{run.root}: the online hSFA's state is from step {online.steps:,} but the "
+            f"checkpoint from step {model.num_timesteps:,} (the run was stopped while it "
+            "saved them); continue is not possible: start the run afresh in another --run-dir"
+        )
+    return model
 
 
 def _purge_logs_after(tb_dir: Path, step: int) -> None:
@@ -400,6 +411,11 @@ def _train(
     if args.resume and latest is None and args.model is not None and not args.model.is_file():
         parser.error(f"nothing to resume in {run.root}, and no fitted model at {args.model}")
 
+    if resuming:
+        try:
+            _check_resumable(args, run)
+        except ValueError as err:
+            parser.error(str(err))
     try:
         feature_model = run.feature_model if resuming else args.model
         env = make_env(
@@ -423,7 +439,11 @@ def _train(
                 fit_threads=max(args.threads or 1, args.rollout.workers),
             )
             if resuming:
-                env.load_state(run.root)
+                try:
+                    env.load_state(run.root)
+                except ValueError:
+                    env.close()
+                    raise
     except (ValueError, FileNotFoundError, TypeError, WorkerDiedError) as err:
         parser.error(str(err))
     try:

@@ -16,7 +16,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from agents import SlownessCnnPolicy, SlownessPPO
+from agents import OnlineHSFAVecEnv, SlownessCnnPolicy, SlownessPPO
 from agents.slowness_ppo import IndexedRolloutBuffer, time_order
 from envs.collect import collect
 from envs.dataset import write_dataset
@@ -198,7 +198,7 @@ def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_
     assert (run / "online_window.npz").is_file()
     train.main([*args, "--steps", "2048", "--resume"])
     saved = json.loads((run / "online.json").read_text())
-    # the second fit used the frames from before the resume too: 16 envs x (97 steps and the
+    # the second fit used the frames from before the resume too: 16 envs x (96 steps and the
     # two resets)
     assert [(r["step"], r["frames"]) for r in saved["refits"]] == [(1024, 1040), (1536, 1568)]
     assert saved["refits"][1]["residual"] is not None and not saved["window"]
@@ -240,3 +240,40 @@ def test_online_and_slowness_options_are_checked(tmp_path, capsys):
         with pytest.raises(SystemExit):
             train.main([*extra, *base])
         assert message in capsys.readouterr().err, extra
+
+
+def _small_hsfa(shape: tuple[int, int, int]) -> HSFA:
+    return HSFA(shape, [LayerConfig(6, field=(8, 8), stride=(8, 8)), LayerConfig(8)])
+
+
+def test_online_state_round_trips_and_a_mismatched_save_is_refused(tmp_path):
+    def wrapped(**kwargs) -> OnlineHSFAVecEnv:
+        env = DummyVecEnv([_Blobs] * 4)
+        env.seed(0)
+        return OnlineHSFAVecEnv(env, (400, 800, 1200), architecture=_small_hsfa, **kwargs)
+
+    online = wrapped(window=600)
+    obs = online.reset()
+    assert not obs.any()  # zeros before the first fit
+    for _ in range(210):  # 840 steps: two fits
+        obs, *_ = online.step(np.zeros(4, dtype=int))
+    assert [r["step"] for r in online.refits] == [400, 800]
+    assert online.refits[1]["residual"] is not None and len(online.window) == 600
+    online.save_state(tmp_path)
+    again = wrapped(window=600)
+    again.load_state(tmp_path)
+    frames = np.stack([_Blobs().reset(seed=i)[0] for i in range(5)])
+    np.testing.assert_array_equal(again.features(frames), online.features(frames))
+    assert again.steps == 840 and len(again.window) == 600
+    for (a, _), (b, _) in zip(online.window, again.window, strict=True):
+        np.testing.assert_array_equal(a, b)
+    # a window saved at another step than online.json names is refused, naming the folder
+    meta = json.loads((tmp_path / "online.json").read_text())
+    (tmp_path / "online.json").write_text(json.dumps({**meta, "steps": 820}))
+    with pytest.raises(ValueError, match="online_window.npz is from another step"):
+        wrapped(window=600).load_state(tmp_path)
+    (tmp_path / "online.json").write_text(json.dumps({**meta, "hsfa_sha256": "0" * 64}))
+    with pytest.raises(ValueError, match="is not the hSFA that online.json names"):
+        wrapped(window=600).load_state(tmp_path)
+    with pytest.raises(ValueError, match="fewer than the .* frames the hSFA needs"):
+        wrapped(window=8)

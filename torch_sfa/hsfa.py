@@ -105,7 +105,8 @@ class HSFA(nn.Module):
 
     @property
     def delta_values(self) -> Tensor:
-        """(out_features,) delta values of the outputs on the training data, ascending."""
+        """(out_features,) delta values of the outputs on the training data, ascending
+        (unless the outputs were rotated since, :meth:`rotate_outputs_`)."""
         return self.layers[-1].extract.delta
 
     def requires_grad_(self, requires_grad: bool = True) -> HSFA:
@@ -328,8 +329,9 @@ class HSFA(nn.Module):
     @torch.no_grad()
     def rotate_outputs_(self, rotation: Tensor) -> HSFA:
         """Make the network's features ``features @ rotation``, ``rotation`` orthogonal (F, F),
-        by rotating the top SFA (see :meth:`SlowFeatureAnalysis.rotate_`); e.g. to align a
-        refit with earlier features (:func:`torch_sfa.orthogonal_alignment`)."""
+        by rotating the top SFA before its clipping (see :meth:`SlowFeatureAnalysis.rotate_`;
+        the clipped outputs change where a feature or its rotation passes the bound); e.g.
+        to align a refit with earlier features (:func:`torch_sfa.orthogonal_alignment`)."""
         top = self.layers[-1]
         top.extract.rotate_(rotation)
         top.fold_weights()

@@ -92,7 +92,8 @@ class VideoWindow:
                 yield self.frames[stream, slots], starts[i : i + self.batch_size]
 
     def latest(self, n: int) -> np.ndarray:
-        """The ``n`` most recent frames (fewer if fewer are kept), all streams: (m, *frame)."""
+        """About the ``n`` most recent frames, the same number from each stream (at least
+        one each; fewer if fewer are kept): (m, *frame_shape)."""
         if self.frames is None:
             raise ValueError("the window is empty")
         order = self._order()[-max(1, n // self.n_streams) :]

@@ -226,8 +226,9 @@ class SlowFeatureAnalysis(FittedModule):
     @torch.no_grad()
     def rotate_(self, rotation: Tensor) -> SlowFeatureAnalysis:
         """Make the outputs ``y @ rotation`` (an orthogonal (F, F) matrix keeps them
-        decorrelated with unit variance). The delta values become those of the rotated
-        features, ``diag(R^T diag(delta) R)``, and are no longer sorted."""
+        decorrelated with unit variance; other matrices are not refused, but the delta
+        values then mean little). The delta values become those of the rotated features,
+        ``diag(R^T diag(delta) R)``, and are no longer sorted."""
         f = self.n_components
         if rotation.shape != (f, f):
             raise ValueError(f"expected a ({f}, {f}) rotation, got {tuple(rotation.shape)}")
