@@ -44,6 +44,7 @@ from experiments.executor import (
     check_address,
     execute,
 )
+from experiments.options import positive_int
 from experiments.runs import Claim, ClaimedError
 from experiments.study import SCALES, describe, plan, select
 
@@ -60,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--dry-run", action="store_true", help="print the plan and stop")
     parser.add_argument(
         "--cores",
-        type=int,
+        type=positive_int,
         action="append",
         help="also print the expected time on N cores (repeatable)",
     )
@@ -77,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="a running Ray cluster, HOST:PORT or 'auto' (default: a local Ray on this machine)",
     )
     parser.add_argument(
-        "--cpus", type=int, default=None, help="CPUs of the local Ray (default: all)"
+        "--cpus", type=positive_int, default=None, help="CPUs of the local Ray (default: all)"
     )
     parser.add_argument(
         "--collect-workers", type=int, default=1, help="processes per data collection"
@@ -92,9 +93,6 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
     """Run the study; returns how each step that was to run ended."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    for name, value in (("--cores", min(args.cores or [1])), ("--cpus", args.cpus or 1)):
-        if value < 1 or (name == "--cpus" and args.cpus == 0):
-            parser.error(f"{name} must be positive, got {0 if args.cpus == 0 else value}")
     if not 1 <= args.collect_workers <= (os.cpu_count() or 1) * 4:
         parser.error(
             f"--collect-workers must be between 1 and {(os.cpu_count() or 1) * 4} (four per "

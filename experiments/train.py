@@ -73,7 +73,13 @@ from agents import (
     make_ppo,
     pixel_agent,
 )
-from experiments.options import output_folder, random_seed, torch_device
+from experiments.options import (
+    non_negative_float,
+    output_folder,
+    positive_int,
+    random_seed,
+    torch_device,
+)
 from experiments.registry import EXTRACTORS, default_model_path
 from experiments.runs import ClaimedError, RunFiles, claim_run, default_run_dir, load_agent
 from experiments.vec_env import VEC_ENVS, make_env, task_ids
@@ -152,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--window",
-        type=int,
+        type=positive_int,
         default=DEFAULT_WINDOW,
         help=f"hsfa-online: the latest frames the fits use (default {DEFAULT_WINDOW:,})",
     )
@@ -163,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--slowness-coef",
-        type=float,
+        type=non_negative_float,
         default=None,
         help="naturecnn-slow: weight of the auxiliary slowness loss "
         f"(default {DEFAULT_SLOWNESS_COEF})",
@@ -248,8 +254,6 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         )
     if args.slowness_coef is not None and args.extractor != "naturecnn-slow":
         parser.error("--slowness-coef is for --extractor naturecnn-slow")
-    if args.slowness_coef is not None and not (0 <= args.slowness_coef < float("inf")):
-        parser.error(f"--slowness-coef must be finite and >= 0, got {args.slowness_coef}")
     if args.run_dir is None:
         args.run_dir = default_run_dir(args.env, args.extractor, args.seed)
 

@@ -461,7 +461,7 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.report", ["badruns", "--out", "r.md"], "run.json is not a run's settings"),
     ("experiments.train", ["--seed", "-1"], "a seed must be in 0 .. 2**32 - 1, got -1"),
     ("experiments.analyze", [*_PCA_ANALYSIS, "--batch-size", "0"], "must be at least 1, got 0"),
-    ("experiments.reproduce", ["--cpus", "0", "--dry-run"], "--cpus must be positive, got 0"),
+    ("experiments.reproduce", ["--cpus", "0", "--dry-run"], "--cpus: must be at least 1, got 0"),
     ("envs.collect", ["--seed", "-1", "--out", "c.npz"], "--seed must be in 0 .. 2**32 - 1"),
     ("envs.collect", ["--steps", "10" + "0" * 12, "--out", "c.npz"], "GiB of memory but this"),
     ("envs.baselines", ["--seed", "-1"], "--seed must be in 0 .. 2**32"),

@@ -234,7 +234,7 @@ def test_online_and_slowness_options_are_checked(tmp_path, capsys):
         (["--extractor", "hsfa-online", "--refit-at", "ten"], "comma-separated step counts"),
         (["--extractor", "hsfa-online", "--refit-at", "30000"], "ends before the online"),
         (["--extractor", "naturecnn", "--slowness-coef", "1"], "is for --extractor naturecnn-slow"),
-        (["--extractor", "naturecnn-slow", "--slowness-coef", "-1"], "finite and >= 0"),
+        (["--extractor", "naturecnn-slow", "--slowness-coef", "-1"], "finite number >= 0"),
     ]
     for extra, message in cases:
         with pytest.raises(SystemExit):

@@ -156,7 +156,7 @@ def test_bad_scale_address_and_busy_runs_folder_fail_before_any_work(tmp_path, m
     assert not Path("data").exists()  # nothing ran
     with pytest.raises(SystemExit):
         reproduce.main(["--scale", "smoke", "--dry-run", "--cores", "0"])
-    assert "--cores must be positive" in capsys.readouterr().err
+    assert "argument --cores: must be at least 1, got 0" in capsys.readouterr().err
 
 
 def test_study_lock_takes_over_the_claim_of_a_dead_process(tmp_path):
