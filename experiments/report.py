@@ -545,6 +545,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="leave out (and list) runs that have not reached this many steps yet",
     )
     parser.add_argument(
+        "--extractors",
+        type=lambda text: text.split(","),
+        default=None,
+        metavar="NAME,NAME",
+        help="table only these agents (e.g. hsfa,hsfa-online); default all",
+    )
+    parser.add_argument(
         "--at-steps",
         type=int,
         default=None,
@@ -567,6 +574,11 @@ def main(argv: Sequence[str] | None = None) -> str:
     args = parser.parse_args(argv)
     if not args.runs and args.analyses is None:
         parser.error("name a folder of runs, or --analyses FOLDER, or both")
+    unknown = sorted(set(args.extractors or ()) - set(EXTRACTORS))
+    if unknown:
+        parser.error(
+            f"unknown extractor(s) {', '.join(unknown)}; choose from {', '.join(EXTRACTORS)}"
+        )
     if args.at_steps is not None and args.at_steps < 1:
         parser.error(f"--at-steps must be positive, got {args.at_steps}")
     img_dir = args.img_dir or args.out.parent / "img"
@@ -577,6 +589,8 @@ def main(argv: Sequence[str] | None = None) -> str:
             found, passed_over = find_runs(root, args.tag)
         except FileNotFoundError as err:
             parser.error(str(err))
+        if args.extractors is not None:
+            found = [r for r in found if r.extractor in args.extractors]
         for run in found:
             if int(run.steps[-1]) >= least:
                 runs.append(run if args.at_steps is None else up_to(run, args.at_steps))

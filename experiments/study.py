@@ -81,6 +81,7 @@ class Scale:
         analysed: layouts whose data, fits and analyses the study makes besides its tasks'
             (the representation analysis does not need PPO).
         extractors: the agents trained on every task (default the paper's four).
+        section: the marked section of ``report`` that its table goes into.
     """
 
     name: str
@@ -95,6 +96,7 @@ class Scale:
     reduced: str = ""
     analysed: tuple[str, ...] = ()
     extractors: tuple[str, ...] = PAPER_EXTRACTORS
+    section: str = "results-table"
 
     def path(self, kind: str, name: str) -> Path:
         return Path(kind) / self.data_dir / name if self.data_dir else Path(kind) / name
@@ -160,6 +162,7 @@ SCALES = {
         Path("docs/results.md"),
         "300,000 PPO steps (the paper: 1M), 2 seeds (the paper: 5), StarMazeArm only",
         extractors=("hsfa-online", "naturecnn-slow", "hsfa", "naturecnn"),
+        section="online",
     ),
     # the paper: 80,000 frames; 1M steps on StarMazeArm, 2M on the others; 5 seeds
     "paper": Scale(
@@ -420,6 +423,12 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                 str(scale.report),
                 "--analyses",
                 str(scale.path("reports", "")),
+                "--section",
+                scale.section,
+                "--extractors",
+                ",".join(scale.extractors),
+                "--min-steps",
+                str(min(scale.train_steps.values())),
             ],  # fmt: skip
             scale.report,
             STARTUP_S,

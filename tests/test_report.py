@@ -289,3 +289,9 @@ def test_at_steps_compares_runs_at_one_budget(runs: Path, tmp_path: Path):
     # first logged at or after 1,000) hSFA seed 0 (final 52) is at 1000 - 948 * 7/14
     assert "| StarMazeArm | hSFA | ? | 0 | 1,024 | 526.0 | – |" in text
     assert "runs/my-pca-run: at step 640 of 1,000" in text
+    text = report.main(
+        [str(tmp_path), "--extractors", "naturecnn-slow", "--out", str(tmp_path / "r.md")]
+    )
+    assert "NatureCNN + slowness, slowness 0.1" in text and "hSFA online" not in text
+    with pytest.raises(SystemExit):
+        report.main([str(tmp_path), "--extractors", "resnet", "--out", str(tmp_path / "r.md")])
