@@ -244,8 +244,9 @@ def _evaluation(run: Run) -> str:
         return f"unreadable {path.name}"
 
 
-def runs_table(runs: Sequence[Run], tag: str = TAG) -> list[str]:
-    """One line per run: where it is, how far it trained, its final value, its evaluation."""
+def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) -> list[str]:
+    """One line per run: where it is, how far it trained, its final value, its evaluation
+    (left out with ``evaluations=False``: runs cut short by ``--at-steps``)."""
     rows = [
         [
             run.env,
@@ -254,7 +255,7 @@ def runs_table(runs: Sequence[Run], tag: str = TAG) -> list[str]:
             str(run.seed),
             f"{int(run.steps[-1]):,}",
             f"{run.final:.1f}",
-            _evaluation(run),
+            _evaluation(run) if evaluations else "–",
             f"`{run.path}`",
         ]
         for members in _group(runs).values()
@@ -346,13 +347,18 @@ def results_section(
     tag: str = TAG,
     section: str = "results-table",
     notes: Sequence[str] = (),
+    at_steps: int | None = None,
 ) -> str:
     command = "experiments.report" + ("" if section == "results-table" else f" --section {section}")
+    when = "at the end of training" if at_steps is None else f"after {at_steps:,} steps"
+    if at_steps is not None:
+        command += f" --at-steps {at_steps}"
     lines = [
         "<!-- written by python -m experiments.report; edits inside the markers are lost -->",
-        f"### Mean episode length at the end of training (`python -m {command}`)",
+        f"### Mean episode length {when} (`python -m {command}`)",
         "",
-        f"Last logged `{tag}` (SB3: mean length of the last 100 training episodes) of each "
+        ("Last logged" if at_steps is None else f"At the update that reached {at_steps:,} steps,")
+        + f" `{tag}` (SB3: mean length of the last 100 training episodes) of each "
         "run; mean over seeds with (min, max). Random and optimal rows: the paper's numbers. "
         "Every PPO update sees 128 fresh steps (10 epochs of one minibatch of 128): rows "
         f"without a label collected them as 16 environments x 8 steps ({DEFAULT_ROLLOUT}, "
@@ -367,7 +373,7 @@ def results_section(
         "",
         "#### Runs",
         "",
-        *runs_table(runs, tag),
+        *runs_table(runs, tag, evaluations=at_steps is None),
     ]
     if skipped:
         lines += ["", "Not included:", "", *[f"- {s}" for s in skipped]]
@@ -613,7 +619,7 @@ def main(argv: Sequence[str] | None = None) -> str:
             if runs:
                 notes = [line for root in args.runs for line in study_note(root)]
                 section = results_section(
-                    runs, skipped, curves, args.out, args.tag, args.section, notes
+                    runs, skipped, curves, args.out, args.tag, args.section, notes, args.at_steps
                 )
                 text = replace_section(text, args.section, section)
             else:

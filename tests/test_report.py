@@ -279,6 +279,12 @@ def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
         "hSFA online", "hSFA online, fits at 20k", "hSFA online, no alignment",
         "NatureCNN + slowness, slowness 0.1",
     ]  # fmt: skip
+    text = report.main(
+        [str(tmp_path), "--extractors", "naturecnn-slow", "--out", str(tmp_path / "r.md")]
+    )
+    assert "NatureCNN + slowness, slowness 0.1" in text and "hSFA online" not in text
+    with pytest.raises(SystemExit):
+        report.main([str(tmp_path), "--extractors", "resnet", "--out", str(tmp_path / "r.md")])
 
 
 def test_at_steps_compares_runs_at_one_budget(runs: Path, tmp_path: Path):
@@ -288,10 +294,6 @@ def test_at_steps_compares_runs_at_one_budget(runs: Path, tmp_path: Path):
     # the curves fall linearly from 1000 to each final over 128..1920: at step 1024 (the
     # first logged at or after 1,000) hSFA seed 0 (final 52) is at 1000 - 948 * 7/14
     assert "| StarMazeArm | hSFA | ? | 0 | 1,024 | 526.0 | – |" in text
+    assert "### Mean episode length after 1,000 steps" in text
+    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,024 |" in text and "61.5 (100)" not in text
     assert "runs/my-pca-run: at step 640 of 1,000" in text
-    text = report.main(
-        [str(tmp_path), "--extractors", "naturecnn-slow", "--out", str(tmp_path / "r.md")]
-    )
-    assert "NatureCNN + slowness, slowness 0.1" in text and "hSFA online" not in text
-    with pytest.raises(SystemExit):
-        report.main([str(tmp_path), "--extractors", "resnet", "--out", str(tmp_path / "r.md")])
