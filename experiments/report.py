@@ -543,6 +543,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--analyses", type=Path, default=None, help="folder of experiments.analyze outputs"
     )
+    parser.add_argument(
+        "--analyses-section",
+        default="representations",
+        help="name of the marked section the --analyses tables replace (default representations)",
+    )
     parser.add_argument("--tag", default=TAG, help=f"scalar to report (default {TAG})")
     parser.add_argument(
         "--min-steps",
@@ -630,7 +635,9 @@ def main(argv: Sequence[str] | None = None) -> str:
                 if not summaries:
                     parser.error(f"no experiments.analyze summary.json under {args.analyses}")
                 text = replace_section(
-                    text, "representations", representations_section(summaries, img_dir, args.out)
+                    text,
+                    args.analyses_section,
+                    representations_section(summaries, img_dir, args.out),
                 )
         except ValueError as err:
             parser.error(f"{args.out}: {err}")

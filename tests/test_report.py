@@ -219,6 +219,11 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
     )
     assert by_layer in text
     assert text.index("<!-- results-table:end -->") < text.index("<!-- representations:start -->")
+    # a second set of analyses keeps its own section beside the first
+    again = report.main(
+        ["--out", str(out), "--analyses", str(analyses), "--analyses-section", "online-features"]
+    )
+    assert "<!-- online-features:start -->" in again and "<!-- representations:start -->" in again
 
 
 def test_several_run_folders_make_one_table(runs: Path, tmp_path: Path):
