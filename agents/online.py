@@ -102,8 +102,8 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
             )
         self.input_shape = _input_shape(venv.observation_space)
         self.architecture, self.device = architecture, torch.device(device)
-        self.network = architecture(self.input_shape).to(self.device)
-        self.min_frames = self.network.min_frames()
+        template = architecture(self.input_shape)  # for its frame need and feature count
+        self.min_frames = template.min_frames()
         if refit_at[0] < self.min_frames:
             raise ValueError(
                 f"the first fit at step {refit_at[0]} comes before the {self.min_frames} frames "
@@ -120,7 +120,7 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
         self.steps = 0  # environment steps seen (all environments)
         self.refits: list[dict[str, float | None]] = []  # one record per fit
         self._slowness = _RunningSlowness()
-        space = spaces.Box(-np.inf, np.inf, (self.network.out_features,), np.float32)
+        space = spaces.Box(-np.inf, np.inf, (template.out_features,), np.float32)
         super().__init__(venv, observation_space=space)
 
     @property
@@ -278,10 +278,10 @@ class _RunningSlowness:
         self.total = self.squares = self.diff_squares = 0.0
 
     def add(self, features: np.ndarray, starts: np.ndarray, fitted: bool) -> None:
-        f = features.astype(np.float64)
         if not fitted:
             self.previous = None
             return
+        f = features.astype(np.float64)
         self.n += len(f)
         self.total = self.total + f.sum(0)
         self.squares = self.squares + (f**2).sum(0)
