@@ -597,11 +597,9 @@ def main(argv: Sequence[str] | None = None) -> str:
     runs, skipped = [], []
     for root in args.runs:
         try:
-            found, passed_over = find_runs(root, args.tag)
+            found, passed_over = find_runs(root, args.tag, args.extractors)
         except FileNotFoundError as err:
             parser.error(str(err))
-        if args.extractors is not None:
-            found = [r for r in found if r.extractor in args.extractors]
         for run in found:
             if int(run.steps[-1]) >= least:
                 runs.append(run if args.at_steps is None else up_to(run, args.at_steps))

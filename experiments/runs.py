@@ -21,7 +21,7 @@ import socket
 import sys
 import time
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -450,13 +450,16 @@ def _identify(run_dir: Path) -> tuple[str, str, int, str, str] | None:
     return short_name(match["env"]), match["extractor"], int(match["seed"]), "", ""
 
 
-def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
+def find_runs(
+    root: Path, tag: str = TAG, extractors: Collection[str] | None = None
+) -> tuple[list[Run], list[str]]:
     """Every run in ``root`` that logged ``tag``; returns ``(runs, skipped)``.
 
     A run is a folder directly inside ``root`` with TensorBoard event files in it or in its
     ``tb/`` (where ``experiments.train`` logs), or, for the default tag, a curve.json and a
     run.json (a run kept without its logs); deeper folders (``runs/small/...``) are other
     studies and are not read. ``skipped`` explains each folder that could not be used.
+    With ``extractors``, only runs of those extractors are read (and explained when skipped).
     """
     if not root.is_dir():
         raise FileNotFoundError(f"no run folder at {root}: train with python -m experiments.train")
@@ -473,6 +476,8 @@ def find_runs(root: Path, tag: str = TAG) -> tuple[list[Run], list[str]]:
     for tb_dir, run_dir in sorted(sources, key=lambda s: s[1]):
         try:
             identity = _identify(run_dir)
+            if extractors is not None and identity is not None and identity[1] not in extractors:
+                continue
             if tb_dir is None:
                 curve = RunFiles(run_dir).read_curve()
                 steps = np.asarray(curve["steps"], dtype=np.int64)

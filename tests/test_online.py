@@ -68,6 +68,24 @@ def test_window_fit_equals_an_offline_fit_of_each_streams_video():
     restored.add(frames[:, 0], starts[:, 0])  # and it goes on as the original would
     window.add(frames[:, 0], starts[:, 0])
     np.testing.assert_array_equal(window.latest(6), restored.latest(6))
+    state = window.state()
+    assert np.shares_memory(state["frames"], window.frames)  # a checkpoint copies nothing
+    # a state listing its frames oldest first (no "slots") restores the same window
+    order = window._order()
+    oldest_first = {**state, "frames": window.frames[:, order], "starts": window.starts[:, order]}
+    del oldest_first["slots"]
+    for (a, sa), (b, sb) in zip(window, VideoWindow.from_state(oldest_first, 64), strict=True):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(sa, sb)
+    partial = VideoWindow(capacity=3 * 300, n_streams=3)
+    for t in range(7):
+        partial.add(frames[:, t], starts[:, t])
+    again = VideoWindow.from_state(partial.state())
+    np.testing.assert_array_equal(
+        np.concatenate([f for f, _ in again]), frames[:, :7].reshape(21, 12, 16, 3)
+    )
+    with pytest.raises(ValueError, match="does not match its counters"):
+        VideoWindow.from_state({**partial.state(), "slots": np.arange(1, 8)})
 
 
 def test_window_rejects_frames_that_do_not_fit():

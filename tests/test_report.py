@@ -288,6 +288,10 @@ def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
         [str(tmp_path), "--extractors", "naturecnn-slow", "--out", str(tmp_path / "r.md")]
     )
     assert "NatureCNN + slowness, slowness 0.1" in text and "hSFA online" not in text
+    (tmp_path / "warmup" / "curve.json").write_text("{}")  # another extractor's damage
+    (tmp_path / "slow" / "curve.json").write_text("{}")
+    runs_found, skipped = find_runs(tmp_path, extractors=["naturecnn-slow"])
+    assert not runs_found and len(skipped) == 1 and str(tmp_path / "slow") in skipped[0]
     with pytest.raises(SystemExit):
         report.main([str(tmp_path), "--extractors", "resnet", "--out", str(tmp_path / "r.md")])
 

@@ -100,12 +100,15 @@ class VideoWindow:
         return self.frames[:, order].reshape(-1, *self.frames.shape[2:])
 
     def state(self) -> dict[str, Any]:
-        """Arrays and counters that :meth:`from_state` restores (for checkpoints)."""
-        kept = self._order()
-        frames = None if self.frames is None else self.frames[:, kept]
+        """Arrays and counters that :meth:`from_state` restores (for checkpoints).
+
+        The arrays are views of the ring buffer, in slot order (``slots``), not copies.
+        """
+        kept = min(self.added, self.length)  # before the ring wraps, slots 0..kept-1 are used
         return {
-            "frames": frames,
-            "starts": self.starts[:, kept],
+            "frames": None if self.frames is None else self.frames[:, :kept],
+            "starts": self.starts[:, :kept],
+            "slots": np.arange(kept),
             "added": self.added,
             "capacity": self.length * self.n_streams,
             "n_streams": self.n_streams,
@@ -113,12 +116,18 @@ class VideoWindow:
 
     @classmethod
     def from_state(cls, state: dict[str, Any], batch_size: int = 256) -> VideoWindow:
-        """The window that :meth:`state` described."""
+        """The window that :meth:`state` described (a state without ``slots`` lists its
+        frames oldest first)."""
         window = cls(int(state["capacity"]), int(state["n_streams"]), batch_size)
         window.added = int(state["added"])
-        frames, slots = state["frames"], window._order()
+        frames = state["frames"]
+        slots = state.get("slots")
+        slots = window._order() if slots is None else np.asarray(slots)
         if frames is not None:
-            if frames.shape[:2] != (window.n_streams, len(slots)):
+            kept = min(window.added, window.length)
+            if frames.shape[:2] != (window.n_streams, len(slots)) or not np.array_equal(
+                np.sort(slots), np.arange(kept)
+            ):
                 raise ValueError(
                     f"a window state with frames {frames.shape} does not match its counters "
                     f"({window.n_streams} streams, {len(slots)} kept); the file is damaged"
