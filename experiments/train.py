@@ -341,7 +341,8 @@ def _resume(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
 
 
 def _purge_logs_after(tb_dir: Path, step: int) -> None:
-    """Make TensorBoard drop what an interrupted run logged after its checkpoint."""
+    """Make TensorBoard drop what an interrupted run logged after ``step`` (its checkpoint;
+    -1: all of it)."""
     SummaryWriter(str(tb_dir), purge_step=step + 1).close()
 
 
@@ -481,6 +482,8 @@ def _train(
                 with atomic_path(run.feature_model) as tmp:
                     shutil.copyfile(args.model, tmp)
             run.write_settings(_settings(args))
+            if run.tensorboard.is_dir():  # a run stopped before its first checkpoint
+                _purge_logs_after(run.tensorboard, -1)
     except (ValueError, FileNotFoundError, TypeError) as err:
         env.close()
         parser.error(str(err))

@@ -255,6 +255,14 @@ def test_train_resumes_the_step_count_and_the_logs(hsfa_file, tmp_path):
         path.unlink()
     assert run.trained_steps() == 512
 
+    # a run stopped before its first checkpoint starts afresh: its old logs are dropped
+    stopped = tmp_path / "stopped"
+    shutil.copytree(run.tensorboard, stopped / "tb")
+    args[args.index("--run-dir") + 1] = str(stopped)
+    again = train.main([*args, "--steps", "256", "--resume"])
+    logs = EventAccumulator(str(again.tensorboard)).Reload()
+    assert [e.step for e in logs.Scalars("time/fps")] == [128, 256]
+
 
 def test_vectorised_training_then_evaluation_beside_random(
     hsfa_file, tmp_path, capsys, monkeypatch
