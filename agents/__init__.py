@@ -11,12 +11,18 @@ Extractors: :class:`HSFAExtractor` and :class:`PCAExtractor` (fitted offline, fr
 
 from stable_baselines3.common.torch_layers import NatureCNN
 
-from .callbacks import AtomicCheckpoint, ProgressBar
+from .callbacks import AtomicCheckpoint, ProgressBar, signals_held
 from .cnn import CustomCNN
 from .extractors import N_FEATURES, FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
 from .image_pca import ImagePCA
-from .online import DEFAULT_REFITS, DEFAULT_WINDOW, OnlineHSFALogger, OnlineHSFAVecEnv
+from .online import (
+    DEFAULT_REFITS,
+    DEFAULT_WINDOW,
+    OnlineHSFALogger,
+    OnlineHSFAVecEnv,
+    saved_online_hsfa,
+)
 from .pixel_agent import pixel_agent
 from .pixels import PixelInput
 from .ppo import (
@@ -61,4 +67,6 @@ __all__ = [
     "WorkerVecEnv",
     "make_ppo",
     "pixel_agent",
+    "saved_online_hsfa",
+    "signals_held",
 ]

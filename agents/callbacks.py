@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from stable_baselines3.common.callbacks import BaseCallback
@@ -11,7 +14,30 @@ from tqdm.auto import tqdm
 
 from torch_sfa.io import atomic_path
 
-__all__ = ["AtomicCheckpoint", "ProgressBar"]
+__all__ = ["AtomicCheckpoint", "ProgressBar", "signals_held"]
+
+
+@contextmanager
+def signals_held(*signums: int) -> Iterator[None]:
+    """Hold back SIGINT and SIGTERM (or ``signums``) while the body runs, then deliver them.
+
+    For saves of several files that must match each other (a checkpoint and the state beside
+    it): a Ctrl-C or SIGTERM during the save takes effect once the save is complete. Outside
+    the main thread (where Python cannot set handlers) nothing is held.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    signums = signums or (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda signum, _: caught.append(signum)) for s in signums}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+        for signum in dict.fromkeys(caught):
+            signal.raise_signal(signum)
 
 
 class ProgressBar(BaseCallback):
@@ -39,7 +65,8 @@ class AtomicCheckpoint(BaseCallback):
 
     Saves happen between a training update and the next rollout, so a resumed run loses no
     collected experience. The file at ``path`` is always a complete SB3 zip. ``also`` is
-    called just before each save, e.g. to save an online hSFA's state beside it.
+    called just before each save, e.g. to save an online hSFA's state beside it; Ctrl-C and
+    SIGTERM wait until both are written (:func:`signals_held`).
     """
 
     def __init__(
@@ -55,10 +82,11 @@ class AtomicCheckpoint(BaseCallback):
 
     def _on_rollout_start(self) -> None:
         if self.model.num_timesteps >= self.next_save:
-            if self.also is not None:  # state that lives outside the model, saved first
-                self.also()
-            with atomic_path(self.path) as tmp:
-                self.model.save(tmp)
+            with signals_held():  # the state beside the model and the model, or neither
+                if self.also is not None:  # state that lives outside the model, saved first
+                    self.also()
+                with atomic_path(self.path) as tmp:
+                    self.model.save(tmp)
             self.next_save = (self.model.num_timesteps // self.every + 1) * self.every
 
     def _on_step(self) -> bool:

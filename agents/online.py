@@ -40,6 +40,7 @@ __all__ = [
     "OnlineHSFALogger",
     "OnlineHSFAVecEnv",
     "find_online",
+    "saved_online_hsfa",
 ]
 
 #: environment steps after which the hSFA is (re)fitted
@@ -233,6 +234,7 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
         try:
             meta = json.loads(meta_path.read_text())
             steps, refits, keeps_window = int(meta["steps"]), list(meta["refits"]), meta["window"]
+            saved_plan = (list(meta["refit_at"]), meta["align"])
             if refits:
                 hsfa_path = folder / "online_hsfa.pt"
                 if _sha256(hsfa_path) != meta["hsfa_sha256"]:
@@ -251,6 +253,12 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
                 f"the online hSFA's state in {folder} cannot be restored ({err}); the run "
                 "was stopped while saving it, or its files were changed: start the run afresh"
             ) from None
+        if saved_plan != (list(self.refit_at), self.align):
+            raise ValueError(
+                f"{meta_path} is from a run with refits at {saved_plan[0]} and "
+                f"align={saved_plan[1]}, not {list(self.refit_at)} and align={self.align}; "
+                "continue it with its own settings"
+            )
         self.steps, self.refits, self.window = steps, refits, window
         if refits:
             self.extractor = HSFAExtractor(
@@ -264,6 +272,32 @@ def _sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def saved_online_hsfa(folder: Path, steps: int) -> Path:
+    """The hSFA file that :meth:`OnlineHSFAVecEnv.save_state` wrote into ``folder`` beside
+    a checkpoint of step ``steps``; ValueError, naming the problem, if it is from another
+    step, was changed, or the checkpoint is from before the first fit."""
+    meta_path = folder / "online.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+        saved_steps, digest = int(meta["steps"]), meta["hsfa_sha256"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"{meta_path} cannot be read ({err}); use the run's model.zip") from None
+    if saved_steps != steps:
+        raise ValueError(
+            f"the online hSFA in {folder} is from step {saved_steps:,}, the checkpoint from "
+            f"step {steps:,}; use the run's model.zip, which carries its own hSFA"
+        )
+    if digest is None:
+        raise ValueError(
+            f"the checkpoint in {folder} is from before the online hSFA's first fit (its policy "
+            "saw zeros): train the run further"
+        )
+    path = folder / "online_hsfa.pt"
+    if not path.is_file() or _sha256(path) != digest:
+        raise ValueError(f"{path} is missing or not the hSFA that {meta_path} names")
+    return path
 
 
 class _RunningSlowness:

@@ -24,7 +24,7 @@ import numpy as np
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents import FITTED_EXTRACTORS, FeatureVecEnv
+from agents import FITTED_EXTRACTORS, FeatureVecEnv, saved_online_hsfa
 from experiments.options import random_seed, torch_device
 from experiments.runs import RunFiles, load_agent, resolve_agent
 from experiments.vec_env import make_env, task_ids
@@ -110,7 +110,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             # an online hSFA's checkpoint acts on the features of the hSFA saved beside it
             online = settings["extractor"] == "hsfa-online"
             extractor = FITTED_EXTRACTORS["hsfa" if online else settings["extractor"]]
-            model = run.root / "online_hsfa.pt" if online else run.feature_model
+            if online:
+                model = saved_online_hsfa(run.root, agent.num_timesteps)
+            else:
+                model = run.feature_model
             agent_env = FeatureVecEnv(agent_env, extractor, device=args.device, model=model)
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))

@@ -72,6 +72,7 @@ from agents import (
     WorkerDiedError,
     make_ppo,
     pixel_agent,
+    signals_held,
 )
 from experiments.options import (
     non_negative_float,
@@ -355,20 +356,23 @@ def _raise_stopped(signum: int, frame: Any) -> None:
 
 
 def _save_agent(args: argparse.Namespace, run: RunFiles, model: PPO, env: VecEnv) -> None:
-    """The training state to the checkpoint, the self-contained agent to model.zip."""
-    with atomic_path(run.checkpoint) as tmp:
-        model.save(tmp)
-    agent = model
-    if isinstance(env, OnlineHSFAVecEnv):  # the agent carries the online hSFA as it is now
-        env.save_state(run.root)
-        env.hsfa.save(run.feature_model)
-        agent = pixel_agent(model, env.venv.observation_space, run.feature_model, HSFAExtractor)
-    elif args.precompute_features:
-        pixels = env.get_attr("observation_space", indices=[0])[0]
-        extractor = FITTED_EXTRACTORS[args.extractor]
-        agent = pixel_agent(model, pixels, run.feature_model, extractor)
-    with atomic_path(run.final) as tmp:
-        agent.save(tmp)
+    """The training state to the checkpoint, the self-contained agent to model.zip; Ctrl-C
+    and SIGTERM wait until all is written."""
+    with signals_held():
+        agent = model
+        if isinstance(env, OnlineHSFAVecEnv):  # the agent carries the online hSFA as it is now
+            env.save_state(run.root)  # before the checkpoint, as AtomicCheckpoint saves them
+            env.hsfa.save(run.feature_model)
+            pixels = env.venv.observation_space
+            agent = pixel_agent(model, pixels, run.feature_model, HSFAExtractor)
+        elif args.precompute_features:
+            pixels = env.get_attr("observation_space", indices=[0])[0]
+            extractor = FITTED_EXTRACTORS[args.extractor]
+            agent = pixel_agent(model, pixels, run.feature_model, extractor)
+        with atomic_path(run.checkpoint) as tmp:
+            model.save(tmp)
+        with atomic_path(run.final) as tmp:
+            agent.save(tmp)
 
 
 def _stop_message(what: str, run: RunFiles, argv: Sequence[str]) -> str:

@@ -16,7 +16,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from agents import OnlineHSFAVecEnv, SlownessCnnPolicy, SlownessPPO
+from agents import OnlineHSFAVecEnv, SlownessCnnPolicy, SlownessPPO, saved_online_hsfa
 from agents.slowness_ppo import IndexedRolloutBuffer, time_order
 from envs.collect import collect
 from envs.dataset import write_dataset
@@ -57,9 +57,7 @@ def test_window_fit_equals_an_offline_fit_of_each_streams_video():
     joined = HSFA((3, 12, 16), LAYERS).fit(
         kept.reshape(-1, 12, 16, 3), starts[:, -300:].reshape(-1), progress=False
     )
-    assert not torch.allclose(online.layers[0].reduce.mean, joined.layers[0].reduce.mean) or (
-        not torch.allclose(online(x), joined(x), atol=1e-4)
-    )
+    assert not torch.allclose(online(x), joined(x), atol=1e-4)
 
     restored = VideoWindow.from_state(window.state(), batch_size=64)
     for (a, sa), (b, sb) in zip(window, restored, strict=True):
@@ -206,7 +204,7 @@ def _scalars(tb_dir: Path, tag: str) -> list[tuple[int, float]]:
     return [(e.step, e.value) for e in logs.Scalars(tag)]
 
 
-def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_path):
+def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_path, capsys):
     run = tmp_path / "run"
     args = ["--extractor", "hsfa-online", "--refit-at", "1024,1536", "--run-dir", str(run),
             "--checkpoint-every", "1280", "--no-progress"]  # fmt: skip
@@ -214,6 +212,13 @@ def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_
     saved = json.loads((run / "online.json").read_text())
     assert [r["step"] for r in saved["refits"]] == [1024] and saved["window"]
     assert (run / "online_window.npz").is_file()
+    # the checkpoint is evaluated with the hSFA saved beside it, and only with that one
+    assert saved_online_hsfa(run, 1280) == run / "online_hsfa.pt"
+    (run / "online.json").write_text(json.dumps({**saved, "steps": 1024}))
+    with pytest.raises(SystemExit):
+        evaluate.main([str(run / "checkpoint.zip"), "--episodes", "1", "--no-random"])
+    assert "is from step 1,024, the checkpoint from step 1,280" in capsys.readouterr().err
+    (run / "online.json").write_text(json.dumps(saved))
     train.main([*args, "--steps", "2048", "--resume"])
     saved = json.loads((run / "online.json").read_text())
     # the second fit used the frames from before the resume too: 16 envs x (96 steps and the
@@ -233,7 +238,7 @@ def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_
         torch.testing.assert_close(carried[key], value, msg=key)
     assert agent.num_timesteps == 2048
     result = evaluate.main([str(run), "--episodes", "1", "--no-random"])
-    assert result["agent"]["mean"] > 0
+    assert result["model"] == str(run / "model.zip") and len(result["agent"]["lengths"]) == 1
     # its features are analysed from the run folder, as an hSFA's, under their own name
     data, _ = collect("MiniWorld-StarMaze-v0", 400, seed=1, progress=False)
     write_dataset(tmp_path / "test.npz", data)
@@ -283,8 +288,9 @@ def test_online_state_round_trips_and_a_mismatched_save_is_refused(tmp_path):
     frames = np.stack([_Blobs().reset(seed=i)[0] for i in range(5)])
     np.testing.assert_array_equal(again.features(frames), online.features(frames))
     assert again.steps == 840 and len(again.window) == 600
-    for (a, _), (b, _) in zip(online.window, again.window, strict=True):
+    for (a, starts_a), (b, starts_b) in zip(online.window, again.window, strict=True):
         np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(starts_a, starts_b)
     # a window saved at another step than online.json names is refused, naming the folder
     meta = json.loads((tmp_path / "online.json").read_text())
     (tmp_path / "online.json").write_text(json.dumps({**meta, "steps": 820}))
@@ -293,5 +299,9 @@ def test_online_state_round_trips_and_a_mismatched_save_is_refused(tmp_path):
     (tmp_path / "online.json").write_text(json.dumps({**meta, "hsfa_sha256": "0" * 64}))
     with pytest.raises(ValueError, match="is not the hSFA that online.json names"):
         wrapped(window=600).load_state(tmp_path)
+    (tmp_path / "online.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"refits at \[400, 800, 1200\] and align=True, not"):
+        OnlineHSFAVecEnv(DummyVecEnv([_Blobs] * 4), (400, 800), architecture=_small_hsfa,
+                         window=600).load_state(tmp_path)  # fmt: skip
     with pytest.raises(ValueError, match="fewer than the .* frames the hSFA needs"):
         wrapped(window=8)

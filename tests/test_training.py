@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import envs  # noqa: F401  (registers the ids)
 from agents import (
+    AtomicCheckpoint,
     FeatureVecEnv,
     HSFAExtractor,
     Rollout,
@@ -277,3 +278,35 @@ def test_bench_ppo_measures_both_setups_and_their_ratio(hsfa_file, capsys):
     assert all(r > 0 for r in rates.values())
     out = capsys.readouterr().out
     assert "hsfa-fast: default / paper-exact = " in out and "16 envs x 8 steps, 2 workers" in out
+
+
+def test_a_signal_during_a_checkpoint_takes_effect_once_both_files_are_written(tmp_path):
+    class Stop(Exception):
+        pass
+
+    class Model:  # what AtomicCheckpoint uses of a PPO
+        num_timesteps = 256
+
+        def save(self, path):
+            Path(path).write_text("checkpoint")
+
+    def save_state():  # the online hSFA's state, saved just before the checkpoint
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.01)  # the handler would run here
+        (tmp_path / "state").write_text("state")
+
+    def stop(signum, frame):
+        raise Stop
+
+    checkpoint = AtomicCheckpoint(tmp_path / "checkpoint.zip", 128, also=save_state)
+    checkpoint.model = Model()
+    checkpoint.next_save = 128
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        with pytest.raises(Stop):  # delivered after the save
+            checkpoint._on_rollout_start()
+        assert signal.getsignal(signal.SIGTERM) is stop  # the handler is back
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert (tmp_path / "state").read_text() == "state"
+    assert (tmp_path / "checkpoint.zip").read_text() == "checkpoint"
