@@ -28,6 +28,7 @@ from .pixels import PixelInput
 from .ppo import (
     ADAM_KWARGS,
     DEFAULT_SLOWNESS_COEF,
+    DEFAULT_SLOWNESS_HEAD,
     EXTRACTORS,
     FITTED_EXTRACTORS,
     PAPER_PPO_KWARGS,
@@ -42,6 +43,7 @@ __all__ = [
     "ADAM_KWARGS",
     "DEFAULT_REFITS",
     "DEFAULT_SLOWNESS_COEF",
+    "DEFAULT_SLOWNESS_HEAD",
     "DEFAULT_WINDOW",
     "EXTRACTORS",
     "FITTED_EXTRACTORS",

@@ -17,7 +17,7 @@ from .cnn import CustomCNN
 from .extractors import FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
 from .online import OnlineHSFAVecEnv, find_online
-from .slowness_ppo import DEFAULT_SLOWNESS_COEF, SlownessPPO
+from .slowness_ppo import DEFAULT_SLOWNESS_COEF, DEFAULT_SLOWNESS_HEAD, SlownessPPO
 
 __all__ = [
     "ADAM_KWARGS",
@@ -25,6 +25,7 @@ __all__ = [
     "FITTED_EXTRACTORS",
     "PAPER_PPO_KWARGS",
     "DEFAULT_SLOWNESS_COEF",
+    "DEFAULT_SLOWNESS_HEAD",
     "ROLLOUT_STEPS",
     "Rollout",
     "make_ppo",
@@ -115,6 +116,7 @@ def make_ppo(
     device: torch.device | str = "auto",
     online: dict[str, Any] | None = None,
     slowness_coef: float = DEFAULT_SLOWNESS_COEF,
+    slowness_head: int = DEFAULT_SLOWNESS_HEAD,
     **ppo_kwargs: Any,
 ) -> PPO:
     """PPO with the paper's settings and one of :data:`EXTRACTORS`.
@@ -137,6 +139,8 @@ def make_ppo(
         online: for "hsfa-online": arguments of :class:`OnlineHSFAVecEnv` (``refit_at``,
             ``window``, ``align``, ...).
         slowness_coef: for "naturecnn-slow": the auxiliary loss's weight.
+        slowness_head: for "naturecnn-slow": outputs of the linear head the loss is taken on
+            (0: on NatureCNN's 512 features).
         **ppo_kwargs: override PPO settings (e.g. ``seed``, ``verbose``, ``n_epochs``).
     """
     if extractor not in EXTRACTORS:
@@ -167,7 +171,8 @@ def make_ppo(
             )
         policy = "MlpPolicy"
     elif extractor == "naturecnn-slow":
-        policy, algorithm = "CnnPolicy", partial(SlownessPPO, slowness_coef=slowness_coef)
+        policy = "CnnPolicy"
+        algorithm = partial(SlownessPPO, slowness_coef=slowness_coef, slowness_head=slowness_head)
     elif precompute_features:
         if len(env.observation_space.shape) > 1:  # images: compute the features here
             env = FeatureVecEnv(env, fitted, device=device, model=model)

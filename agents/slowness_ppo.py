@@ -21,12 +21,13 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.policies import ActorCriticCnnPolicy
-from torch import Tensor
+from torch import Tensor, nn
 
 from torch_sfa import slowness_loss
 
 __all__ = [
     "DEFAULT_SLOWNESS_COEF",
+    "DEFAULT_SLOWNESS_HEAD",
     "IndexedRolloutBuffer",
     "SlownessCnnPolicy",
     "SlownessPPO",
@@ -38,6 +39,8 @@ __all__ = [
 #: the auxiliary loss's weight: at 0.01 it is of the order of PPO's own loss terms on
 #: StarMazeArm (slowness loss 1.3 to 5 over the first updates, PPO's loss about 0.015)
 DEFAULT_SLOWNESS_COEF = 0.01
+#: outputs of the linear head the loss is taken on: as many as the hSFA's features
+DEFAULT_SLOWNESS_HEAD = 32
 
 
 class IndexedRolloutBuffer(RolloutBuffer):
@@ -97,12 +100,37 @@ def add_to_objective(x: Tensor, loss: Tensor) -> Tensor:
 class SlownessCnnPolicy(ActorCriticCnnPolicy):
     """SB3's CnnPolicy (NatureCNN unless told otherwise) with the auxiliary slowness loss.
 
+    Args:
+        slowness_head: outputs of a linear head on the encoder's features that the loss is
+            taken on (0: on the features themselves). Decorrelating F features needs more
+            than F samples; with NatureCNN's 512 features and a 128-step minibatch the loss
+            is lowest when most features are dead (constant), which a head of fewer outputs
+            avoids: the encoder then only has to span as many slow directions.
+        *args, **kwargs: as for SB3's ``ActorCriticCnnPolicy``.
+
     While :class:`SlownessPPO` trains, ``rollout`` is its buffer and ``slowness_coef`` its
     coefficient; acting and loading need neither.
     """
 
     rollout: IndexedRolloutBuffer | None = None
     slowness_coef: float = 0.0
+
+    def __init__(self, *args: Any, slowness_head: int = 0, **kwargs: Any) -> None:
+        if isinstance(slowness_head, bool) or not isinstance(slowness_head, int):
+            raise TypeError(f"slowness_head must be a whole number, got {slowness_head!r}")
+        if slowness_head < 0:
+            raise ValueError(f"slowness_head must be >= 0 (0: no head), got {slowness_head}")
+        self.slowness_head_size = slowness_head  # read by _build, which __init__ calls
+        super().__init__(*args, **kwargs)
+
+    def _build(self, lr_schedule: Any) -> None:
+        # before the optimiser is made (at the end of _build), so that it trains the head too
+        head = self.slowness_head_size
+        self.slowness_head = nn.Linear(self.features_dim, head) if head else None
+        super()._build(lr_schedule)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "slowness_head": self.slowness_head_size}
 
     def extract_features(self, obs: Tensor, features_extractor: Any = None) -> Any:
         features = super().extract_features(obs, features_extractor)
@@ -120,7 +148,10 @@ class SlownessCnnPolicy(ActorCriticCnnPolicy):
                 rollout.last_indices, rollout.buffer_size, rollout.episode_starts
             )
             if not starts[1:].all():  # at least one one-step difference
-                loss = slowness_loss(features[torch.as_tensor(order)], torch.as_tensor(starts))
+                y = features[torch.as_tensor(order)]
+                if self.slowness_head is not None:
+                    y = self.slowness_head(y)
+                loss = slowness_loss(y, torch.as_tensor(starts))
                 self.slowness_losses.append(loss.detach())
                 values = add_to_objective(values, self.slowness_coef * loss)
         return values, log_prob, entropy
@@ -132,6 +163,8 @@ class SlownessPPO(PPO):
     Args:
         policy: a :class:`SlownessCnnPolicy` or "CnnPolicy" (taken to mean it).
         slowness_coef: weight of :func:`torch_sfa.slowness_loss`; 0 is plain PPO.
+        slowness_head: outputs of the linear head the loss is taken on (0: on the encoder's
+            features; see :class:`SlownessCnnPolicy`); ``policy_kwargs`` may set it too.
         **kwargs: as for :class:`stable_baselines3.PPO`.
 
     TensorBoard: ``train/slowness_loss``, the mean auxiliary loss (before the coefficient) of
@@ -139,13 +172,25 @@ class SlownessPPO(PPO):
     """
 
     def __init__(
-        self, policy: Any, env: Any, slowness_coef: float = DEFAULT_SLOWNESS_COEF, **kwargs: Any
+        self,
+        policy: Any,
+        env: Any,
+        slowness_coef: float = DEFAULT_SLOWNESS_COEF,
+        slowness_head: int = DEFAULT_SLOWNESS_HEAD,
+        **kwargs: Any,
     ) -> None:
         if not np.isfinite(slowness_coef) or slowness_coef < 0:
             raise ValueError(f"slowness_coef must be finite and >= 0, got {slowness_coef}")
         self.slowness_coef = float(slowness_coef)
         if policy == "CnnPolicy":
             policy = SlownessCnnPolicy
+        if not (isinstance(policy, type) and issubclass(policy, SlownessCnnPolicy)):
+            raise ValueError(
+                f'SlownessPPO trains a SlownessCnnPolicy (or "CnnPolicy"), got {policy!r}; '
+                "subclass SlownessCnnPolicy for another encoder"
+            )
+        policy_kwargs = kwargs.get("policy_kwargs") or {}
+        kwargs["policy_kwargs"] = {"slowness_head": slowness_head, **policy_kwargs}
         kwargs.setdefault("rollout_buffer_class", IndexedRolloutBuffer)
         super().__init__(policy, env, **kwargs)
 

@@ -129,9 +129,17 @@ def analyze(
         heading_feature = int(np.argmax(r2_heading)) + 1
     elif not 1 <= heading_feature <= n_features:
         raise ValueError(f"heading_feature must be in 1..{n_features}, got {heading_feature}")
+    # a trained CNN's dead units are constant: slowness is measured on the features that vary
+    varies = np.ptp(features, axis=0) > 0
+    if not varies.any():
+        raise ValueError(f"all {n_features} features are constant over the test frames")
     starts = torch.from_numpy(test_set.episode_starts)
-    deltas = delta_values(torch.from_numpy(features), starts)
-    whitened = whitened_slowness(torch.from_numpy(features), starts)
+    live = torch.from_numpy(features[:, varies])
+    deltas = delta_values(live, starts)
+    try:
+        whitened: float | None = whitened_slowness(live, starts)
+    except ValueError:  # collinear features: undefined
+        whitened = None
 
     figures.plot_feature_maps(
         out / "feature_maps.png",
@@ -180,8 +188,9 @@ def analyze(
             "r2": float(r2_heading[heading_feature - 1]),
         },
         "heading_r2_per_feature": [round(float(v), 4) for v in r2_heading],
+        "constant_features": int(n_features - varies.sum()),
         "delta_values": [round(float(v), 6) for v in deltas],
-        "whitened_slowness": round(whitened, 6),
+        "whitened_slowness": None if whitened is None else round(whitened, 6),
         "figures": {
             "feature_maps": "feature_maps.png",
             "heading_maps": "heading_maps.png",
@@ -267,6 +276,10 @@ def _top_view(env_id: str | None, positions: np.ndarray) -> figures.TopView:
 def print_summary(summary: dict[str, Any]) -> None:
     h, p = summary["heading"], summary["position"]
     d = np.asarray(summary["delta_values"])
+    constant = summary.get("constant_features", 0)
+    dead = f" varying features; {constant} are constant" if constant else ""
+    w = summary["whitened_slowness"]
+    whitened = "undefined (collinear features)" if w is None else f"{w:.4f}"
     print(
         f"{summary['extractor']} on {summary['data']} ({summary['frames']} frames, regressions "
         f"fitted on the first {summary['fit_frames']}):\n"
@@ -276,9 +289,8 @@ def print_summary(summary: dict[str, Any]) -> None:
         f"  position, linear   R^2 {p['r2_linear']:.3f}, mean error {p['mean_error_linear']:.2f}\n"
         f"  position, {p['knn_neighbors']}-NN    R^2 {p['r2_knn']:.3f}, "
         f"mean error {p['mean_error_knn']:.2f} (guessing the mean: {p['mean_error_constant']:.2f})"
-        f"\n  delta values       {d[0]:.4f} (feature 1) .. {d[-1]:.4f} (feature {len(d)}), "
-        f"median {np.median(d):.4f}; whitened together {summary['whitened_slowness']:.4f} "
-        "(trace(C^-1 C_dot) / F)\n"
+        f"\n  delta values       {d[0]:.4f} (first) .. {d[-1]:.4f} (last of {len(d)}{dead}), "
+        f"median {np.median(d):.4f}; whitened together {whitened} (trace(C^-1 C_dot) / F)\n"
         f"  heading maps       feature {summary['heading_feature']['feature']} "
         f"(heading explains {summary['heading_feature']['r2']:.0%} of its variance)"
     )

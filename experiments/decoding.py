@@ -137,14 +137,15 @@ def heading_feature_r2(features: np.ndarray, headings: np.ndarray) -> np.ndarray
     """(F,) how much of each feature's variance sin and cos of the heading explain (R^2).
 
     A feature that depends on the heading alone as a*sin + b*cos scores 1; one that ignores the
-    heading scores 0. Used to pick the feature shown split by heading.
+    heading, or is constant, scores 0. Used to pick the feature shown split by heading.
     """
     features, headings = _check(features, headings, "headings")
     basis = np.stack([np.sin(headings), np.cos(headings)], axis=1)
     fitted = LinearRegression().fit(basis, features).predict(basis)
     residual = ((features - fitted) ** 2).sum(0)
     total = ((features - features.mean(0)) ** 2).sum(0)
-    return 1.0 - residual / np.maximum(total, np.finfo(np.float64).tiny)
+    varies = np.ptp(features, axis=0) > 0
+    return np.where(varies, 1.0 - residual / np.where(varies, total, 1.0), 0.0)
 
 
 @dataclass(frozen=True)

@@ -433,6 +433,8 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
             features += f" (agent of {s['agent_steps']:,} steps)"
         if "finetuned" in s:
             features += " (fine-tuned)"
+        if s.get("constant_features"):
+            features += f" ({s['constant_features']} of {s['n_features']} features constant)"
         rows.append(
             [
                 layout,
@@ -446,7 +448,7 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
                 f"{p['mean_error_linear']:.2f}",
                 f"{p['mean_error_knn']:.2f}",
                 f"{p['mean_error_constant']:.2f}",
-                f"{s['whitened_slowness']:.4f}" if "whitened_slowness" in s else "–",
+                f"{s['whitened_slowness']:.4f}" if s.get("whitened_slowness") is not None else "–",
             ]
         )
         if "heading_by_layer" in s:
@@ -487,7 +489,8 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
         "(how much heading information a linear read-out leaves unused). Position: R² and mean "
         "error in world units of a linear map and of kNN, beside guessing the mean position. "
         "Whitened slowness: the mean delta value of the features once whitened together on "
-        "the test set, trace(C^-1 C_dot) / F (lower is slower; independent of scale and mixing).",
+        "the test set, trace(C^-1 C_dot) / F (lower is slower; independent of scale and "
+        "mixing), over the features that are not constant on it.",
         "",
         *_markdown_table(header, rows),
         "",

@@ -392,9 +392,9 @@ def rollout_label(settings: dict[str, Any]) -> str:
 
 def variant_label(settings: dict[str, Any]) -> str:
     """The agent settings of run.json that differ from their defaults, as a row label:
-    "no alignment, fits at 20k" for an online hSFA, "slowness 0.1" for NatureCNN + slowness,
-    "" for the defaults."""
-    from agents import DEFAULT_REFITS, DEFAULT_SLOWNESS_COEF, DEFAULT_WINDOW
+    "no alignment, fits at 20k" for an online hSFA, "slowness 0.1, head of 8" for NatureCNN
+    + slowness, "" for the defaults."""
+    from agents import DEFAULT_REFITS, DEFAULT_SLOWNESS_COEF, DEFAULT_SLOWNESS_HEAD, DEFAULT_WINDOW
 
     parts = []
     online = settings.get("online")
@@ -409,6 +409,10 @@ def variant_label(settings: dict[str, Any]) -> str:
     coef = settings.get("slowness_coef")
     if isinstance(coef, (int, float)) and coef != DEFAULT_SLOWNESS_COEF:
         parts.append(f"slowness {coef:g}")
+    if settings.get("extractor") == "naturecnn-slow":
+        head = settings.get("slowness_head", 0)  # runs from before the head: on the features
+        if head != DEFAULT_SLOWNESS_HEAD:
+            parts.append(f"head of {head}" if head else "loss on the 512 features")
     return ", ".join(parts)
 
 

@@ -58,6 +58,7 @@ from agents import (
     ADAM_KWARGS,
     DEFAULT_REFITS,
     DEFAULT_SLOWNESS_COEF,
+    DEFAULT_SLOWNESS_HEAD,
     DEFAULT_WINDOW,
     FITTED_EXTRACTORS,
     PAPER_PPO_KWARGS,
@@ -76,6 +77,7 @@ from agents import (
 )
 from experiments.options import (
     non_negative_float,
+    non_negative_int,
     output_folder,
     positive_int,
     random_seed,
@@ -176,6 +178,13 @@ def build_parser() -> argparse.ArgumentParser:
         f"(default {DEFAULT_SLOWNESS_COEF})",
     )
     parser.add_argument(
+        "--slowness-head",
+        type=non_negative_int,
+        default=None,
+        help="naturecnn-slow: outputs of the linear head on NatureCNN's 512 features that the "
+        f"loss is taken on; 0: on the features themselves (default {DEFAULT_SLOWNESS_HEAD})",
+    )
+    parser.add_argument(
         "--device", type=torch_device, default="auto", help="torch device (auto: CUDA if available)"
     )
     parser.add_argument(
@@ -253,8 +262,9 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
             f"--steps {args.steps} ends before the online hSFA's first fit at step "
             f"{args.refit_at[0]}: train longer or pass an earlier --refit-at"
         )
-    if args.slowness_coef is not None and args.extractor != "naturecnn-slow":
-        parser.error("--slowness-coef is for --extractor naturecnn-slow")
+    for flag in ("slowness_coef", "slowness_head"):
+        if getattr(args, flag) is not None and args.extractor != "naturecnn-slow":
+            parser.error(f"--{flag.replace('_', '-')} is for --extractor naturecnn-slow")
     if args.run_dir is None:
         args.run_dir = default_run_dir(args.env, args.extractor, args.seed)
 
@@ -280,14 +290,19 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
                         "align": not args.no_align}}
             if args.extractor == "hsfa-online" else {}
         ),
-        **(
-            {"slowness_coef": _slowness_coef(args)} if args.extractor == "naturecnn-slow" else {}
-        ),
+        **_slowness(args),
     }  # fmt: skip
 
 
-def _slowness_coef(args: argparse.Namespace) -> float:
-    return DEFAULT_SLOWNESS_COEF if args.slowness_coef is None else args.slowness_coef
+def _slowness(args: argparse.Namespace) -> dict[str, Any]:
+    """The auxiliary loss's settings (run.json, make_ppo) for naturecnn-slow, else {}."""
+    if args.extractor != "naturecnn-slow":
+        return {}
+    coef, head = args.slowness_coef, args.slowness_head
+    return {
+        "slowness_coef": DEFAULT_SLOWNESS_COEF if coef is None else coef,
+        "slowness_head": DEFAULT_SLOWNESS_HEAD if head is None else head,
+    }
 
 
 def _feature_wrap(args: argparse.Namespace, model: Path) -> Callable[[VecEnv], VecEnv] | None:
@@ -316,7 +331,9 @@ def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
     # runs from before the setting was recorded had n_steps 128, so one env was paper-exact
     saved.setdefault("paper_exact", saved.get("n_envs") == 1)
     keys = ("env", "extractor", "precompute_features", "trainable", "n_envs", "paper_exact")
-    for key in (*keys, "online", "slowness_coef"):
+    if saved.get("extractor") == "naturecnn-slow":  # runs from before the head existed
+        saved.setdefault("slowness_head", 0)
+    for key in (*keys, "online", "slowness_coef", "slowness_head"):
         if saved.get(key) != now.get(key):
             own = ""
             if key in ("n_envs", "paper_exact"):
@@ -475,11 +492,7 @@ def _train(
                 trainable=args.trainable,
                 device=args.device,
                 seed=args.seed,
-                **(
-                    {"slowness_coef": _slowness_coef(args)}
-                    if args.extractor == "naturecnn-slow"
-                    else {}
-                ),
+                **_slowness(args),
             )
             run.root.mkdir(parents=True, exist_ok=True)
             if args.precompute_features:

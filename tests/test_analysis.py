@@ -172,8 +172,8 @@ def test_analyze_writes_figures_and_a_summary(tmp_path):
     n = 2000
     headings, positions = _walk(n, seed=10)
     rng = np.random.default_rng(11)
-    features = np.column_stack(
-        [positions, np.sin(headings), np.cos(headings), rng.normal(size=(n, 4))]
+    features = np.column_stack(  # the last feature is constant, as a CNN's dead unit
+        [positions, np.sin(headings), np.cos(headings), rng.normal(size=(n, 4)), np.ones(n)]
     )
     starts = np.zeros(n, dtype=bool)
     starts[::500] = True
@@ -182,7 +182,9 @@ def test_analyze_writes_figures_and_a_summary(tmp_path):
     assert summary["heading"]["mean_error_deg"] < 1
     assert summary["position"]["r2_linear"] > 0.99
     assert summary["heading_feature"]["feature"] in (3, 4)
-    assert len(summary["delta_values"]) == 8
+    assert summary["heading_r2_per_feature"][-1] == 0  # a constant says nothing of heading
+    assert len(summary["delta_values"]) == 8 and summary["constant_features"] == 1
+    assert summary["whitened_slowness"] > 0
     # the positions (a walk) are slower than the noise features
     assert max(summary["delta_values"][:2]) < min(summary["delta_values"][4:])
     json.dumps(summary)  # plain data

@@ -148,7 +148,12 @@ def _first_gradients(model: SlownessPPO, coef: float) -> list[torch.Tensor]:
     model.rollout_buffer.full = True  # train on the last rollout again
     grads: list[list[torch.Tensor]] = []
     hook = model.policy.optimizer.register_step_pre_hook(
-        lambda *_: grads.append([p.grad.clone() for p in model.policy.parameters()])
+        lambda *_: grads.append(
+            [
+                torch.zeros_like(p) if p.grad is None else p.grad.clone()
+                for p in model.policy.parameters()
+            ]
+        )
     )
     before = [p.detach().clone() for p in model.policy.parameters()]
     np.random.seed(0)  # the same minibatch order
@@ -180,7 +185,9 @@ def test_the_slowness_loss_is_added_to_ppos_gradient_in_time_order():
     assert starts[1:].any() and not starts[1:].all()  # some differences kept, some not
     policy = model.policy
     policy.zero_grad()
-    loss = slowness_loss(policy.extract_features(obs), torch.as_tensor(starts))
+    head = policy.slowness_head  # the loss is on a linear head of 32 outputs by default
+    assert head.out_features == 32 and head.in_features == policy.features_dim
+    loss = slowness_loss(head(policy.extract_features(obs)), torch.as_tensor(starts))
     (0.5 * loss).backward()
     expected = [p.grad for p in policy.parameters()]
     cnn = [i for i, (n, _) in enumerate(policy.named_parameters()) if "features_extractor" in n]
@@ -189,13 +196,24 @@ def test_the_slowness_loss_is_added_to_ppos_gradient_in_time_order():
         e = torch.zeros_like(a) if e is None else e
         torch.testing.assert_close(a - b, e, rtol=1e-3, atol=1e-5, msg=f"parameter {i}")
     assert any(e is not None and e.abs().sum() > 0 for e in (expected[i] for i in cnn))
+    assert head.weight.grad.abs().sum() > 0  # the optimiser trains the head too
+    assert any(p is head.weight for g in policy.optimizer.param_groups for p in g["params"])
     # an agent saved and loaded keeps its coefficient and its indexed buffer
     path = Path(tempfile.mkdtemp()) / "agent.zip"
     model.slowness_coef = 0.5
     model.save(path)
     again = SlownessPPO.load(path, env=DummyVecEnv([_Blobs] * 4))
     assert again.slowness_coef == 0.5 and isinstance(again.rollout_buffer, IndexedRolloutBuffer)
+    torch.testing.assert_close(again.policy.slowness_head.weight, head.weight)
     assert isinstance(PPO.load(path).policy, SlownessCnnPolicy)  # plain PPO acts with it too
+    # without a head (as runs before it were), the loss is on the features themselves
+    bare = SlownessPPO("CnnPolicy", DummyVecEnv([_Blobs] * 4), slowness_head=0, n_steps=8,
+                       batch_size=16, device="cpu")  # fmt: skip
+    assert bare.policy.slowness_head is None
+    bare.save(path)
+    assert SlownessPPO.load(path).policy.slowness_head is None
+    with pytest.raises(ValueError, match="trains a SlownessCnnPolicy"):
+        SlownessPPO("MlpPolicy", DummyVecEnv([_Blobs] * 4))
 
 
 def _scalars(tb_dir: Path, tag: str) -> list[tuple[int, float]]:
@@ -258,6 +276,7 @@ def test_online_and_slowness_options_are_checked(tmp_path, capsys):
         (["--extractor", "hsfa-online", "--refit-at", "30000"], "ends before the online"),
         (["--extractor", "naturecnn", "--slowness-coef", "1"], "is for --extractor naturecnn-slow"),
         (["--extractor", "naturecnn-slow", "--slowness-coef", "-1"], "finite number >= 0"),
+        (["--extractor", "naturecnn", "--slowness-head", "8"], "is for --extractor naturecnn-slow"),
     ]
     for extra, message in cases:
         with pytest.raises(SystemExit):

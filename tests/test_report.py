@@ -10,7 +10,7 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from experiments import report
-from experiments.runs import Run, RunFiles, find_runs
+from experiments.runs import Run, RunFiles, find_runs, variant_label
 
 # final mean episode lengths per (env, extractor), one per seed, chosen to give known cells
 FINALS = {
@@ -270,7 +270,7 @@ def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
         "StarMazeArm_hsfa-online_s0": {"extractor": "hsfa-online", "online": online},
         "noalign": {"extractor": "hsfa-online", "online": {**online, "align": False}},
         "warmup": {"extractor": "hsfa-online", "online": {**online, "refit_at": [20000]}},
-        "slow": {"extractor": "naturecnn-slow", "slowness_coef": 0.1},
+        "slow": {"extractor": "naturecnn-slow", "slowness_coef": 0.1, "slowness_head": 32},
     }
     for i, (name, settings) in enumerate(variants.items()):
         run = tmp_path / name
@@ -292,6 +292,9 @@ def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
     (tmp_path / "slow" / "curve.json").write_text("{}")
     runs_found, skipped = find_runs(tmp_path, extractors=["naturecnn-slow"])
     assert not runs_found and len(skipped) == 1 and str(tmp_path / "slow") in skipped[0]
+    slow = {"extractor": "naturecnn-slow"}  # a run from before the head: the loss on the features
+    assert variant_label(slow) == "loss on the 512 features"
+    assert variant_label({**slow, "slowness_head": 8}) == "head of 8"
     with pytest.raises(SystemExit):
         report.main([str(tmp_path), "--extractors", "resnet", "--out", str(tmp_path / "r.md")])
 
