@@ -23,6 +23,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -78,12 +79,13 @@ def _log_path(log_dir: Path, key: str) -> Path:
     return log_dir / (key.replace("/", "_") + ".log")
 
 
-#: runs ``python -m ...`` after asking the kernel to SIGKILL it when its parent (the Ray
-#: worker) dies (Linux), so that stopping the study or losing a worker leaves no step running
+#: runs ``python -m ...`` after asking the kernel to send it SIGTERM when its parent (the Ray
+#: worker) dies (Linux), so that stopping the study or losing a worker leaves no step running;
+#: SIGTERM rather than SIGKILL lets a training finish the checkpoint it may be writing
 _LAUNCH = (
     "import ctypes, os, signal, sys\n"
     "if sys.platform.startswith('linux'):\n"
-    "    ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG\n"
+    "    ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG\n"
     "    if os.getppid() != int(sys.argv[1]):\n"
     "        sys.exit(1)\n"
     "os.execv(sys.executable, [sys.executable, '-m', *sys.argv[2:]])"
@@ -287,7 +289,11 @@ def execute(
     todo = [s for s in steps if not s.done]
     if not todo:
         return []
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.getsignal(signal.SIGTERM)
     ray = _init_ray(address, cpus)
+    if main_thread:  # SIGTERM stops the study as Ctrl-C does (instead of Ray's handler)
+        signal.signal(signal.SIGTERM, _interrupt)
     try:
         nodes = [n for n in ray.nodes() if n.get("Alive")]
         cpu_nodes = [n["Resources"].get("CPU", 0) for n in nodes]
@@ -353,3 +359,9 @@ def execute(
         return [results[s.key] for s in todo]
     finally:
         ray.shutdown()
+        if main_thread:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"the study got {signal.Signals(signum).name}")

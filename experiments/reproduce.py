@@ -137,8 +137,9 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
         parser.error(str(err))
     except KeyboardInterrupt:
         sys.exit(
-            "study stopped (Ctrl-C): its steps were stopped too; rerun the same command to "
-            "continue (finished steps are kept, training resumes from its checkpoint)"
+            "study stopped (Ctrl-C or SIGTERM): its steps were stopped too; rerun the same "
+            "command to continue (finished steps are kept, training resumes from its "
+            "checkpoint)"
         )
     failed = [r for r in results if not r.ok]
     if failed:

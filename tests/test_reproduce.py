@@ -7,6 +7,7 @@ import os
 import signal
 import socket
 import subprocess
+import sys
 import threading
 import time
 from dataclasses import replace
@@ -288,3 +289,54 @@ def test_registry_opens_no_gl_context_and_names_what_agents_build():
     assert loaded.stdout.strip() == "[]", loaded.stderr
     assert set(EXTRACTORS) == set(agents.EXTRACTORS)
     assert set(FITTED) == set(agents.FITTED_EXTRACTORS)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG")
+def test_a_step_whose_worker_dies_gets_sigterm_so_it_can_finish_its_checkpoint(tmp_path):
+    (tmp_path / "step.py").write_text(
+        "import pathlib, signal, time\n"
+        "def stop(signum, frame):\n"
+        "    pathlib.Path('got').write_text(signal.Signals(signum).name)\n"
+        "    raise SystemExit(0)\n"
+        "signal.signal(signal.SIGTERM, stop)\n"
+        "pathlib.Path('started').touch()\n"
+        "time.sleep(60)\n"
+    )
+    worker = (  # a stand-in for the Ray worker: starts the step as run_step does, then dies
+        "import os, subprocess, sys, time\n"
+        f"launch = {executor._LAUNCH!r}\n"
+        "subprocess.Popen([sys.executable, '-c', launch, str(os.getpid()), 'step'])\n"
+        "while not os.path.exists('started'): time.sleep(0.05)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    subprocess.run([sys.executable, "-c", worker], cwd=tmp_path, env=env, timeout=60, check=True)
+    for _ in range(200):
+        if (tmp_path / "got").exists():
+            break
+        time.sleep(0.05)
+    assert (tmp_path / "got").read_text() == "SIGTERM"
+
+
+def test_sigterm_stops_a_study_as_ctrl_c_does_and_its_steps_with_it(tmp_path):
+    sleeps = ["timeit", "-n", "1", "import time; time.sleep(60)"]
+    steps = [study.Step("s", "sleeps", sleeps, None, 1)]
+    began = time.monotonic()
+
+    def stop_when_running():
+        while not (tmp_path / "logs" / "s.log").exists() and time.monotonic() - began < 60:
+            time.sleep(0.1)
+        time.sleep(1)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    before = signal.getsignal(signal.SIGTERM)
+    threading.Thread(target=stop_when_running, daemon=True).start()
+    with pytest.raises(KeyboardInterrupt):
+        executor.execute(steps, cpus=1, cwd=tmp_path, log_dir=Path("logs"))
+    assert time.monotonic() - began < 50
+    assert signal.getsignal(signal.SIGTERM) is before  # as it was before
+    for _ in range(100):  # the step went with the study
+        ps = subprocess.run(["pgrep", "-f", "time.sleep\\(60\\)"], capture_output=True)
+        if ps.returncode:
+            break
+        time.sleep(0.1)
+    assert ps.returncode, "the sleeping step outlived the study"
