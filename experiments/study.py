@@ -41,8 +41,10 @@ __all__ = [
 # steps in 2 workers): hSFA (--precompute-features) and NatureCNN from `make bench-ppo` and
 # `make starmaze` (1,035 and 279 steps/s in the benchmark, 854 for hSFA over a whole
 # 1,000,000-step run); PCA and CustomCNN are still the one-environment rates of
-# `make reproduce-small`, so their estimates run long. Evaluation: episodes per second of
-# experiments.evaluate at a few hundred steps per episode.
+# `make reproduce-small`, so their estimates run long. From the online study's runs: hSFA
+# online 64 steps/s over a whole 300,000-step run beside a second training, fits included;
+# NatureCNN + slowness 105 steps/s alone, over 25,000 steps of a run.
+# Evaluation: episodes per second of experiments.evaluate at a few hundred steps per episode.
 RATES = {
     "collect": 2000.0,
     "fit_hsfa": 650.0,
@@ -54,8 +56,8 @@ RATES = {
     "ppo_pca": 450.0,
     "ppo_naturecnn": 250.0,
     "ppo_customcnn": 250.0,
-    "ppo_hsfa-online": 500.0,
-    "ppo_naturecnn-slow": 200.0,
+    "ppo_hsfa-online": 64.0,
+    "ppo_naturecnn-slow": 105.0,
     "evaluate": 2.0,
 }
 STARTUP_S = 5.0  # per command: imports, environment and model start-up
