@@ -2,10 +2,11 @@
 
 The paper fits hSFA on 80,000 frames of a random walk collected before training. Here
 :class:`OnlineHSFAVecEnv` needs no dataset: every frame the agent sees goes into a
-:class:`torch_sfa.VideoWindow`, and at growing intervals (by default after 10,000, 20,000,
-40,000, 80,000 and 160,000 steps) a fresh hSFA is fitted on the window in closed form. Until
-the first fit the features are zeros, so the new policy acts as a random walk, which is what
-the paper's data collection does. A refit's features are rotated onto the previous ones
+:class:`torch_sfa.VideoWindow`, and at the steps of ``refit_at`` (by default once, after
+80,000 steps) an hSFA is fitted on the window in closed form. Until the first fit the
+features are zeros, so the new policy acts as a random walk, which is what the paper's data
+collection does: the default explores for as many steps as the paper's dataset has frames.
+Where there are several fits, a refit's features are rotated onto the previous ones
 (orthogonal Procrustes on the latest frames), so the policy keeps the input it learnt on;
 see docs/agents.md for the options that were measured.
 
@@ -43,8 +44,9 @@ __all__ = [
     "saved_online_hsfa",
 ]
 
-#: environment steps after which the hSFA is (re)fitted
-DEFAULT_REFITS = (10_000, 20_000, 40_000, 80_000, 160_000)
+#: environment steps after which the hSFA is (re)fitted: once, on a random walk as long as
+#: the paper's dataset (refits at growing intervals learnt nothing while they went on)
+DEFAULT_REFITS = (80_000,)
 #: frames the window keeps: the paper's random-walk dataset size
 DEFAULT_WINDOW = 80_000
 #: recent frames on which a refit is aligned with the previous features
@@ -99,7 +101,7 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
         if not refit_at or refit_at[0] < 1 or any(np.diff(refit_at) <= 0):
             raise ValueError(
                 f"refit_at must be ascending positive step counts, got {refit_at}; e.g. "
-                f"{','.join(map(str, DEFAULT_REFITS))}"
+                "(20000, 40000, 80000)"
             )
         self.input_shape = _input_shape(venv.observation_space)
         self.architecture, self.device = architecture, torch.device(device)

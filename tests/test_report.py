@@ -265,10 +265,11 @@ def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: P
 
 def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
     base = {"env": "MiniWorld-StarMazeArm-v0", "seed": 0, "n_envs": 16, "ppo": {"n_steps": 8}}
-    online = {"refit_at": [10000, 20000, 40000, 80000, 160000], "window": 80000, "align": True}
+    online = {"refit_at": [80000], "window": 80000, "align": True}
     variants = {
         "StarMazeArm_hsfa-online_s0": {"extractor": "hsfa-online", "online": online},
         "noalign": {"extractor": "hsfa-online", "online": {**online, "align": False}},
+        "growing": {"extractor": "hsfa-online", "online": {**online, "refit_at": [10000, 40000]}},
         "warmup": {"extractor": "hsfa-online", "online": {**online, "refit_at": [20000]}},
         "slow": {"extractor": "naturecnn-slow", "slowness_coef": 0.1, "slowness_head": 32},
     }
@@ -280,9 +281,9 @@ def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
         (run / "curve.json").write_text(json.dumps(curve))
     table = report.results_table(find_runs(tmp_path)[0])
     rows = [line.split(" | ")[0].lstrip("| ") for line in table[2:]]
-    assert rows[:4] == [
-        "hSFA online", "hSFA online, fits at 20k", "hSFA online, no alignment",
-        "NatureCNN + slowness, slowness 0.1",
+    assert rows[:5] == [
+        "hSFA online", "hSFA online, fits at 10k/40k", "hSFA online, fits at 20k",
+        "hSFA online, no alignment", "NatureCNN + slowness, slowness 0.1",
     ]  # fmt: skip
     text = report.main(
         [str(tmp_path), "--extractors", "naturecnn-slow", "--out", str(tmp_path / "r.md")]
