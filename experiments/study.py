@@ -41,9 +41,10 @@ __all__ = [
 # steps in 2 workers): hSFA (--precompute-features) and NatureCNN from `make bench-ppo` and
 # `make starmaze` (1,035 and 279 steps/s in the benchmark, 854 for hSFA over a whole
 # 1,000,000-step run); PCA and CustomCNN are still the one-environment rates of
-# `make reproduce-small`, so their estimates run long. From the online study's runs: hSFA
-# online 64 steps/s over a whole 300,000-step run beside a second training, fits included;
-# NatureCNN + slowness 105 steps/s alone, over 25,000 steps of a run.
+# `make reproduce-small`, so their estimates run long. These were measured on an Intel Xeon
+# VM with AVX-512. From the online study's runs, on an AMD EPYC VM without it (where
+# NatureCNN's training is slower): hSFA online 85 steps/s over 150,000 steps beside a second
+# training, its fit included; NatureCNN + slowness 105 steps/s alone, over 25,000 steps.
 # Evaluation: episodes per second of experiments.evaluate at a few hundred steps per episode.
 RATES = {
     "collect": 2000.0,
@@ -56,7 +57,7 @@ RATES = {
     "ppo_pca": 450.0,
     "ppo_naturecnn": 250.0,
     "ppo_customcnn": 250.0,
-    "ppo_hsfa-online": 64.0,
+    "ppo_hsfa-online": 85.0,
     "ppo_naturecnn-slow": 105.0,
     "evaluate": 2.0,
 }

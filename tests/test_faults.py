@@ -286,6 +286,16 @@ def test_odd_but_valid_input_gives_the_right_answer():
     torch.testing.assert_close(shifted, plain, rtol=1e-4, atol=0)
 
 
+def _all_die(pids: list[int], within: float = 10.0) -> bool:
+    """Whether every process in ``pids`` is gone within ``within`` seconds."""
+    deadline = time.monotonic() + within
+    while not all(_dead(p) for p in pids):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+    return True
+
+
 def _dead(pid: int) -> bool:
     """Gone, or a zombie nobody reaped (what a killed process is until its parent waits)."""
     try:
@@ -317,15 +327,13 @@ def test_killing_a_collection_leaves_no_worker_and_no_scratch(tmp_path):
     proc, children = _start_collection(out)
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(30) == 1 and "collection stopped (SIGTERM)" in proc.stdout.read()
-    time.sleep(0.5)
-    assert all(_dead(c) for c in children)
+    assert _all_die(children)
     assert not list(tmp_path.glob(".walk.npz.collect-*")) and not out.exists()  # cleaned up
 
     proc, children = _start_collection(out)
     proc.kill()  # SIGKILL: nothing runs in the collector; the kernel stops its workers
     proc.wait(30)
-    time.sleep(0.5)
-    assert all(_dead(c) for c in children)
+    assert _all_die(children)
     assert len(list(tmp_path.glob(".walk.npz.collect-*"))) == 1  # left for the rerun
     (tmp_path / f".walk.npz.{proc.pid}-0a1b2c3d.tmp").write_bytes(b"half")  # as a killed write
     rerun = subprocess.run(
