@@ -179,7 +179,7 @@ def check_address(address: str, timeout: float = 5.0) -> None:
 
 
 class StudyRecord:
-    """``study.json`` beside a study's runs: how each step ended and the study's sessions.
+    """``study-<scale>.json`` beside a study's runs: how each step ended and the study's sessions.
 
     Each call of :func:`execute` is a session (its start, wall time, CPUs); the study's wall
     time is their sum. Written atomically after every step, so a killed study keeps it.

@@ -195,26 +195,28 @@ def seeds_note(runs: Sequence[Run]) -> str:
 
 
 def study_note(root: Path) -> list[str]:
-    """What ``experiments.reproduce`` recorded of the study in ``root`` (study.json), if any."""
-    path = root / "study.json"
-    if not path.is_file():
-        return []
-    try:
-        saved = json.loads(path.read_text())
-        sessions = saved["sessions"]
-        wall = sum(s["wall_s"] for s in sessions)
-        ok = sum(s["status"] == "ok" for s in saved["steps"].values())
-    except (ValueError, KeyError, TypeError) as err:
-        return [f"(unreadable {path}: {err})"]
-    cpus = sorted({s["cpus"] for s in sessions})
-    lines = [
-        f"Made by `python -m experiments.reproduce --scale {saved.get('scale', '?')}`: "
-        f"{ok} steps finished, in {_hours(wall)} of wall time over {len(sessions)} "
-        f"session{'s' if len(sessions) > 1 else ''} on {'/'.join(map(str, cpus))} CPU cores "
-        "(time spent before the steps were run through experiments.reproduce is not counted)."
-    ]
-    if saved.get("reduced"):
-        lines.append(f"Reduced from the paper's study: {saved['reduced']}.")
+    """What ``experiments.reproduce`` recorded of the studies in ``root`` (``study-<scale>.json``,
+    one per scale that wrote runs there), if any."""
+    lines = []
+    for path in sorted(root.glob("study*.json")):
+        try:
+            saved = json.loads(path.read_text())
+            sessions = saved["sessions"]
+            wall = sum(s["wall_s"] for s in sessions)
+            ok = sum(s["status"] == "ok" for s in saved["steps"].values())
+        except (ValueError, KeyError, TypeError) as err:
+            lines.append(f"(unreadable {path}: {err})")
+            continue
+        cpus = sorted({s["cpus"] for s in sessions})
+        lines.append(
+            f"Made by `python -m experiments.reproduce --scale {saved.get('scale', '?')}`: "
+            f"{ok} steps finished, in {_hours(wall)} of wall time over {len(sessions)} "
+            f"session{'s' if len(sessions) > 1 else ''} on {'/'.join(map(str, cpus))} CPU cores "
+            "(time spent before the steps were run through experiments.reproduce, or on runs "
+            "made by hand, is not counted)."
+        )
+        if saved.get("reduced"):
+            lines.append(f"Reduced from the paper's study: {saved['reduced']}.")
     return lines
 
 

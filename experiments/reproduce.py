@@ -129,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
                 cpus=args.cpus,
                 log_dir=args.logs or Path("logs") / scale.name,
                 record=StudyRecord(
-                    scale.runs / "study.json",
+                    scale.runs / f"study-{scale.name}.json",  # scales may share a folder
                     {"scale": scale.name, "reduced": scale.reduced},
                 ),
             )

@@ -107,12 +107,15 @@ def test_report_states_the_study_it_belongs_to(runs: Path, tmp_path: Path):
         "sessions": [{"cpus": 2, "wall_s": 3600.0}, {"cpus": 2, "wall_s": 5400.0}],
         "steps": {"a": {"status": "ok"}, "b": {"status": "failed"}},
     }
-    (runs / "study.json").write_text(json.dumps(record))
+    (runs / "study-medium.json").write_text(json.dumps(record))
+    online = {**record, "scale": "online", "sessions": record["sessions"][:1]}
+    (runs / "study-online.json").write_text(json.dumps(online))  # a second scale's runs here
     text = report.main([str(runs), "--out", str(tmp_path / "r.md")])
     assert "`python -m experiments.reproduce --scale medium`: 1 steps finished" in text
     assert "in 2.5 h of wall time over 2 sessions on 2 CPU cores" in text
     assert "Reduced from the paper's study: 300,000 PPO steps." in text
-    (runs / "study.json").write_text("{")
+    assert "--scale online`: 1 steps finished, in 60 min of wall time over 1 session" in text
+    (runs / "study-medium.json").write_text("{")
     assert "unreadable" in report.main([str(runs), "--out", str(tmp_path / "r.md")])
 
 
