@@ -18,8 +18,8 @@ __all__ = ["AtomicCheckpoint", "ProgressBar", "signals_held"]
 
 
 @contextmanager
-def signals_held(*signums: int) -> Iterator[None]:
-    """Hold back SIGINT and SIGTERM (or ``signums``) while the body runs, then deliver them.
+def signals_held() -> Iterator[None]:
+    """Hold back SIGINT and SIGTERM while the body runs, then deliver them.
 
     For saves of several files that must match each other (a checkpoint and the state beside
     it): a Ctrl-C or SIGTERM during the save takes effect once the save is complete. Outside
@@ -29,8 +29,8 @@ def signals_held(*signums: int) -> Iterator[None]:
         yield
         return
     caught: list[int] = []
-    signums = signums or (signal.SIGINT, signal.SIGTERM)
-    previous = {s: signal.signal(s, lambda signum, _: caught.append(signum)) for s in signums}
+    held = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda signum, _: caught.append(signum)) for s in held}
     try:
         yield
     finally:
