@@ -1,17 +1,19 @@
-"""Episode lengths of a uniformly random policy, beside the paper's "Random" row.
+"""Episode lengths of a uniformly random policy.
 
-The paper reports the mean episode length of 100 random agents per task, with the minimum and
-maximum in brackets. ::
+::
 
-    python -m envs.baselines [--episodes 100] [--seed 0] [--workers 1]
+    from envs.baselines import measure
+
+    (baseline,) = measure(["MiniWorld-StarMazeArm-v0"], episodes=100, workers=2)
+    baseline.lengths  # (100,) int64; baseline.summary() -> "mean (min, max)"
 
 Episode ``i`` of every environment is reset with seed ``seed + i`` and its actions are drawn
-from a generator derived from the same seed, so the table does not depend on ``--workers``.
+from a generator derived from the same seed, so the lengths do not depend on ``workers``.
+``python -m experiments.baselines`` prints them beside the paper's "Random" row.
 """
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing as mp
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -19,14 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
-
-# Paper, Table "results", row "Random": mean (min, max) episode length over 100 agents.
-PAPER_RANDOM = {
-    "MiniWorld-StarMazeArm-v0": (1134, 53, 1500),
-    "MiniWorld-StarMazeRandom-v0": (1073, 1, 1500),
-    "MiniWorld-WallGap-v0": (300, 300, 300),
-    "MiniWorld-FourColoredRooms-v0": (231, 9, 250),
-}
 
 
 def random_episode_lengths(
@@ -106,55 +100,3 @@ def measure(
         )
         for env_id in env_ids
     ]
-
-
-def format_table(baselines: list[Baseline]) -> str:
-    """A Markdown table: measured mean (min, max) beside the paper's random row."""
-    lines = [
-        "| environment | random policy, measured | paper, random |",
-        "| --- | --- | --- |",
-    ]
-    for b in baselines:
-        paper = PAPER_RANDOM.get(b.env_id)
-        paper_text = f"{paper[0]} ({paper[1]}, {paper[2]})" if paper else "-"
-        lines.append(f"| {b.env_id} | {b.summary()} | {paper_text} |")
-    return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m envs.baselines",
-        description="Mean (min, max) episode length of a uniformly random policy on the "
-        "paper's four tasks, beside the paper's random row.",
-    )
-    parser.add_argument("--episodes", type=int, default=100, help="episodes per environment")
-    parser.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
-    parser.add_argument("--workers", type=int, default=1, help="processes")
-    parser.add_argument(
-        "--env",
-        action="append",
-        dest="env_ids",
-        metavar="ID",
-        help="environment id (repeatable; default: the paper's four tasks)",
-    )
-    args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error(f"--episodes must be positive, got {args.episodes}")
-    if args.workers < 1:
-        parser.error(f"--workers must be positive, got {args.workers}")
-    if not 0 <= args.seed <= 2**32 - args.episodes:
-        parser.error(f"--seed must be in 0 .. 2**32 - --episodes, got {args.seed}")
-    env_ids = args.env_ids or list(PAPER_RANDOM)
-    import gymnasium as gym
-
-    import envs
-
-    unknown = [i for i in env_ids if i not in gym.envs.registry]
-    if unknown:
-        parser.error(f"unknown environment(s) {unknown}; known: {', '.join(envs.ENV_IDS)}")
-    print(f"random policy, {args.episodes} episodes per environment, seeds {args.seed}..")
-    print(format_table(measure(env_ids, args.episodes, args.seed, args.workers)))
-
-
-if __name__ == "__main__":
-    main()

@@ -20,6 +20,7 @@ __all__ = [
     "EXTRACTORS",
     "FITTED",
     "PAPER_EXTRACTORS",
+    "PAPER_TABLE",
     "LAYOUTS",
     "TASKS",
     "Extractor",
@@ -133,6 +134,48 @@ EXTRACTORS = {
 }  # fmt: skip
 FITTED = tuple(name for name, e in EXTRACTORS.items() if e.fitted)
 PAPER_EXTRACTORS = tuple(name for name, e in EXTRACTORS.items() if e.paper)
+
+# Lange et al., Table "results" (tab:results; also /work/shared/specs/environments.md): mean
+# episode length at the end of training as (mean, min, max) over 5 seeds; "random" is 100
+# random agents, "optimal" the mean of 10 human trials with a top view (no min/max given).
+PAPER_TABLE: dict[str, dict[str, tuple[float, float | None, float | None]]] = {
+    "hsfa": {
+        "StarMazeArm": (69, 52, 82),
+        "StarMazeRandom": (147, 92, 227),
+        "WallGap": (277, 184, 300),
+        "FourColoredRooms": (232, 225, 239),
+    },
+    "naturecnn": {
+        "StarMazeArm": (415, 270, 592),
+        "StarMazeRandom": (309, 226, 430),
+        "WallGap": (266, 233, 300),
+        "FourColoredRooms": (187, 178, 201),
+    },
+    "customcnn": {
+        "StarMazeArm": (652, 288, 1487),
+        "StarMazeRandom": (364, 194, 443),
+        "WallGap": (300, 299, 300),
+        "FourColoredRooms": (237, 211, 250),
+    },
+    "pca": {
+        "StarMazeArm": (773, 621, 1069),
+        "StarMazeRandom": (1005, 911, 1099),
+        "WallGap": (179, 168, 191),
+        "FourColoredRooms": (222, 212, 233),
+    },
+    "random": {
+        "StarMazeArm": (1134, 53, 1500),
+        "StarMazeRandom": (1073, 1, 1500),
+        "WallGap": (300, 300, 300),
+        "FourColoredRooms": (231, 9, 250),
+    },
+    "optimal": {
+        "StarMazeArm": (36, None, None),
+        "StarMazeRandom": (16, None, None),
+        "WallGap": (76, None, None),
+        "FourColoredRooms": (53, None, None),
+    },
+}
 
 
 def short_name(env_id: str) -> str:

@@ -38,6 +38,7 @@ from experiments.registry import (
     EXTRACTORS,
     LAYOUTS,
     PAPER_EXTRACTORS,
+    PAPER_TABLE,
     TASKS,
     extractor_title,
     layout_title,
@@ -46,7 +47,6 @@ from experiments.runs import DEFAULT_ROLLOUT, TAG, Run, find_runs, read_scalars,
 from torch_sfa.io import atomic_path
 
 __all__ = [
-    "PAPER_TABLE",
     "Run",
     "find_runs",
     "read_scalars",
@@ -56,47 +56,6 @@ __all__ = [
 ]
 
 
-# Lange et al., Table "results" (tab:results; also /work/shared/specs/environments.md): mean
-# episode length at the end of training as (mean, min, max) over 5 seeds; "random" is 100
-# random agents, "optimal" the mean of 10 human trials with a top view (no min/max given).
-PAPER_TABLE: dict[str, dict[str, tuple[float, float | None, float | None]]] = {
-    "hsfa": {
-        "StarMazeArm": (69, 52, 82),
-        "StarMazeRandom": (147, 92, 227),
-        "WallGap": (277, 184, 300),
-        "FourColoredRooms": (232, 225, 239),
-    },
-    "naturecnn": {
-        "StarMazeArm": (415, 270, 592),
-        "StarMazeRandom": (309, 226, 430),
-        "WallGap": (266, 233, 300),
-        "FourColoredRooms": (187, 178, 201),
-    },
-    "customcnn": {
-        "StarMazeArm": (652, 288, 1487),
-        "StarMazeRandom": (364, 194, 443),
-        "WallGap": (300, 299, 300),
-        "FourColoredRooms": (237, 211, 250),
-    },
-    "pca": {
-        "StarMazeArm": (773, 621, 1069),
-        "StarMazeRandom": (1005, 911, 1099),
-        "WallGap": (179, 168, 191),
-        "FourColoredRooms": (222, 212, 233),
-    },
-    "random": {
-        "StarMazeArm": (1134, 53, 1500),
-        "StarMazeRandom": (1073, 1, 1500),
-        "WallGap": (300, 300, 300),
-        "FourColoredRooms": (231, 9, 250),
-    },
-    "optimal": {
-        "StarMazeArm": (36, None, None),
-        "StarMazeRandom": (16, None, None),
-        "WallGap": (76, None, None),
-        "FourColoredRooms": (53, None, None),
-    },
-}
 REFERENCE_ROWS = (("random", "Random"), ("optimal", "Optimal"))
 
 

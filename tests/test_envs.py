@@ -389,7 +389,8 @@ def test_interrupted_write_leaves_no_file(tmp_path, monkeypatch):
 
 
 def test_baselines_table_sits_beside_the_paper_row():
-    from envs.baselines import format_table, measure
+    from envs.baselines import measure
+    from experiments.baselines import format_table
 
     (result,) = measure(["MiniWorld-FourColoredRooms-v0"], episodes=2, progress=False)
     assert result.lengths.shape == (2,) and ((1 <= result.lengths) & (result.lengths <= 250)).all()

@@ -472,7 +472,7 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.reproduce", ["--cpus", "0", "--dry-run"], "--cpus: must be at least 1, got 0"),
     ("envs.collect", ["--seed", "-1", "--out", "c.npz"], "--seed must be in 0 .. 2**32 - 1"),
     ("envs.collect", ["--steps", "10" + "0" * 12, "--out", "c.npz"], "GiB of memory but this"),
-    ("envs.baselines", ["--seed", "-1"], "--seed must be in 0 .. 2**32"),
+    ("experiments.baselines", ["--seed", "-1"], "--seed must be in 0 .. 2**32"),
     ("experiments.report", ["badruns", "--out", "emptyrun"], "'emptyrun' is a folder"),
     ("experiments.report", ["typedruns", "--out", "r.md"], "'env' is 5, expected a str"),
     ("experiments.train", ["--run-dir", "text.npz/run"], "text.npz is a file, not a folder"),
