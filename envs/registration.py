@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import gymnasium as gym
 
+from envs import four_colored_rooms, starmaze, wallgap
+
 
 @dataclass(frozen=True)
 class EnvInfo:
@@ -19,22 +21,46 @@ class EnvInfo:
 
 
 ENVS = (
-    EnvInfo("MiniWorld-StarMaze-v0", "envs.starmaze:StarMaze", {"target": None}, 1500, False),
-    EnvInfo("MiniWorld-StarMazeArm-v0", "envs.starmaze:StarMaze", {"target": "arm"}, 1500),
-    EnvInfo("MiniWorld-StarMazeRandom-v0", "envs.starmaze:StarMaze", {"target": "random"}, 1500),
-    EnvInfo("MiniWorld-WallGap-v0", "envs.wallgap:WallGap", {"target": True}, 300),
-    EnvInfo("MiniWorld-WallGapEmpty-v0", "envs.wallgap:WallGap", {"target": False}, 300, False),
+    EnvInfo(
+        "MiniWorld-StarMaze-v0",
+        "envs.starmaze:StarMaze",
+        {"target": None},
+        starmaze.MAX_EPISODE_STEPS,
+        False,
+    ),
+    EnvInfo(
+        "MiniWorld-StarMazeArm-v0",
+        "envs.starmaze:StarMaze",
+        {"target": "arm"},
+        starmaze.MAX_EPISODE_STEPS,
+    ),
+    EnvInfo(
+        "MiniWorld-StarMazeRandom-v0",
+        "envs.starmaze:StarMaze",
+        {"target": "random"},
+        starmaze.MAX_EPISODE_STEPS,
+    ),
+    EnvInfo(
+        "MiniWorld-WallGap-v0", "envs.wallgap:WallGap", {"target": True}, wallgap.MAX_EPISODE_STEPS
+    ),
+    EnvInfo(
+        "MiniWorld-WallGapEmpty-v0",
+        "envs.wallgap:WallGap",
+        {"target": False},
+        wallgap.MAX_EPISODE_STEPS,
+        False,
+    ),
     EnvInfo(
         "MiniWorld-FourColoredRooms-v0",
         "envs.four_colored_rooms:FourColoredRooms",
         {"target": True},
-        250,
+        four_colored_rooms.MAX_EPISODE_STEPS,
     ),
     EnvInfo(
         "MiniWorld-FourColoredRoomsEmpty-v0",
         "envs.four_colored_rooms:FourColoredRooms",
         {"target": False},
-        250,
+        four_colored_rooms.MAX_EPISODE_STEPS,
         False,
     ),
 )

@@ -52,6 +52,7 @@ from experiments.features import (
 )
 from experiments.options import non_negative_int, output_folder, positive_int, torch_device
 from experiments.registry import EXTRACTORS, FITTED, layout_of
+from experiments.runs import RunFiles, analysis_summary
 from torch_sfa import HSFA, delta_values, whitened_slowness
 from torch_sfa.io import atomic_path
 
@@ -329,8 +330,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         run_env = None
         if network in FITTED:
             path = args.model
-            if path.is_dir() and (path / "feature_model.pt").is_file():  # a run's hSFA
-                path = path / "feature_model.pt"
+            if path.is_dir() and RunFiles(path).feature_model.is_file():  # a run's hSFA
+                path = RunFiles(path).feature_model
             model = fitted_model(network, path).to(args.device)
             if getattr(model, "finetune_result", None) is not None:
                 model_info["finetuned"] = model.finetune_result.summary()
@@ -399,7 +400,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             headings=test_set.headings,
             episode_starts=test_set.episode_starts,
         )
-    with atomic_path(args.out / "summary.json") as tmp:
+    with atomic_path(analysis_summary(args.out)) as tmp:
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
     print_summary(summary)
     print(f"wrote {args.out}/summary.json and figures in {summary['seconds']['total']:.0f} s")

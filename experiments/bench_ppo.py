@@ -36,6 +36,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from agents import FITTED_EXTRACTORS, FeatureVecEnv, ImagePCA, Rollout, make_ppo
 from envs.collect import collect
 from experiments.options import torch_device
+from experiments.registry import TASKS, default_model_path
 from experiments.vec_env import make_env
 from torch_sfa import HSFA
 
@@ -111,16 +112,18 @@ def build_parser() -> argparse.ArgumentParser:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--env", default="MiniWorld-StarMazeArm-v0")
+    parser.add_argument("--env", default=TASKS["StarMazeArm"].env_id)
     parser.add_argument("--configs", nargs="+", default=list(CONFIGS[:3]), choices=CONFIGS)
     parser.add_argument("--setups", nargs="+", default=list(SETUPS), choices=list(SETUPS))
     parser.add_argument(
         "--hsfa",
         type=Path,
-        default=Path("models/starmaze_hsfa.pt"),
+        default=default_model_path(TASKS["StarMazeArm"].env_id, "hsfa"),
         help="fitted hSFA (a stand-in is fitted on random frames if missing)",
     )
-    parser.add_argument("--pca", type=Path, default=Path("models/starmaze_pca.pt"))
+    parser.add_argument(
+        "--pca", type=Path, default=default_model_path(TASKS["StarMazeArm"].env_id, "pca")
+    )
     parser.add_argument("--fit-frames", type=int, default=2000, help="frames for a stand-in fit")
     parser.add_argument("--steps", type=int, default=4096, help="environment steps per measurement")
     parser.add_argument("--repeats", type=int, default=3)

@@ -147,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "lengths": lengths.tolist(),
         }
     if run is not None:
-        with atomic_path(run.root / "evaluation.json") as tmp:
+        with atomic_path(run.evaluation) as tmp:
             tmp.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

@@ -30,6 +30,7 @@ __all__ = [
     "extractor_title",
     "layout_of",
     "layout_title",
+    "parse_run_name",
     "run_name",
     "short_name",
 ]
@@ -49,6 +50,14 @@ class Layout:
     name: str
     title: str
     env_id: str
+
+    def data_file(self, part: str) -> str:
+        """The random-walk data set's file name: ``starmaze_train.npz`` (``part``: train/test)."""
+        return f"{self.name}_{part}.npz"
+
+    def model_file(self, extractor: str) -> str:
+        """A fitted model's file name: ``starmaze_hsfa.pt``."""
+        return f"{self.name}_{extractor}.pt"
 
 
 @dataclass(frozen=True)
@@ -213,11 +222,22 @@ def layout_of(*names: str | None) -> Layout | None:
 
 def default_model_path(env_id: str, extractor: str) -> Path:
     """Where ``make`` and the study keep a layout's fitted model: models/starmaze_hsfa.pt."""
-    layout = layout_of(env_id)
-    name = layout.name if layout else short_name(env_id).lower()
-    return Path("models") / f"{name}_{extractor}.pt"
+    layout = layout_of(env_id) or Layout(short_name(env_id).lower(), "", env_id)
+    return Path("models") / layout.model_file(extractor)
 
 
 def run_name(task: str, extractor: str, seed: int) -> str:
     """A run directory's name: ``StarMazeArm_hsfa_s0`` (``task`` short or a gymnasium id)."""
     return f"{short_name(task)}_{extractor}_s{seed}"
+
+
+_RUN_NAME = re.compile(r"^(?P<task>.+)_(?P<extractor>[a-z0-9-]+)_s(?P<seed>\d+)$")
+
+
+def parse_run_name(name: str) -> tuple[str, str, int] | None:
+    """The inverse of :func:`run_name`: ``"StarMazeArm_hsfa_s0"`` -> ``("StarMazeArm", "hsfa",
+    0)``; None for a name of another form."""
+    match = _RUN_NAME.match(name)
+    if match is None:
+        return None
+    return short_name(match["task"]), match["extractor"], int(match["seed"])

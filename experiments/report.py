@@ -43,7 +43,16 @@ from experiments.registry import (
     extractor_title,
     layout_title,
 )
-from experiments.runs import DEFAULT_ROLLOUT, TAG, Run, find_runs, read_scalars, writing
+from experiments.runs import (
+    DEFAULT_ROLLOUT,
+    TAG,
+    Run,
+    RunFiles,
+    analysis_summary,
+    find_runs,
+    read_scalars,
+    writing,
+)
 from torch_sfa.io import atomic_path
 
 __all__ = [
@@ -188,14 +197,14 @@ def paper_table() -> list[str]:
     rows = [
         [extractor_title(agent) if agent in EXTRACTORS else agent.capitalize()]
         + [_cell(*PAPER_TABLE[agent][env]) for env in TASKS]
-        for agent in (*PAPER_EXTRACTORS, "random", "optimal")
+        for agent in (*PAPER_EXTRACTORS, *(key for key, _ in REFERENCE_ROWS))
     ]
     return _markdown_table(["agent", *TASKS], rows)
 
 
 def _evaluation(run: Run) -> str:
     """The run's experiments.evaluate mean, "mean (N episodes)", or "–" if not evaluated."""
-    path = run.path / "evaluation.json"
+    path = RunFiles(run.path).evaluation
     if not path.is_file():
         return "–"
     try:
@@ -356,7 +365,9 @@ def _relative(path: Path, out: Path) -> str:
 def read_analyses(root: Path) -> list[dict[str, Any]]:
     """The ``summary.json`` of every ``experiments.analyze`` output folder directly in ``root``."""
     summaries = []
-    for path in sorted(root.glob("*/summary.json")):
+    for path in sorted(analysis_summary(folder) for folder in root.iterdir()):
+        if not path.is_file():
+            continue
         summary = json.loads(path.read_text())
         if "heading" in summary and "position" in summary:
             summaries.append({**summary, "_dir": path.parent})

@@ -15,7 +15,6 @@ import errno
 import fcntl
 import json
 import os
-import re
 import shlex
 import socket
 import sys
@@ -29,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.registry import run_name, short_name
+from experiments.registry import parse_run_name, run_name, short_name
 from torch_sfa.io import atomic_path
 
 __all__ = [
@@ -39,6 +38,7 @@ __all__ = [
     "claim_run",
     "DEFAULT_ROLLOUT",
     "TAG",
+    "analysis_summary",
     "Run",
     "RunFiles",
     "default_run_dir",
@@ -53,6 +53,11 @@ __all__ = [
 TAG = "rollout/ep_len_mean"
 #: the rollout of experiments.train's default, 16 environments x 8 steps (agents.Rollout)
 DEFAULT_ROLLOUT = "16x8"
+
+
+def analysis_summary(folder: Path) -> Path:
+    """The ``summary.json`` that experiments.analyze writes into its output ``folder``."""
+    return Path(folder) / "summary.json"
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,11 @@ class RunFiles:
     @property
     def feature_model(self) -> Path:
         return self.root / "feature_model.pt"
+
+    @property
+    def evaluation(self) -> Path:
+        """evaluation.json: experiments.evaluate's episode lengths of the final agent."""
+        return self.root / "evaluation.json"
 
     @property
     def curve(self) -> Path:
@@ -340,9 +350,6 @@ def default_run_dir(env_id: str, extractor: str, seed: int, root: Path = Path("r
     return root / run_name(env_id, extractor, seed)
 
 
-_RUN_NAME = re.compile(r"^(?P<env>.+)_(?P<extractor>[a-z0-9-]+)_s(?P<seed>\d+)$")
-
-
 @dataclass(frozen=True)
 class Run:
     """One training run and its logged curve.
@@ -448,10 +455,8 @@ def _identify(run_dir: Path) -> tuple[str, str, int, str, str] | None:
             )
         env, extractor = short_name(saved["env"]), saved["extractor"]
         return env, extractor, saved["seed"], rollout_label(saved), variant_label(saved)
-    match = _RUN_NAME.match(run_dir.name)
-    if match is None:
-        return None
-    return short_name(match["env"]), match["extractor"], int(match["seed"]), "", ""
+    parsed = parse_run_name(run_dir.name)
+    return None if parsed is None else (*parsed, "", "")
 
 
 def find_runs(

@@ -253,7 +253,7 @@ def _best_run(runs_root: Path, task: str, extractor: str, seeds: Sequence[int]) 
     Runs too short to have finished an episode have no such length; then the first seed's run
     is taken if it holds a model.
     """
-    from experiments.runs import find_runs
+    from experiments.runs import RunFiles, find_runs
 
     runs, _ = find_runs(runs_root)
     candidates = [
@@ -264,7 +264,7 @@ def _best_run(runs_root: Path, task: str, extractor: str, seeds: Sequence[int]) 
     if candidates:
         return min(candidates, key=lambda r: r.final).path
     first = runs_root / run_name(task, extractor, seeds[0])
-    if (first / "model.zip").is_file():
+    if RunFiles(first).final.is_file():
         return first
     raise FileNotFoundError(f"no {extractor} run on {task} under {runs_root}")
 
@@ -273,6 +273,8 @@ def _best_agent_analyses(
     scale: Scale, extractor: str, rate: str, flags: Sequence[str]
 ) -> Iterator[Step]:
     """For each layout with a task that trains ``extractor``: analyse its best agent's features."""
+    from experiments.runs import analysis_summary
+
     if extractor not in scale.extractors:
         return
     title = EXTRACTORS[extractor].title
@@ -281,7 +283,7 @@ def _best_agent_analyses(
         if task is None:  # no agent trained there
             continue
         out = scale.path("reports", f"{layout}_{extractor}")
-        data = scale.path("data", f"{layout}_test.npz")
+        data = scale.path("data", LAYOUTS[layout].data_file("test"))
 
         def args(task: str = task, out: Path = out, data: Path = data) -> list[str]:
             best = _best_run(scale.runs, task, extractor, scale.seeds)
@@ -292,7 +294,7 @@ def _best_agent_analyses(
             f"analyze/{layout}/{extractor}",
             f"analyze the best {title} agent of {task} on {layout}",
             args,
-            out / "summary.json",
+            analysis_summary(out),
             scale.frames / RATES[rate] + STARTUP_S,
             needs=(
                 f"collect/{layout}/test",
@@ -303,11 +305,13 @@ def _best_agent_analyses(
 
 def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
     """The steps of the study at ``scale``, each after the steps it needs."""
+    from experiments.runs import RunFiles, analysis_summary  # imports torch: not at import time
+
     steps: list[Step] = []
     collect_s = scale.frames / (RATES["collect"] * collect_workers) + STARTUP_S
     for layout in scale.layouts:
         for part, seed in (("train", 0), ("test", 1)):
-            out = scale.path("data", f"{layout}_{part}.npz")
+            out = scale.path("data", LAYOUTS[layout].data_file(part))
             steps.append(
                 Step(
                     f"collect/{layout}/{part}",
@@ -321,9 +325,9 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                 )
             )  # fmt: skip
     for layout in scale.layouts:
-        train = scale.path("data", f"{layout}_train.npz")
+        train = scale.path("data", LAYOUTS[layout].data_file("train"))
         for extractor in (e for e in FITTED if e in scale.extractors):
-            out = scale.path("models", f"{layout}_{extractor}.pt")
+            out = scale.path("models", LAYOUTS[layout].model_file(extractor))
             steps.append(
                 Step(
                     f"fit/{layout}/{extractor}",
@@ -343,10 +347,11 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                     f"analyze/{layout}/{extractor}",
                     f"analyze {extractor} on {layout}",
                     ["experiments.analyze", "--extractor", extractor, "--model",
-                     str(scale.path("models", f"{layout}_{extractor}.pt")), "--data",
-                     str(scale.path("data", f"{layout}_test.npz")), "--out", str(out),
+                     str(scale.path("models", LAYOUTS[layout].model_file(extractor))),
+                     "--data", str(scale.path("data", LAYOUTS[layout].data_file("test"))),
+                     "--out", str(out),
                      *(["--per-layer"] if extractor == "hsfa" else [])],
-                    out / "summary.json",
+                    analysis_summary(out),
                     scale.frames / RATES[f"analyze_{extractor}"] + STARTUP_S,
                     needs=(f"fit/{layout}/{extractor}", f"collect/{layout}/test"),
                 )
@@ -364,7 +369,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                         "--resume", "--no-progress"]  # fmt: skip
                 needs: tuple[str, ...] = ()
                 if fitted:
-                    model = scale.path("models", f"{task.layout.name}_{extractor}.pt")
+                    model = scale.path("models", task.layout.model_file(extractor))
                     args += ["--model", str(model), "--precompute-features"]
                     needs = (f"fit/{task.layout.name}/{extractor}",)
                 # 1 where the training process only runs an MLP beside feature-computing
@@ -376,7 +381,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                         train_key,
                         f"train PPO + {extractor} on {task_name}, seed {seed}, {n_steps:,} steps",
                         args,
-                        run / "model.zip",
+                        RunFiles(run).final,
                         n_steps / RATES[f"ppo_{extractor}"] + STARTUP_S,
                         needs=needs,
                         cpus=TRAIN_CPUS,
@@ -399,10 +404,10 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                             "--device",
                             "cpu",
                         ],  # fmt: skip
-                        run / "evaluation.json",
+                        RunFiles(run).evaluation,
                         scale.episodes / RATES["evaluate"] + STARTUP_S,
                         needs=(train_key,),
-                        after=run / "model.zip",
+                        after=RunFiles(run).final,
                     )
                 )
     analyses = [s.key for s in steps if s.kind == "analyze"]

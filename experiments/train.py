@@ -83,14 +83,14 @@ from experiments.options import (
     random_seed,
     torch_device,
 )
-from experiments.registry import EXTRACTORS, default_model_path
+from experiments.registry import EXTRACTORS, TASKS, default_model_path
 from experiments.runs import ClaimedError, RunFiles, claim_run, default_run_dir, load_agent
 from experiments.vec_env import VEC_ENVS, make_env, task_ids
 from torch_sfa.io import atomic_path
 
 __all__ = ["main"]
 
-DEFAULT_ENV = "MiniWorld-StarMazeArm-v0"
+DEFAULT_ENV = TASKS["StarMazeArm"].env_id
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,7 +109,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="fitted hSFA/PCA file for hsfa/pca (default models/<layout>_<extractor>.pt)",
     )
-    parser.add_argument("--steps", type=int, default=1_000_000, help="total environment steps")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=TASKS["StarMazeArm"].paper_steps,
+        help=f"total environment steps (default: {TASKS['StarMazeArm'].paper_steps:,}, the "
+        "paper's for StarMazeArm)",
+    )
     parser.add_argument("--seed", type=random_seed, default=0)
     default = Rollout()
     parser.add_argument(

@@ -17,7 +17,15 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from experiments import executor, reproduce, study
-from experiments.registry import EXTRACTORS, FITTED, PAPER_EXTRACTORS
+from experiments.registry import (
+    EXTRACTORS,
+    FITTED,
+    LAYOUTS,
+    PAPER_EXTRACTORS,
+    TASKS,
+    parse_run_name,
+    run_name,
+)
 from experiments.runs import Claim, ClaimedError, RunFiles, read_scalars
 
 
@@ -289,6 +297,27 @@ def test_registry_opens_no_gl_context_and_names_what_agents_build():
     assert loaded.stdout.strip() == "[]", loaded.stderr
     assert set(EXTRACTORS) == set(agents.EXTRACTORS)
     assert set(FITTED) == set(agents.FITTED_EXTRACTORS)
+
+
+def test_every_extractor_has_the_rates_its_steps_need():
+    needed = {f"ppo_{name}" for name in EXTRACTORS}
+    needed |= {f"{kind}_{name}" for name in FITTED for kind in ("fit", "analyze")}
+    assert needed <= set(study.RATES), sorted(needed - set(study.RATES))
+
+
+def test_run_names_parse_back_and_file_names_come_from_the_layout():
+    for task in TASKS:
+        for extractor in EXTRACTORS:
+            assert parse_run_name(run_name(task, extractor, 12)) == (task, extractor, 12)
+    assert parse_run_name(run_name("MiniWorld-StarMazeArm-v0", "hsfa", 3)) == (
+        "StarMazeArm", "hsfa", 3
+    )  # fmt: skip
+    assert parse_run_name("StarMazeArm_hsfa") is None
+    steps = study.plan(study.SCALES["smoke"])
+    outs = {str(s.output) for s in steps if s.kind in ("collect", "fit")}
+    for layout in study.SCALES["smoke"].layouts:
+        assert any(o.endswith(LAYOUTS[layout].data_file("train")) for o in outs)
+        assert any(o.endswith(LAYOUTS[layout].model_file("hsfa")) for o in outs)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG")
