@@ -38,6 +38,8 @@ from tqdm.auto import tqdm
 from envs.dataset import RandomWalk, read_dataset
 from experiments import figures
 from experiments.decoding import (
+    FIT_FRACTION,
+    KNN_NEIGHBORS,
     decode_position,
     heading_feature_r2,
     reconstruct_heading,
@@ -67,7 +69,7 @@ def heading_by_layer(
     test_set: RandomWalk,
     batch_size: int = 512,
     device: torch.device | str = "cpu",
-    fit_fraction: float = 0.5,
+    fit_fraction: float = FIT_FRACTION,
 ) -> list[dict[str, Any]]:
     """The paper's linear heading read-out from every layer of a fitted hSFA.
 
@@ -108,8 +110,8 @@ def analyze(
     top_view: figures.TopView,
     name: str,
     heading_feature: int | None = None,
-    fit_fraction: float = 0.5,
-    knn_neighbors: int = 10,
+    fit_fraction: float = FIT_FRACTION,
+    knn_neighbors: int = KNN_NEIGHBORS,
 ) -> dict[str, Any]:
     """All read-outs and figures of one set of features; returns the summary (no model info).
 
@@ -235,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="1-based feature to split by heading (default: the one heading explains best)",
     )
     parser.add_argument(
-        "--knn-neighbors", type=positive_int, default=10, help="k of the kNN decoder"
+        "--knn-neighbors", type=positive_int, default=KNN_NEIGHBORS, help="k of the kNN decoder"
     )
     parser.add_argument(
         "--per-layer",

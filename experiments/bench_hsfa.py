@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from envs.dataset import read_dataset
+from experiments.registry import PAPER_FRAMES
 from torch_sfa import HSFA, delta_values
 
 PAPER_LAYERS_SKSFA = [(10, 10, 5, 5, 32, 2), (3, 3, 2, 3, 32, 2)]
@@ -137,7 +138,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--fit-frames", type=int, default=2000, help="frames both fits use")
     parser.add_argument("--test-frames", type=int, default=1500, help="held-out frames")
     parser.add_argument(
-        "--memory-frames", type=int, default=80000, help="frames of the peak-memory fit (0: skip)"
+        "--memory-frames",
+        type=int,
+        default=PAPER_FRAMES,
+        help="frames of the peak-memory fit (0: skip)",
     )
     parser.add_argument(
         "--rounds", type=int, default=5, help="interleaved rounds of the transform timings"

@@ -23,6 +23,8 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
 __all__ = [
+    "FIT_FRACTION",
+    "KNN_NEIGHBORS",
     "HeadingReconstruction",
     "PositionDecoding",
     "angular_error_deg",
@@ -32,8 +34,13 @@ __all__ = [
     "split_index",
 ]
 
+#: share of a test set's leading frames the read-outs are fitted on (the paper: half)
+FIT_FRACTION = 0.5
+#: neighbours of the kNN read-outs
+KNN_NEIGHBORS = 10
 
-def split_index(n: int, fit_fraction: float = 0.5) -> int:
+
+def split_index(n: int, fit_fraction: float = FIT_FRACTION) -> int:
     """Number of leading rows of an ``n``-row time series used for fitting.
 
     Raises:
@@ -103,7 +110,10 @@ def _knn(k: int):
 
 
 def reconstruct_heading(
-    features: np.ndarray, headings: np.ndarray, fit_fraction: float = 0.5, k: int | None = None
+    features: np.ndarray,
+    headings: np.ndarray,
+    fit_fraction: float = FIT_FRACTION,
+    k: int | None = None,
 ) -> HeadingReconstruction:
     """Fit sin and cos of the heading on the first rows, evaluate on the rest.
 
@@ -175,7 +185,10 @@ class PositionDecoding:
 
 
 def decode_position(
-    features: np.ndarray, positions: np.ndarray, fit_fraction: float = 0.5, k: int = 10
+    features: np.ndarray,
+    positions: np.ndarray,
+    fit_fraction: float = FIT_FRACTION,
+    k: int = KNN_NEIGHBORS,
 ) -> PositionDecoding:
     """Fit linear and kNN position decoders on the first rows, evaluate on the rest.
 

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from envs.dataset import read_dataset, valid_turn_weight
-from experiments.decoding import decode_position, reconstruct_heading
+from experiments.decoding import KNN_NEIGHBORS, decode_position, reconstruct_heading
 from experiments.features import compute_features
 from experiments.options import (
     non_negative_float,
@@ -67,7 +67,9 @@ def fit_variant(
     return model.fit(frames, starts, sample_weights, seed=seed).eval()
 
 
-def score(features: np.ndarray, test_set: Any, knn_neighbors: int = 10) -> dict[str, float]:
+def score(
+    features: np.ndarray, test_set: Any, knn_neighbors: int = KNN_NEIGHBORS
+) -> dict[str, float]:
     """The analysis read-outs of (T, F) test-set features, as plain numbers."""
     heading = reconstruct_heading(features, test_set.headings)
     heading_knn = reconstruct_heading(features, test_set.headings, k=knn_neighbors)

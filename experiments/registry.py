@@ -20,6 +20,7 @@ __all__ = [
     "EXTRACTORS",
     "FITTED",
     "PAPER_EXTRACTORS",
+    "PAPER_FRAMES",
     "PAPER_TABLE",
     "LAYOUTS",
     "TASKS",
@@ -143,6 +144,8 @@ EXTRACTORS = {
 }  # fmt: skip
 FITTED = tuple(name for name, e in EXTRACTORS.items() if e.fitted)
 PAPER_EXTRACTORS = tuple(name for name, e in EXTRACTORS.items() if e.paper)
+#: frames of the paper's random-walk data set of each layout (training and test set alike)
+PAPER_FRAMES = 80_000
 
 # Lange et al., Table "results" (tab:results; also /work/shared/specs/environments.md): mean
 # episode length at the end of training as (mean, min, max) over 5 seeds; "random" is 100

@@ -18,7 +18,15 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
-from experiments.registry import EXTRACTORS, FITTED, LAYOUTS, PAPER_EXTRACTORS, TASKS, run_name
+from experiments.registry import (
+    EXTRACTORS,
+    FITTED,
+    LAYOUTS,
+    PAPER_EXTRACTORS,
+    PAPER_FRAMES,
+    TASKS,
+    run_name,
+)
 
 __all__ = [
     "RATES",
@@ -140,7 +148,7 @@ SCALES = {
     # the paper's data and fits, 3 seeds of 300,000 steps on the two StarMaze tasks
     "medium": Scale(
         "medium",
-        80_000,
+        PAPER_FRAMES,
         {"StarMazeArm": 300_000, "StarMazeRandom": 300_000},
         (0, 1, 2),
         ("StarMazeArm", "StarMazeRandom"),
@@ -155,7 +163,7 @@ SCALES = {
     # slow features without a dataset, beside hSFA and NatureCNN: the medium scale's runs
     "online": Scale(
         "online",
-        80_000,
+        PAPER_FRAMES,
         {"StarMazeArm": 300_000},
         (0, 1),
         ("StarMazeArm",),
@@ -170,7 +178,7 @@ SCALES = {
     # the paper: 80,000 frames; 1M steps on StarMazeArm, 2M on the others; 5 seeds
     "paper": Scale(
         "paper",
-        80_000,
+        PAPER_FRAMES,
         {name: task.paper_steps for name, task in TASKS.items()},
         (0, 1, 2, 3, 4),
         tuple(TASKS),

@@ -299,6 +299,19 @@ def test_registry_opens_no_gl_context_and_names_what_agents_build():
     assert set(FITTED) == set(agents.FITTED_EXTRACTORS)
 
 
+def test_the_light_modules_copies_of_the_rollout_match_agents():
+    from agents import PAPER_PPO_KWARGS, Rollout
+    from experiments.runs import DEFAULT_ROLLOUT, rollout_label
+
+    def settings(rollout: Rollout) -> dict:
+        return {"n_envs": rollout.n_envs, "ppo": {**PAPER_PPO_KWARGS, "n_steps": rollout.n_steps}}
+
+    assert rollout_label(settings(Rollout())) == DEFAULT_ROLLOUT
+    assert rollout_label(settings(Rollout.paper_exact())) == "paper-exact"
+    assert rollout_label(settings(Rollout(n_envs=4))) == "4x32"
+    assert study.TRAIN_CPUS == Rollout().workers  # a training step's CPUs: its render workers
+
+
 def test_every_extractor_has_the_rates_its_steps_need():
     needed = {f"ppo_{name}" for name in EXTRACTORS}
     needed |= {f"{kind}_{name}" for name in FITTED for kind in ("fit", "analyze")}
