@@ -11,7 +11,7 @@ Extractors: :class:`HSFAExtractor` and :class:`PCAExtractor` (fitted offline, fr
 
 from stable_baselines3.common.torch_layers import NatureCNN
 
-from .callbacks import AtomicCheckpoint, ProgressBar, signals_held
+from .callbacks import AtomicCheckpoint, GracefulStop, ProgressBar, StoppedNow, signals_held
 from .cnn import CustomCNN
 from .extractors import N_FEATURES, FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
@@ -53,6 +53,7 @@ __all__ = [
     "AtomicCheckpoint",
     "CustomCNN",
     "FeatureVecEnv",
+    "GracefulStop",
     "FittedFeaturesExtractor",
     "HSFAExtractor",
     "ImagePCA",
@@ -65,6 +66,7 @@ __all__ = [
     "Rollout",
     "SlownessCnnPolicy",
     "SlownessPPO",
+    "StoppedNow",
     "WorkerDiedError",
     "WorkerVecEnv",
     "make_ppo",

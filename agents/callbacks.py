@@ -1,9 +1,11 @@
-"""Training callbacks: a tqdm progress bar and atomic periodic checkpoints."""
+"""Training callbacks: a tqdm progress bar, atomic periodic checkpoints, and a stop on Ctrl-C or
+SIGTERM that saves one more checkpoint first."""
 
 from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -14,7 +16,7 @@ from tqdm.auto import tqdm
 
 from torch_sfa.io import atomic_path
 
-__all__ = ["AtomicCheckpoint", "ProgressBar", "signals_held"]
+__all__ = ["AtomicCheckpoint", "GracefulStop", "ProgressBar", "StoppedNow", "signals_held"]
 
 
 @contextmanager
@@ -40,6 +42,48 @@ def signals_held() -> Iterator[None]:
             signal.raise_signal(signum)
 
 
+class StoppedNow(KeyboardInterrupt):
+    """A second Ctrl-C or SIGTERM while a :class:`GracefulStop` waited for a step boundary."""
+
+
+class GracefulStop:
+    """While active (``with stop:``), the first SIGINT or SIGTERM asks training to stop.
+
+    The request is kept in :attr:`requested` (the signal's name) and announced on stderr;
+    :class:`AtomicCheckpoint` then writes a checkpoint at the next environment step and ends
+    ``learn``, so a stopped run resumes where it was instead of at its last periodic
+    checkpoint. A second signal raises :class:`StoppedNow` at once (what was done since the
+    last checkpoint is lost). The previous handlers are restored on exit. Main thread only.
+    """
+
+    def __init__(self) -> None:
+        self.requested: str | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> GracefulStop:
+        self.requested = None
+        self._previous = {
+            s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)
+        }
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+
+    def _handle(self, signum: int, frame: object) -> None:
+        name = signal.Signals(signum).name
+        if self.requested is not None:
+            raise StoppedNow(f"the process got {self.requested}, then {name}")
+        self.requested = name
+        print(
+            f"\n{name}: stopping after this step to save a checkpoint there "
+            "(once more to stop at once, losing the steps since the last checkpoint)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
 class ProgressBar(BaseCallback):
     """Environment steps done out of the run's total, counting from a resumed step."""
 
@@ -63,31 +107,43 @@ class ProgressBar(BaseCallback):
 class AtomicCheckpoint(BaseCallback):
     """Save the model to ``path`` every ``every`` environment steps, atomically.
 
-    Saves happen between a training update and the next rollout, so a resumed run loses no
-    collected experience. The file at ``path`` is always a complete SB3 zip. ``also`` is
-    called just before each save, e.g. to save an online hSFA's state beside it; Ctrl-C and
-    SIGTERM wait until both are written (:func:`signals_held`).
+    Periodic saves happen between a training update and the next rollout, so a resumed run
+    loses no collected experience. The file at ``path`` is always a complete SB3 zip. ``also``
+    is called just before each save, e.g. to save an online hSFA's state beside it; Ctrl-C and
+    SIGTERM wait until both are written (:func:`signals_held`). With ``stop``, a stop it
+    requested saves at the next environment step and ends training (the rollout under way is
+    dropped: at most one rollout's steps, which the resumed run collects afresh).
     """
 
     def __init__(
-        self, path: str | os.PathLike, every: int, also: Callable[[], None] | None = None
+        self,
+        path: str | os.PathLike,
+        every: int,
+        also: Callable[[], None] | None = None,
+        stop: GracefulStop | None = None,
     ) -> None:
         super().__init__()
         if every < 1:
             raise ValueError(f"checkpoint interval must be positive, got {every}")
-        self.path, self.every, self.also = Path(path), every, also
+        self.path, self.every, self.also, self.stop = Path(path), every, also, stop
 
     def _on_training_start(self) -> None:
         self.next_save = (self.model.num_timesteps // self.every + 1) * self.every
 
+    def _save(self) -> None:
+        with signals_held():  # the state beside the model and the model, or neither
+            if self.also is not None:  # state that lives outside the model, saved first
+                self.also()
+            with atomic_path(self.path) as tmp:
+                self.model.save(tmp)
+        self.next_save = (self.model.num_timesteps // self.every + 1) * self.every
+
     def _on_rollout_start(self) -> None:
         if self.model.num_timesteps >= self.next_save:
-            with signals_held():  # the state beside the model and the model, or neither
-                if self.also is not None:  # state that lives outside the model, saved first
-                    self.also()
-                with atomic_path(self.path) as tmp:
-                    self.model.save(tmp)
-            self.next_save = (self.model.num_timesteps // self.every + 1) * self.every
+            self._save()
 
     def _on_step(self) -> bool:
+        if self.stop is not None and self.stop.requested is not None:
+            self._save()
+            return False
         return True

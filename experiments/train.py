@@ -30,15 +30,16 @@ frames after the steps of --refit-at (agents.OnlineHSFAVecEnv); --extractor natu
 trains NatureCNN with PPO plus --slowness-coef x a slowness loss (agents.SlownessPPO).
 
 --resume continues a run from its checkpoint: the step count and the TensorBoard curves go on
-where the checkpoint left them. A run stopped by Ctrl-C, SIGTERM or a dead environment worker
-says so, with the step of its last checkpoint and the command that continues it.
+where the checkpoint left them. Ctrl-C or SIGTERM stops a run after the environment step under
+way and checkpoints it there (a second one stops at once); a stopped run, or one whose
+environment worker died, says so, with the step of its checkpoint and the command that
+continues it.
 """
 
 from __future__ import annotations
 
 import argparse
 import shutil
-import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -64,6 +65,7 @@ from agents import (
     PAPER_PPO_KWARGS,
     AtomicCheckpoint,
     FeatureVecEnv,
+    GracefulStop,
     HSFAExtractor,
     OnlineHSFALogger,
     OnlineHSFAVecEnv,
@@ -370,14 +372,6 @@ def _purge_logs_after(tb_dir: Path, step: int) -> None:
     SummaryWriter(str(tb_dir), purge_step=step + 1).close()
 
 
-class _Stopped(Exception):
-    """Raised in the training process by SIGTERM, so that it ends as Ctrl-C does."""
-
-
-def _raise_stopped(signum: int, frame: Any) -> None:
-    raise _Stopped(f"the process got {signal.Signals(signum).name}")
-
-
 def _save_agent(args: argparse.Namespace, run: RunFiles, model: PPO, env: VecEnv) -> None:
     """The training state to the checkpoint, the self-contained agent to model.zip; Ctrl-C
     and SIGTERM wait until all is written."""
@@ -516,27 +510,30 @@ def _train(
     )
     online = env if isinstance(env, OnlineHSFAVecEnv) else None
     save_online = None if online is None else partial(online.save_state, run.root)
-    callbacks = [AtomicCheckpoint(run.checkpoint, args.checkpoint_every, also=save_online)]
+    stop = GracefulStop()
+    callbacks = [AtomicCheckpoint(run.checkpoint, args.checkpoint_every, save_online, stop)]
     if online is not None:
         callbacks.append(OnlineHSFALogger())
     if not args.no_progress:
         callbacks.append(ProgressBar())
     print(f"training {run.root}: {args.rollout.describe()}")
     start, start_steps = time.perf_counter(), model.num_timesteps
-    previous_handler = signal.signal(signal.SIGTERM, _raise_stopped)
     try:
-        model.learn(
-            total_timesteps=args.steps - model.num_timesteps,
-            callback=callbacks,
-            reset_num_timesteps=not resuming,
-        )
-    except (WorkerDiedError, KeyboardInterrupt, _Stopped) as err:
-        what = "interrupted (Ctrl-C)" if isinstance(err, KeyboardInterrupt) else str(err)
+        with stop:
+            model.learn(
+                total_timesteps=args.steps - model.num_timesteps,
+                callback=callbacks,
+                reset_num_timesteps=not resuming,
+            )
+    except (WorkerDiedError, KeyboardInterrupt) as err:
+        what = str(err) or "interrupted (Ctrl-C)"
         env.close()
         model.logger.close()
         parser.exit(1, _stop_message(what, run, argv))
-    finally:
-        signal.signal(signal.SIGTERM, previous_handler)
+    if stop.requested is not None and model.num_timesteps < args.steps:
+        env.close()
+        model.logger.close()
+        parser.exit(1, _stop_message(f"the process got {stop.requested}", run, argv))
     seconds = time.perf_counter() - start
     _save_agent(args, run, model, env)
     model.logger.close()

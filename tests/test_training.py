@@ -144,6 +144,35 @@ def test_pixel_agent_acts_as_the_feature_agent_on_raw_observations(hsfa_file, tm
     assert loaded.predict(raw[0])[0] in (0, 1, 2)  # one frame as gym.make gives it
 
 
+def test_a_stop_request_checkpoints_at_the_next_step_and_a_second_signal_stops_at_once(
+    tmp_path,
+):
+    from agents import AtomicCheckpoint, GracefulStop, StoppedNow
+
+    class Model:  # what AtomicCheckpoint uses of a PPO
+        num_timesteps = 272
+
+        def save(self, path):
+            Path(path).write_text(f"step {self.num_timesteps}")
+
+    stop = GracefulStop()
+    checkpoint = AtomicCheckpoint(tmp_path / "checkpoint.zip", 1000, stop=stop)
+    checkpoint.model = Model()
+    checkpoint.next_save = 1000
+    before = signal.getsignal(signal.SIGINT)
+    with stop:
+        assert checkpoint._on_step() and not (tmp_path / "checkpoint.zip").exists()
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.01)  # the handler runs here: a request, no exception
+        assert stop.requested == "SIGINT"
+        assert checkpoint._on_step() is False  # ends learn() ...
+        assert (tmp_path / "checkpoint.zip").read_text() == "step 272"  # ... saved first
+        with pytest.raises(StoppedNow, match="SIGINT, then SIGTERM"):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.01)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
 def _children(pid: int) -> list[int]:
     """The child processes of ``pid``, from /proc."""
     tasks = Path(f"/proc/{pid}/task").glob("*")
@@ -181,13 +210,16 @@ def test_a_killed_worker_or_sigterm_stops_training_with_a_message_and_resume_con
 ):
     run = RunFiles(tmp_path / "run")
     proc = _start_training(run.root, hsfa_file)
-    _wait_for_checkpoint(run, proc)
+    periodic = _wait_for_checkpoint(run, proc)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 1
+    assert "SIGTERM: stopping after this step to save a checkpoint" in err
     assert "training stopped: the process got SIGTERM" in err and "--resume" in err
 
     before = PPO.load(run.checkpoint).num_timesteps
+    assert before > periodic  # saved where it stopped, not at the last periodic checkpoint
+    assert f"holds step {before:,}" in err
     proc = _start_training(run.root, hsfa_file, "--resume")
     _wait_for_checkpoint(run, proc, after=before)
     # the workers are children of multiprocessing's forkserver, a child of the trainer
