@@ -132,9 +132,12 @@ def results_table(runs: Sequence[Run]) -> list[str]:
         row = [agent_name(agent)]
         for env in columns:
             v = finals.get((env, agent))
-            row.append(
-                "–" if v is None else _cell(v.mean(), v.min(), v.max(), v.mean() == best[env])
-            )
+            if v is None:
+                row.append("–")
+            elif len(v) == 1:  # no spread to show
+                row.append(_cell(v[0], None, None, v[0] == best[env]) + " (1 seed)")
+            else:
+                row.append(_cell(v.mean(), v.min(), v.max(), v.mean() == best[env]))
             if env in TASKS:
                 paper = PAPER_TABLE.get(agent, {}).get(env)  # rows with a rollout label: none
                 row.append("–" if paper is None else _cell(*paper))
@@ -152,14 +155,18 @@ def results_table(runs: Sequence[Run]) -> list[str]:
 
 
 def seeds_note(runs: Sequence[Run]) -> str:
-    """ "3 seeds x 300,000 steps" per (task, agent) cell, or each cell's when they differ."""
-    cells = {
-        (len(members), int(np.median([r.steps[-1] for r in members])))
-        for members in _group(runs).values()
-    }
-    return "; ".join(
-        f"{n} seed{'s' if n > 1 else ''} x {steps:,} steps" for n, steps in sorted(cells)
-    )
+    """ "3 seeds x 300,000 steps" per (task, agent) cell, "1 to 3 seeds x ..." where cells of
+    the same steps have different seed counts, one part per step count."""
+    seeds_at: dict[int, set[int]] = {}  # steps -> the cells' seed counts
+    for members in _group(runs).values():
+        steps = int(np.median([r.steps[-1] for r in members]))
+        seeds_at.setdefault(steps, set()).add(len(members))
+
+    def seeds(counts: set[int]) -> str:
+        low, high = min(counts), max(counts)
+        return f"{low} to {high} seeds" if low < high else f"{low} seed{'s' if low > 1 else ''}"
+
+    return "; ".join(f"{seeds(c)} x {steps:,} steps" for steps, c in sorted(seeds_at.items()))
 
 
 def study_note(root: Path) -> list[str]:

@@ -77,9 +77,9 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
         f"{paper[2]} |",
         "| hSFA | **69** (52, 82) | 69 (52, 82) | **277** (184, 300) | 277 (184, 300) | – | "
         "232 (225, 239) |",
-        "| hSFA, paper-exact | 80 (80, 80) | – | – | – | – | – |",
+        "| hSFA, paper-exact | 80 (1 seed) | – | – | – | – | – |",
         "| NatureCNN | 415 (270, 592) | 415 (270, 592) | – | 266 (233, 300) | – | 187 (178, 201) |",
-        "| PCA | – | 773 (621, 1069) | – | 179 (168, 191) | **222** (222, 222) | 222 (212, 233) |",
+        "| PCA | – | 773 (621, 1069) | – | 179 (168, 191) | **222** (1 seed) | 222 (212, 233) |",
         "| Random (paper) | – | 1134 (53, 1500) | – | 300 (300, 300) | – | 231 (9, 250) |",
         "| Optimal (paper) | – | 36 | – | 76 | – | 53 |",
     ]
@@ -97,7 +97,7 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
         assert f"](img/curves_{env}.png)" in text
     assert not (out.parent / "img" / "curves_StarMazeRandom.png").exists()
     assert "small" not in text
-    assert "Cells: 1 seed x 640 steps; 1 seed x 1,920 steps; 3 seeds x 1,920 steps" in text
+    assert "Cells: 1 seed x 640 steps; 1 to 5 seeds x 1,920 steps;" in text
 
 
 def test_report_states_the_study_it_belongs_to(runs: Path, tmp_path: Path):
@@ -232,7 +232,7 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
 def test_several_run_folders_make_one_table(runs: Path, tmp_path: Path):
     out = tmp_path / "results.md"
     text = report.main([str(runs), str(runs / "small"), "--out", str(out)])
-    pca = "| PCA | – | 773 (621, 1069) | **10** (10, 10) | 179 (168, 191) | **222** (222, 222) |"
+    pca = "| PCA | – | 773 (621, 1069) | **10** (1 seed) | 179 (168, 191) | **222** (1 seed) |"
     assert pca in text  # the subfolder's WallGap run beside the others
     hsfa = "| hSFA | **69** (52, 82) | 69 (52, 82) | 277 (184, 300) | 277 (184, 300) | – |"
     assert hsfa in text
