@@ -57,6 +57,10 @@ from envs.rendering import ColorFrameBuffer
 from envs.textures import preload_texture
 
 TWO_PI = 2.0 * math.pi
+#: the name of each action, by index: Miniworld's first three
+ACTION_NAMES = tuple(
+    a.name.replace("_", " ") for a in MiniWorldEnv.Actions if a <= MiniWorldEnv.Actions.move_forward
+)
 
 
 def agent_ground_truth(agent) -> dict:
@@ -104,7 +108,7 @@ class NavigationEnv(MiniWorldEnv):
         self._layout: _Layout | None = None
         with _quiet_multisample_fallback():
             MiniWorldEnv.__init__(self, max_episode_steps=max_episode_steps, **kwargs)
-        self.action_space = spaces.Discrete(self.actions.move_forward + 1)
+        self.action_space = spaces.Discrete(len(ACTION_NAMES))
         height, width, _ = self.observation_space.shape
         self.obs_fb = ColorFrameBuffer(width, height)
 
@@ -120,10 +124,8 @@ class NavigationEnv(MiniWorldEnv):
 
     def step(self, action):
         if not self.action_space.contains(action):
-            raise ValueError(
-                f"invalid action {action!r}: expected 0 (turn left), 1 (turn right) "
-                "or 2 (move forward)"
-            )
+            expected = ", ".join(f"{i} ({name})" for i, name in enumerate(ACTION_NAMES))
+            raise ValueError(f"invalid action {action!r}: expected one of {expected}")
         obs, reward, terminated, truncated, info = super().step(action)
         if self.box is not None and self.near(self.box):
             reward, terminated, truncated = self._reward(), True, False

@@ -25,12 +25,13 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv, saved_online_hsfa
+from envs.base import ACTION_NAMES
 from experiments.options import random_seed, torch_device
 from experiments.runs import RunFiles, load_agent, resolve_agent
 from experiments.vec_env import make_env, task_ids
 from torch_sfa.io import atomic_path
 
-__all__ = ["RandomPolicy", "episode_lengths", "main"]
+__all__ = ["ActionCounter", "RandomPolicy", "episode_lengths", "main"]
 
 
 class RandomPolicy:
@@ -44,17 +45,35 @@ class RandomPolicy:
         return np.array([self.action_space.sample() for _ in range(self.n_envs)]), None
 
 
-def episode_lengths(policy: Any, env: VecEnv, episodes: int, deterministic: bool) -> np.ndarray:
-    """Lengths of ``episodes`` complete episodes of ``policy`` (anything with SB3's predict)."""
+class ActionCounter:
+    """A policy (anything with SB3's ``predict``) that counts the actions it chooses."""
+
+    def __init__(self, policy: Any, n_actions: int) -> None:
+        self.policy, self.counts = policy, np.zeros(n_actions, dtype=np.int64)
+
+    def predict(self, observation: Any, *args: Any, **kwargs: Any) -> tuple[np.ndarray, Any]:
+        actions, state = self.policy.predict(observation, *args, **kwargs)
+        self.counts += np.bincount(np.ravel(actions), minlength=len(self.counts))
+        return actions, state
+
+
+def episode_lengths(
+    policy: Any, env: VecEnv, episodes: int, deterministic: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Lengths of ``episodes`` complete episodes of ``policy`` (anything with SB3's predict),
+    and how often it took each action, shape ``(env.action_space.n,)``: over those episodes'
+    steps with one environment (with several, SB3's evaluate_policy also steps those that have
+    played their share of the episodes)."""
+    counter = ActionCounter(policy, int(env.action_space.n))
     _, lengths = evaluate_policy(
-        policy,
+        counter,
         env,
         n_eval_episodes=episodes,
         deterministic=deterministic,
         return_episode_rewards=True,
         warn=False,
     )
-    return np.asarray(lengths)
+    return np.asarray(lengths), counter.counts
 
 
 def _resolve(target: Path, env_id: str | None) -> tuple[Path, dict[str, Any], RunFiles | None]:
@@ -129,7 +148,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         random_env.close()
     agent_env.close()
 
-    print(f"{'policy':<22}{'mean':>8}{'min':>7}{'max':>7}   (episode length)")
+    actions = "".join(f"{name:>13}" for name in ACTION_NAMES)
+    print(f"{'policy':<22}{'mean':>8}{'min':>7}{'max':>7}   (episode length)   {actions}")
     names = {"agent": f"agent ({policy})", "random": "random"}
     summary: dict[str, Any] = {
         "env": settings["env"],
@@ -138,12 +158,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "seed": args.seed,
         "policy": policy,
     }
-    for key, lengths in results.items():
-        print(f"{names[key]:<22}{lengths.mean():8.1f}{lengths.min():7d}{lengths.max():7d}")
+    for key, (lengths, counts) in results.items():
+        shares = counts / max(1, counts.sum())
+        print(
+            f"{names[key]:<22}{lengths.mean():8.1f}{lengths.min():7d}{lengths.max():7d}"
+            f"{'':22}" + "".join(f"{x:13.1%}" for x in shares)
+        )
         summary[key] = {
             "mean": float(lengths.mean()),
             "min": int(lengths.min()),
             "max": int(lengths.max()),
+            "actions": dict(zip(ACTION_NAMES, np.round(shares, 4).tolist(), strict=True)),
             "lengths": lengths.tolist(),
         }
     if run is not None:

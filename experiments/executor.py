@@ -51,8 +51,9 @@ class StepResult:
 
     Attributes:
         key: the step's key.
-        status: "ok", "failed" (non-zero exit; see ``log``) or "skipped" (a step it needs
-            failed).
+        status: "ok", "failed" (non-zero exit; see ``log``), "stopped" (a signal stopped it
+            after it saved its progress: exit status ``os.EX_TEMPFAIL``, as a training does,
+            so a rerun continues it) or "skipped" (a step it needs did not finish).
         returncode: the command's exit status (None unless it ran).
         seconds: its wall time.
         log: the file holding its output.
@@ -137,7 +138,7 @@ def run_step(
     code = done.returncode
     return StepResult(
         step.key,
-        "ok" if code == 0 else "failed",
+        "ok" if code == 0 else "stopped" if code == os.EX_TEMPFAIL else "failed",
         code,
         time.perf_counter() - began,
         str(log),
@@ -353,6 +354,11 @@ def execute(
                 report(
                     f"{progress} FAILED: {key} ({how}); its output: "
                     f"{result.log or '-'}\n    rerun it with: {result.command}"
+                )
+            elif result.status == "stopped":
+                report(
+                    f"{progress} stopped: {key}, by a signal, after saving its progress; "
+                    f"rerun the study to continue it (its output: {result.log or '-'})"
                 )
             else:
                 report(f"{progress} not run: {key} ({result.command})")

@@ -222,8 +222,9 @@ def _evaluation(run: Run) -> str:
 
 
 def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) -> list[str]:
-    """One line per run: where it is, how far it trained, its final value, its evaluation
-    (left out with ``evaluations=False``: runs cut short by ``--at-steps``)."""
+    """One line per run: where it is, how far it trained and in what time, its final value,
+    its evaluation (time and evaluation left out with ``evaluations=False``: runs cut short
+    by ``--at-steps``)."""
     rows = [
         [
             run.env,
@@ -231,6 +232,7 @@ def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) ->
             run.rollout or "?",
             str(run.seed),
             f"{int(run.steps[-1]):,}",
+            _duration(run.train_seconds) if evaluations else "–",
             f"{run.final:.1f}",
             _evaluation(run) if evaluations else "–",
             f"`{run.path}`",
@@ -239,8 +241,28 @@ def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) ->
         for run in members
     ]
     rows.sort(key=lambda r: (_columns(runs).index(r[0]), r[1], r[2], int(r[3])))
-    header = ["env", "agent", "rollout", "seed", "steps", f"final {tag}", "evaluation (episodes)"]
-    return _markdown_table([*header, "run"], rows)
+    header = ["env", "agent", "rollout", "seed", "steps", "training time", f"final {tag}"]
+    return _markdown_table([*header, "evaluation (episodes)", "run"], rows)
+
+
+def training_note(runs: Sequence[Run]) -> str:
+    """The training time of ``runs`` summed, and how many runs lack a record of it."""
+    known = [r.train_seconds for r in runs if r.train_seconds is not None]
+    missing = len(runs) - len(known)
+    unknown = f"; {missing} run{'s' if missing > 1 else ''} without a record of it" * bool(missing)
+    these = "this run" if len(runs) == 1 else f"these {len(runs)} runs"
+    return (
+        f"Training time of {these}: {_hours(sum(known))} summed "
+        "(each run's span of TensorBoard logs, resumed sessions added, the pauses between them "
+        "left out; a run that shared its machine with others took longer than it would alone)"
+        f"{unknown}."
+    )
+
+
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "?"
+    return f"{seconds:.0f} s" if seconds < 90 else _hours(seconds)
 
 
 def seed_band(
@@ -351,6 +373,7 @@ def results_section(
         "#### Runs",
         "",
         *runs_table(runs, tag, evaluations=at_steps is None),
+        *(["", training_note(runs)] if at_steps is None else []),
     ]
     if skipped:
         lines += ["", "Not included:", "", *[f"- {s}" for s in skipped]]

@@ -45,6 +45,7 @@ __all__ = [
     "find_runs",
     "read_scalars",
     "resolve_agent",
+    "training_seconds",
     "writing",
     "rollout_label",
 ]
@@ -137,11 +138,19 @@ class RunFiles:
         record = {
             "tag": tag,
             "trained_steps": int(trained_steps),
+            "train_seconds": _rounded(training_seconds(self.tensorboard)),
             "steps": steps.tolist(),
             "values": [round(v, 3) for v in values.tolist()],
         }
         with atomic_path(self.curve) as tmp:
             tmp.write_text(json.dumps(record) + "\n")
+
+    def logged_since_curve(self) -> bool:
+        """Whether TensorBoard logged after curve.json was written (or there is none)."""
+        if not self.curve.is_file():
+            return True
+        made = self.curve.stat().st_mtime_ns
+        return any(p.stat().st_mtime_ns > made for p in self.tensorboard.glob("events.out.*"))
 
     def read_curve(self) -> dict[str, Any]:
         """curve.json as a dict; ValueError naming the file if it is missing or malformed."""
@@ -152,6 +161,9 @@ class RunFiles:
                 raise TypeError("steps and values must be lists")
             if len(steps) != len(values):
                 raise ValueError(f"{len(steps)} steps but {len(values)} values")
+            seconds = record.get("train_seconds")
+            if seconds is not None and (isinstance(seconds, bool) or seconds < 0):
+                raise TypeError(f"train_seconds must be a number of seconds, not {seconds!r}")
             return record
         except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as err:
             raise ValueError(f"{self.curve} is unreadable ({err}); restore or remove it") from None
@@ -366,6 +378,8 @@ class Run:
             the run has no run.json.
         variant: the agent's own settings where they are not the defaults (e.g. "no
             alignment" for an online hSFA, see :func:`variant_label`).
+        train_seconds: the time its training took (:func:`training_seconds`), or None when
+            neither its logs nor its curve.json hold it.
     """
 
     env: str
@@ -376,6 +390,7 @@ class Run:
     values: np.ndarray
     rollout: str = ""
     variant: str = ""
+    train_seconds: float | None = None
 
     @property
     def final(self) -> float:
@@ -443,6 +458,39 @@ def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
     return steps, np.array([by_step[s] for s in steps], dtype=np.float64)
 
 
+def training_seconds(tb_dir: Path) -> float | None:
+    """Seconds of training that the TensorBoard logs in ``tb_dir`` span, or None if no
+    session logged twice.
+
+    Each training session (a run, each resume of it) writes its own event files, so the sum
+    over files of the time from their first to their last logged value is the training time
+    without the pauses between sessions (less each session's start-up before its first log).
+    What a resumed run's purge dropped (the steps after the checkpoint it went back to) is not
+    counted, as it is not in the curve.
+    """
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+    from tensorboard.compat.proto.event_pb2 import SessionLog
+
+    kept: list[tuple[int, int, float]] = []  # (file, step, wall time) of each logged value
+    files = sorted(Path(tb_dir).glob("events.out.tfevents.*"))  # by creation time
+    for i, path in enumerate(files):
+        for event in EventFileLoader(str(path)).Load():
+            if event.HasField("session_log") and event.session_log.status == SessionLog.START:
+                kept = [k for k in kept if k[1] < event.step]  # SummaryWriter(purge_step=...)
+            elif event.HasField("summary"):
+                kept.append((i, event.step, event.wall_time))
+    spans = []
+    for i in range(len(files)):
+        times = [t for f, _, t in kept if f == i]
+        if len(times) > 1:
+            spans.append(max(times) - min(times))
+    return sum(spans) if spans else None
+
+
+def _rounded(seconds: float | None) -> float | None:
+    return None if seconds is None else round(seconds, 1)
+
+
 def _identify(run_dir: Path) -> tuple[str, str, int, str, str] | None:
     """(env, extractor, seed, rollout, variant) from run.json, or from the folder's name."""
     files = RunFiles(run_dir)
@@ -491,8 +539,14 @@ def find_runs(
                 curve = RunFiles(run_dir).read_curve()
                 steps = np.asarray(curve["steps"], dtype=np.int64)
                 values = np.asarray(curve["values"], dtype=np.float64)
+                seconds = curve.get("train_seconds")  # curve.json from before it was kept: None
             else:
                 steps, values = read_scalars(tb_dir, tag)
+                files = RunFiles(run_dir)
+                if tb_dir == files.tensorboard and not files.logged_since_curve():
+                    seconds = files.read_curve().get("train_seconds")  # computed at its end
+                else:
+                    seconds = training_seconds(tb_dir)
         except ValueError as err:  # read_settings/read_curve name the file and the problem
             skipped.append(str(err))
             continue
@@ -505,7 +559,6 @@ def find_runs(
         if len(steps) == 0:
             skipped.append(f"{run_dir}: no {tag} logged yet")
             continue
-        runs.append(
-            Run(identity[0], identity[1], identity[2], run_dir, steps, values, *identity[3:])
-        )
+        env, extractor, seed, rollout, variant = identity
+        runs.append(Run(env, extractor, seed, run_dir, steps, values, rollout, variant, seconds))
     return runs, skipped

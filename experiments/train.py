@@ -33,12 +33,13 @@ trains NatureCNN with PPO plus --slowness-coef x a slowness loss (agents.Slownes
 where the checkpoint left them. Ctrl-C or SIGTERM stops a run after the environment step under
 way and checkpoints it there (a second one stops at once); a stopped run, or one whose
 environment worker died, says so, with the step of its checkpoint and the command that
-continues it.
+continues it. A run stopped that way exits with status 75 (``os.EX_TEMPFAIL``: try again).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import time
@@ -533,7 +534,8 @@ def _train(
     if stop.requested is not None and model.num_timesteps < args.steps:
         env.close()
         model.logger.close()
-        parser.exit(1, _stop_message(f"the process got {stop.requested}", run, argv))
+        # EX_TEMPFAIL: stopped on request with nothing lost, as a study's executor understands
+        parser.exit(os.EX_TEMPFAIL, _stop_message(f"the process got {stop.requested}", run, argv))
     seconds = time.perf_counter() - start
     _save_agent(args, run, model, env)
     model.logger.close()

@@ -299,7 +299,27 @@ def test_vectorised_training_then_evaluation_beside_random(
     assert "agent (stochastic)" in out and "random" in out
     for key in ("agent", "random"):
         assert 1 <= summary[key]["min"] <= summary[key]["mean"] <= summary[key]["max"] <= 1500
-    assert (run.root / "evaluation.json").is_file()
+        assert list(summary[key]["actions"]) == ["turn left", "turn right", "move forward"]
+    assert "move forward" in out and (run.root / "evaluation.json").is_file()
+
+
+def test_evaluation_counts_the_actions_of_every_step_it_played():
+    env = vec_env.make_env("MiniWorld-WallGapEmpty-v0", seed=3)  # 300-step episodes, no target
+    lengths, counts = evaluate.episode_lengths(evaluate.RandomPolicy(env, 3), env, 2, False)
+    env.close()
+    assert lengths.tolist() == [300, 300] and counts.sum() == 600
+    assert (abs(counts / 600 - 1 / 3) < 0.1).all()  # uniform over the three actions
+
+
+def test_action_counter_counts_what_the_policy_chose():
+    class Fixed:
+        def predict(self, observation, *args, **kwargs):
+            return np.array([2, 2, 0]), "state"
+
+    counter = evaluate.ActionCounter(Fixed(), n_actions=3)
+    assert counter.predict(None)[1] == "state"
+    counter.predict(None, deterministic=True)
+    assert counter.counts.tolist() == [2, 0, 4]
 
 
 def test_bad_arguments_fail_with_a_clear_message(hsfa_file, tmp_path, capsys):

@@ -400,7 +400,7 @@ def test_a_corrupt_run_json_is_named_and_the_other_runs_reported(tmp_path):
             (tmp_path / "runs" / name / "run.json").write_text(settings)
     text = report.main([str(tmp_path / "runs"), "--out", str(tmp_path / "r.md")])
     assert "StarMazeArm_hsfa_s1/run.json is unreadable (Expecting property name" in text
-    assert "| StarMazeArm | hSFA | ? | 0 | 128 | 100.0 |" in text
+    assert "| StarMazeArm | hSFA | ? | 0 | 128 | ? | 100.0 |" in text  # one point: no span
 
 
 def test_a_second_collection_into_the_same_file_is_refused_at_once(tmp_path):

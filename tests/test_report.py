@@ -20,11 +20,12 @@ FINALS = {
 }
 
 
-def _log(tb_dir: Path, steps: np.ndarray, values: np.ndarray) -> None:
+def _log(tb_dir: Path, steps: np.ndarray, values: np.ndarray, start: float = 1e9) -> None:
+    """Log a curve as one training session would, a value every 10 s from ``start``."""
     writer = SummaryWriter(str(tb_dir))
-    for step, value in zip(steps, values, strict=True):
-        writer.add_scalar(report.TAG, float(value), int(step))
-        writer.add_scalar("time/fps", 100.0, int(step))
+    for i, (step, value) in enumerate(zip(steps, values, strict=True)):
+        writer.add_scalar(report.TAG, float(value), int(step), walltime=start + 10 * i)
+        writer.add_scalar("time/fps", 100.0, int(step), walltime=start + 10 * i)
     writer.close()
 
 
@@ -50,8 +51,10 @@ def runs(tmp_path: Path) -> Path:
             | default_rollout
         )
     )
-    _log(odd / "tb", np.array([128, 256, 384]), np.array([250.0, 240.0, 500.0]))
-    _log(odd / "tb", np.array([384, 512, 640]), np.array([235.0, 230.0, 222.0]))
+    # (stopped after step 512, resumed from a checkpoint at 256: its steps from 384 on purged)
+    _log(odd / "tb", np.array([128, 256, 384, 512]), np.array([250.0, 240.0, 500.0, 510.0]))
+    SummaryWriter(str(odd / "tb"), purge_step=384).close()
+    _log(odd / "tb", np.array([384, 512, 640]), np.array([235.0, 230.0, 222.0]), start=2e9)
     # a run with the paper's literal rollout is a row of its own
     exact = root / "StarMazeArm_hsfa_s9"
     settings = {"env": "MiniWorld-StarMazeArm-v0", "extractor": "hsfa", "seed": 9}
@@ -87,9 +90,12 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     assert [table[0], *table[2:]] == expected
     for line in expected:
         assert line in text
-    # the run listing names the resumed run with its last step
-    assert "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 222.0 | – |" in text
-    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 80.0 | 61.5 (100) |" in text
+    # the run listing names the resumed run with its last step and its training time: the
+    # 10 s its first session logged before the purged steps and the second's 20 s, not the
+    # pause between them
+    assert "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | – |" in text
+    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | 61.5 (100) |" in text
+    assert "Training time of these 13 runs: 28 min summed" in text
     assert "no rollout/ep_len_mean logged yet" in text and "scratch" in text
     for env in ("StarMazeArm", "WallGap", "FourColoredRooms"):
         image = out.parent / "img" / f"curves_{env}.png"
@@ -259,7 +265,8 @@ def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: P
     np.testing.assert_allclose(run.values, logged.values, atol=1e-3)
     assert RunFiles(kept).trained_steps() == 1920
     text = report.main([str(kept.parent), "--out", str(tmp_path / "results.md")])
-    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 80.0 | 61.5 (100) |" in text
+    # curve.json keeps the training time of the logs it was written from (14 x 10 s)
+    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | 61.5 (100) |" in text
     # a damaged record is named, not a traceback
     (kept / "curve.json").write_text('{"steps": [1, 2], "values": [3]}')
     runs_found, skipped = find_runs(kept.parent)
@@ -309,7 +316,7 @@ def test_at_steps_compares_runs_at_one_budget(runs: Path, tmp_path: Path):
     )
     # the curves fall linearly from 1000 to each final over 128..1920: at step 1024 (the
     # first logged at or after 1,000) hSFA seed 0 (final 52) is at 1000 - 948 * 7/14
-    assert "| StarMazeArm | hSFA | ? | 0 | 1,024 | 526.0 | – |" in text
+    assert "| StarMazeArm | hSFA | ? | 0 | 1,024 | – | 526.0 | – |" in text
     assert "### Mean episode length after 1,000 steps" in text
     assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,024 |" in text and "61.5 (100)" not in text
     assert "runs/my-pca-run: at step 640 of 1,000" in text

@@ -216,6 +216,22 @@ def test_a_failed_step_stops_only_what_needs_it(tmp_path, capsys):
     assert "not run: b (needs a)" in out
 
 
+def test_a_step_stopped_after_saving_its_progress_is_stopped_not_failed(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # run_step enters the study's folder
+    exits = iter([os.EX_TEMPFAIL, 1])  # a training's exit on SIGTERM; any other error
+    monkeypatch.setattr(
+        executor.subprocess,
+        "run",
+        lambda argv, **kw: subprocess.CompletedProcess(argv, next(exits)),
+    )
+    step = study.Step("t", "a training", ["json.tool", "--help"], None, 1)
+    stopped = executor.run_step(step, str(tmp_path), "logs", False, 1)
+    assert (stopped.status, stopped.returncode, stopped.ok) == ("stopped", os.EX_TEMPFAIL, False)
+    assert executor.run_step(step, str(tmp_path), "logs", False, 1).status == "failed"
+    after = study.Step("e", "its evaluation", ["json.tool", "--help"], None, 1, needs=("t",))
+    assert executor.run_step(after, str(tmp_path), "logs", False, 1, stopped).status == "skipped"
+
+
 @pytest.mark.slow
 def test_smoke_study_runs_on_a_two_node_cluster(tmp_path, monkeypatch, capsys):
     from ray.cluster_utils import Cluster

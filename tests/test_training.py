@@ -213,7 +213,7 @@ def test_a_killed_worker_or_sigterm_stops_training_with_a_message_and_resume_con
     periodic = _wait_for_checkpoint(run, proc)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 1
+    assert proc.returncode == os.EX_TEMPFAIL  # stopped on request, nothing lost
     assert "SIGTERM: stopping after this step to save a checkpoint" in err
     assert "training stopped: the process got SIGTERM" in err and "--resume" in err
 
