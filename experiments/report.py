@@ -53,6 +53,7 @@ from experiments.runs import (
     read_scalars,
     writing,
 )
+from experiments.study import SCALES
 from torch_sfa.io import atomic_path
 
 __all__ = [
@@ -155,27 +156,41 @@ def results_table(runs: Sequence[Run]) -> list[str]:
 
 
 def seeds_note(runs: Sequence[Run]) -> str:
-    """ "3 seeds x 300,000 steps" per (task, agent) cell, "1 to 3 seeds x ..." where cells of
-    the same steps have different seed counts, one part per step count."""
-    seeds_at: dict[int, set[int]] = {}  # steps -> the cells' seed counts
-    for members in _group(runs).values():
-        steps = int(np.median([r.steps[-1] for r in members]))
-        seeds_at.setdefault(steps, set()).add(len(members))
+    """ "3 seeds x 300,032 steps" per (task, agent) cell, "1 to 3 seeds x ..." where cells of
+    the same steps have different seed counts, one part per step count; step counts within
+    1 % of each other (runs stopped and resumed mid-rollout end a few steps later) are one
+    part, "300,032 to 300,064 steps"."""
+    cells = sorted(
+        (int(np.median([r.steps[-1] for r in members])), len(members))
+        for members in _group(runs).values()
+    )
+    parts: list[list[tuple[int, int]]] = []
+    for steps, n in cells:
+        if parts and steps <= parts[-1][0][0] * 1.01:
+            parts[-1].append((steps, n))
+        else:
+            parts.append([(steps, n)])
 
-    def seeds(counts: set[int]) -> str:
-        low, high = min(counts), max(counts)
-        return f"{low} to {high} seeds" if low < high else f"{low} seed{'s' if low > 1 else ''}"
+    def describe(part: list[tuple[int, int]]) -> str:
+        low, high = min(n for _, n in part), max(n for _, n in part)
+        seeds = f"{low} to {high} seeds" if low < high else f"{low} seed{'s' if low > 1 else ''}"
+        first, last = part[0][0], part[-1][0]
+        return f"{seeds} x {first:,}" + (f" to {last:,}" if last > first else "") + " steps"
 
-    return "; ".join(f"{seeds(c)} x {steps:,} steps" for steps, c in sorted(seeds_at.items()))
+    return "; ".join(describe(part) for part in parts)
 
 
-def study_note(root: Path) -> list[str]:
+def study_note(root: Path, section: str | None = None) -> list[str]:
     """What ``experiments.reproduce`` recorded of the studies in ``root`` (``study-<scale>.json``,
-    one per scale that wrote runs there), if any."""
+    one per scale that wrote runs there), if any; with ``section``, only of the scales whose
+    table goes there (two scales may share a runs folder, each with its own table)."""
     lines = []
     for path in sorted(root.glob("study*.json")):
         try:
             saved = json.loads(path.read_text())
+            scale = SCALES.get(saved.get("scale"))
+            if section is not None and scale is not None and scale.section != section:
+                continue
             sessions = saved["sessions"]
             wall = sum(s["wall_s"] for s in sessions)
             ok = sum(s["status"] == "ok" for s in saved["steps"].values())
@@ -625,7 +640,7 @@ def main(argv: Sequence[str] | None = None) -> str:
                 plot_curves(curves[env], env, runs)
         try:
             if runs:
-                notes = [line for root in args.runs for line in study_note(root)]
+                notes = [line for root in args.runs for line in study_note(root, args.section)]
                 section = results_section(
                     runs, skipped, curves, args.out, args.tag, args.section, notes, args.at_steps
                 )

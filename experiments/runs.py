@@ -14,6 +14,7 @@ import argparse
 import errno
 import fcntl
 import json
+import logging
 import os
 import shlex
 import socket
@@ -450,7 +451,13 @@ def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
     )
 
     accumulator = EventAccumulator(str(tb_dir), size_guidance={SCALARS: 0})
-    accumulator.Reload()
+    log = logging.getLogger("tensorboard")
+    level = log.level
+    log.setLevel(logging.ERROR)  # not a warning for each purge, which every resume writes
+    try:
+        accumulator.Reload()
+    finally:
+        log.setLevel(level)
     if tag not in accumulator.Tags()[SCALARS]:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
     by_step = {event.step: event.value for event in accumulator.Scalars(tag)}

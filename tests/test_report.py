@@ -120,9 +120,25 @@ def test_report_states_the_study_it_belongs_to(runs: Path, tmp_path: Path):
     assert "`python -m experiments.reproduce --scale medium`: 1 steps finished" in text
     assert "in 2.5 h of wall time over 2 sessions on 2 CPU cores" in text
     assert "Reduced from the paper's study: 300,000 PPO steps." in text
+    assert "--scale online`" not in text  # its table is a section of its own
+    args = [str(runs), "--out", str(tmp_path / "online.md"), "--section", "online"]
+    text = report.main(args)
     assert "--scale online`: 1 steps finished, in 60 min of wall time over 1 session" in text
+    assert "--scale medium`" not in text
     (runs / "study-medium.json").write_text("{")
     assert "unreadable" in report.main([str(runs), "--out", str(tmp_path / "r.md")])
+
+
+def test_seeds_note_takes_step_counts_a_few_steps_apart_as_one():
+    def run(extractor: str, seed: int, steps: int) -> Run:
+        return Run("StarMazeArm", extractor, seed, Path(f"{extractor}{seed}"), np.array([steps]),
+                   np.array([50.0]))  # fmt: skip
+
+    runs = [run("hsfa", 0, 300_032), run("hsfa", 1, 300_064), run("naturecnn", 0, 300_032),
+            run("pca", 0, 150_016)]  # fmt: skip
+    assert report.seeds_note(runs) == (
+        "1 seed x 150,016 steps; 1 to 2 seeds x 300,032 to 300,048 steps"
+    )
 
 
 def test_report_replaces_only_its_section(runs: Path, tmp_path: Path):
