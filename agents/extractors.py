@@ -19,14 +19,14 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, NatureCNN
 from torch import Tensor, nn
 
-from torch_sfa import HSFA
+from torch_sfa import HSFA, PAPER_FEATURES
 
 from .image_pca import ImagePCA
 from .pixels import PixelInput
 
 __all__ = ["FittedFeaturesExtractor", "HSFAExtractor", "PCAExtractor", "N_FEATURES"]
 
-N_FEATURES = 32  # the paper's feature count, assumed while a model file is missing
+N_FEATURES = PAPER_FEATURES  # assumed while a model file is missing
 _EXTRA_STATE = "_extra_state"  # torch's state-dict key suffix for get_extra_state()
 
 

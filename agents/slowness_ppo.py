@@ -23,7 +23,7 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.policies import ActorCriticCnnPolicy
 from torch import Tensor, nn
 
-from torch_sfa import slowness_loss
+from torch_sfa import PAPER_FEATURES, slowness_loss
 
 __all__ = [
     "DEFAULT_SLOWNESS_COEF",
@@ -40,7 +40,7 @@ __all__ = [
 #: StarMazeArm (slowness loss 1.3 to 5 over the first updates, PPO's loss about 0.015)
 DEFAULT_SLOWNESS_COEF = 0.01
 #: outputs of the linear head the loss is taken on: as many as the hSFA's features
-DEFAULT_SLOWNESS_HEAD = 32
+DEFAULT_SLOWNESS_HEAD = PAPER_FEATURES
 
 
 class IndexedRolloutBuffer(RolloutBuffer):

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from torch_sfa import HSFA, PrincipalComponents
+from torch_sfa import HSFA, PAPER_FEATURES, PrincipalComponents
 
 __all__ = [
     "N_COMPONENTS",
@@ -27,7 +27,7 @@ __all__ = [
     "reduce_by_pca",
 ]
 
-N_COMPONENTS = 32  # features analysed; a trained CNN's outputs are reduced to this many
+N_COMPONENTS = PAPER_FEATURES  # features analysed; a trained CNN's outputs are reduced to this many
 
 Extract = Callable[[Tensor], Tensor]  # (N, C, H, W) uint8 -> (N, F)
 

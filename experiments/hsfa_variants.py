@@ -45,7 +45,7 @@ from experiments.options import (
     positive_int,
     random_seed,
 )
-from torch_sfa import HSFA, delta_values
+from torch_sfa import HSFA, PAPER_FEATURES, delta_values
 from torch_sfa.io import atomic_path
 
 __all__ = ["fit_variant", "main", "score"]
@@ -55,7 +55,7 @@ def fit_variant(
     frames: np.ndarray,
     starts: np.ndarray | None,
     noise_std: float,
-    components: int = 32,
+    components: int = PAPER_FEATURES,
     seed: int = 0,
     sample_weights: np.ndarray | None = None,
 ) -> HSFA:
@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--noise-std", type=non_negative_float, nargs="+", default=[0.01])
     parser.add_argument("--episodes", nargs="+", choices=("marked", "ignored"), default=["marked"])
-    parser.add_argument("--components", type=positive_int, nargs="+", default=[32])
+    parser.add_argument("--components", type=positive_int, nargs="+", default=[PAPER_FEATURES])
     parser.add_argument(
         "--turn-weight",
         type=float,
@@ -156,7 +156,10 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
             "components": components,
             "turn_weight": turn_weight,
         }
-        defaults = {"components": 32, "turn_weight": 1.0}  # results written before the option
+        defaults = {
+            "components": PAPER_FEATURES,
+            "turn_weight": 1.0,
+        }  # results written before the option
         if any({k: {**defaults, **r}.get(k) for k in variant} == variant for r in results):
             print(f"done already: {variant}")
             continue

@@ -2,7 +2,7 @@
 
 from .expansion import QuadraticExpansion, expanded_features
 from .finetune import FinetuneResult, finetune, paired_slowness, whitened_slowness
-from .hsfa import HSFA
+from .hsfa import HSFA, PAPER_FEATURES
 from .layer import HSFALayer, LayerConfig
 from .loss import slowness_loss
 from .metrics import delta_values
@@ -16,6 +16,7 @@ __all__ = [
     "FinetuneResult",
     "HSFA",
     "HSFALayer",
+    "PAPER_FEATURES",
     "LayerConfig",
     "NotFittedError",
     "PrincipalComponents",

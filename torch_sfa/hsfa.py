@@ -20,10 +20,12 @@ from .layer import HSFALayer, LayerConfig
 from .sfa import NotFittedError
 from .statistics import SlownessStatistics
 
-__all__ = ["HSFA", "FILE_FORMAT", "FILE_VERSION"]
+__all__ = ["HSFA", "FILE_FORMAT", "FILE_VERSION", "PAPER_FEATURES"]
 
 FILE_FORMAT = "torch-sfa/HSFA"
 FILE_VERSION = 2  # 2: with a checksum
+#: the slow features of the paper's network (its top layer's outputs)
+PAPER_FEATURES = 32
 
 
 class HSFA(nn.Module):
@@ -84,7 +86,9 @@ class HSFA(nn.Module):
         self.finetune_result: FinetuneResult | None = None
 
     @classmethod
-    def paper(cls, input_shape: Sequence[int] = (3, 60, 80), n_components: int = 32) -> HSFA:
+    def paper(
+        cls, input_shape: Sequence[int] = (3, 60, 80), n_components: int = PAPER_FEATURES
+    ) -> HSFA:
         """The unfitted network of Lange et al.: (10,10)/(5,5), (3,3)/(2,3), fully connected.
 
         On 60 x 80 x 3 frames its layers output 11 x 15 x 32, 5 x 5 x 32 and 32 features.
