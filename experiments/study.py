@@ -372,6 +372,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
             for extractor in scale.extractors:
                 fitted = EXTRACTORS[extractor].fitted
                 run = scale.runs / run_name(task_name, extractor, seed)
+                files = RunFiles(run)
                 args = ["experiments.train", "--env", task.env_id, "--extractor", extractor,
                         "--steps", str(n_steps), "--seed", str(seed), "--run-dir", str(run),
                         "--resume", "--no-progress"]  # fmt: skip
@@ -389,7 +390,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                         train_key,
                         f"train PPO + {extractor} on {task_name}, seed {seed}, {n_steps:,} steps",
                         args,
-                        RunFiles(run).final,
+                        files.final,
                         n_steps / RATES[f"ppo_{extractor}"] + STARTUP_S,
                         needs=needs,
                         cpus=TRAIN_CPUS,
@@ -412,10 +413,10 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                             "--device",
                             "cpu",
                         ],  # fmt: skip
-                        RunFiles(run).evaluation,
+                        files.evaluation,
                         scale.episodes / RATES["evaluate"] + STARTUP_S,
                         needs=(train_key,),
-                        after=RunFiles(run).final,
+                        after=files.final,
                     )
                 )
     analyses = [s.key for s in steps if s.kind == "analyze"]
