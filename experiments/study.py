@@ -24,6 +24,7 @@ from experiments.registry import (
     LAYOUTS,
     PAPER_EXTRACTORS,
     PAPER_FRAMES,
+    PAPER_TABLE,
     TASKS,
     run_name,
 )
@@ -36,38 +37,40 @@ __all__ = [
     "Step",
     "describe",
     "duration",
+    "expected_length",
     "makespan",
     "plan",
     "select",
 ]
 
-# Throughput on the project machine (2-core Intel Xeon VM, no GPU), per second, rounded down,
-# since the machine's speed drifts. Frames, fits and analyses: from the step times of
-# `make reproduce-small` (20,000 frames) less STARTUP_S each, averaged over layouts; frames
-# with envs.collect's one worker and the time to write the file, analyses with their figures.
-# PPO: environment steps of experiments.train with its default rollout (16 environments x 8
-# steps in 2 workers): hSFA (--precompute-features) and NatureCNN from `make bench-ppo` and
-# `make starmaze` (1,035 and 279 steps/s in the benchmark, 854 for hSFA over a whole
-# 1,000,000-step run); PCA and CustomCNN are still the one-environment rates of
-# `make reproduce-small`, so their estimates run long. These were measured on an Intel Xeon
-# VM with AVX-512. From the online study's runs, on an AMD EPYC VM without it (where
-# NatureCNN's training is slower): hSFA online 85 steps/s over 150,000 steps beside a second
-# training, its fit included; NatureCNN + slowness 105 steps/s alone, over 25,000 steps.
-# Evaluation: episodes per second of experiments.evaluate at a few hundred steps per episode.
+# Throughput on the project machine (2-core AMD EPYC VM without AVX-512, no GPU), per second,
+# rounded down, since the machine's speed drifts; measured as the study schedules the steps
+# (two collections, two fits at once), from the step times of the `online` and `medium`
+# studies' records (runs/medium/study-*.json) less STARTUP_S, on 80,000 frames. PPO:
+# environment steps of experiments.train with its default rollout (16 environments x 8 steps
+# in 2 workers), alone on the machine: PCA (--precompute-features) over a whole 300,000-step
+# run, NatureCNN over 150,000 steps with 2 threads, NatureCNN + slowness over its first 25,000;
+# hSFA at the rate of each of two runs at once (about 250; alone is faster), hSFA online
+# beside another training, its fit included. CustomCNN's training and NatureCNN's analysis
+# were not measured here: theirs are the Intel Xeon VM's rates (with AVX-512, where NatureCNN
+# trained 3 times as fast as here), so their estimates run short. Evaluation: environment
+# steps per second of experiments.evaluate beside a training, about the same for every
+# extractor (rendering dominates); an evaluation's episodes are expected to be as long as the
+# paper's mean for its cell (:func:`expected_length`).
 RATES = {
-    "collect": 2000.0,
-    "fit_hsfa": 650.0,
-    "fit_pca": 800.0,
-    "analyze_hsfa": 480.0,  # with --per-layer: 152 to 174 s for 80,000 frames
-    "analyze_pca": 3500.0,
+    "collect": 800.0,
+    "fit_hsfa": 100.0,
+    "fit_pca": 260.0,
+    "analyze_hsfa": 140.0,  # with --per-layer
+    "analyze_pca": 740.0,
     "analyze_naturecnn": 2000.0,
-    "ppo_hsfa": 800.0,
-    "ppo_pca": 450.0,
-    "ppo_naturecnn": 250.0,
+    "ppo_hsfa": 250.0,
+    "ppo_pca": 370.0,
+    "ppo_naturecnn": 80.0,
     "ppo_customcnn": 250.0,
     "ppo_hsfa-online": 85.0,
     "ppo_naturecnn-slow": 105.0,
-    "evaluate": 2.0,
+    "evaluate": 120.0,
 }
 STARTUP_S = 5.0  # per command: imports, environment and model start-up
 TRAIN_CPUS = 2  # experiments.train's default: 2 worker processes render (and compute features)
@@ -248,6 +251,13 @@ class Step:
         return self.args() if callable(self.args) else list(self.args)
 
 
+def expected_length(task: str, extractor: str) -> float:
+    """The mean episode length an agent of ``extractor`` is expected to play on ``task``: the
+    paper's for its cell, for agents the paper did not train that of their network (hSFA,
+    NatureCNN)."""
+    return PAPER_TABLE[EXTRACTORS[extractor].architecture][task][0]
+
+
 def _trained(run: Path, n_steps: int) -> bool:
     """Whether the agent of ``run`` was trained for ``n_steps`` (a shorter run is continued)."""
     from experiments.runs import RunFiles
@@ -414,7 +424,8 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                             "cpu",
                         ],  # fmt: skip
                         files.evaluation,
-                        scale.episodes / RATES["evaluate"] + STARTUP_S,
+                        scale.episodes * expected_length(task_name, extractor) / RATES["evaluate"]
+                        + STARTUP_S,
                         needs=(train_key,),
                         after=files.final,
                     )
