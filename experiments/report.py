@@ -161,20 +161,20 @@ def seeds_note(runs: Sequence[Run]) -> str:
     1 % of each other (runs stopped and resumed mid-rollout end a few steps later) are one
     part, "300,032 to 300,064 steps"."""
     cells = sorted(
-        (int(np.median([r.steps[-1] for r in members])), len(members))
-        for members in _group(runs).values()
+        (int(np.median(steps)), len(steps), min(steps), max(steps))
+        for steps in ([int(r.steps[-1]) for r in members] for members in _group(runs).values())
     )
-    parts: list[list[tuple[int, int]]] = []
-    for steps, n in cells:
-        if parts and steps <= parts[-1][0][0] * 1.01:
-            parts[-1].append((steps, n))
+    parts: list[list[tuple[int, int, int, int]]] = []
+    for cell in cells:
+        if parts and cell[0] <= parts[-1][0][0] * 1.01:
+            parts[-1].append(cell)
         else:
-            parts.append([(steps, n)])
+            parts.append([cell])
 
-    def describe(part: list[tuple[int, int]]) -> str:
-        low, high = min(n for _, n in part), max(n for _, n in part)
+    def describe(part: list[tuple[int, int, int, int]]) -> str:
+        low, high = min(c[1] for c in part), max(c[1] for c in part)
         seeds = f"{low} to {high} seeds" if low < high else f"{low} seed{'s' if low > 1 else ''}"
-        first, last = part[0][0], part[-1][0]
+        first, last = min(c[2] for c in part), max(c[3] for c in part)
         return f"{seeds} x {first:,}" + (f" to {last:,}" if last > first else "") + " steps"
 
     return "; ".join(describe(part) for part in parts)
@@ -188,6 +188,8 @@ def study_note(root: Path, section: str | None = None) -> list[str]:
     for path in sorted(root.glob("study*.json")):
         try:
             saved = json.loads(path.read_text())
+            if not isinstance(saved, dict):
+                raise TypeError(f"a {type(saved).__name__}, not a study record")
             scale = SCALES.get(saved.get("scale"))
             if section is not None and scale is not None and scale.section != section:
                 continue

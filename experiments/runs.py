@@ -439,6 +439,10 @@ def variant_label(settings: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
+def _no_purge_warnings(record: logging.LogRecord) -> bool:
+    return "Purging expired events" not in record.getMessage()
+
+
 def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
     """(steps, values) of one scalar tag from all event files in ``tb_dir``, by step.
 
@@ -452,12 +456,11 @@ def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
 
     accumulator = EventAccumulator(str(tb_dir), size_guidance={SCALARS: 0})
     log = logging.getLogger("tensorboard")
-    level = log.level
-    log.setLevel(logging.ERROR)  # not a warning for each purge, which every resume writes
+    log.addFilter(_no_purge_warnings)  # every resume purges: not a warning each time
     try:
         accumulator.Reload()
     finally:
-        log.setLevel(level)
+        log.removeFilter(_no_purge_warnings)
     if tag not in accumulator.Tags()[SCALARS]:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
     by_step = {event.step: event.value for event in accumulator.Scalars(tag)}

@@ -49,8 +49,9 @@ __all__ = [
 # studies' records (runs/medium/study-*.json) less STARTUP_S, on 80,000 frames. PPO:
 # environment steps of experiments.train with its default rollout (16 environments x 8 steps
 # in 2 workers), alone on the machine: PCA (--precompute-features) over a whole 300,000-step
-# run, NatureCNN over 150,000 steps with 2 threads, NatureCNN + slowness over its first 25,000;
-# hSFA at the rate of each of two runs at once (about 250; alone is faster), hSFA online
+# run, NatureCNN over 150,000 steps with 2 threads, NatureCNN + slowness at NatureCNN's rate
+# times theirs side by side (45 and 48 steps/s, two at a time with one thread each); hSFA at
+# the rate of each of two runs at once (about 250; alone is faster), hSFA online
 # beside another training, its fit included. CustomCNN's training and NatureCNN's analysis
 # were not measured here: theirs are the Intel Xeon VM's rates (with AVX-512, where NatureCNN
 # trained 3 times as fast as here), so their estimates run short. Evaluation: environment
@@ -69,7 +70,7 @@ RATES = {
     "ppo_naturecnn": 80.0,
     "ppo_customcnn": 250.0,
     "ppo_hsfa-online": 85.0,
-    "ppo_naturecnn-slow": 105.0,
+    "ppo_naturecnn-slow": 75.0,
     "evaluate": 120.0,
 }
 STARTUP_S = 5.0  # per command: imports, environment and model start-up

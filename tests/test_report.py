@@ -137,7 +137,7 @@ def test_seeds_note_takes_step_counts_a_few_steps_apart_as_one():
     runs = [run("hsfa", 0, 300_032), run("hsfa", 1, 300_064), run("naturecnn", 0, 300_032),
             run("pca", 0, 150_016)]  # fmt: skip
     assert report.seeds_note(runs) == (
-        "1 seed x 150,016 steps; 1 to 2 seeds x 300,032 to 300,048 steps"
+        "1 seed x 150,016 steps; 1 to 2 seeds x 300,032 to 300,064 steps"
     )
 
 
