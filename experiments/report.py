@@ -585,6 +585,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="table only these agents (e.g. hsfa,hsfa-online); default all",
     )
     parser.add_argument(
+        "--tasks",
+        type=lambda text: text.split(","),
+        default=None,
+        metavar="TASK,TASK",
+        help="table only runs of these tasks (e.g. StarMazeArm); default all",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=lambda text: [int(x) for x in text.split(",")],
+        default=None,
+        metavar="N,N",
+        help="table only runs of these seeds (a study that shares its runs folder with a "
+        "larger one); default all",
+    )
+    parser.add_argument(
         "--at-steps",
         type=int,
         default=None,
@@ -612,6 +627,9 @@ def main(argv: Sequence[str] | None = None) -> str:
         parser.error(
             f"unknown extractor(s) {', '.join(unknown)}; choose from {', '.join(EXTRACTORS)}"
         )
+    unknown = sorted(set(args.tasks or ()) - set(TASKS))
+    if unknown:
+        parser.error(f"unknown task(s) {', '.join(unknown)}; choose from {', '.join(TASKS)}")
     if args.at_steps is not None and args.at_steps < 1:
         parser.error(f"--at-steps must be positive, got {args.at_steps}")
     img_dir = args.img_dir or args.out.parent / "img"
@@ -623,6 +641,10 @@ def main(argv: Sequence[str] | None = None) -> str:
         except FileNotFoundError as err:
             parser.error(str(err))
         for run in found:
+            if (args.tasks is not None and run.env not in args.tasks) or (
+                args.seeds is not None and run.seed not in args.seeds
+            ):
+                continue
             if int(run.steps[-1]) >= least:
                 runs.append(run if args.at_steps is None else up_to(run, args.at_steps))
             else:

@@ -456,6 +456,10 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                 scale.section,
                 "--extractors",
                 ",".join(scale.extractors),
+                "--tasks",
+                ",".join(scale.tasks),
+                "--seeds",
+                ",".join(map(str, scale.seeds)),
                 "--min-steps",
                 str(min(scale.train_steps.values())),
             ],  # fmt: skip

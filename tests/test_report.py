@@ -129,6 +129,15 @@ def test_report_states_the_study_it_belongs_to(runs: Path, tmp_path: Path):
     assert "unreadable" in report.main([str(runs), "--out", str(tmp_path / "r.md")])
 
 
+def test_tasks_and_seeds_pick_a_smaller_study_out_of_a_shared_folder(runs: Path, tmp_path):
+    args = [str(runs), "--out", str(tmp_path / "r.md"), "--tasks", "StarMazeArm"]
+    table = report.main([*args, "--seeds", "0,1"]).split("#### Runs")[0]
+    assert "| hSFA | **62** (52, 73) | 69 (52, 82) |" in table  # seeds 0 and 1 of 52, 73, 82
+    assert "WallGap" not in table.split("| agent |")[1].splitlines()[0]
+    with pytest.raises(SystemExit):
+        report.main([*args, "--tasks", "StarMazeArms"])
+
+
 def test_seeds_note_takes_step_counts_a_few_steps_apart_as_one():
     def run(extractor: str, seed: int, steps: int) -> Run:
         return Run("StarMazeArm", extractor, seed, Path(f"{extractor}{seed}"), np.array([steps]),
