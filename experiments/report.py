@@ -542,6 +542,11 @@ def up_to(run: Run, step: int) -> Run:
     return dataclasses.replace(run, steps=run.steps[:end], values=run.values[:end])
 
 
+def _names(text: str) -> list[str]:
+    """ "a,b" -> ["a", "b"] (a comma-separated option)."""
+    return text.split(",")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m experiments.report",
@@ -579,14 +584,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--extractors",
-        type=lambda text: text.split(","),
+        type=_names,
         default=None,
         metavar="NAME,NAME",
         help="table only these agents (e.g. hsfa,hsfa-online); default all",
     )
     parser.add_argument(
         "--tasks",
-        type=lambda text: text.split(","),
+        type=_names,
         default=None,
         metavar="TASK,TASK",
         help="table only runs of these tasks (e.g. StarMazeArm); default all",
