@@ -36,10 +36,15 @@ def signals_held() -> Iterator[None]:
     try:
         yield
     finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+        _restore(previous)
         for signum in dict.fromkeys(caught):
             signal.raise_signal(signum)
+
+
+def _restore(previous: dict[int, object]) -> None:
+    """Put back the handlers ``signal.signal`` returned (None, one not set from Python: default)."""
+    for signum, handler in previous.items():
+        signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
 
 
 class StoppedNow(KeyboardInterrupt):
@@ -68,8 +73,7 @@ class GracefulStop:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+        _restore(self._previous)
 
     def _handle(self, signum: int, frame: object) -> None:
         name = signal.Signals(signum).name
