@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -101,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
     if args.cpus is not None and args.address is not None:
         parser.error("--cpus sizes the local Ray; a cluster (--address) has its own CPUs")
     scale = SCALES[args.scale]
-    steps = plan(scale, collect_workers=args.collect_workers)
+    steps = whole = plan(scale, collect_workers=args.collect_workers)
     if args.only:
         try:
             steps = select(steps, args.only)
@@ -150,7 +151,11 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
             + "\nrerun the same command to continue: finished steps are skipped, training "
             "resumes from its checkpoint"
         )
-    print(f"study done; results: {scale.report}")
+    if any(step.key == "report" for step in steps):
+        print(f"study done; results: {scale.report}")
+    else:  # --only left the report out
+        report = next(step for step in whole if step.key == "report")
+        print(f"steps done; to update {scale.report}: python -m {shlex.join(report.args)}")
     return results
 
 

@@ -268,6 +268,21 @@ def _kill_when_checkpointed(run: RunFiles, stop: threading.Event) -> None:
         time.sleep(0.2)
 
 
+def test_a_study_run_without_its_report_step_says_how_to_write_the_results(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(reproduce, "execute", lambda steps, **kw: [])
+    reproduce.main(["--scale", "smoke", "--only", "collect/*"])
+    out = capsys.readouterr().out.splitlines()[-1]
+    assert out.startswith("steps done; to update reports/smoke/results.md: python -m ")
+    assert "experiments.report runs/smoke --out reports/smoke/results.md" in out
+    reproduce.main(["--scale", "smoke", "--only", "report"])
+    assert capsys.readouterr().out.splitlines()[-1] == (
+        "study done; results: reports/smoke/results.md"
+    )
+
+
 @pytest.mark.slow
 def test_a_killed_training_step_resumes_and_finished_steps_stay(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
