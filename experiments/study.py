@@ -52,9 +52,10 @@ __all__ = [
 # run, NatureCNN over 150,000 steps with 2 threads, NatureCNN + slowness at NatureCNN's rate
 # times theirs side by side (45 and 48 steps/s, two at a time with one thread each); hSFA at
 # the rate of each of two runs at once (about 250; alone is faster), hSFA online
-# beside another training, its fit included. CustomCNN's training and NatureCNN's analysis
-# were not measured here: theirs are the Intel Xeon VM's rates (with AVX-512, where NatureCNN
-# trained 3 times as fast as here), so their estimates run short. Evaluation: environment
+# beside another training, its fit included; CustomCNN alone with one thread (95, over 4
+# minutes of a 300,000-step run; the study gives it two). NatureCNN's analysis was not
+# measured here: its rate is the Intel Xeon VM's (with AVX-512, where NatureCNN trained 3
+# times as fast as here), so its estimate runs short. Evaluation: environment
 # steps per second of experiments.evaluate beside a training, about the same for every
 # extractor (rendering dominates); an evaluation's episodes are expected to be as long as the
 # paper's mean for its cell (:func:`expected_length`).
@@ -68,7 +69,7 @@ RATES = {
     "ppo_hsfa": 250.0,
     "ppo_pca": 370.0,
     "ppo_naturecnn": 80.0,
-    "ppo_customcnn": 250.0,
+    "ppo_customcnn": 95.0,
     "ppo_hsfa-online": 85.0,
     "ppo_naturecnn-slow": 75.0,
     "evaluate": 120.0,
