@@ -547,6 +547,16 @@ def _names(text: str) -> list[str]:
     return text.split(",")
 
 
+def _seeds(text: str) -> list[int]:
+    """ "0,1" -> [0, 1]; anything else is a usage error that shows the expected form."""
+    try:
+        return [int(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a comma-separated list of seeds; write e.g. --seeds 0,1,2"
+        ) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m experiments.report",
@@ -598,7 +608,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--seeds",
-        type=lambda text: [int(x) for x in text.split(",")],
+        type=_seeds,
         default=None,
         metavar="N,N",
         help="table only runs of these seeds (a study that shares its runs folder with a "

@@ -138,6 +138,14 @@ def test_tasks_and_seeds_pick_a_smaller_study_out_of_a_shared_folder(runs: Path,
         report.main([*args, "--tasks", "StarMazeArms"])
 
 
+def test_seeds_that_are_not_integers_are_a_usage_error_showing_the_form(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        report.main([str(tmp_path), "--seeds", "0,x"])
+    assert "'0,x' is not a comma-separated list of seeds; write e.g. --seeds 0,1,2" in (
+        capsys.readouterr().err
+    )
+
+
 def test_seeds_note_takes_step_counts_a_few_steps_apart_as_one():
     def run(extractor: str, seed: int, steps: int) -> Run:
         return Run("StarMazeArm", extractor, seed, Path(f"{extractor}{seed}"), np.array([steps]),
