@@ -203,9 +203,9 @@ def study_note(root: Path, section: str | None = None) -> list[str]:
         lines.append(
             f"Made by `python -m experiments.reproduce --scale {saved.get('scale', '?')}`: "
             f"{ok} steps finished, in {_hours(wall)} of wall time over {len(sessions)} "
-            f"session{'s' if len(sessions) > 1 else ''} on {'/'.join(map(str, cpus))} CPU cores "
-            "(time spent before the steps were run through experiments.reproduce, or on runs "
-            "made by hand, is not counted)."
+            f"session{'s' if len(sessions) > 1 else ''} with {'/'.join(map(str, cpus))} Ray CPUs "
+            "(`--cpus`, which may exceed the machine's cores; time spent before the steps were "
+            "run through experiments.reproduce, or on runs made by hand, is not counted)."
         )
         if saved.get("reduced"):
             lines.append(f"Reduced from the paper's study: {saved['reduced']}.")

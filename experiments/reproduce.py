@@ -79,7 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="a running Ray cluster, HOST:PORT or 'auto' (default: a local Ray on this machine)",
     )
     parser.add_argument(
-        "--cpus", type=positive_int, default=None, help="CPUs of the local Ray (default: all)"
+        "--cpus",
+        type=positive_int,
+        default=None,
+        help="CPUs of the local Ray (default: this machine's cores; more than that runs more "
+        "steps at once on shared cores)",
     )
     parser.add_argument(
         "--collect-workers", type=int, default=1, help="processes per data collection"

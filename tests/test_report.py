@@ -118,7 +118,7 @@ def test_report_states_the_study_it_belongs_to(runs: Path, tmp_path: Path):
     (runs / "study-online.json").write_text(json.dumps(online))  # a second scale's runs here
     text = report.main([str(runs), "--out", str(tmp_path / "r.md")])
     assert "`python -m experiments.reproduce --scale medium`: 1 steps finished" in text
-    assert "in 2.5 h of wall time over 2 sessions on 2 CPU cores" in text
+    assert "in 2.5 h of wall time over 2 sessions with 2 Ray CPUs" in text
     assert "Reduced from the paper's study: 300,000 PPO steps." in text
     assert "--scale online`" not in text  # its table is a section of its own
     args = [str(runs), "--out", str(tmp_path / "online.md"), "--section", "online"]
