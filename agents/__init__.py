@@ -13,6 +13,7 @@ from stable_baselines3.common.torch_layers import NatureCNN
 
 from .callbacks import AtomicCheckpoint, GracefulStop, ProgressBar, StoppedNow, signals_held
 from .cnn import CustomCNN
+from .diagnostics import ACTION_TAG, DIAGNOSTIC_TAGS, TrainingDiagnostics
 from .extractors import N_FEATURES, FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
 from .image_pca import ImagePCA
@@ -36,10 +37,14 @@ from .ppo import (
     Rollout,
     make_ppo,
 )
+from .seeding import env_seeds, seed_envs
 from .slowness_ppo import SlownessCnnPolicy, SlownessPPO
 from .worker_env import WorkerDiedError, WorkerVecEnv
 
 __all__ = [
+    "ACTION_TAG",
+    "DIAGNOSTIC_TAGS",
+    "TrainingDiagnostics",
     "ADAM_KWARGS",
     "DEFAULT_REFITS",
     "DEFAULT_SLOWNESS_COEF",
@@ -70,6 +75,8 @@ __all__ = [
     "WorkerDiedError",
     "WorkerVecEnv",
     "make_ppo",
+    "env_seeds",
+    "seed_envs",
     "pixel_agent",
     "saved_online_hsfa",
     "signals_held",

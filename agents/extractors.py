@@ -46,6 +46,8 @@ class FittedFeaturesExtractor(NatureCNN):
         trainable: train the model's parameters with the policy. Frozen (the default), they
             become buffers: in the state dict, outside the optimizer, run without autograd.
         normalized_image: set by SB3; True when observations arrive unscaled.
+        scale: the features are multiplied by it before the policy's MLP sees them, e.g.
+            1 / clip for hSFA outputs in [-1, 1] (the fitted model is left as it is).
 
     Shape:
         observations (N, *observation_space.shape) -> features (N, model.out_features).
@@ -60,7 +62,11 @@ class FittedFeaturesExtractor(NatureCNN):
         model: nn.Module | str | os.PathLike,
         trainable: bool = False,
         normalized_image: bool = False,
+        scale: float = 1.0,
     ) -> None:
+        if not (isinstance(scale, (int, float)) and 0 < scale < float("inf")):
+            raise ValueError(f"scale must be a positive finite number, got {scale!r}")
+        self.scale = float(scale)
         self.model_path: str | None = None
         if isinstance(model, (str, os.PathLike)):
             self.model_path = str(model)
@@ -119,9 +125,12 @@ class FittedFeaturesExtractor(NatureCNN):
             )
         x = self.pixels(observations)
         if self.trainable:
-            return self.model(x)
+            return self._scaled(self.model(x))
         with torch.no_grad():
-            return self.model(x)
+            return self._scaled(self.model(x))
+
+    def _scaled(self, features: Tensor) -> Tensor:
+        return features if self.scale == 1.0 else features * self.scale
 
 
 def _freeze(module: nn.Module) -> nn.Module:
@@ -186,9 +195,14 @@ class PCAExtractor(FittedFeaturesExtractor):
         observation_space: spaces.Space,
         model: ImagePCA | str | os.PathLike,
         normalized_image: bool = False,
+        scale: float = 1.0,
     ) -> None:
         super().__init__(
-            observation_space, model, trainable=False, normalized_image=normalized_image
+            observation_space,
+            model,
+            trainable=False,
+            normalized_image=normalized_image,
+            scale=scale,
         )
 
 

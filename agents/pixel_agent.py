@@ -42,6 +42,7 @@ def pixel_agent(
     observation_space: gym.spaces.Box,
     model: torch.nn.Module | str | os.PathLike,
     extractor_class: type[FittedFeaturesExtractor] = HSFAExtractor,
+    scale: float = 1.0,
 ) -> PPO:
     """The CnnPolicy agent that acts on pixels as ``feature_agent`` acts on their features.
 
@@ -52,6 +53,7 @@ def pixel_agent(
             uint8); SB3 transposes channel-last images as it does for any CnnPolicy.
         model: the fitted model the features came from (module or file).
         extractor_class: :class:`HSFAExtractor` or :class:`PCAExtractor`.
+        scale: the factor the training features were multiplied by (the extractor's).
 
     Returns:
         A PPO whose policy holds the extractor (frozen) and the trained heads, with the
@@ -62,6 +64,8 @@ def pixel_agent(
     policy_kwargs.update(features_extractor_class=extractor_class)
     model = str(model) if isinstance(model, os.PathLike) else model
     policy_kwargs["features_extractor_kwargs"] = dict(model=model)
+    if scale != 1.0:
+        policy_kwargs["features_extractor_kwargs"]["scale"] = scale
     env = DummyVecEnv([lambda: _Spaces(observation_space, feature_agent.action_space)])
     agent = PPO(
         "CnnPolicy",
@@ -74,6 +78,7 @@ def pixel_agent(
         gae_lambda=feature_agent.gae_lambda,
         clip_range=feature_agent.clip_range,
         ent_coef=feature_agent.ent_coef,
+        normalize_advantage=feature_agent.normalize_advantage,
         vf_coef=feature_agent.vf_coef,
         max_grad_norm=feature_agent.max_grad_norm,
         policy_kwargs=policy_kwargs,

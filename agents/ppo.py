@@ -113,6 +113,7 @@ def make_ppo(
     *,
     precompute_features: bool = False,
     trainable: bool = False,
+    feature_scale: float = 1.0,
     device: torch.device | str = "auto",
     online: dict[str, Any] | None = None,
     slowness_coef: float = DEFAULT_SLOWNESS_COEF,
@@ -135,6 +136,8 @@ def make_ppo(
             :class:`FeatureVecEnv` and train an MlpPolicy on them (the fast path); the model
             is then not part of the saved PPO zip.
         trainable: for "hsfa": train the hSFA with the policy.
+        feature_scale: for "hsfa" and "pca": the fitted features are multiplied by it before
+            the policy's MLP (see :class:`FittedFeaturesExtractor`).
         device: torch device for the policy (and the features).
         online: for "hsfa-online": arguments of :class:`OnlineHSFAVecEnv` (``refit_at``,
             ``window``, ``align``, ...).
@@ -154,6 +157,8 @@ def make_ppo(
         raise ValueError("only the hsfa extractor can be made trainable")
     if precompute_features and (fitted is None or trainable):
         raise ValueError("precomputed features need a frozen fitted extractor (hsfa or pca)")
+    if feature_scale != 1.0 and fitted is None:
+        raise ValueError("feature_scale is for the fitted extractors (hsfa, pca)")
 
     # n_envs x n_steps = the paper's 128 steps per update, unless n_steps is given
     if online is not None and extractor != "hsfa-online":
@@ -175,7 +180,7 @@ def make_ppo(
         algorithm = partial(SlownessPPO, slowness_coef=slowness_coef, slowness_head=slowness_head)
     elif precompute_features:
         if len(env.observation_space.shape) > 1:  # images: compute the features here
-            env = FeatureVecEnv(env, fitted, device=device, model=model)
+            env = FeatureVecEnv(env, fitted, device=device, model=model, scale=feature_scale)
         policy = "MlpPolicy"
     else:
         policy = "CnnPolicy"
@@ -185,6 +190,8 @@ def make_ppo(
             kwargs: dict[str, Any] = dict(model=model)
             if trainable:
                 kwargs["trainable"] = True
+            if feature_scale != 1.0:
+                kwargs["scale"] = feature_scale
             policy_kwargs.update(features_extractor_class=fitted, features_extractor_kwargs=kwargs)
     return algorithm(
         policy,

@@ -66,8 +66,7 @@ def _serve(remote: Connection, parent_remote: Connection, payload: CloudpickleWr
                 break
             if command == "reset":
                 seeds, options = args
-                if seeds[0] is not None:  # VecEnv.seed gives seed + index, as in the parent
-                    envs.seed(seeds[0])
+                envs._seeds = list(seeds)  # each environment its own, as in the parent
                 envs.set_options(options)
                 remote.send((venv.reset(), envs.reset_infos))
             else:

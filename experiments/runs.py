@@ -21,7 +21,7 @@ import socket
 import sys
 import time
 import zipfile
-from collections.abc import Collection, Iterator
+from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +53,8 @@ __all__ = [
 
 #: the curve the paper's table reads: SB3's mean length of the last 100 episodes
 TAG = "rollout/ep_len_mean"
+#: points kept of each diagnostic curve in curve.json (every k-th update)
+DIAGNOSTIC_POINTS = 500
 #: the rollout of experiments.train's default, 16 environments x 8 steps (agents.Rollout)
 DEFAULT_ROLLOUT = "16x8"
 
@@ -134,14 +136,22 @@ class RunFiles:
             return 0
 
     def write_curve(self, trained_steps: int, tag: str = TAG) -> None:
-        """Write curve.json from the run's TensorBoard logs (atomically)."""
-        steps, values = read_scalars(self.tensorboard, tag)
+        """Write curve.json from the run's TensorBoard logs (atomically): the ``tag`` curve
+        whole, and under "diagnostics" each of :data:`agents.DIAGNOSTIC_TAGS` and the action
+        shares, thinned to about :data:`DIAGNOSTIC_POINTS` points."""
+        series = read_scalar_tags(self.tensorboard, lambda name: name == tag or _diagnostic(name))
+        steps, values = series.pop(tag, (np.zeros(0, dtype=np.int64), np.zeros(0)))
         record = {
             "tag": tag,
             "trained_steps": int(trained_steps),
             "train_seconds": _rounded(training_seconds(self.tensorboard)),
             "steps": steps.tolist(),
             "values": [round(v, 3) for v in values.tolist()],
+            "diagnostics": {
+                name: _thinned(*series[name], DIAGNOSTIC_POINTS)
+                for name in sorted(series)
+                if len(series[name][0])
+            },
         }
         with atomic_path(self.curve) as tmp:
             tmp.write_text(json.dumps(record) + "\n")
@@ -417,7 +427,13 @@ def variant_label(settings: dict[str, Any]) -> str:
     """The agent settings of run.json that differ from their defaults, as a row label:
     "no alignment, fits at 20k" for an online hSFA, "slowness 0.1, head of 8" for NatureCNN
     + slowness, "" for the defaults."""
-    from agents import DEFAULT_REFITS, DEFAULT_SLOWNESS_COEF, DEFAULT_SLOWNESS_HEAD, DEFAULT_WINDOW
+    from agents import (
+        DEFAULT_REFITS,
+        DEFAULT_SLOWNESS_COEF,
+        DEFAULT_SLOWNESS_HEAD,
+        DEFAULT_WINDOW,
+        PAPER_PPO_KWARGS,
+    )
 
     parts = []
     online = settings.get("online")
@@ -429,6 +445,15 @@ def variant_label(settings: dict[str, Any]) -> str:
             parts.append("fits at " + "/".join(f"{s / 1000:g}k" for s in refit_at))
         if online.get("window", DEFAULT_WINDOW) != DEFAULT_WINDOW:
             parts.append(f"window {online['window']:,}")
+    scale = settings.get("feature_scale", 1.0)
+    if isinstance(scale, (int, float)) and scale != 1.0:
+        parts.append(f"features x{scale:g}")
+    ppo = settings.get("ppo") if isinstance(settings.get("ppo"), dict) else {}
+    ent_coef = ppo.get("ent_coef", PAPER_PPO_KWARGS["ent_coef"])
+    if isinstance(ent_coef, (int, float)) and ent_coef != PAPER_PPO_KWARGS["ent_coef"]:
+        parts.append(f"entropy {ent_coef:g}")
+    if ppo.get("normalize_advantage", True) is False:
+        parts.append("no advantage norm")
     coef = settings.get("slowness_coef")
     if isinstance(coef, (int, float)) and coef != DEFAULT_SLOWNESS_COEF:
         parts.append(f"slowness {coef:g}")
@@ -437,6 +462,13 @@ def variant_label(settings: dict[str, Any]) -> str:
         if head != DEFAULT_SLOWNESS_HEAD:
             parts.append(f"head of {head}" if head else "loss on the 512 features")
     return ", ".join(parts)
+
+
+def _diagnostic(tag: str) -> bool:
+    """Whether a TensorBoard tag is one that curve.json keeps for diagnosis."""
+    from agents.diagnostics import ACTION_TAG, DIAGNOSTIC_TAGS
+
+    return tag in DIAGNOSTIC_TAGS or tag.startswith(ACTION_TAG)
 
 
 def _no_purge_warnings(record: logging.LogRecord) -> bool:
@@ -449,6 +481,15 @@ def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
     Several event files (a resumed run) are merged; where a step was logged twice the later
     value wins. Returns empty arrays if the tag was never logged.
     """
+    empty = np.zeros(0, dtype=np.int64), np.zeros(0)
+    return read_scalar_tags(tb_dir, lambda name: name == tag).get(tag, empty)
+
+
+def read_scalar_tags(
+    tb_dir: Path, wanted: Callable[[str], bool]
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{tag: (steps, values)} of every logged scalar tag for which ``wanted(tag)`` holds, read
+    in one pass; merged over event files as :func:`read_scalars` does."""
     from tensorboard.backend.event_processing.event_accumulator import (
         SCALARS,
         EventAccumulator,
@@ -461,11 +502,20 @@ def read_scalars(tb_dir: Path, tag: str = TAG) -> tuple[np.ndarray, np.ndarray]:
         accumulator.Reload()
     finally:
         log.removeFilter(_no_purge_warnings)
-    if tag not in accumulator.Tags()[SCALARS]:
-        return np.zeros(0, dtype=np.int64), np.zeros(0)
-    by_step = {event.step: event.value for event in accumulator.Scalars(tag)}
-    steps = np.array(sorted(by_step), dtype=np.int64)
-    return steps, np.array([by_step[s] for s in steps], dtype=np.float64)
+    series = {}
+    for tag in filter(wanted, accumulator.Tags()[SCALARS]):
+        by_step = {event.step: event.value for event in accumulator.Scalars(tag)}
+        steps = np.array(sorted(by_step), dtype=np.int64)
+        series[tag] = steps, np.array([by_step[s] for s in steps], dtype=np.float64)
+    return series
+
+
+def _thinned(steps: np.ndarray, values: np.ndarray, points: int) -> dict[str, list]:
+    """Every k-th of (steps, values) and the last, at most about ``points`` of them."""
+    keep = np.unique(
+        np.r_[np.arange(0, len(steps), max(1, -(-len(steps) // points))), -1 % len(steps)]
+    )
+    return {"steps": steps[keep].tolist(), "values": [round(float(v), 5) for v in values[keep]]}
 
 
 def training_seconds(tb_dir: Path) -> float | None:

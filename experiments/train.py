@@ -73,22 +73,33 @@ from agents import (
     ProgressBar,
     Rollout,
     SlownessPPO,
+    TrainingDiagnostics,
     WorkerDiedError,
     make_ppo,
     pixel_agent,
+    seed_envs,
     signals_held,
 )
 from experiments.options import (
     non_negative_float,
     non_negative_int,
     output_folder,
+    positive_float,
     positive_int,
     random_seed,
     torch_device,
 )
 from experiments.registry import EXTRACTORS, TASKS, default_model_path
-from experiments.runs import ClaimedError, RunFiles, claim_run, default_run_dir, load_agent
+from experiments.runs import (
+    ClaimedError,
+    RunFiles,
+    claim_run,
+    default_run_dir,
+    load_agent,
+    read_scalars,
+)
 from experiments.vec_env import VEC_ENVS, make_env, task_ids
+from torch_sfa import HSFA
 from torch_sfa.io import atomic_path
 
 __all__ = ["main"]
@@ -161,6 +172,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="hsfa/pca: compute the frozen features once per step (fast path, MlpPolicy)",
     )
     parser.add_argument("--trainable", action="store_true", help="hsfa: train the hSFA too")
+    parser.add_argument(
+        "--feature-scale",
+        type=positive_float,
+        default=1.0,
+        help="hsfa/pca: multiply the fitted features by this before the policy's MLP "
+        "(0.25: hSFA's clipped outputs into [-1, 1]; default 1)",
+    )
+    parser.add_argument(
+        "--ent-coef",
+        type=non_negative_float,
+        default=PAPER_PPO_KWARGS["ent_coef"],
+        help=f"PPO's entropy coefficient (default {PAPER_PPO_KWARGS['ent_coef']}, the paper's)",
+    )
+    parser.add_argument(
+        "--no-advantage-norm",
+        action="store_true",
+        help="do not normalise the advantages of each minibatch (SB3 does by default)",
+    )
     parser.add_argument(
         "--refit-at",
         type=_step_list,
@@ -257,8 +286,15 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
             f"`python -m experiments.fit_{args.extractor} --data DATA.npz --out {args.model}` "
             f"(`make {args.model}` for StarMaze) or pass --model"
         )
-    if not fitted and (args.model is not None or args.precompute_features or args.trainable):
-        parser.error("--model, --precompute-features and --trainable are for hsfa/pca only")
+    if not fitted and (
+        args.model is not None
+        or args.precompute_features
+        or args.trainable
+        or args.feature_scale != 1.0
+    ):
+        parser.error(
+            "--model, --precompute-features, --trainable and --feature-scale are for hsfa/pca only"
+        )
     online = args.extractor == "hsfa-online"
     if not online and (
         args.refit_at != DEFAULT_REFITS or args.window != DEFAULT_WINDOW or args.no_align
@@ -290,7 +326,9 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "n_envs": rollout.n_envs,
         "paper_exact": rollout.is_paper_exact,
         "rollout": rollout.describe(),
-        "ppo": {**PAPER_PPO_KWARGS, "n_steps": rollout.n_steps},
+        "ppo": _ppo_kwargs(args),
+        "feature_scale": args.feature_scale,
+        "env_seeds": "SeedSequence",
         "optimizer": {"class": "Adam", **ADAM_KWARGS},
         "vec_env": args.vec_env,
         "workers": rollout.workers,
@@ -301,6 +339,16 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         ),
         **_slowness(args),
     }  # fmt: skip
+
+
+def _ppo_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """PPO's settings for this run: the paper's, with the rollout and the flags that change them."""
+    return {
+        **PAPER_PPO_KWARGS,
+        "n_steps": args.rollout.n_steps,
+        "ent_coef": args.ent_coef,
+        "normalize_advantage": not args.no_advantage_norm,
+    }
 
 
 def _slowness(args: argparse.Namespace) -> dict[str, Any]:
@@ -330,6 +378,7 @@ def _feature_wrap(args: argparse.Namespace, model: Path) -> Callable[[VecEnv], V
         extractor_class=FITTED_EXTRACTORS[args.extractor],
         device=device,
         model=str(model),
+        scale=args.feature_scale,
     )
 
 
@@ -342,7 +391,16 @@ def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
     keys = ("env", "extractor", "precompute_features", "trainable", "n_envs", "paper_exact")
     if saved.get("extractor") == "naturecnn-slow":  # runs from before the head existed
         saved.setdefault("slowness_head", 0)
-    for key in (*keys, "online", "slowness_coef", "slowness_head"):
+    # runs from before these settings were recorded had the defaults
+    saved.setdefault("feature_scale", 1.0)
+    saved.setdefault("env_seeds", "seed + index")
+    saved_ppo = {"ent_coef": PAPER_PPO_KWARGS["ent_coef"], "normalize_advantage": True}
+    saved_ppo.update(saved.get("ppo", {}))
+    now_ppo = now["ppo"]
+    for key in ("ent_coef", "normalize_advantage"):
+        saved[key], now[key] = saved_ppo[key], now_ppo[key]
+    tuned = ("feature_scale", "ent_coef", "normalize_advantage", "env_seeds")
+    for key in (*keys, *tuned, "online", "slowness_coef", "slowness_head"):
         if saved.get(key) != now.get(key):
             own = ""
             if key in ("n_envs", "paper_exact"):
@@ -386,11 +444,27 @@ def _save_agent(args: argparse.Namespace, run: RunFiles, model: PPO, env: VecEnv
         elif args.precompute_features:
             pixels = env.get_attr("observation_space", indices=[0])[0]
             extractor = FITTED_EXTRACTORS[args.extractor]
-            agent = pixel_agent(model, pixels, run.feature_model, extractor)
+            agent = pixel_agent(model, pixels, run.feature_model, extractor, args.feature_scale)
         with atomic_path(run.checkpoint) as tmp:
             model.save(tmp)
         with atomic_path(run.final) as tmp:
             agent.save(tmp)
+
+
+def _diagnostics(args: argparse.Namespace, run: RunFiles, step: int) -> TrainingDiagnostics:
+    """The per-update diagnostics, counting on from a resumed run's rewarded episodes; with
+    the clip bound of the features for hSFA on the fast path and online hSFA."""
+    bound = None
+    if args.extractor == "hsfa-online":
+        bound = HSFA.paper().clip  # the online hSFA is the paper's network
+    elif args.extractor == "hsfa" and args.precompute_features:
+        bound = HSFA.load(run.feature_model).clip * args.feature_scale
+    rewarded = 0
+    if step:
+        steps, values = read_scalars(run.tensorboard, "diagnostics/rewarded_episodes")
+        before = values[steps <= step]
+        rewarded = int(before[-1]) if len(before) else 0
+    return TrainingDiagnostics(bound, rewarded)
 
 
 def _stop_message(what: str, run: RunFiles, argv: Sequence[str]) -> str:
@@ -491,8 +565,11 @@ def _train(
                 args.model,
                 precompute_features=args.precompute_features,
                 trainable=args.trainable,
+                feature_scale=args.feature_scale,
                 device=args.device,
                 seed=args.seed,
+                ent_coef=args.ent_coef,
+                normalize_advantage=not args.no_advantage_norm,
                 **_slowness(args),
             )
             run.root.mkdir(parents=True, exist_ok=True)
@@ -506,13 +583,17 @@ def _train(
         env.close()
         parser.error(str(err))
 
+    seed_envs(env, args.seed, model.num_timesteps if resuming else 0)
     model.set_logger(
         configure(str(run.tensorboard), ["tensorboard"] + (["stdout"] if args.verbose else []))
     )
     online = env if isinstance(env, OnlineHSFAVecEnv) else None
     save_online = None if online is None else partial(online.save_state, run.root)
     stop = GracefulStop()
-    callbacks = [AtomicCheckpoint(run.checkpoint, args.checkpoint_every, save_online, stop)]
+    callbacks = [
+        AtomicCheckpoint(run.checkpoint, args.checkpoint_every, save_online, stop),
+        _diagnostics(args, run, model.num_timesteps if resuming else 0),
+    ]
     if online is not None:
         callbacks.append(OnlineHSFALogger())
     if not args.no_progress:

@@ -1,0 +1,93 @@
+"""A run can be diagnosed and replayed: independent environment seeds, per-update diagnostics
+kept in curve.json, and the same curve and weights from the same seed."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO
+
+from agents import DIAGNOSTIC_TAGS, env_seeds, seed_envs
+from experiments import train
+from experiments.vec_env import make_env
+
+ENV = "MiniWorld-StarMazeArm-v0"
+
+
+def test_runs_share_no_environment_seed_and_resumed_sessions_draw_new_ones():
+    seeds = {s: env_seeds(s, 16) for s in range(20)}
+    pooled = [x for s in seeds.values() for x in s]
+    assert len(set(pooled)) == len(pooled)  # runs 0..19, 16 environments each: all distinct
+    assert env_seeds(0, 16) == seeds[0]  # fixed for a given run
+    assert not set(env_seeds(0, 16, step=50_000)) & set(seeds[0])
+    with pytest.raises(ValueError, match="seed >= 0"):
+        env_seeds(-1, 16)
+
+
+def test_each_environment_resets_with_its_own_seed_in_workers_too():
+    first = []
+    for vec_env in ("dummy", "workers"):
+        env = make_env(ENV, 4, seed=0, vec_env=vec_env, workers=2)
+        try:
+            assert seed_envs(env, 3) == env_seeds(3, 4)
+            first.append(env.reset())
+        finally:
+            env.close()
+    dummy, workers = first
+    np.testing.assert_array_equal(dummy, workers)  # the same seeds, wherever the env steps
+    assert len({frame.tobytes() for frame in dummy}) == 4  # four different start states
+
+
+def _run(hsfa_file, folder, seed=0, extra=()):
+    return train.main(
+        ["--model", str(hsfa_file), "--precompute-features", "--steps", "4096", "--seed",
+         str(seed), "--no-progress", "--run-dir", str(folder), *extra]
+    )  # fmt: skip
+
+
+def test_a_seed_replays_its_curve_and_weights_and_curve_json_keeps_the_diagnostics(
+    hsfa_file, tmp_path
+):
+    runs = [_run(hsfa_file, tmp_path / f"r{i}") for i in range(2)]
+    curves = [json.loads(run.curve.read_text()) for run in runs]
+    assert curves[0]["steps"] == curves[1]["steps"] and curves[0]["values"] == curves[1]["values"]
+    assert curves[0]["diagnostics"] == curves[1]["diagnostics"]
+    weights = [PPO.load(run.checkpoint, device="cpu").policy.state_dict() for run in runs]
+    for key, tensor in weights[0].items():
+        torch.testing.assert_close(tensor, weights[1][key], rtol=0, atol=0, msg=key)
+
+    diagnostics = curves[0]["diagnostics"]
+    assert set(DIAGNOSTIC_TAGS) <= set(diagnostics)
+    shares = [diagnostics[f"diagnostics/action_{i}"]["values"] for i in range(3)]
+    np.testing.assert_allclose(np.sum(shares, axis=0), 1.0, atol=1e-5)
+    clip_share = diagnostics["diagnostics/clip_share"]["values"]
+    assert all(0.0 <= v <= 1.0 for v in clip_share)
+    entropy = diagnostics["train/entropy_loss"]["values"]
+    assert all(-np.log(3) - 1e-4 <= v < 0 for v in entropy)  # -entropy of 3 actions
+
+    # another seed: another curve
+    other = json.loads(_run(hsfa_file, tmp_path / "other", seed=1).curve.read_text())
+    assert other["diagnostics"] != curves[0]["diagnostics"]
+
+
+def test_feature_scale_ent_coef_and_advantage_norm_are_recorded_and_kept_on_resume(
+    hsfa_file, tmp_path, capsys
+):
+    flags = ["--feature-scale", "0.25", "--ent-coef", "0.02", "--no-advantage-norm"]
+    run = train.main(
+        ["--model", str(hsfa_file), "--precompute-features", "--steps", "256", "--no-progress",
+         "--run-dir", str(tmp_path / "r"), *flags]
+    )  # fmt: skip
+    settings = run.read_settings()
+    assert settings["feature_scale"] == 0.25
+    assert (settings["ppo"]["ent_coef"], settings["ppo"]["normalize_advantage"]) == (0.02, False)
+    agent = PPO.load(run.final, device="cpu")  # the pixel agent scales as training did
+    assert agent.policy.features_extractor.scale == 0.25
+    assert (agent.ent_coef, agent.normalize_advantage) == (0.02, False)
+    with pytest.raises(SystemExit):
+        train.main(["--model", str(hsfa_file), "--precompute-features", "--steps", "512",
+                    "--no-progress", "--run-dir", str(run.root), "--resume"])  # fmt: skip
+    assert "feature_scale=0.25, not 1.0" in capsys.readouterr().err
