@@ -29,6 +29,7 @@ __all__ = [
     "TopView",
     "heading_sectors",
     "plot_delta_values",
+    "plot_diagnosis",
     "plot_feature_maps",
     "plot_heading_maps",
     "plot_heading_scatter",
@@ -249,5 +250,44 @@ def plot_delta_values(path: str | Path, delta: np.ndarray, title: str) -> None:
     ax.set_xlabel("feature")
     ax.set_ylabel("delta value (test set)")
     ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_diagnosis(curve: dict, playback, env_id: str, path: str | Path) -> None:
+    """A run's training curves (episode length and each kept diagnostic, by step) and, with a
+    :class:`experiments.diagnosis.Playback`, its agent's positions over the layout."""
+    from experiments.diagnosis import CURVES
+
+    kept = curve.get("diagnostics", {})
+    panels = [("mean episode length", curve["steps"], curve["values"])]
+    for name, title in CURVES.items():
+        if name in kept:
+            values = np.asarray(kept[name]["values"])
+            panels.append((title, kept[name]["steps"], -values if "entropy" in name else values))
+    actions = sorted(n for n in kept if n.startswith("diagnostics/action_"))
+    cols = 3
+    rows = -(-(len(panels) + bool(actions) + (playback is not None)) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.8 * rows), squeeze=False)
+    axes = list(axes.ravel())
+    for ax, (title, steps, values) in zip(axes, panels, strict=False):
+        ax.plot(steps, values, lw=0.8)
+        ax.set_title(title, fontsize=9)
+        ax.tick_params(labelsize=7)
+    rest = axes[len(panels) :]
+    if actions:
+        ax = rest.pop(0)
+        for name in actions:
+            ax.plot(kept[name]["steps"], kept[name]["values"], lw=0.8, label=name.rsplit("_")[-1])
+        ax.set_title("action shares in each rollout", fontsize=9)
+        ax.legend(fontsize=7, title="action", title_fontsize=7)
+        ax.tick_params(labelsize=7)
+    if playback is not None:
+        ax = rest.pop(0)
+        TopView.of(env_id).draw(ax)
+        ax.scatter(*playback.positions.T, s=1, c=playback.episode, cmap="viridis", alpha=0.3)
+        ax.set_title(f"agent's positions, {len(playback.lengths)} episodes", fontsize=9)
+    for ax in rest:
+        ax.axis("off")
     fig.tight_layout()
     _save(fig, path)

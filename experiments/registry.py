@@ -69,11 +69,23 @@ class Task:
         name: short form ("StarMazeArm"), as in run names and tables.
         layout: the maze it is set in.
         paper_steps: PPO environment steps the paper trained for.
+        learned_at: a run whose final training mean episode length is at most this learned
+            the task (:meth:`verdict`).
+        collapsed_at: one whose final mean is at least this collapsed: it ends at or near the
+            episode limit, no better than a random policy.
     """
 
     name: str
     layout: Layout
     paper_steps: int
+    learned_at: float
+    collapsed_at: float
+
+    def verdict(self, final_mean: float) -> str:
+        """ "learned", "collapsed" or "partly" for a run's final training mean."""
+        if final_mean <= self.learned_at:
+            return "learned"
+        return "collapsed" if final_mean >= self.collapsed_at else "partly"
 
     @property
     def env_id(self) -> str:
@@ -119,10 +131,19 @@ LAYOUTS = {
 TASKS = {
     task.name: task
     for task in (
-        Task("StarMazeArm", LAYOUTS["starmaze"], 1_000_000),
-        Task("StarMazeRandom", LAYOUTS["starmaze"], 2_000_000),
-        Task("WallGap", LAYOUTS["wallgap"], 2_000_000),
-        Task("FourColoredRooms", LAYOUTS["fourcoloredrooms"], 2_000_000),
+        # learned: StarMazeArm at most about twice the paper's hSFA mean (69); the others
+        # well under the random policy's mean (PAPER_TABLE). collapsed: two thirds of the
+        # 1,500-step limit on StarMaze, within a few percent of the limit elsewhere
+        Task("StarMazeArm", LAYOUTS["starmaze"], 1_000_000, learned_at=150, collapsed_at=1000),
+        Task("StarMazeRandom", LAYOUTS["starmaze"], 2_000_000, learned_at=450, collapsed_at=1000),
+        Task("WallGap", LAYOUTS["wallgap"], 2_000_000, learned_at=200, collapsed_at=290),
+        Task(
+            "FourColoredRooms",
+            LAYOUTS["fourcoloredrooms"],
+            2_000_000,
+            learned_at=200,
+            collapsed_at=245,
+        ),
     )
 }
 #: in the paper's row order

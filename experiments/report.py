@@ -138,7 +138,8 @@ def results_table(runs: Sequence[Run]) -> list[str]:
             elif len(v) == 1:  # no spread to show
                 row.append(_cell(v[0], None, None, v[0] == best[env]) + " (1 seed)")
             else:
-                row.append(_cell(v.mean(), v.min(), v.max(), v.mean() == best[env]))
+                cell = _cell(v.mean(), v.min(), v.max(), v.mean() == best[env])
+                row.append(f"{cell}; median {np.median(v):.0f}" + _learned(env, v))
             if env in TASKS:
                 paper = PAPER_TABLE.get(agent, {}).get(env)  # rows with a rollout label: none
                 row.append("–" if paper is None else _cell(*paper))
@@ -153,6 +154,15 @@ def results_table(runs: Sequence[Run]) -> list[str]:
     for env in columns:
         header += [env, f"{env}, paper"] if env in TASKS else [env]
     return _markdown_table(header, rows)
+
+
+def _learned(env: str, finals: np.ndarray) -> str:
+    """ "; 2 of 3 learned" by the task's threshold (experiments.registry.Task), or ""."""
+    task = TASKS.get(env)
+    if task is None:
+        return ""
+    learned = sum(task.verdict(v) == "learned" for v in finals)
+    return f"; {learned} of {len(finals)} learned"
 
 
 def seeds_note(runs: Sequence[Run]) -> str:
@@ -251,6 +261,7 @@ def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) ->
             f"{int(run.steps[-1]):,}",
             _duration(run.train_seconds) if evaluations else "–",
             f"{run.final:.1f}",
+            TASKS[run.env].verdict(run.final) if run.env in TASKS else "–",
             _evaluation(run) if evaluations else "–",
             f"`{run.path}`",
         ]
@@ -258,7 +269,16 @@ def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) ->
         for run in members
     ]
     rows.sort(key=lambda r: (_columns(runs).index(r[0]), r[1], r[2], int(r[3])))
-    header = ["env", "agent", "rollout", "seed", "steps", "training time", f"final {tag}"]
+    header = [
+        "env",
+        "agent",
+        "rollout",
+        "seed",
+        "steps",
+        "training time",
+        f"final {tag}",
+        "verdict",
+    ]
     return _markdown_table([*header, "evaluation (episodes)", "run"], rows)
 
 

@@ -78,10 +78,11 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     expected = [  # each task with runs, the paper's cell beside ours
         f"| agent | StarMazeArm | {paper[0]} | WallGap | {paper[1]} | FourColoredRooms | "
         f"{paper[2]} |",
-        "| hSFA | **69** (52, 82) | 69 (52, 82) | **277** (184, 300) | 277 (184, 300) | – | "
-        "232 (225, 239) |",
+        "| hSFA | **69** (52, 82); median 73; 3 of 3 learned | 69 (52, 82) | **277** (184, 300); "
+        "median 300; 1 of 5 learned | 277 (184, 300) | – | 232 (225, 239) |",
         "| hSFA, paper-exact | 80 (1 seed) | – | – | – | – | – |",
-        "| NatureCNN | 415 (270, 592) | 415 (270, 592) | – | 266 (233, 300) | – | 187 (178, 201) |",
+        "| NatureCNN | 415 (270, 592); median 383; 0 of 3 learned | 415 (270, 592) | – | "
+        "266 (233, 300) | – | 187 (178, 201) |",
         "| PCA | – | 773 (621, 1069) | – | 179 (168, 191) | **222** (1 seed) | 222 (212, 233) |",
         "| Random (paper) | – | 1134 (53, 1500) | – | 300 (300, 300) | – | 231 (9, 250) |",
         "| Optimal (paper) | – | 36 | – | 76 | – | 53 |",
@@ -93,8 +94,8 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     # the run listing names the resumed run with its last step and its training time: the
     # 10 s its first session logged before the purged steps and the second's 20 s, not the
     # pause between them
-    assert "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | – |" in text
-    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | 61.5 (100) |" in text
+    assert "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | partly | – |" in text
+    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | 61.5 (100) |" in text
     assert "Training time of these 13 runs: 28 min summed" in text
     assert "no rollout/ep_len_mean logged yet" in text and "scratch" in text
     for env in ("StarMazeArm", "WallGap", "FourColoredRooms"):
@@ -132,7 +133,7 @@ def test_report_states_the_study_it_belongs_to(runs: Path, tmp_path: Path):
 def test_tasks_and_seeds_pick_a_smaller_study_out_of_a_shared_folder(runs: Path, tmp_path):
     args = [str(runs), "--out", str(tmp_path / "r.md"), "--tasks", "StarMazeArm"]
     table = report.main([*args, "--seeds", "0,1"]).split("#### Runs")[0]
-    assert "| hSFA | **62** (52, 73) | 69 (52, 82) |" in table  # seeds 0 and 1 of 52, 73, 82
+    assert "| hSFA | **62** (52, 73); median 62; 2 of 2 learned | 69 (52, 82) |" in table  # seeds 0 and 1 of 52, 73, 82
     assert "WallGap" not in table.split("| agent |")[1].splitlines()[0]
     with pytest.raises(SystemExit):
         report.main([*args, "--tasks", "StarMazeArms"])
@@ -273,7 +274,10 @@ def test_several_run_folders_make_one_table(runs: Path, tmp_path: Path):
     text = report.main([str(runs), str(runs / "small"), "--out", str(out)])
     pca = "| PCA | – | 773 (621, 1069) | **10** (1 seed) | 179 (168, 191) | **222** (1 seed) |"
     assert pca in text  # the subfolder's WallGap run beside the others
-    hsfa = "| hSFA | **69** (52, 82) | 69 (52, 82) | 277 (184, 300) | 277 (184, 300) | – |"
+    hsfa = (
+        "| hSFA | **69** (52, 82); median 73; 3 of 3 learned | 69 (52, 82) | 277 (184, 300); "
+        "median 300; 1 of 5 learned | 277 (184, 300) | – |"
+    )
     assert hsfa in text
 
 
@@ -299,7 +303,7 @@ def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: P
     assert RunFiles(kept).trained_steps() == 1920
     text = report.main([str(kept.parent), "--out", str(tmp_path / "results.md")])
     # curve.json keeps the training time of the logs it was written from (14 x 10 s)
-    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | 61.5 (100) |" in text
+    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | 61.5 (100) |" in text
     # a damaged record is named, not a traceback
     (kept / "curve.json").write_text('{"steps": [1, 2], "values": [3]}')
     runs_found, skipped = find_runs(kept.parent)
@@ -349,7 +353,7 @@ def test_at_steps_compares_runs_at_one_budget(runs: Path, tmp_path: Path):
     )
     # the curves fall linearly from 1000 to each final over 128..1920: at step 1024 (the
     # first logged at or after 1,000) hSFA seed 0 (final 52) is at 1000 - 948 * 7/14
-    assert "| StarMazeArm | hSFA | ? | 0 | 1,024 | – | 526.0 | – |" in text
+    assert "| StarMazeArm | hSFA | ? | 0 | 1,024 | – | 526.0 | partly | – |" in text
     assert "### Mean episode length after 1,000 steps" in text
     assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,024 |" in text and "61.5 (100)" not in text
     assert "runs/my-pca-run: at step 640 of 1,000" in text
