@@ -95,7 +95,8 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     # 10 s its first session logged before the purged steps and the second's 20 s, not the
     # pause between them
     assert "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | partly | – |" in text
-    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | 61.5 (100) |" in text
+    exact = "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | 61.5 (100) |"
+    assert exact in text
     assert "Training time of these 13 runs: 28 min summed" in text
     assert "no rollout/ep_len_mean logged yet" in text and "scratch" in text
     for env in ("StarMazeArm", "WallGap", "FourColoredRooms"):
@@ -133,7 +134,8 @@ def test_report_states_the_study_it_belongs_to(runs: Path, tmp_path: Path):
 def test_tasks_and_seeds_pick_a_smaller_study_out_of_a_shared_folder(runs: Path, tmp_path):
     args = [str(runs), "--out", str(tmp_path / "r.md"), "--tasks", "StarMazeArm"]
     table = report.main([*args, "--seeds", "0,1"]).split("#### Runs")[0]
-    assert "| hSFA | **62** (52, 73); median 62; 2 of 2 learned | 69 (52, 82) |" in table  # seeds 0 and 1 of 52, 73, 82
+    # seeds 0 and 1 of 52, 73, 82
+    assert "| hSFA | **62** (52, 73); median 62; 2 of 2 learned | 69 (52, 82) |" in table
     assert "WallGap" not in table.split("| agent |")[1].splitlines()[0]
     with pytest.raises(SystemExit):
         report.main([*args, "--tasks", "StarMazeArms"])
@@ -303,7 +305,8 @@ def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: P
     assert RunFiles(kept).trained_steps() == 1920
     text = report.main([str(kept.parent), "--out", str(tmp_path / "results.md")])
     # curve.json keeps the training time of the logs it was written from (14 x 10 s)
-    assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | 61.5 (100) |" in text
+    exact = "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | 61.5 (100) |"
+    assert exact in text
     # a damaged record is named, not a traceback
     (kept / "curve.json").write_text('{"steps": [1, 2], "values": [3]}')
     runs_found, skipped = find_runs(kept.parent)
