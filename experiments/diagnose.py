@@ -56,6 +56,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = build_parser()
     args = parser.parse_args(argv)
     run = RunFiles(args.run)
+    if args.data is not None and not args.data.is_file():
+        parser.error(f"--data {args.data}: no such file (an envs.collect .npz)")
     try:
         settings, curve = run.read_settings(), run.read_curve()
     except ValueError as err:

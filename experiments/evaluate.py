@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from agents import FITTED_EXTRACTORS, FeatureVecEnv, saved_online_hsfa
 from envs.base import ACTION_NAMES
 from experiments.options import random_seed, torch_device
+from experiments.registry import PAPER_TABLE, TASKS, short_name
 from experiments.runs import RunFiles, load_agent, resolve_agent
 from experiments.vec_env import make_env, task_ids
 from torch_sfa.io import atomic_path
@@ -174,7 +175,35 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if run is not None:
         with atomic_path(run.evaluation) as tmp:
             tmp.write_text(json.dumps(summary, indent=2) + "\n")
+        verdict = run_verdict(run, settings["env"], summary["agent"]["mean"])
+        if verdict:
+            print(verdict)
     return summary
+
+
+def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:
+    """Whether the run learned its task (its final training mean, by the task's thresholds),
+    its evaluation beside the paper's hSFA cell, and for a run that did not learn, the command
+    that says why; "" for a task outside the paper's table or a run without its curve."""
+    task = TASKS.get(short_name(env_id))
+    try:
+        values = run.read_curve()["values"]
+    except ValueError:
+        values = []
+    if task is None or not values:
+        return ""
+    verdict = task.verdict(values[-1])
+    mean, low, high = PAPER_TABLE["hsfa"][task.name]
+    line = (
+        f"{verdict.upper()}: final training mean {values[-1]:.1f} (learned <= {task.learned_at:g}),"
+        f" evaluation {evaluated:.1f}; the paper's hSFA: {mean:g} ({low:g} to {high:g})"
+    )
+    if verdict != "learned":
+        line += (
+            f"\nwhy not: python -m experiments.diagnose {run.root}"
+            "\nwhat to try: another --seed, or the settings in docs/reliability.md"
+        )
+    return line
 
 
 if __name__ == "__main__":

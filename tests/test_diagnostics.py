@@ -11,7 +11,12 @@ import torch
 from stable_baselines3 import PPO
 
 from agents import DIAGNOSTIC_TAGS, env_seeds, seed_envs
-from experiments import train
+from envs.collect import collect
+from envs.dataset import write_dataset
+from experiments import diagnose, train
+from experiments.evaluate import run_verdict
+from experiments.registry import TASKS
+from experiments.runs import RunFiles
 from experiments.vec_env import make_env
 
 ENV = "MiniWorld-StarMazeArm-v0"
@@ -48,11 +53,18 @@ def _run(hsfa_file, folder, seed=0, extra=()):
     )  # fmt: skip
 
 
+@pytest.fixture(scope="module")
+def trained(hsfa_file, tmp_path_factory):
+    """A 4,096-step run of seed 0."""
+    return _run(hsfa_file, tmp_path_factory.mktemp("runs") / "r0")
+
+
 def test_a_seed_replays_its_curve_and_weights_and_curve_json_keeps_the_diagnostics(
-    hsfa_file, tmp_path
+    hsfa_file, trained, tmp_path
 ):
-    runs = [_run(hsfa_file, tmp_path / f"r{i}") for i in range(2)]
+    runs = [trained, _run(hsfa_file, tmp_path / "r1")]
     curves = [json.loads(run.curve.read_text()) for run in runs]
+    assert curves[0]["values"]  # episodes ended: a curve to compare
     assert curves[0]["steps"] == curves[1]["steps"] and curves[0]["values"] == curves[1]["values"]
     assert curves[0]["diagnostics"] == curves[1]["diagnostics"]
     weights = [PPO.load(run.checkpoint, device="cpu").policy.state_dict() for run in runs]
@@ -91,3 +103,39 @@ def test_feature_scale_ent_coef_and_advantage_norm_are_recorded_and_kept_on_resu
         train.main(["--model", str(hsfa_file), "--precompute-features", "--steps", "512",
                     "--no-progress", "--run-dir", str(run.root), "--resume"])  # fmt: skip
     assert "feature_scale=0.25, not 1.0" in capsys.readouterr().err
+
+
+def test_diagnose_gives_the_verdict_curves_behaviour_and_saturation(trained, tmp_path, capsys):
+    data, _ = collect("MiniWorld-StarMaze-v0", 200, seed=0, progress=False)
+    write_dataset(tmp_path / "walk.npz", data)
+    plot = tmp_path / "diagnosis.png"
+    report = diagnose.main(
+        [str(trained.root), "--episodes", "1", "--data", str(tmp_path / "walk.npz"),
+         "--plot", str(plot)]
+    )  # fmt: skip
+    out = capsys.readouterr().out
+    final = trained.read_curve()["values"][-1]
+    assert report["verdict"] == TASKS["StarMazeArm"].verdict(final) != "learned"  # 4,096 steps
+    assert f"final training mean episode length {final:,.1f}: {report['verdict']}" in out
+    assert "policy entropy" in out and "features at the clip bound" in out
+    assert "docs/reliability.md" in out
+    assert sum(report["agent"]["actions"].values()) == pytest.approx(1.0, abs=1e-3)
+    assert 0 <= report["features"]["agent_frames"] <= 1 and "fit_data" in report["features"]
+    assert plot.stat().st_size > 10_000
+    with pytest.raises(SystemExit):
+        diagnose.main([str(trained.root), "--data", str(tmp_path / "missing.npz")])
+    assert "no such file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("final", "verdict"), [(57.0, "LEARNED"), (400.0, "PARTLY"), (1500.0, "COLLAPSED")]
+)
+def test_evaluate_ends_with_whether_the_run_learned(tmp_path, final, verdict):
+    run = RunFiles(tmp_path / "run")
+    run.root.mkdir()
+    run.curve.write_text(json.dumps({"steps": [128, 256], "values": [1500.0, final]}))
+    line = run_verdict(run, "MiniWorld-StarMazeArm-v0", 61.0)
+    assert line.startswith(f"{verdict}: final training mean {final:.1f}")
+    assert "the paper's hSFA: 69 (52 to 82)" in line
+    assert ("experiments.diagnose" in line) == (verdict != "LEARNED")
+    assert run_verdict(run, "MiniWorld-StarMaze-v0", 61.0) == ""  # not a task of the table
