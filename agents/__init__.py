@@ -11,6 +11,7 @@ Extractors: :class:`HSFAExtractor` and :class:`PCAExtractor` (fitted offline, fr
 
 from stable_baselines3.common.torch_layers import NatureCNN
 
+from .advantage import FlooredAdvantageBuffer
 from .callbacks import AtomicCheckpoint, GracefulStop, ProgressBar, StoppedNow, signals_held
 from .cnn import CustomCNN
 from .diagnostics import ACTION_TAG, DIAGNOSTIC_TAGS, TrainingDiagnostics
@@ -58,6 +59,7 @@ __all__ = [
     "AtomicCheckpoint",
     "CustomCNN",
     "FeatureVecEnv",
+    "FlooredAdvantageBuffer",
     "GracefulStop",
     "FittedFeaturesExtractor",
     "HSFAExtractor",

@@ -2,8 +2,9 @@
 
 SB3 logs the policy entropy, explained variance, value loss, approx_kl and clip fraction of each
 update (``train/...``). :class:`TrainingDiagnostics` adds, per rollout, the rewarded episodes so
-far, the share of each action and, for features with a clip bound (hSFA), the share of feature
-values at that bound, under :data:`DIAGNOSTIC_TAGS`' ``diagnostics/`` names.
+far, the advantages' standard deviation before normalisation, the share of each action and, for
+features with a clip bound (hSFA), the share of feature values at that bound, under
+:data:`DIAGNOSTIC_TAGS`' ``diagnostics/`` names.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ DIAGNOSTIC_TAGS = (
     "train/clip_fraction",
     "diagnostics/rewarded_episodes",
     "diagnostics/clip_share",
+    "diagnostics/advantage_std",
 )
 #: the prefix of the per-action shares, ``diagnostics/action_<i>``
 ACTION_TAG = "diagnostics/action_"
@@ -52,6 +54,12 @@ class TrainingDiagnostics(BaseCallback):
     def _on_rollout_end(self) -> None:
         buffer = self.model.rollout_buffer
         self.logger.record("diagnostics/rewarded_episodes", self.rewarded)
+        # before any normalisation (SB3's happens per minibatch, a floored buffer's is done)
+        raw_std = getattr(buffer, "raw_advantage_std", None)
+        self.logger.record(
+            "diagnostics/advantage_std",
+            float(np.std(buffer.advantages)) if raw_std is None else raw_std,
+        )
         if self.clip_bound is not None:
             at_bound = np.abs(buffer.observations) >= self.clip_bound * (1 - 1e-6)
             self.logger.record("diagnostics/clip_share", float(at_bound.mean()))

@@ -13,6 +13,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecEnv
 
+from .advantage import FlooredAdvantageBuffer
 from .cnn import CustomCNN
 from .extractors import FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
@@ -114,6 +115,7 @@ def make_ppo(
     precompute_features: bool = False,
     trainable: bool = False,
     feature_scale: float = 1.0,
+    advantage_floor: float | None = None,
     device: torch.device | str = "auto",
     online: dict[str, Any] | None = None,
     slowness_coef: float = DEFAULT_SLOWNESS_COEF,
@@ -138,6 +140,9 @@ def make_ppo(
         trainable: for "hsfa": train the hSFA with the policy.
         feature_scale: for "hsfa" and "pca": the fitted features are multiplied by it before
             the policy's MLP (see :class:`FittedFeaturesExtractor`).
+        advantage_floor: normalise each rollout's advantages by max(std, floor) in a
+            :class:`FlooredAdvantageBuffer` instead of SB3's per-minibatch normalisation;
+            None: SB3's.
         device: torch device for the policy (and the features).
         online: for "hsfa-online": arguments of :class:`OnlineHSFAVecEnv` (``refit_at``,
             ``window``, ``align``, ...).
@@ -159,6 +164,16 @@ def make_ppo(
         raise ValueError("precomputed features need a frozen fitted extractor (hsfa or pca)")
     if feature_scale != 1.0 and fitted is None:
         raise ValueError("feature_scale is for the fitted extractors (hsfa, pca)")
+    if advantage_floor is not None:
+        if extractor == "naturecnn-slow":
+            raise ValueError("naturecnn-slow keeps its own rollout buffer: no advantage_floor")
+        if ppo_kwargs.get("normalize_advantage") is False:
+            raise ValueError("advantage_floor is a normalisation: not with normalize_advantage")
+        ppo_kwargs.update(
+            normalize_advantage=False,
+            rollout_buffer_class=FlooredAdvantageBuffer,
+            rollout_buffer_kwargs=dict(advantage_floor=advantage_floor),
+        )
 
     # n_envs x n_steps = the paper's 128 steps per update, unless n_steps is given
     if online is not None and extractor != "hsfa-online":

@@ -452,7 +452,10 @@ def variant_label(settings: dict[str, Any]) -> str:
     ent_coef = ppo.get("ent_coef", PAPER_PPO_KWARGS["ent_coef"])
     if isinstance(ent_coef, (int, float)) and ent_coef != PAPER_PPO_KWARGS["ent_coef"]:
         parts.append(f"entropy {ent_coef:g}")
-    if ppo.get("normalize_advantage", True) is False:
+    floor = ppo.get("advantage_floor")
+    if isinstance(floor, (int, float)):
+        parts.append(f"advantage floor {floor:g}")
+    elif ppo.get("normalize_advantage", True) is False:
         parts.append("no advantage norm")
     coef = settings.get("slowness_coef")
     if isinstance(coef, (int, float)) and coef != DEFAULT_SLOWNESS_COEF:

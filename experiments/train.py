@@ -186,6 +186,13 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"PPO's entropy coefficient (default {PAPER_PPO_KWARGS['ent_coef']}, the paper's)",
     )
     parser.add_argument(
+        "--advantage-floor",
+        type=positive_float,
+        default=None,
+        help="normalise each rollout's advantages by max(std, this) instead of SB3's "
+        "per-minibatch std (agents.FlooredAdvantageBuffer); default: SB3's",
+    )
+    parser.add_argument(
         "--no-advantage-norm",
         action="store_true",
         help="do not normalise the advantages of each minibatch (SB3 does by default)",
@@ -300,6 +307,8 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         args.refit_at != DEFAULT_REFITS or args.window != DEFAULT_WINDOW or args.no_align
     ):
         parser.error("--refit-at, --window and --no-align are for --extractor hsfa-online")
+    if args.advantage_floor is not None and args.no_advantage_norm:
+        parser.error("--advantage-floor is a normalisation: drop it or --no-advantage-norm")
     if online and args.window < args.rollout.n_envs:
         parser.error(f"--window must hold a frame per environment, got {args.window}")
     if online and args.steps < args.refit_at[0]:
@@ -347,7 +356,8 @@ def _ppo_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         **PAPER_PPO_KWARGS,
         "n_steps": args.rollout.n_steps,
         "ent_coef": args.ent_coef,
-        "normalize_advantage": not args.no_advantage_norm,
+        "normalize_advantage": not args.no_advantage_norm and args.advantage_floor is None,
+        "advantage_floor": args.advantage_floor,
     }
 
 
@@ -394,12 +404,17 @@ def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
     # runs from before these settings were recorded had the defaults
     saved.setdefault("feature_scale", 1.0)
     saved.setdefault("env_seeds", "seed + index")
-    saved_ppo = {"ent_coef": PAPER_PPO_KWARGS["ent_coef"], "normalize_advantage": True}
+    saved_ppo = {
+        "ent_coef": PAPER_PPO_KWARGS["ent_coef"],
+        "normalize_advantage": True,
+        "advantage_floor": None,
+    }
     saved_ppo.update(saved.get("ppo", {}))
     now_ppo = now["ppo"]
-    for key in ("ent_coef", "normalize_advantage"):
+    tuned_ppo = ("ent_coef", "normalize_advantage", "advantage_floor")
+    for key in tuned_ppo:
         saved[key], now[key] = saved_ppo[key], now_ppo[key]
-    tuned = ("feature_scale", "ent_coef", "normalize_advantage", "env_seeds")
+    tuned = ("feature_scale", *tuned_ppo, "env_seeds")
     for key in (*keys, *tuned, "online", "slowness_coef", "slowness_head"):
         if saved.get(key) != now.get(key):
             own = ""
@@ -569,7 +584,8 @@ def _train(
                 device=args.device,
                 seed=args.seed,
                 ent_coef=args.ent_coef,
-                normalize_advantage=not args.no_advantage_norm,
+                advantage_floor=args.advantage_floor,
+                **({"normalize_advantage": False} if args.no_advantage_norm else {}),
                 **_slowness(args),
             )
             run.root.mkdir(parents=True, exist_ok=True)

@@ -10,13 +10,13 @@ import pytest
 import torch
 from stable_baselines3 import PPO
 
-from agents import DIAGNOSTIC_TAGS, env_seeds, seed_envs
+from agents import DIAGNOSTIC_TAGS, FlooredAdvantageBuffer, env_seeds, seed_envs
 from envs.collect import collect
 from envs.dataset import write_dataset
 from experiments import diagnose, train
 from experiments.evaluate import run_verdict
 from experiments.registry import TASKS
-from experiments.runs import RunFiles
+from experiments.runs import RunFiles, variant_label
 from experiments.vec_env import make_env
 
 ENV = "MiniWorld-StarMazeArm-v0"
@@ -139,3 +139,44 @@ def test_evaluate_ends_with_whether_the_run_learned(tmp_path, final, verdict):
     assert "the paper's hSFA: 69 (52 to 82)" in line
     assert ("experiments.diagnose" in line) == (verdict != "LEARNED")
     assert run_verdict(run, "MiniWorld-StarMaze-v0", 61.0) == ""  # not a task of the table
+
+
+@pytest.mark.parametrize(("scale", "floor"), [(1e-3, 0.05), (1.0, 0.05)])
+def test_floored_advantages_scale_noise_by_the_floor_and_signal_to_unit_std(scale, floor):
+    from gymnasium import spaces
+
+    buffer = FlooredAdvantageBuffer(
+        64, spaces.Box(-1, 1, (3,)), spaces.Discrete(3), n_envs=2, advantage_floor=floor
+    )
+    rng = np.random.default_rng(0)
+    for _ in range(64):
+        buffer.add(
+            rng.normal(size=(2, 3)).astype(np.float32), np.zeros((2, 1)),
+            scale * rng.normal(size=2), np.zeros(2, dtype=bool),
+            torch.zeros(2), torch.zeros(2),
+        )  # fmt: skip
+    buffer.compute_returns_and_advantage(torch.zeros(2), np.zeros(2, dtype=bool))
+    raw = buffer.returns - buffer.values  # the returns are the raw advantages' targets
+    assert buffer.raw_advantage_std == pytest.approx(raw.std())
+    expected = (raw - raw.mean()) / max(raw.std(), floor)
+    np.testing.assert_allclose(buffer.advantages, expected, rtol=1e-5)
+    assert (buffer.advantages.std() < 0.1) == (raw.std() < floor)
+    with pytest.raises(ValueError, match="positive"):
+        FlooredAdvantageBuffer(8, spaces.Box(-1, 1, (3,)), spaces.Discrete(3), advantage_floor=0)
+
+
+def test_advantage_floor_is_recorded_restored_on_resume_and_exclusive(hsfa_file, tmp_path, capsys):
+    args = ["--model", str(hsfa_file), "--precompute-features", "--no-progress",
+            "--run-dir", str(tmp_path / "r"), "--advantage-floor", "0.05"]  # fmt: skip
+    run = train.main([*args, "--steps", "256"])
+    ppo = run.read_settings()["ppo"]
+    assert (ppo["advantage_floor"], ppo["normalize_advantage"]) == (0.05, False)
+    resumed = PPO.load(train.main([*args, "--steps", "512", "--resume"]).checkpoint)
+    assert resumed.num_timesteps == 512 and resumed.rollout_buffer_class is FlooredAdvantageBuffer
+    assert resumed.rollout_buffer_kwargs == {"advantage_floor": 0.05}
+    assert "advantage floor 0.05" in variant_label(run.read_settings())
+    with pytest.raises(SystemExit):
+        train.main(
+            [*args, "--steps", "256", "--no-advantage-norm", "--run-dir", str(tmp_path / "x")]
+        )
+    assert "--advantage-floor is a normalisation" in capsys.readouterr().err
