@@ -116,6 +116,7 @@ def make_ppo(
     trainable: bool = False,
     feature_scale: float = 1.0,
     advantage_floor: float | None = None,
+    zero_value_head: bool = False,
     device: torch.device | str = "auto",
     online: dict[str, Any] | None = None,
     slowness_coef: float = DEFAULT_SLOWNESS_COEF,
@@ -143,6 +144,9 @@ def make_ppo(
         advantage_floor: normalise each rollout's advantages by max(std, floor) in a
             :class:`FlooredAdvantageBuffer` instead of SB3's per-minibatch normalisation;
             None: SB3's.
+        zero_value_head: start the value head's last layer at zero: before the first reward
+            every value target is then 0, the value stays 0 and the advantages are exactly
+            0, so the policy moves only by its entropy bonus, towards uniform actions.
         device: torch device for the policy (and the features).
         online: for "hsfa-online": arguments of :class:`OnlineHSFAVecEnv` (``refit_at``,
             ``window``, ``align``, ...).
@@ -208,10 +212,15 @@ def make_ppo(
             if feature_scale != 1.0:
                 kwargs["scale"] = feature_scale
             policy_kwargs.update(features_extractor_class=fitted, features_extractor_kwargs=kwargs)
-    return algorithm(
+    agent = algorithm(
         policy,
         env,
         policy_kwargs=policy_kwargs,
         device=device,
         **{**PAPER_PPO_KWARGS, "n_steps": n_steps, **ppo_kwargs},
     )
+    if zero_value_head:
+        with torch.no_grad():
+            agent.policy.value_net.weight.zero_()
+            agent.policy.value_net.bias.zero_()
+    return agent

@@ -452,6 +452,8 @@ def variant_label(settings: dict[str, Any]) -> str:
     ent_coef = ppo.get("ent_coef", PAPER_PPO_KWARGS["ent_coef"])
     if isinstance(ent_coef, (int, float)) and ent_coef != PAPER_PPO_KWARGS["ent_coef"]:
         parts.append(f"entropy {ent_coef:g}")
+    if settings.get("value_init") == "zero":
+        parts.append("value head from zero")
     floor = ppo.get("advantage_floor")
     if isinstance(floor, (int, float)):
         parts.append(f"advantage floor {floor:g}")

@@ -193,6 +193,12 @@ def build_parser() -> argparse.ArgumentParser:
         "per-minibatch std (agents.FlooredAdvantageBuffer); default: SB3's",
     )
     parser.add_argument(
+        "--zero-value-head",
+        action="store_true",
+        help="start the value head at zero: no advantage, so no policy change but the entropy "
+        "bonus's, before the first reward",
+    )
+    parser.add_argument(
         "--no-advantage-norm",
         action="store_true",
         help="do not normalise the advantages of each minibatch (SB3 does by default)",
@@ -337,6 +343,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "rollout": rollout.describe(),
         "ppo": _ppo_kwargs(args),
         "feature_scale": args.feature_scale,
+        "value_init": _value_init(args),
         "env_seeds": "SeedSequence",
         "optimizer": {"class": "Adam", **ADAM_KWARGS},
         "vec_env": args.vec_env,
@@ -359,6 +366,10 @@ def _ppo_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "normalize_advantage": not args.no_advantage_norm and args.advantage_floor is None,
         "advantage_floor": args.advantage_floor,
     }
+
+
+def _value_init(args: argparse.Namespace) -> str:
+    return "zero" if args.zero_value_head else "orthogonal"
 
 
 def _slowness(args: argparse.Namespace) -> dict[str, Any]:
@@ -404,6 +415,7 @@ def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
     # runs from before these settings were recorded had the defaults
     saved.setdefault("feature_scale", 1.0)
     saved.setdefault("env_seeds", "seed + index")
+    saved.setdefault("value_init", "orthogonal")
     saved_ppo = {
         "ent_coef": PAPER_PPO_KWARGS["ent_coef"],
         "normalize_advantage": True,
@@ -414,7 +426,7 @@ def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
     tuned_ppo = ("ent_coef", "normalize_advantage", "advantage_floor")
     for key in tuned_ppo:
         saved[key], now[key] = saved_ppo[key], now_ppo[key]
-    tuned = ("feature_scale", *tuned_ppo, "env_seeds")
+    tuned = ("feature_scale", *tuned_ppo, "value_init", "env_seeds")
     for key in (*keys, *tuned, "online", "slowness_coef", "slowness_head"):
         if saved.get(key) != now.get(key):
             own = ""
@@ -585,6 +597,7 @@ def _train(
                 seed=args.seed,
                 ent_coef=args.ent_coef,
                 advantage_floor=args.advantage_floor,
+                zero_value_head=args.zero_value_head,
                 **({"normalize_advantage": False} if args.no_advantage_norm else {}),
                 **_slowness(args),
             )

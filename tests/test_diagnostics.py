@@ -180,3 +180,16 @@ def test_advantage_floor_is_recorded_restored_on_resume_and_exclusive(hsfa_file,
             [*args, "--steps", "256", "--no-advantage-norm", "--run-dir", str(tmp_path / "x")]
         )
     assert "--advantage-floor is a normalisation" in capsys.readouterr().err
+
+
+def test_a_value_head_from_zero_stays_zero_while_no_reward_comes(hsfa_file, tmp_path):
+    # the target-free maze never rewards: targets, values and advantages all stay 0
+    run = train.main(
+        ["--env", "MiniWorld-StarMaze-v0", "--model", str(hsfa_file), "--precompute-features",
+         "--steps", "512", "--no-progress", "--run-dir", str(tmp_path / "r"), "--zero-value-head"]
+    )  # fmt: skip
+    assert run.read_settings()["value_init"] == "zero"
+    policy = PPO.load(run.checkpoint, device="cpu").policy
+    assert not policy.value_net.weight.any() and not policy.value_net.bias.any()
+    advantage_std = run.read_curve()["diagnostics"]["diagnostics/advantage_std"]["values"]
+    assert advantage_std and not any(advantage_std)
