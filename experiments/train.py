@@ -414,7 +414,6 @@ def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
         saved.setdefault("slowness_head", 0)
     # runs from before these settings were recorded had the defaults
     saved.setdefault("feature_scale", 1.0)
-    saved.setdefault("env_seeds", "seed + index")
     saved.setdefault("value_init", "orthogonal")
     saved_ppo = {
         "ent_coef": PAPER_PPO_KWARGS["ent_coef"],
@@ -426,7 +425,7 @@ def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
     tuned_ppo = ("ent_coef", "normalize_advantage", "advantage_floor")
     for key in tuned_ppo:
         saved[key], now[key] = saved_ppo[key], now_ppo[key]
-    tuned = ("feature_scale", *tuned_ppo, "value_init", "env_seeds")
+    tuned = ("feature_scale", *tuned_ppo, "value_init")
     for key in (*keys, *tuned, "online", "slowness_coef", "slowness_head"):
         if saved.get(key) != now.get(key):
             own = ""
