@@ -287,6 +287,7 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
     if args.rollout.n_envs == 1:  # one environment x 128 steps is the paper's own setting,
         args.rollout, args.vec_env = Rollout.paper_exact(), "dummy"  # with no worker process
     fitted = args.extractor in FITTED_EXTRACTORS
+    args.model_given = args.model is not None
     if fitted and args.model is None:
         args.model = default_model_path(args.env, args.extractor)
     if fitted and args.model.is_dir():
@@ -409,7 +410,13 @@ def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
     now = _settings(args)
     # runs from before the setting was recorded had n_steps 128, so one env was paper-exact
     saved.setdefault("paper_exact", saved.get("n_envs") == 1)
-    keys = ("env", "extractor", "precompute_features", "trainable", "n_envs", "paper_exact")
+    keys = ("env", "extractor", "seed", "precompute_features", "trainable", "n_envs")
+    keys += ("paper_exact",)
+    if args.model_given and saved.get("model") not in (None, str(args.model)):
+        raise ValueError(
+            f"{run.root} was trained on --model {saved['model']}, not {args.model}; a resumed "
+            "run goes on with its own copy of its model: drop --model or choose another --run-dir"
+        )
     if saved.get("extractor") == "naturecnn-slow":  # runs from before the head existed
         saved.setdefault("slowness_head", 0)
     # runs from before these settings were recorded had the defaults

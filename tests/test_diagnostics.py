@@ -193,3 +193,18 @@ def test_a_value_head_from_zero_stays_zero_while_no_reward_comes(hsfa_file, tmp_
     assert not policy.value_net.weight.any() and not policy.value_net.bias.any()
     advantage_std = run.read_curve()["diagnostics"]["diagnostics/advantage_std"]["values"]
     assert advantage_std and not any(advantage_std)
+
+
+def test_resume_refuses_another_seed_or_model(hsfa_file, tmp_path, capsys):
+    args = ["--model", str(hsfa_file), "--precompute-features", "--no-progress",
+            "--run-dir", str(tmp_path / "r")]  # fmt: skip
+    train.main([*args, "--steps", "128"])
+    with pytest.raises(SystemExit):
+        train.main([*args, "--steps", "256", "--resume", "--seed", "5"])
+    assert "seed=0, not 5" in capsys.readouterr().err
+    other = tmp_path / "other.pt"
+    other.write_bytes(hsfa_file.read_bytes())
+    with pytest.raises(SystemExit):
+        train.main([*args[2:], "--model", str(other), "--steps", "256", "--resume"])
+    assert f"was trained on --model {hsfa_file}, not {other}" in capsys.readouterr().err
+    assert PPO.load(train.main([*args, "--steps", "256", "--resume"]).checkpoint).num_timesteps
