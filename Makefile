@@ -98,6 +98,23 @@ compare-schedules: $(STARMAZE_HSFA) | $(STAMP)  ## default rollout vs --paper-ex
 	done
 	$(PY) -m experiments.report $(SCHEDULE_DIR) --section schedule --out docs/results.md
 
+# ---- does every seed learn? One arm of docs/reliability.md's controlled experiments ---------
+# ARM names the folder runs/arms/ARM, ARM_FLAGS are its experiments.train flags; two seeds at a
+# time, one thread each (about 6 minutes a run here, two at once). E.g.
+#   make arm ARM=noadvnorm ARM_FLAGS=--no-advantage-norm
+ARM       ?= default
+ARM_FLAGS ?=
+ARM_SEEDS ?= 20 21 22 23 24 25 26 27
+ARM_STEPS ?= 150000
+.PHONY: arm
+
+arm: $(STARMAZE_HSFA) | $(STAMP)  ## one arm of the reliability experiments: 8 seeds x 150k steps (long)
+	printf '%s\n' $(ARM_SEEDS) | xargs -P 2 -I{} $(PY) -m experiments.train \
+		--env MiniWorld-StarMazeArm-v0 --extractor hsfa --model $(STARMAZE_HSFA) \
+		--precompute-features --steps $(ARM_STEPS) --seed {} --resume --no-progress \
+		--threads 1 --run-dir runs/arms/$(ARM)/StarMazeArm_hsfa_s{} $(ARM_FLAGS)
+	$(PY) -m experiments.report runs/arms/* --section arms --out docs/reliability.md
+
 # ---- the whole study: data, fits, representation analysis, PPO runs, evaluation, report ------
 # Steps run as Ray tasks on this machine's cores (ADDRESS=host:port joins a running cluster);
 # each prints the plan with its expected time first; finished steps are skipped and training

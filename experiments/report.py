@@ -248,6 +248,15 @@ def _evaluation(run: Run) -> str:
         return f"unreadable {path.name}"
 
 
+def _rewarded(run: Run) -> str:
+    """The training episodes that found the target, from curve.json's diagnostics, or "–"."""
+    try:
+        kept = RunFiles(run.path).read_curve().get("diagnostics", {})
+        return f"{kept['diagnostics/rewarded_episodes']['values'][-1]:,.0f}"
+    except (ValueError, KeyError, IndexError, TypeError):
+        return "–"
+
+
 def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) -> list[str]:
     """One line per run: where it is, how far it trained and in what time, its final value,
     its evaluation (time and evaluation left out with ``evaluations=False``: runs cut short
@@ -263,6 +272,7 @@ def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) ->
             f"{run.final:.1f}",
             TASKS[run.env].verdict(run.final) if run.env in TASKS else "–",
             _evaluation(run) if evaluations else "–",
+            _rewarded(run),
             f"`{run.path}`",
         ]
         for members in _group(runs).values()
@@ -279,7 +289,7 @@ def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) ->
         f"final {tag}",
         "verdict",
     ]
-    return _markdown_table([*header, "evaluation (episodes)", "run"], rows)
+    return _markdown_table([*header, "evaluation (episodes)", "rewarded episodes", "run"], rows)
 
 
 def training_note(runs: Sequence[Run]) -> str:

@@ -13,10 +13,10 @@ from stable_baselines3 import PPO
 from agents import DIAGNOSTIC_TAGS, FlooredAdvantageBuffer, env_seeds, seed_envs
 from envs.collect import collect
 from envs.dataset import write_dataset
-from experiments import diagnose, train
+from experiments import diagnose, report, train
 from experiments.evaluate import run_verdict
 from experiments.registry import TASKS
-from experiments.runs import RunFiles, variant_label
+from experiments.runs import RunFiles, find_runs, variant_label
 from experiments.vec_env import make_env
 
 ENV = "MiniWorld-StarMazeArm-v0"
@@ -208,3 +208,12 @@ def test_resume_refuses_another_seed_or_model(hsfa_file, tmp_path, capsys):
         train.main([*args[2:], "--model", str(other), "--steps", "256", "--resume"])
     assert f"was trained on --model {hsfa_file}, not {other}" in capsys.readouterr().err
     assert PPO.load(train.main([*args, "--steps", "256", "--resume"]).checkpoint).num_timesteps
+
+
+def test_the_runs_table_gives_each_runs_verdict_and_rewarded_episodes(trained):
+    runs, _ = find_runs(trained.root.parent)
+    kept = trained.read_curve()["diagnostics"]["diagnostics/rewarded_episodes"]["values"]
+    final = trained.read_curve()["values"][-1]
+    row = next(line for line in report.runs_table(runs) if "| 0 | 4,096 |" in line)
+    verdict = TASKS["StarMazeArm"].verdict(final)
+    assert f"| {final:.1f} | {verdict} | – | {kept[-1]:,.0f} |" in row
