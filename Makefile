@@ -115,6 +115,23 @@ arm: $(STARMAZE_HSFA) | $(STAMP)  ## one arm of the reliability experiments: 8 s
 		--threads 1 --run-dir runs/arms/$(ARM)/StarMazeArm_hsfa_s{} $(ARM_FLAGS)
 	$(PY) -m experiments.report runs/arms/* --section arms --out docs/reliability.md
 
+# ---- the acceptance of the defaults: 10 seeds never used elsewhere, 300k steps, evaluated -----
+RELIABILITY_SEEDS ?= 10 11 12 13 14 15 16 17 18 19
+RELIABILITY_STEPS ?= 300000
+RELIABILITY_DIR   := runs/reliability
+.PHONY: reliability
+
+reliability: $(STARMAZE_HSFA) | $(STAMP)  ## default settings on 10 new seeds x 300k steps, evaluated (long)
+	printf '%s\n' $(RELIABILITY_SEEDS) | xargs -P 2 -I{} $(PY) -m experiments.train \
+		--env MiniWorld-StarMazeArm-v0 --extractor hsfa --model $(STARMAZE_HSFA) \
+		--precompute-features --steps $(RELIABILITY_STEPS) --seed {} --resume --no-progress \
+		--threads 1 --run-dir $(RELIABILITY_DIR)/StarMazeArm_hsfa_s{}
+	for seed in $(RELIABILITY_SEEDS); do \
+		$(PY) -m experiments.evaluate $(RELIABILITY_DIR)/StarMazeArm_hsfa_s$$seed \
+			--episodes $(EPISODES) --no-random || exit 1; \
+	done
+	$(PY) -m experiments.report $(RELIABILITY_DIR) --section reliability --out docs/results.md
+
 # ---- the whole study: data, fits, representation analysis, PPO runs, evaluation, report ------
 # Steps run as Ray tasks on this machine's cores (ADDRESS=host:port joins a running cluster);
 # each prints the plan with its expected time first; finished steps are skipped and training
