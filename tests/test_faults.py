@@ -551,3 +551,65 @@ def test_a_full_disk_is_named(bad_files, monkeypatch, capsys):
     with pytest.raises(SystemExit):
         fit_pca.main(["--data", "walk.npz", "--components", "4", "--out", "m.pt"])
     assert "the disk of . is full; free space or write elsewhere" in capsys.readouterr().err
+
+
+def _walk_video(shape: tuple[int, ...], n: int = 600, seed: int = 0) -> torch.Tensor:
+    """(n, *shape) float frames in [0, 1] of a smooth random walk."""
+    g = torch.Generator().manual_seed(seed)
+    walk = torch.cumsum(torch.randn(n, *shape, generator=g), 0)
+    return (walk - walk.min()) / (walk.max() - walk.min())
+
+
+def test_a_shape_that_reads_both_ways_needs_a_layout_and_fit_and_forward_then_agree():
+    frames = _walk_video((3, 3, 3))  # (T, 3, 3, 3): channels first or last?
+    model = HSFA((3, 3, 3), [LayerConfig(4)])
+    with pytest.raises(ValueError, match="read both as .* layout='NCHW' or layout='NHWC'"):
+        model.fit(frames, progress=False)
+    with pytest.raises(ValueError, match="layout must be one of NCHW, NHWC"):
+        model.fit(frames, layout="CHW", progress=False)
+    for layout, as_nchw in (("NCHW", frames), ("NHWC", frames.permute(0, 3, 1, 2))):
+        y = model.fit(frames, layout=layout, progress=False)(as_nchw)
+        torch.testing.assert_close(y.var(0), torch.ones(4), atol=0.05, rtol=0)  # unit variance
+    with pytest.raises(ValueError, match=r"expected \(T, 3, 3, 3\)$"):
+        HSFA((3, 3, 3), [LayerConfig(4)]).fit(frames[:, :2], layout="NHWC", progress=False)
+
+
+def test_a_model_fitted_on_0_to_255_floats_refuses_pixels_scaled_otherwise():
+    frames = _walk_video((1, 10, 10)) * 255
+    model = HSFA((1, 10, 10), [LayerConfig(3, field=(5, 5)), LayerConfig(3)]).fit(
+        frames, progress=False
+    )
+    assert model.input_max == pytest.approx(255, rel=1e-6)
+    model(frames[:4])  # as fitted
+    with pytest.raises(ValueError, match="got uint8 pixels, which it divides by 255"):
+        model(frames[:4].to(torch.uint8))
+    with pytest.raises(ValueError, match="like pixels divided by 255"):
+        model(frames[:4] / 255)
+
+
+def test_library_errors_are_value_errors_in_the_callers_terms():
+    from torch_sfa import paired_slowness
+
+    model = _tiny_fitted_hsfa()
+    with pytest.raises(ValueError, match="not orthogonal"):
+        model.rotate_outputs_(2 * torch.eye(3))
+    q, _ = torch.linalg.qr(torch.randn(3, 3, generator=torch.Generator().manual_seed(0)))
+    before = model(_walk_video((1, 10, 10), 8, seed=1))
+    model.rotate_outputs_(q)  # orthogonal: accepted, the features rotate (up to clipping)
+    torch.testing.assert_close(model(_walk_video((1, 10, 10), 8, seed=1)), before @ q)
+
+    frames = _walk_video((1, 10, 10), 8, seed=1)
+    y64 = model.double()(frames)  # a network moved to float64 runs in float64
+    assert y64.dtype == torch.float64
+    torch.testing.assert_close(y64, (before @ q).double(), atol=1e-4, rtol=0)
+
+    with pytest.raises(ValueError, match=r"same B transition pairs, got shapes \(4, 3\) and"):
+        paired_slowness(torch.randn(4, 3), torch.randn(5, 3))
+
+    signal = torch.randn(400, 4)
+    signal[260, 1] = float("nan")
+    chunks = [signal[i : i + 250] for i in range(0, 400, 250)]
+    with pytest.raises(ValueError, match="first at index 260"):
+        SlowFeatureAnalysis(4, 2).fit(chunks)
+    with pytest.raises(ValueError, match="have weight 0 .* positive weights"):
+        SlowFeatureAnalysis(4, 2).fit(torch.randn(400, 4), sample_weights=torch.zeros(400))

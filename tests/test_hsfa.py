@@ -304,7 +304,8 @@ def test_finetune_makes_held_out_outputs_slower_and_is_saved(fitted, blob, tmp_p
     torch.testing.assert_close(loaded(held), y)
 
 
-def test_finetune_refuses_what_it_cannot_do_and_restores_the_weights(fitted, blob):
+@pytest.mark.parametrize("lr", [1e3, 1e30])  # singular whitening; NaN outputs
+def test_finetune_refuses_what_it_cannot_do_and_restores_the_weights(fitted, blob, lr):
     frames, _ = blob
     starts = np.arange(len(frames)) % 500 == 0
     with pytest.raises(NotFittedError, match="call fit"):
@@ -314,7 +315,7 @@ def test_finetune_refuses_what_it_cannot_do_and_restores_the_weights(fitted, blo
     model = copy.deepcopy(fitted)
     before = {k: v.clone() for k, v in model.state_dict().items()}
     with pytest.raises(ValueError, match="non-finite .* restored"):
-        model.finetune(frames, starts, lr=1e30, max_steps=20, progress=False)
+        model.finetune(frames, starts, lr=lr, max_steps=20, progress=False)
     for k, v in model.state_dict().items():
         torch.testing.assert_close(v, before[k], atol=0, rtol=0)
     assert not any(p.requires_grad for p in model.parameters())

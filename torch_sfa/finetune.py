@@ -82,6 +82,11 @@ def paired_slowness(y0: Tensor, y1: Tensor, ridge: float = 1e-6) -> Tensor:
     Shape:
         y0, y1: (B, F) outputs at times t and t + 1 -> scalar.
     """
+    if y0.ndim != 2 or y0.shape != y1.shape:
+        raise ValueError(
+            f"y0 and y1 must be (B, F) outputs of the same B transition pairs, got shapes "
+            f"{tuple(y0.shape)} and {tuple(y1.shape)}: pair each frame with its successor"
+        )
     both = torch.cat([y0, y1]).double()
     centred = both - both.mean(0)
     cov = centred.T @ centred / len(both)
@@ -164,8 +169,10 @@ class _NonFinite(Exception):
 class _Video:
     """Frames (T, C, H, W) or (T, H, W, C) in memory, any dtype the network takes, with starts."""
 
-    def __init__(self, frames: Any, starts: Any, input_shape: tuple[int, int, int]) -> None:
-        self.frames = video_frames(frames, input_shape)
+    def __init__(
+        self, frames: Any, starts: Any, input_shape: tuple[int, int, int], layout: str | None
+    ) -> None:
+        self.frames = video_frames(frames, input_shape, layout)
         n = len(self.frames)
         self.starts = (
             torch.zeros(n, dtype=torch.bool)
@@ -208,6 +215,7 @@ def finetune(
     patience: int = 4,
     seed: int = 0,
     refit: bool = True,
+    layout: str | None = None,
     progress: bool = True,
 ) -> FinetuneResult:
     """Train all layers of a fitted ``model`` jointly, then refit its top SFA; see the module.
@@ -227,6 +235,7 @@ def finetune(
         seed: seed of the transition sampling.
         refit: end with the closed-form refit of the top layer's last SFA on the training
             part (its outputs whitened and ordered by slowness again).
+        layout: "NCHW" or "NHWC", where the frames' shape fits both (see :meth:`HSFA.fit`).
         progress: show a progress bar.
 
     Raises:
@@ -249,7 +258,7 @@ def finetune(
     if max_seconds is not None:
         check_non_negative(max_seconds, "max_seconds", positive=True)
 
-    video = _Video(frames, episode_starts, model.input_shape)
+    video = _Video(frames, episode_starts, model.input_shape, layout)
     cut = check_split(model, len(video), held_out)
     train_pairs = video.transitions(0, cut)
     if len(train_pairs) < batch_pairs:
@@ -287,7 +296,10 @@ def finetune(
         for step in range(1, max_steps + 1):
             t = np.sort(rng.choice(train_pairs, batch_pairs, replace=False))
             y = model._forward(video.batch(np.concatenate([t, t + 1]), device))
-            loss = paired_slowness(y[:batch_pairs], y[batch_pairs:])
+            try:
+                loss = paired_slowness(y[:batch_pairs], y[batch_pairs:])
+            except torch.linalg.LinAlgError:  # outputs so large or alike that C is singular
+                raise _NonFinite(step) from None
             if not torch.isfinite(loss):
                 raise _NonFinite(step)
             optimizer.zero_grad(set_to_none=True)
@@ -303,7 +315,7 @@ def finetune(
             if step % eval_every == 0 or step == max_steps or out_of_time:
                 try:
                     score = held_out_slowness()
-                except ValueError:  # NaN outputs, or features that collapsed together
+                except (ValueError, torch.linalg.LinAlgError):  # NaNs, or collapsed features
                     raise _NonFinite(step) from None
                 result.history.append((step, score))
                 if score < result.held_out_best:

@@ -17,7 +17,7 @@ from .checks import (
     sample_weight_vector,
 )
 
-__all__ = ["Chunk", "FrameSource", "to_network_input", "video_frames"]
+__all__ = ["LAYOUTS", "Chunk", "FrameSource", "to_network_input", "video_frames"]
 
 
 @dataclass
@@ -37,25 +37,51 @@ class Chunk:
     offset: int
 
 
-def to_network_input(frames: Tensor) -> Tensor:
-    """uint8 pixels are scaled to [0, 1]; other dtypes are used as they are, in float32."""
+def to_network_input(frames: Tensor, dtype: torch.dtype = torch.float32) -> Tensor:
+    """uint8 pixels are scaled to [0, 1]; other dtypes are used as they are, in ``dtype``
+    (the network's: float32 unless it was moved with ``.double()``)."""
     if frames.dtype == torch.uint8:
-        return frames / 255.0  # promotes to float32 in the same kernel
-    return frames.float()
+        if dtype == torch.float32:
+            return frames / 255.0  # promotes to float32 in the same kernel
+        return frames.to(dtype) / 255.0
+    return frames.to(dtype)
 
 
-def video_frames(frames: Any, input_shape: tuple[int, int, int]) -> Tensor:
+#: how a (T, 4-D) video's axes are ordered: channels first, as the network takes it, or last
+LAYOUTS = ("NCHW", "NHWC")
+
+
+def video_frames(
+    frames: Any, input_shape: tuple[int, int, int], layout: str | None = None
+) -> Tensor:
     """``frames`` as a (T, C, H, W) tensor (a view of channels-last (T, H, W, C) input, nothing
-    copied) of uint8 pixels or floats; ValueError naming the expected shapes otherwise."""
+    copied) of uint8 pixels or floats; ValueError naming the expected shapes otherwise.
+
+    ``layout`` ("NCHW" or "NHWC") says which the input is; None reads it from the shape, and
+    refuses a shape that fits both (C = H = W) rather than guess.
+    """
     frames = real_tensor(frames, "frames")
     c, h, w = input_shape
-    if frames.ndim == 4 and tuple(frames.shape[1:]) == (h, w, c):
-        frames = frames.permute(0, 3, 1, 2)
-    elif frames.ndim != 4 or tuple(frames.shape[1:]) != (c, h, w):
+    if layout not in (None, *LAYOUTS):
+        raise ValueError(f"layout must be one of {', '.join(LAYOUTS)} or None, got {layout!r}")
+    shape = tuple(frames.shape[1:]) if frames.ndim == 4 else None
+    fits = {"NCHW": shape == (c, h, w), "NHWC": shape == (h, w, c)}
+    if layout is None and all(fits.values()):
         raise ValueError(
-            f"frames of shape {tuple(frames.shape)} do not fit this network: expected "
-            f"(T, {c}, {h}, {w}) or channels-last (T, {h}, {w}, {c})"
+            f"frames of shape {tuple(frames.shape)} read both as (T, C, H, W) and as "
+            f"channels-last (T, H, W, C) for an input of {input_shape}: pass layout='NCHW' or "
+            "layout='NHWC'"
         )
+    read_as = layout or ("NHWC" if fits["NHWC"] else "NCHW")
+    if not fits[read_as]:
+        expected = f"(T, {c}, {h}, {w})" if layout != "NHWC" else f"(T, {h}, {w}, {c})"
+        if layout is None:
+            expected += f" or channels-last (T, {h}, {w}, {c})"
+        raise ValueError(
+            f"frames of shape {tuple(frames.shape)} do not fit this network: expected {expected}"
+        )
+    if read_as == "NHWC":
+        frames = frames.permute(0, 3, 1, 2)
     if not (frames.dtype == torch.uint8 or frames.is_floating_point()):
         raise ValueError(f"frames must be uint8 pixels or floats, got {frames.dtype}")
     return frames
@@ -67,7 +93,7 @@ class FrameSource:
     ``frames`` is an array or tensor of shape (T, C, H, W) or channels-last (T, H, W, C) (a
     view; nothing is copied whole), or a re-iterable of such chunks, each optionally a
     ``(frames, episode_starts[, sample_weights])`` tuple. Chunks continue each other unless a
-    chunk's ``episode_starts`` marks its first frame.
+    chunk's ``episode_starts`` marks its first frame. ``layout`` as in :func:`video_frames`.
     """
 
     def __init__(
@@ -78,8 +104,10 @@ class FrameSource:
         sample_weights: Any = None,
         batch_size: int = 256,
         device: torch.device | str = "cpu",
+        layout: str | None = None,
     ) -> None:
         self.input_shape = tuple(input_shape)
+        self.layout = layout
         self.batch_size = check_count(batch_size, "batch_size")
         self.device = torch.device(device)
         self._single = isinstance(frames, Tensor) or hasattr(frames, "__array__")
@@ -101,7 +129,7 @@ class FrameSource:
             self._parts, self.n_frames = frames, None
 
     def _validate(self, frames: Any, starts: Any = None, weights: Any = None) -> tuple:
-        frames = video_frames(frames, self.input_shape)
+        frames = video_frames(frames, self.input_shape, self.layout)
         t = frames.shape[0]
         if starts is not None:
             starts = episode_start_mask(starts, t)

@@ -177,6 +177,11 @@ class HSFA(nn.Module):
                 f"expected input of shape (N, {c}, {h}, {w}), got {tuple(x.shape)}{hint}"
             )
 
+    @property
+    def _dtype(self) -> torch.dtype:
+        """The floating dtype of the weights (float32 unless moved with ``.to()``)."""
+        return self.layers[0].reduce.weight.dtype
+
     def forward(self, x: Tensor) -> Tensor:
         self._check_ready(x)
         if len(x) == 0:
@@ -186,7 +191,7 @@ class HSFA(nn.Module):
         return self._forward(x)
 
     def _forward(self, x: Tensor) -> Tensor:
-        y = to_network_input(x)
+        y = to_network_input(x, self._dtype)
         for layer in self.layers:
             y = layer._forward(y)  # unlike _layer_outputs, keeps no output but the last
         return y
@@ -206,10 +211,10 @@ class HSFA(nn.Module):
         return [torch.cat(outputs) for outputs in zip(*parts, strict=True)]
 
     def _empty_outputs(self, x: Tensor) -> list[Tensor]:
-        return [x.new_zeros(0, *layer.out_shape, dtype=torch.float32) for layer in self.layers]
+        return [x.new_zeros(0, *layer.out_shape, dtype=self._dtype) for layer in self.layers]
 
     def _layer_outputs(self, x: Tensor) -> list[Tensor]:
-        outputs, y = [], to_network_input(x)
+        outputs, y = [], to_network_input(x, self._dtype)
         for layer in self.layers:
             y = layer._forward(y)
             outputs.append(y)
@@ -219,10 +224,16 @@ class HSFA(nn.Module):
         self.check_input(x)
         if not self.is_fitted:
             raise NotFittedError("HSFA is not fitted: call fit() or HSFA.load() first")
-        if x.is_floating_point() and self.input_max is not None:
-            # reading a value syncs a GPU: there, only the first batch is checked
-            if x.device.type == "cpu" or not self._scale_checked:
-                self._check_scale(x)
+        if self.input_max is None:
+            return
+        if x.dtype == torch.uint8 and self.input_max > 2.0:
+            raise ValueError(
+                f"this hSFA was fitted on floats up to {self.input_max:.4g}, but got uint8 "
+                "pixels, which it divides by 255: pass them as x.float(), as it was fitted"
+            )
+        # reading a value syncs a GPU: there, only the first batch is checked
+        if x.is_floating_point() and (x.device.type == "cpu" or not self._scale_checked):
+            self._check_scale(x)
 
     def _check_scale(self, x: Tensor) -> None:
         if torch.compiler.is_compiling():
@@ -231,6 +242,12 @@ class HSFA(nn.Module):
         self._scale_checked = True
         if not math.isfinite(peak):
             check_finite(x, "the frames", unit="frame", fix="clean them")
+        if self.input_max > 2.0 and 0 < peak <= 1.0:
+            raise ValueError(
+                f"this hSFA was fitted on inputs up to {self.input_max:.4g} but got floats no "
+                f"larger than {peak:.4g}, like pixels divided by 255: scale the input as the "
+                "fitting data was (e.g. multiply by 255)"
+            )
         if peak <= 2 * self.input_max + 1e-6:
             return
         if self.input_max <= 1.5:
@@ -254,6 +271,7 @@ class HSFA(nn.Module):
         batch_size: int = 256,
         seed: int = 0,
         sampled_noise: bool = False,
+        layout: str | None = None,
         progress: bool = True,
     ) -> HSFA:
         """Fit all layers bottom-up on a time-ordered video.
@@ -275,6 +293,8 @@ class HSFA(nn.Module):
                 By default its expectation is added to the statistics instead (``noise_std**2``
                 on the covariance's diagonal, twice that on the differences'), which is what
                 the noise does on average, costs nothing and is deterministic.
+            layout: "NCHW" or "NHWC": the frames' axis order, needed only where the shape
+                fits both (C = H = W); :meth:`forward` always takes (N, C, H, W).
             progress: show a progress bar.
 
         Returns:
@@ -282,7 +302,7 @@ class HSFA(nn.Module):
         """
         device = self.layers[0].reduce.mean.device
         source: Any = FrameSource(
-            frames, self.input_shape, episode_starts, sample_weights, batch_size, device
+            frames, self.input_shape, episode_starts, sample_weights, batch_size, device, layout
         )
         if source.n_frames is not None:
             self._check_enough_frames(source.n_frames)
@@ -337,6 +357,16 @@ class HSFA(nn.Module):
         the clipped outputs change where a feature or its rotation passes the bound); e.g.
         to align a refit with earlier features (:func:`torch_sfa.orthogonal_alignment`)."""
         top = self.layers[-1]
+        f = top.extract.n_components
+        if isinstance(rotation, Tensor) and rotation.shape == (f, f):
+            r = rotation.detach().double().cpu()
+            error = float((r.T @ r - torch.eye(f, dtype=r.dtype)).abs().max())
+            if not error <= 1e-3:  # also NaN
+                raise ValueError(
+                    f"the rotation is not orthogonal (|R^T R - I| reaches {error:.3g}), so the "
+                    "features would lose their unit variance and decorrelation: pass an "
+                    "orthogonal matrix, e.g. from torch_sfa.orthogonal_alignment"
+                )
         top.extract.rotate_(rotation)
         top.fold_weights()
         return self

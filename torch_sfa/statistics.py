@@ -117,7 +117,7 @@ class SlownessStatistics:
             xs = x.float() - self._shift.float()
         peak = float(xs.abs().amax())  # one pass: NaN and inf propagate into it
         if not math.isfinite(peak):
-            check_finite(x, "signal")  # the chunk as given: a NaN shift would hide the index
+            check_finite(x, "signal", self.n_frames)  # as given: a NaN shift would hide the index
             raise ValueError(
                 f"the signal's values (up to {float(x.abs().amax()):.3g}) overflow float32 once "
                 "centred; rescale the signal, e.g. divide it by its standard deviation"
@@ -235,10 +235,16 @@ class SlownessStatistics:
     @property
     def difference_covariance(self) -> Tensor:
         """(D, D) float64 (weighted) mean of ``d d^T`` over the one-step differences."""
-        if self.diff_count == 0 or self._diff_weight <= 0:
+        if self.diff_count == 0:
             raise ValueError(
                 "no one-step differences: every frame starts an episode or the signal has a "
                 "single frame; slow feature analysis needs consecutive frames of one episode"
+            )
+        if self._diff_weight <= 0:
+            raise ValueError(
+                f"all {self.diff_count} one-step differences have weight 0 (each weighs the "
+                "geometric mean of its two frames' sample_weights): give consecutive frames "
+                "positive weights"
             )
         diff_cov = self._diff_gram / self._diff_weight
         eye = torch.eye(self.dim, dtype=diff_cov.dtype, device=diff_cov.device)
