@@ -101,7 +101,7 @@ compare-schedules: $(STARMAZE_HSFA) | $(STAMP)  ## default rollout vs --paper-ex
 # ---- does every seed learn? One arm of docs/reliability.md's controlled experiments ---------
 # ARM names the folder runs/arms/ARM, ARM_FLAGS are its experiments.train flags; two seeds at a
 # time, one thread each (about 6 minutes a run here, two at once). E.g.
-#   make arm ARM=noadvnorm ARM_FLAGS=--no-advantage-norm
+#   make arm ARM=noadvnorm ARM_FLAGS=--advantage-norm
 ARM       ?= default
 ARM_FLAGS ?=
 ARM_SEEDS ?= 20 21 22 23 24 25 26 27

@@ -93,6 +93,14 @@ class Rollout:
     def is_paper_exact(self) -> bool:
         return self == Rollout.paper_exact()
 
+    @property
+    def normalize_advantage(self) -> bool:
+        """Whether PPO normalises each minibatch's advantages by default: only paper-exact, as
+        SB3 and the paper do. In a rollout with no reward the advantages are value-function
+        noise, which normalising blows up to unit scale; the policy then drifts from uniform
+        before it first finds the goal (docs/reliability.md)."""
+        return self.is_paper_exact
+
     def training_threads(self, precomputed_features: bool) -> int | None:
         """torch threads for the training process: 1 beside workers that compute the
         features, whose update is a small MLP's (2 threads only contend with the workers);
@@ -124,6 +132,10 @@ def make_ppo(
     **ppo_kwargs: Any,
 ) -> PPO:
     """PPO with the paper's settings and one of :data:`EXTRACTORS`.
+
+    With several environments the advantages are not normalised per minibatch (SB3 and the
+    paper do, with one): :attr:`Rollout.normalize_advantage`. Pass ``normalize_advantage``
+    to choose.
 
     Args:
         env: image-observation VecEnv. With ``precompute_features`` it may also give the
@@ -182,7 +194,9 @@ def make_ppo(
     # n_envs x n_steps = the paper's 128 steps per update, unless n_steps is given
     if online is not None and extractor != "hsfa-online":
         raise ValueError("online= is for the hsfa-online extractor")
-    n_steps = ppo_kwargs.pop("n_steps", None) or Rollout(env.num_envs, workers=0).n_steps
+    rollout = Rollout(env.num_envs, workers=0)
+    n_steps = ppo_kwargs.pop("n_steps", None) or rollout.n_steps
+    ppo_kwargs.setdefault("normalize_advantage", rollout.normalize_advantage)
     model = str(model) if isinstance(model, os.PathLike) else model
     policy_kwargs: dict[str, Any] = dict(optimizer_kwargs=dict(ADAM_KWARGS))
     algorithm: Callable[..., PPO] = PPO

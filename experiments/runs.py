@@ -457,8 +457,10 @@ def variant_label(settings: dict[str, Any]) -> str:
     floor = ppo.get("advantage_floor")
     if isinstance(floor, (int, float)):
         parts.append(f"advantage floor {floor:g}")
-    elif ppo.get("normalize_advantage", True) is False:
-        parts.append("no advantage norm")
+    else:  # recorded PPO settings without the flag are from runs that had SB3's, True
+        normalized = ppo.get("normalize_advantage", True) if ppo else None
+        if normalized is not None and normalized != _normalizes_by_default(settings):
+            parts.append("advantage norm" if normalized else "no advantage norm")
     coef = settings.get("slowness_coef")
     if isinstance(coef, (int, float)) and coef != DEFAULT_SLOWNESS_COEF:
         parts.append(f"slowness {coef:g}")
@@ -467,6 +469,15 @@ def variant_label(settings: dict[str, Any]) -> str:
         if head != DEFAULT_SLOWNESS_HEAD:
             parts.append(f"head of {head}" if head else "loss on the 512 features")
     return ", ".join(parts)
+
+
+def _normalizes_by_default(settings: dict[str, Any]) -> bool:
+    """Whether a run's rollout normalises advantages by default (runs.json's paper_exact; runs
+    from before it was recorded stepped one environment only paper-exact)."""
+    from agents import Rollout
+
+    paper_exact = settings.get("paper_exact", settings.get("n_envs") == 1)
+    return (Rollout.paper_exact() if paper_exact else Rollout()).normalize_advantage
 
 
 def _diagnostic(tag: str) -> bool:

@@ -199,9 +199,11 @@ def build_parser() -> argparse.ArgumentParser:
         "bonus's, before the first reward",
     )
     parser.add_argument(
-        "--no-advantage-norm",
-        action="store_true",
-        help="do not normalise the advantages of each minibatch (SB3 does by default)",
+        "--advantage-norm",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="normalise the advantages of each minibatch, as SB3 does (default: off, on with "
+        "--paper-exact; a resumed run keeps its own; docs/reliability.md)",
     )
     parser.add_argument(
         "--refit-at",
@@ -314,8 +316,9 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         args.refit_at != DEFAULT_REFITS or args.window != DEFAULT_WINDOW or args.no_align
     ):
         parser.error("--refit-at, --window and --no-align are for --extractor hsfa-online")
-    if args.advantage_floor is not None and args.no_advantage_norm:
-        parser.error("--advantage-floor is a normalisation: drop it or --no-advantage-norm")
+    if args.advantage_floor is not None and args.advantage_norm is not None:
+        flag = "--advantage-norm" if args.advantage_norm else "--no-advantage-norm"
+        parser.error(f"--advantage-floor is a normalisation of its own: drop it or {flag}")
     if online and args.window < args.rollout.n_envs:
         parser.error(f"--window must hold a frame per environment, got {args.window}")
     if online and args.steps < args.refit_at[0]:
@@ -364,7 +367,7 @@ def _ppo_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         **PAPER_PPO_KWARGS,
         "n_steps": args.rollout.n_steps,
         "ent_coef": args.ent_coef,
-        "normalize_advantage": not args.no_advantage_norm and args.advantage_floor is None,
+        "normalize_advantage": bool(args.advantage_norm) and args.advantage_floor is None,
         "advantage_floor": args.advantage_floor,
     }
 
@@ -545,8 +548,13 @@ def _train(
     if args.resume and latest is None and args.model is not None and not args.model.is_file():
         parser.error(f"nothing to resume in {run.root}, and no fitted model at {args.model}")
 
+    if args.advantage_norm is None and not resuming:
+        args.advantage_norm = args.rollout.normalize_advantage
     if resuming:
         try:
+            if args.advantage_norm is None:  # a resumed run keeps its own; older runs had SB3's
+                saved = run.read_settings().get("ppo", {})
+                args.advantage_norm = saved.get("normalize_advantage", True)
             _check_resumable(args, run)
         except ValueError as err:
             parser.error(str(err))
@@ -604,7 +612,7 @@ def _train(
                 ent_coef=args.ent_coef,
                 advantage_floor=args.advantage_floor,
                 zero_value_head=args.zero_value_head,
-                **({"normalize_advantage": False} if args.no_advantage_norm else {}),
+                **({} if args.advantage_floor else {"normalize_advantage": args.advantage_norm}),
                 **_slowness(args),
             )
             run.root.mkdir(parents=True, exist_ok=True)

@@ -105,6 +105,28 @@ def test_feature_scale_ent_coef_and_advantage_norm_are_recorded_and_kept_on_resu
     assert "feature_scale=0.25, not 1.0" in capsys.readouterr().err
 
 
+def test_advantages_are_normalised_only_paper_exact_by_default_and_a_resume_keeps_its_own(
+    hsfa_file, tmp_path
+):
+    def train_(folder, *flags):
+        return train.main(
+            ["--model", str(hsfa_file), "--precompute-features", "--steps", "256",
+             "--no-progress", "--run-dir", str(tmp_path / folder), *flags]
+        )  # fmt: skip
+
+    default, paper = train_("default"), train_("paper", "--paper-exact")
+    assert default.read_settings()["ppo"]["normalize_advantage"] is False
+    assert paper.read_settings()["ppo"]["normalize_advantage"] is True
+    assert variant_label(default.read_settings()) == variant_label(paper.read_settings()) == ""
+    # a run that normalised (as every run from before the default changed): resumed without
+    # the flag, it still does
+    normed = train_("normed", "--advantage-norm")
+    assert variant_label(normed.read_settings()) == "advantage norm"
+    resumed = train_("normed", "--steps", "512", "--resume")
+    assert resumed.read_settings()["ppo"]["normalize_advantage"] is True
+    assert PPO.load(resumed.checkpoint, device="cpu").normalize_advantage is True
+
+
 def test_diagnose_gives_the_verdict_curves_behaviour_and_saturation(trained, tmp_path, capsys):
     data, _ = collect("MiniWorld-StarMaze-v0", 200, seed=0, progress=False)
     write_dataset(tmp_path / "walk.npz", data)

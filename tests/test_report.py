@@ -44,7 +44,7 @@ def runs(tmp_path: Path) -> Path:
     # a run under another name, identified by its run.json, resumed into a second event file
     odd = root / "my-pca-run"
     odd.mkdir(parents=True)
-    default_rollout = {"n_envs": 16, "ppo": {"n_steps": 8}}
+    default_rollout = {"n_envs": 16, "ppo": {"n_steps": 8, "normalize_advantage": False}}
     (odd / "run.json").write_text(
         json.dumps(
             {"env": "MiniWorld-FourColoredRooms-v0", "extractor": "pca", "seed": 7}
@@ -314,7 +314,8 @@ def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: P
 
 
 def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
-    base = {"env": "MiniWorld-StarMazeArm-v0", "seed": 0, "n_envs": 16, "ppo": {"n_steps": 8}}
+    ppo = {"n_steps": 8, "normalize_advantage": False}
+    base = {"env": "MiniWorld-StarMazeArm-v0", "seed": 0, "n_envs": 16, "ppo": ppo}
     online = {"refit_at": [80000], "window": 80000, "align": True}
     variants = {
         "StarMazeArm_hsfa-online_s0": {"extractor": "hsfa-online", "online": online},
@@ -322,6 +323,8 @@ def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
         "growing": {"extractor": "hsfa-online", "online": {**online, "refit_at": [10000, 40000]}},
         "warmup": {"extractor": "hsfa-online", "online": {**online, "refit_at": [20000]}},
         "slow": {"extractor": "naturecnn-slow", "slowness_coef": 0.1, "slowness_head": 32},
+        # a run from before the default changed: its record has SB3's normalisation, or none
+        "older": {"extractor": "naturecnn", "ppo": {"n_steps": 8}},
     }
     for i, (name, settings) in enumerate(variants.items()):
         run = tmp_path / name
@@ -331,14 +334,16 @@ def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
         (run / "curve.json").write_text(json.dumps(curve))
     table = report.results_table(find_runs(tmp_path)[0])
     rows = [line.split(" | ")[0].lstrip("| ") for line in table[2:]]
-    assert rows[:5] == [
-        "hSFA online", "hSFA online, fits at 10k/40k", "hSFA online, fits at 20k",
-        "hSFA online, no alignment", "NatureCNN + slowness, slowness 0.1",
+    assert rows[:6] == [
+        "NatureCNN, advantage norm", "hSFA online", "hSFA online, fits at 10k/40k",
+        "hSFA online, fits at 20k", "hSFA online, no alignment",
+        "NatureCNN + slowness, slowness 0.1",
     ]  # fmt: skip
     text = report.main(
         [str(tmp_path), "--extractors", "naturecnn-slow", "--out", str(tmp_path / "r.md")]
     )
     assert "NatureCNN + slowness, slowness 0.1" in text and "hSFA online" not in text
+    assert "NatureCNN, advantage norm" not in text
     (tmp_path / "warmup" / "curve.json").write_text("{}")  # another extractor's damage
     (tmp_path / "slow" / "curve.json").write_text("{}")
     runs_found, skipped = find_runs(tmp_path, extractors=["naturecnn-slow"])
