@@ -119,6 +119,8 @@ class NavigationEnv(MiniWorldEnv):
         return agent_ground_truth(self.agent)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None and not (isinstance(seed, (int, np.integer)) and seed >= 0):
+            raise ValueError(f"seed must be a whole number >= 0 or None, got {seed!r}")
         obs, info = super().reset(seed=seed, options=options)
         return obs, {**info, **self.ground_truth()}
 

@@ -76,4 +76,11 @@ def register_envs() -> None:
     """
     for env in ENVS:
         gym.envs.registry.pop(env.id, None)  # replace silently instead of gymnasium's warning
-        gym.register(id=env.id, entry_point=env.entry_point, kwargs=dict(env.kwargs))
+        # no PassiveEnvChecker: after a reset it refused (a negative seed, say) it breaks every
+        # later step of the environment; the environments check their own input
+        gym.register(
+            id=env.id,
+            entry_point=env.entry_point,
+            kwargs=dict(env.kwargs),
+            disable_env_checker=True,
+        )

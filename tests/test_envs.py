@@ -69,6 +69,18 @@ def test_resets_and_steps_headless(make, env_id):
         env.step(3)
 
 
+def test_a_refused_reset_leaves_the_environment_usable_and_the_api_is_gymnasiums(make):
+    from gymnasium.utils.env_checker import check_env
+
+    env = make("MiniWorld-StarMazeArm-v0")
+    for seed in (-1, 1.5, "0"):
+        with pytest.raises(ValueError, match="seed must be a whole number >= 0"):
+            env.reset(seed=seed)
+    obs, _ = env.reset(seed=1)
+    assert env.step(2)[0].shape == obs.shape  # no PassiveEnvChecker left in a broken state
+    check_env(env.unwrapped, skip_render_check=True)  # what that checker would have checked
+
+
 @pytest.mark.parametrize("env_id", ["MiniWorld-StarMazeRandom-v0", "MiniWorld-FourColoredRooms-v0"])
 def test_seeded_resets_are_reproducible(make, env_id):
     env = make(env_id)
