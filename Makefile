@@ -77,7 +77,8 @@ starmaze: $(STARMAZE_HSFA) | $(STAMP)  ## the paper's main run: hSFA + PPO on St
 	@echo "view them with:   $(VENV)/bin/tensorboard --logdir $(STARMAZE_RUN)/tb"
 
 # ---- the default rollout against --paper-exact: same hSFA, seeds and step budget -------------
-# Long (a default run took 5.6 min, a paper-exact one 12.4 min): PPO + hSFA on StarMazeArm,
+# Long (a default run took 5.6 min, a paper-exact one 12.4 min): PPO + hSFA on StarMazeArm
+# (each with its own default: the default rollout without advantage normalisation),
 # SCHEDULE_SEEDS each way,
 # evaluated, then tabled into docs/results.md's "schedule" section by experiments.report.
 SCHEDULE_STEPS ?= 300000
@@ -101,7 +102,7 @@ compare-schedules: $(STARMAZE_HSFA) | $(STAMP)  ## default rollout vs --paper-ex
 # ---- does every seed learn? One arm of docs/reliability.md's controlled experiments ---------
 # ARM names the folder runs/arms/ARM, ARM_FLAGS are its experiments.train flags; two seeds at a
 # time, one thread each (about 6 minutes a run here, two at once). E.g.
-#   make arm ARM=noadvnorm ARM_FLAGS=--advantage-norm
+#   make arm ARM=advnorm ARM_FLAGS=--advantage-norm
 ARM       ?= default
 ARM_FLAGS ?=
 ARM_SEEDS ?= 20 21 22 23 24 25 26 27

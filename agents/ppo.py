@@ -95,11 +95,18 @@ class Rollout:
 
     @property
     def normalize_advantage(self) -> bool:
-        """Whether PPO normalises each minibatch's advantages by default: only paper-exact, as
-        SB3 and the paper do. In a rollout with no reward the advantages are value-function
-        noise, which normalising blows up to unit scale; the policy then drifts from uniform
-        before it first finds the goal (docs/reliability.md)."""
-        return self.is_paper_exact
+        """Whether PPO normalises each minibatch's advantages by default (see
+        :meth:`normalizes_advantage`)."""
+        return self.normalizes_advantage(self.n_envs)
+
+    @staticmethod
+    def normalizes_advantage(n_envs: int) -> bool:
+        """Whether PPO normalises each minibatch's advantages by default with ``n_envs``
+        environments: only with one, the paper's setting (and SB3's default). In a rollout
+        with no reward the advantages are value-function noise, which normalising blows up to
+        unit scale; the policy then drifts from uniform before it first finds the goal
+        (docs/reliability.md)."""
+        return n_envs == 1
 
     def training_threads(self, precomputed_features: bool) -> int | None:
         """torch threads for the training process: 1 beside workers that compute the
@@ -194,9 +201,8 @@ def make_ppo(
     # n_envs x n_steps = the paper's 128 steps per update, unless n_steps is given
     if online is not None and extractor != "hsfa-online":
         raise ValueError("online= is for the hsfa-online extractor")
-    rollout = Rollout(env.num_envs, workers=0)
-    n_steps = ppo_kwargs.pop("n_steps", None) or rollout.n_steps
-    ppo_kwargs.setdefault("normalize_advantage", rollout.normalize_advantage)
+    n_steps = ppo_kwargs.pop("n_steps", None) or Rollout(env.num_envs, workers=0).n_steps
+    ppo_kwargs.setdefault("normalize_advantage", Rollout.normalizes_advantage(env.num_envs))
     model = str(model) if isinstance(model, os.PathLike) else model
     policy_kwargs: dict[str, Any] = dict(optimizer_kwargs=dict(ADAM_KWARGS))
     algorithm: Callable[..., PPO] = PPO

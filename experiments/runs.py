@@ -423,6 +423,11 @@ def rollout_label(settings: dict[str, Any]) -> str:
     return "paper-exact" if (n_envs, n_steps) == (1, 128) else f"{n_envs}x{n_steps}"
 
 
+#: the variant of runs that normalised advantages where the default no longer does: every run
+#: of the default rollout from before that default changed
+ADVANTAGE_NORM = "advantage norm"
+
+
 def variant_label(settings: dict[str, Any]) -> str:
     """The agent settings of run.json that differ from their defaults, as a row label:
     "no alignment, fits at 20k" for an online hSFA, "slowness 0.1, head of 8" for NatureCNN
@@ -460,7 +465,7 @@ def variant_label(settings: dict[str, Any]) -> str:
     else:  # recorded PPO settings without the flag are from runs that had SB3's, True
         normalized = ppo.get("normalize_advantage", True) if ppo else None
         if normalized is not None and normalized != _normalizes_by_default(settings):
-            parts.append("advantage norm" if normalized else "no advantage norm")
+            parts.append(ADVANTAGE_NORM if normalized else "no advantage norm")
     coef = settings.get("slowness_coef")
     if isinstance(coef, (int, float)) and coef != DEFAULT_SLOWNESS_COEF:
         parts.append(f"slowness {coef:g}")
@@ -472,12 +477,10 @@ def variant_label(settings: dict[str, Any]) -> str:
 
 
 def _normalizes_by_default(settings: dict[str, Any]) -> bool:
-    """Whether a run's rollout normalises advantages by default (runs.json's paper_exact; runs
-    from before it was recorded stepped one environment only paper-exact)."""
+    """Whether a run's rollout normalises advantages by default (run.json's n_envs)."""
     from agents import Rollout
 
-    paper_exact = settings.get("paper_exact", settings.get("n_envs") == 1)
-    return (Rollout.paper_exact() if paper_exact else Rollout()).normalize_advantage
+    return Rollout.normalizes_advantage(settings.get("n_envs", 1))
 
 
 def _diagnostic(tag: str) -> bool:

@@ -7,8 +7,10 @@ Uses the paper's PPO settings and update schedule: every update sees 128 fresh e
 steps, 10 epochs of minibatches of 128, learning rate 2.5e-4, entropy coefficient 0.01, clip
 range 0.1, SB3's defaults otherwise (gamma 0.99, GAE lambda 0.95). By default the 128 steps
 come from 16 environments x 8 steps, stepped by 2 worker processes that render at the same
-time (with --precompute-features they compute the frozen features too); --paper-exact is the
-paper's literal setting, one environment x 128 steps in this process. A run directory holds
+time (with --precompute-features they compute the frozen features too), and the advantages
+are not normalised (--advantage-norm: SB3's normalisation, docs/reliability.md); --paper-exact
+is the paper's literal setting, one environment x 128 steps in this process, with SB3's
+normalisation. A run directory holds
 
     run.json          the run's settings (read by experiments.evaluate)
     checkpoint.zip    the training state, written atomically every --checkpoint-every steps

@@ -88,17 +88,17 @@ def test_a_seed_replays_its_curve_and_weights_and_curve_json_keeps_the_diagnosti
 def test_feature_scale_ent_coef_and_advantage_norm_are_recorded_and_kept_on_resume(
     hsfa_file, tmp_path, capsys
 ):
-    flags = ["--feature-scale", "0.25", "--ent-coef", "0.02", "--no-advantage-norm"]
+    flags = ["--feature-scale", "0.25", "--ent-coef", "0.02", "--advantage-norm"]
     run = train.main(
         ["--model", str(hsfa_file), "--precompute-features", "--steps", "256", "--no-progress",
          "--run-dir", str(tmp_path / "r"), *flags]
     )  # fmt: skip
     settings = run.read_settings()
     assert settings["feature_scale"] == 0.25
-    assert (settings["ppo"]["ent_coef"], settings["ppo"]["normalize_advantage"]) == (0.02, False)
+    assert (settings["ppo"]["ent_coef"], settings["ppo"]["normalize_advantage"]) == (0.02, True)
     agent = PPO.load(run.final, device="cpu")  # the pixel agent scales as training did
     assert agent.policy.features_extractor.scale == 0.25
-    assert (agent.ent_coef, agent.normalize_advantage) == (0.02, False)
+    assert (agent.ent_coef, agent.normalize_advantage) == (0.02, True)
     with pytest.raises(SystemExit):
         train.main(["--model", str(hsfa_file), "--precompute-features", "--steps", "512",
                     "--no-progress", "--run-dir", str(run.root), "--resume"])  # fmt: skip
@@ -106,7 +106,7 @@ def test_feature_scale_ent_coef_and_advantage_norm_are_recorded_and_kept_on_resu
 
 
 def test_advantages_are_normalised_only_paper_exact_by_default_and_a_resume_keeps_its_own(
-    hsfa_file, tmp_path
+    hsfa_file, tmp_path, capsys
 ):
     def train_(folder, *flags):
         return train.main(
@@ -124,6 +124,9 @@ def test_advantages_are_normalised_only_paper_exact_by_default_and_a_resume_keep
     assert variant_label(normed.read_settings()) == "advantage norm"
     resumed = train_("normed", "--steps", "512", "--resume")
     assert resumed.read_settings()["ppo"]["normalize_advantage"] is True
+    with pytest.raises(SystemExit):  # but not told otherwise
+        train_("normed", "--steps", "768", "--resume", "--no-advantage-norm")
+    assert "normalize_advantage=True, not False" in capsys.readouterr().err
     assert PPO.load(resumed.checkpoint, device="cpu").normalize_advantage is True
 
 

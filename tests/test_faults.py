@@ -574,7 +574,7 @@ def test_a_shape_that_reads_both_ways_needs_a_layout_and_fit_and_forward_then_ag
         HSFA((3, 3, 3), [LayerConfig(4)]).fit(frames[:, :2], layout="NHWC", progress=False)
 
 
-def test_a_model_fitted_on_0_to_255_floats_refuses_pixels_scaled_otherwise():
+def test_a_model_fitted_on_0_to_255_floats_refuses_uint8_pixels():
     frames = _walk_video((1, 10, 10)) * 255
     model = HSFA((1, 10, 10), [LayerConfig(3, field=(5, 5)), LayerConfig(3)]).fit(
         frames, progress=False
@@ -583,8 +583,6 @@ def test_a_model_fitted_on_0_to_255_floats_refuses_pixels_scaled_otherwise():
     model(frames[:4])  # as fitted
     with pytest.raises(ValueError, match="got uint8 pixels, which it divides by 255"):
         model(frames[:4].to(torch.uint8))
-    with pytest.raises(ValueError, match="like pixels divided by 255"):
-        model(frames[:4] / 255)
 
 
 def test_library_errors_are_value_errors_in_the_callers_terms():

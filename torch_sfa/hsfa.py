@@ -242,12 +242,6 @@ class HSFA(nn.Module):
         self._scale_checked = True
         if not math.isfinite(peak):
             check_finite(x, "the frames", unit="frame", fix="clean them")
-        if self.input_max > 2.0 and 0 < peak <= 1.0:
-            raise ValueError(
-                f"this hSFA was fitted on inputs up to {self.input_max:.4g} but got floats no "
-                f"larger than {peak:.4g}, like pixels divided by 255: scale the input as the "
-                "fitting data was (e.g. multiply by 255)"
-            )
         if peak <= 2 * self.input_max + 1e-6:
             return
         if self.input_max <= 1.5:
