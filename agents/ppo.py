@@ -25,6 +25,7 @@ __all__ = [
     "EXTRACTORS",
     "FITTED_EXTRACTORS",
     "PAPER_PPO_KWARGS",
+    "MULTI_ENV_PPO_KWARGS",
     "DEFAULT_SLOWNESS_COEF",
     "DEFAULT_SLOWNESS_HEAD",
     "ROLLOUT_STEPS",
@@ -36,6 +37,12 @@ __all__ = [
 PAPER_PPO_KWARGS: dict[str, Any] = dict(
     n_steps=128, learning_rate=2.5e-4, ent_coef=0.01, clip_range=0.1, batch_size=128
 )
+#: where the default rollout of several environments differs from the paper's PPO
+#: (docs/reliability.md): normalised, a rollout without reward turns the value function's noise
+#: into full-sized policy steps, and the policy stops exploring before it finds the goal; raw,
+#: the advantages are about 0.05 in size, against which the paper's entropy bonus of 0.01
+#: weighs twenty times what it does against normalised ones and slows learning
+MULTI_ENV_PPO_KWARGS: dict[str, Any] = dict(normalize_advantage=False, ent_coef=0.003)
 #: environment steps in every PPO update, the paper's n_steps x its one environment
 ROLLOUT_STEPS = PAPER_PPO_KWARGS["n_steps"]
 FITTED_EXTRACTORS: dict[str, type[FittedFeaturesExtractor]] = {
@@ -94,19 +101,18 @@ class Rollout:
         return self == Rollout.paper_exact()
 
     @property
-    def normalize_advantage(self) -> bool:
-        """Whether PPO normalises each minibatch's advantages by default (see
-        :meth:`normalizes_advantage`)."""
-        return self.normalizes_advantage(self.n_envs)
+    def ppo_kwargs(self) -> dict[str, Any]:
+        """PPO settings that depend on the rollout: see :meth:`ppo_defaults`."""
+        return self.ppo_defaults(self.n_envs)
 
     @staticmethod
-    def normalizes_advantage(n_envs: int) -> bool:
-        """Whether PPO normalises each minibatch's advantages by default with ``n_envs``
-        environments: only with one, the paper's setting (and SB3's default). In a rollout
-        with no reward the advantages are value-function noise, which normalising blows up to
-        unit scale; the policy then drifts from uniform before it first finds the goal
-        (docs/reliability.md)."""
-        return n_envs == 1
+    def ppo_defaults(n_envs: int) -> dict[str, Any]:
+        """PPO settings that depend on the rollout of ``n_envs`` environments: with one the
+        paper's (SB3's per-minibatch advantage normalisation, entropy coefficient 0.01), with
+        several :data:`MULTI_ENV_PPO_KWARGS`."""
+        if n_envs == 1:
+            return {"normalize_advantage": True, "ent_coef": PAPER_PPO_KWARGS["ent_coef"]}
+        return dict(MULTI_ENV_PPO_KWARGS)
 
     def training_threads(self, precomputed_features: bool) -> int | None:
         """torch threads for the training process: 1 beside workers that compute the
@@ -140,9 +146,9 @@ def make_ppo(
 ) -> PPO:
     """PPO with the paper's settings and one of :data:`EXTRACTORS`.
 
-    With several environments the advantages are not normalised per minibatch (SB3 and the
-    paper do, with one): :attr:`Rollout.normalize_advantage`. Pass ``normalize_advantage``
-    to choose.
+    With several environments the advantages are not normalised per minibatch and the entropy
+    coefficient is 0.003 (the paper, with one: SB3's normalisation and 0.01):
+    :meth:`Rollout.ppo_defaults`. Pass ``normalize_advantage`` or ``ent_coef`` to choose.
 
     Args:
         env: image-observation VecEnv. With ``precompute_features`` it may also give the
@@ -202,7 +208,7 @@ def make_ppo(
     if online is not None and extractor != "hsfa-online":
         raise ValueError("online= is for the hsfa-online extractor")
     n_steps = ppo_kwargs.pop("n_steps", None) or Rollout(env.num_envs, workers=0).n_steps
-    ppo_kwargs.setdefault("normalize_advantage", Rollout.normalizes_advantage(env.num_envs))
+    ppo_kwargs = {**Rollout.ppo_defaults(env.num_envs), **ppo_kwargs}
     model = str(model) if isinstance(model, os.PathLike) else model
     policy_kwargs: dict[str, Any] = dict(optimizer_kwargs=dict(ADAM_KWARGS))
     algorithm: Callable[..., PPO] = PPO

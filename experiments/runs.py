@@ -423,11 +423,6 @@ def rollout_label(settings: dict[str, Any]) -> str:
     return "paper-exact" if (n_envs, n_steps) == (1, 128) else f"{n_envs}x{n_steps}"
 
 
-#: the variant of runs that normalised advantages where the default no longer does: every run
-#: of the default rollout from before that default changed
-ADVANTAGE_NORM = "advantage norm"
-
-
 def variant_label(settings: dict[str, Any]) -> str:
     """The agent settings of run.json that differ from their defaults, as a row label:
     "no alignment, fits at 20k" for an online hSFA, "slowness 0.1, head of 8" for NatureCNN
@@ -454,18 +449,20 @@ def variant_label(settings: dict[str, Any]) -> str:
     if isinstance(scale, (int, float)) and scale != 1.0:
         parts.append(f"features x{scale:g}")
     ppo = settings.get("ppo") if isinstance(settings.get("ppo"), dict) else {}
-    ent_coef = ppo.get("ent_coef", PAPER_PPO_KWARGS["ent_coef"])
-    if isinstance(ent_coef, (int, float)) and ent_coef != PAPER_PPO_KWARGS["ent_coef"]:
+    # recorded PPO settings without a key are from runs that had the paper's (and SB3's)
+    defaults = _rollout_defaults(settings)
+    ent_coef = ppo.get("ent_coef", PAPER_PPO_KWARGS["ent_coef"]) if ppo else None
+    if isinstance(ent_coef, (int, float)) and ent_coef != defaults["ent_coef"]:
         parts.append(f"entropy {ent_coef:g}")
     if settings.get("value_init") == "zero":
         parts.append("value head from zero")
     floor = ppo.get("advantage_floor")
     if isinstance(floor, (int, float)):
         parts.append(f"advantage floor {floor:g}")
-    else:  # recorded PPO settings without the flag are from runs that had SB3's, True
+    else:
         normalized = ppo.get("normalize_advantage", True) if ppo else None
-        if normalized is not None and normalized != _normalizes_by_default(settings):
-            parts.append(ADVANTAGE_NORM if normalized else "no advantage norm")
+        if normalized is not None and normalized != defaults["normalize_advantage"]:
+            parts.append("advantage norm" if normalized else "no advantage norm")
     coef = settings.get("slowness_coef")
     if isinstance(coef, (int, float)) and coef != DEFAULT_SLOWNESS_COEF:
         parts.append(f"slowness {coef:g}")
@@ -476,11 +473,11 @@ def variant_label(settings: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
-def _normalizes_by_default(settings: dict[str, Any]) -> bool:
-    """Whether a run's rollout normalises advantages by default (run.json's n_envs)."""
+def _rollout_defaults(settings: dict[str, Any]) -> dict[str, Any]:
+    """The PPO settings a run's rollout has by default (run.json's n_envs)."""
     from agents import Rollout
 
-    return Rollout.normalizes_advantage(settings.get("n_envs", 1))
+    return Rollout.ppo_defaults(settings.get("n_envs", 1))
 
 
 def _diagnostic(tag: str) -> bool:

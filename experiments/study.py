@@ -273,13 +273,11 @@ def _best_run(runs_root: Path, task: str, extractor: str, seeds: Sequence[int]) 
     Runs too short to have finished an episode have no such length; then the first seed's run
     is taken if it holds a model.
     """
-    from experiments.runs import ADVANTAGE_NORM, RunFiles, find_runs
+    from experiments.runs import RunFiles, find_runs
 
     runs, _ = find_runs(runs_root)
-    # the study's own runs: its seeds, default settings and rollout (or, from before the
-    # default changed, SB3's advantage normalisation)
-    own = {extractor, f"{extractor}, {ADVANTAGE_NORM}"}
-    candidates = [r for r in runs if r.env == task and r.agent in own and r.seed in seeds]
+    own = {run_name(task, extractor, seed) for seed in seeds}  # the study's runs, by name
+    candidates = [r for r in runs if r.path.name in own]
     if candidates:
         return min(candidates, key=lambda r: r.final).path
     first = runs_root / run_name(task, extractor, seeds[0])

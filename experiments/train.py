@@ -4,13 +4,13 @@
         --steps 1000000 --seed 0
 
 Uses the paper's PPO settings and update schedule: every update sees 128 fresh environment
-steps, 10 epochs of minibatches of 128, learning rate 2.5e-4, entropy coefficient 0.01, clip
-range 0.1, SB3's defaults otherwise (gamma 0.99, GAE lambda 0.95). By default the 128 steps
-come from 16 environments x 8 steps, stepped by 2 worker processes that render at the same
-time (with --precompute-features they compute the frozen features too), and the advantages
-are not normalised (--advantage-norm: SB3's normalisation, docs/reliability.md); --paper-exact
-is the paper's literal setting, one environment x 128 steps in this process, with SB3's
-normalisation. A run directory holds
+steps, 10 epochs of minibatches of 128, learning rate 2.5e-4, clip range 0.1, SB3's defaults
+otherwise (gamma 0.99, GAE lambda 0.95). By default the 128 steps come from 16 environments
+x 8 steps, stepped by 2 worker processes that render at the same time (with
+--precompute-features they compute the frozen features too), the advantages are not
+normalised and the entropy coefficient is 0.003 (--advantage-norm, --ent-coef;
+docs/reliability.md); --paper-exact is the paper's literal setting, one environment x 128
+steps in this process, with SB3's normalisation and 0.01. A run directory holds
 
     run.json          the run's settings (read by experiments.evaluate)
     checkpoint.zip    the training state, written atomically every --checkpoint-every steps
@@ -65,6 +65,7 @@ from agents import (
     DEFAULT_SLOWNESS_HEAD,
     DEFAULT_WINDOW,
     FITTED_EXTRACTORS,
+    MULTI_ENV_PPO_KWARGS,
     PAPER_PPO_KWARGS,
     AtomicCheckpoint,
     FeatureVecEnv,
@@ -184,8 +185,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--ent-coef",
         type=non_negative_float,
-        default=PAPER_PPO_KWARGS["ent_coef"],
-        help=f"PPO's entropy coefficient (default {PAPER_PPO_KWARGS['ent_coef']}, the paper's)",
+        default=None,
+        help=f"PPO's entropy coefficient (default {MULTI_ENV_PPO_KWARGS['ent_coef']}, "
+        f"{PAPER_PPO_KWARGS['ent_coef']} with --paper-exact as in the paper; a resumed run keeps "
+        "its own; docs/reliability.md)",
     )
     parser.add_argument(
         "--advantage-floor",
@@ -409,6 +412,21 @@ def _feature_wrap(args: argparse.Namespace, model: Path) -> Callable[[VecEnv], V
     )
 
 
+def _resolve_rollout_defaults(args: argparse.Namespace, saved: dict[str, Any] | None) -> None:
+    """Fill the PPO settings not given (None) from the rollout's defaults, or, resuming, from
+    the run's own ``saved`` PPO settings: runs from before they were recorded had SB3's
+    normalisation and the paper's entropy coefficient."""
+    if saved is None:
+        defaults = args.rollout.ppo_kwargs
+    else:
+        defaults = {"normalize_advantage": True, "ent_coef": PAPER_PPO_KWARGS["ent_coef"]}
+        defaults.update({k: saved[k] for k in defaults if k in saved})
+    if args.advantage_norm is None:
+        args.advantage_norm = defaults["normalize_advantage"]
+    if args.ent_coef is None:
+        args.ent_coef = defaults["ent_coef"]
+
+
 def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
     """ValueError unless the run in ``run`` was trained with the settings asked for now."""
     saved = run.read_settings()
@@ -550,16 +568,14 @@ def _train(
     if args.resume and latest is None and args.model is not None and not args.model.is_file():
         parser.error(f"nothing to resume in {run.root}, and no fitted model at {args.model}")
 
-    if args.advantage_norm is None and not resuming:
-        args.advantage_norm = args.rollout.normalize_advantage
     if resuming:
         try:
-            if args.advantage_norm is None:  # a resumed run keeps its own; older runs had SB3's
-                saved = run.read_settings().get("ppo", {})
-                args.advantage_norm = saved.get("normalize_advantage", True)
+            _resolve_rollout_defaults(args, run.read_settings().get("ppo", {}))
             _check_resumable(args, run)
         except ValueError as err:
             parser.error(str(err))
+    else:
+        _resolve_rollout_defaults(args, None)
     try:
         feature_model = run.feature_model if resuming else args.model
         env = make_env(

@@ -105,7 +105,7 @@ def test_feature_scale_ent_coef_and_advantage_norm_are_recorded_and_kept_on_resu
     assert "feature_scale=0.25, not 1.0" in capsys.readouterr().err
 
 
-def test_advantages_are_normalised_only_paper_exact_by_default_and_a_resume_keeps_its_own(
+def test_paper_exact_alone_normalises_advantages_by_default_and_a_resume_keeps_its_own(
     hsfa_file, tmp_path, capsys
 ):
     def train_(folder, *flags):
@@ -115,15 +115,18 @@ def test_advantages_are_normalised_only_paper_exact_by_default_and_a_resume_keep
         )  # fmt: skip
 
     default, paper = train_("default"), train_("paper", "--paper-exact")
-    assert default.read_settings()["ppo"]["normalize_advantage"] is False
-    assert paper.read_settings()["ppo"]["normalize_advantage"] is True
+    ppo = default.read_settings()["ppo"]
+    assert (ppo["normalize_advantage"], ppo["ent_coef"]) == (False, 0.003)
+    ppo = paper.read_settings()["ppo"]
+    assert (ppo["normalize_advantage"], ppo["ent_coef"]) == (True, 0.01)  # the paper's
     assert variant_label(default.read_settings()) == variant_label(paper.read_settings()) == ""
     # a run that normalised (as every run from before the default changed): resumed without
     # the flag, it still does
-    normed = train_("normed", "--advantage-norm")
-    assert variant_label(normed.read_settings()) == "advantage norm"
+    normed = train_("normed", "--advantage-norm", "--ent-coef", "0.01")
+    assert variant_label(normed.read_settings()) == "entropy 0.01, advantage norm"
     resumed = train_("normed", "--steps", "512", "--resume")
-    assert resumed.read_settings()["ppo"]["normalize_advantage"] is True
+    ppo = resumed.read_settings()["ppo"]
+    assert (ppo["normalize_advantage"], ppo["ent_coef"]) == (True, 0.01)
     with pytest.raises(SystemExit):  # but not told otherwise
         train_("normed", "--steps", "768", "--resume", "--no-advantage-norm")
     assert "normalize_advantage=True, not False" in capsys.readouterr().err

@@ -44,7 +44,8 @@ def runs(tmp_path: Path) -> Path:
     # a run under another name, identified by its run.json, resumed into a second event file
     odd = root / "my-pca-run"
     odd.mkdir(parents=True)
-    default_rollout = {"n_envs": 16, "ppo": {"n_steps": 8, "normalize_advantage": False}}
+    ppo = {"n_steps": 8, "normalize_advantage": False, "ent_coef": 0.003}
+    default_rollout = {"n_envs": 16, "ppo": ppo}
     (odd / "run.json").write_text(
         json.dumps(
             {"env": "MiniWorld-FourColoredRooms-v0", "extractor": "pca", "seed": 7}
@@ -314,7 +315,7 @@ def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: P
 
 
 def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
-    ppo = {"n_steps": 8, "normalize_advantage": False}
+    ppo = {"n_steps": 8, "normalize_advantage": False, "ent_coef": 0.003}
     base = {"env": "MiniWorld-StarMazeArm-v0", "seed": 0, "n_envs": 16, "ppo": ppo}
     online = {"refit_at": [80000], "window": 80000, "align": True}
     variants = {
@@ -335,7 +336,7 @@ def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
     table = report.results_table(find_runs(tmp_path)[0])
     rows = [line.split(" | ")[0].lstrip("| ") for line in table[2:]]
     assert rows[:6] == [
-        "NatureCNN, advantage norm", "hSFA online", "hSFA online, fits at 10k/40k",
+        "NatureCNN, entropy 0.01, advantage norm", "hSFA online", "hSFA online, fits at 10k/40k",
         "hSFA online, fits at 20k", "hSFA online, no alignment",
         "NatureCNN + slowness, slowness 0.1",
     ]  # fmt: skip
@@ -343,7 +344,7 @@ def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
         [str(tmp_path), "--extractors", "naturecnn-slow", "--out", str(tmp_path / "r.md")]
     )
     assert "NatureCNN + slowness, slowness 0.1" in text and "hSFA online" not in text
-    assert "NatureCNN, advantage norm" not in text
+    assert "NatureCNN, entropy 0.01" not in text
     (tmp_path / "warmup" / "curve.json").write_text("{}")  # another extractor's damage
     (tmp_path / "slow" / "curve.json").write_text("{}")
     runs_found, skipped = find_runs(tmp_path, extractors=["naturecnn-slow"])
