@@ -78,7 +78,8 @@ starmaze: $(STARMAZE_HSFA) | $(STAMP)  ## the paper's main run: hSFA + PPO on St
 
 # ---- the default rollout against --paper-exact: same hSFA, seeds and step budget -------------
 # Long (a default run took 5.6 min, a paper-exact one 12.4 min): PPO + hSFA on StarMazeArm
-# (each with its own default: the default rollout without advantage normalisation),
+# (each with its own PPO defaults: the default rollout without advantage normalisation and
+# with entropy 0.003, docs/reliability.md),
 # SCHEDULE_SEEDS each way,
 # evaluated, then tabled into docs/results.md's "schedule" section by experiments.report.
 SCHEDULE_STEPS ?= 300000

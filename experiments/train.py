@@ -416,11 +416,8 @@ def _resolve_rollout_defaults(args: argparse.Namespace, saved: dict[str, Any] | 
     """Fill the PPO settings not given (None) from the rollout's defaults, or, resuming, from
     the run's own ``saved`` PPO settings: runs from before they were recorded had SB3's
     normalisation and the paper's entropy coefficient."""
-    if saved is None:
-        defaults = args.rollout.ppo_kwargs
-    else:
-        defaults = {"normalize_advantage": True, "ent_coef": PAPER_PPO_KWARGS["ent_coef"]}
-        defaults.update({k: saved[k] for k in defaults if k in saved})
+    defaults = args.rollout.ppo_kwargs if saved is None else Rollout.paper_exact().ppo_kwargs
+    defaults.update({k: saved[k] for k in defaults if saved and k in saved})
     if args.advantage_norm is None:
         args.advantage_norm = defaults["normalize_advantage"]
     if args.ent_coef is None:
@@ -445,11 +442,7 @@ def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
     # runs from before these settings were recorded had the defaults
     saved.setdefault("feature_scale", 1.0)
     saved.setdefault("value_init", "orthogonal")
-    saved_ppo = {
-        "ent_coef": PAPER_PPO_KWARGS["ent_coef"],
-        "normalize_advantage": True,
-        "advantage_floor": None,
-    }
+    saved_ppo = {**Rollout.paper_exact().ppo_kwargs, "advantage_floor": None}
     saved_ppo.update(saved.get("ppo", {}))
     now_ppo = now["ppo"]
     tuned_ppo = ("ent_coef", "normalize_advantage", "advantage_floor")
