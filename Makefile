@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 TORCH_PIN := torch==2.13.0
 
-.PHONY: install test lint format bench bench-ppo clean help
+.PHONY: install test lint format bench bench-ppo bench-eval clean help
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -36,6 +36,9 @@ bench: $(STAMP)  ## hSFA fit/transform throughput beside sklearn-sfa and NatureC
 
 bench-ppo: $(STAMP)  ## PPO env steps/s: the default rollout against --paper-exact and the bare env
 	$(PY) -m experiments.bench_ppo
+
+bench-eval: $(STAMP)  ## evaluation time: SB3's one environment against 16 seeded ones (RUN=make starmaze's run)
+	$(PY) -m experiments.bench_eval $(RUN)
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

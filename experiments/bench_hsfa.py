@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import platform
 import resource
 import subprocess
 import sys
@@ -30,6 +29,7 @@ import numpy as np
 import torch
 
 from envs.dataset import read_dataset
+from experiments.machine import cpu_model
 from experiments.registry import PAPER_FRAMES
 from torch_sfa import HSFA, delta_values
 
@@ -266,7 +266,7 @@ def report(f: dict[str, float], args: argparse.Namespace) -> None:
         return fmt.format(f[key]) if key in f else "-"
 
     print(
-        f"\nmachine: {platform.processor() or platform.machine()}, "
+        f"\nmachine: {cpu_model()}, "
         f"{torch.get_num_threads()} torch threads, torch {torch.__version__}"
     )
     print("\n| measure | torch_sfa | sklearn-sfa 0.1.6 | ratio | NatureCNN | ratio |")

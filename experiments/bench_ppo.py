@@ -20,7 +20,6 @@ environment.
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import sys
 import tempfile
@@ -35,6 +34,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv, ImagePCA, Rollout, make_ppo
 from envs.collect import collect
+from experiments.machine import cpu_model
 from experiments.options import torch_device
 from experiments.registry import TASKS, default_model_path
 from experiments.vec_env import make_env
@@ -186,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> dict[tuple[str, str], float]:
     tmp.cleanup()
     median = {key: statistics.median(v) for key, v in rates.items()}
 
-    cpu = platform.processor() or platform.machine()
+    cpu = cpu_model()
     print(
         f"\n{args.env}, {args.steps} steps x {args.repeats} rounds, torch {torch.__version__}, "
         f"{cpu}, device {args.device}"

@@ -6,9 +6,14 @@
 RUN_OR_MODEL is a run directory of experiments.train (its latest saved model) or an SB3
 zip; a zip outside a run directory needs --env. A run's model.zip acts on raw observations
 whichever path trained it; a checkpoint of a --precompute-features run is given the run's
-features. The agent samples its actions as in
-training (the paper's numbers are training-time episode lengths); --deterministic takes the
-most likely action instead. Both policies play the same sequence of start states.
+features. The agent samples its actions as in training (the paper's numbers are
+training-time episode lengths); --deterministic takes the most likely action instead.
+
+Episode i is reset with seed --seed + i and samples its actions from a generator of the same
+seed, whichever of the --n-envs environments plays it (experiments.episodes), so the lengths
+do not depend on --n-envs, and both policies play the same start states. The random policy's
+lengths for an environment and seeds never change: they are kept in --random-cache and read
+back.
 """
 
 from __future__ import annotations
@@ -17,64 +22,25 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv, saved_online_hsfa
 from envs.base import ACTION_NAMES
+from experiments.episodes import Episodes, episode_env, play_episodes, random_baseline
 from experiments.options import random_seed, torch_device
 from experiments.registry import PAPER_TABLE, TASKS, short_name
-from experiments.runs import RunFiles, load_agent, resolve_agent
-from experiments.vec_env import make_env, task_ids
+from experiments.runs import EPISODE_SCHEME, RunFiles, load_agent, resolve_agent
+from experiments.vec_env import task_ids
 from torch_sfa.io import atomic_path
 
-__all__ = ["ActionCounter", "RandomPolicy", "episode_lengths", "main"]
+__all__ = ["RANDOM_CACHE", "evaluate", "main"]
 
-
-class RandomPolicy:
-    """Uniformly random actions, with SB3's ``predict`` signature."""
-
-    def __init__(self, env: VecEnv, seed: int = 0) -> None:
-        self.action_space, self.n_envs = env.action_space, env.num_envs
-        self.action_space.seed(seed)
-
-    def predict(self, observation: Any, *args: Any, **kwargs: Any) -> tuple[np.ndarray, None]:
-        return np.array([self.action_space.sample() for _ in range(self.n_envs)]), None
-
-
-class ActionCounter:
-    """A policy (anything with SB3's ``predict``) that counts the actions it chooses."""
-
-    def __init__(self, policy: Any, n_actions: int) -> None:
-        self.policy, self.counts = policy, np.zeros(n_actions, dtype=np.int64)
-
-    def predict(self, observation: Any, *args: Any, **kwargs: Any) -> tuple[np.ndarray, Any]:
-        actions, state = self.policy.predict(observation, *args, **kwargs)
-        self.counts += np.bincount(np.ravel(actions), minlength=len(self.counts))
-        return actions, state
-
-
-def episode_lengths(
-    policy: Any, env: VecEnv, episodes: int, deterministic: bool
-) -> tuple[np.ndarray, np.ndarray]:
-    """Lengths of ``episodes`` complete episodes of ``policy`` (anything with SB3's predict),
-    and how often it took each action, shape ``(env.action_space.n,)``: over those episodes'
-    steps with one environment (with several, SB3's evaluate_policy also steps those that have
-    played their share of the episodes)."""
-    counter = ActionCounter(policy, int(env.action_space.n))
-    _, lengths = evaluate_policy(
-        counter,
-        env,
-        n_eval_episodes=episodes,
-        deterministic=deterministic,
-        return_episode_rewards=True,
-        warn=False,
-    )
-    return np.asarray(lengths), counter.counts
+#: where the random policy's episode lengths are kept, per environment and seeds
+RANDOM_CACHE = Path("data/random_baselines")
 
 
 def _resolve(target: Path, env_id: str | None) -> tuple[Path, dict[str, Any], RunFiles | None]:
@@ -100,19 +66,76 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--env", default=None, help="gymnasium id (default: the run's)")
     parser.add_argument(
-        "--seed", type=random_seed, default=1000, help="seed of the evaluation episodes"
+        "--seed", type=random_seed, default=1000, help="episode i is seeded with SEED + i"
     )
     parser.add_argument("--deterministic", action="store_true", help="most likely actions")
     parser.add_argument("--no-random", action="store_true", help="skip the random baseline")
+    parser.add_argument(
+        "--n-envs", type=int, default=16, help="environments played at once (default 16)"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=2, help="processes that step them (0: this one)"
+    )
+    parser.add_argument(
+        "--random-cache",
+        type=Path,
+        default=RANDOM_CACHE,
+        help=f"folder of the random policy's kept episode lengths (default {RANDOM_CACHE})",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--device", type=torch_device, default="auto")
     return parser
+
+
+def _feature_wrap(
+    agent: Any, model_path: Path, settings: dict[str, Any], run: RunFiles | None, device: str
+) -> Any:
+    """For a checkpoint of a --precompute-features run, the FeatureVecEnv wrapper that gives
+    it the run's features; None for an agent on raw observations."""
+    if len(agent.observation_space.shape) != 1:
+        return None
+    if run is None:
+        raise ValueError(
+            f"{model_path} acts on precomputed features: evaluate it through its run "
+            "directory, or evaluate the run's model.zip"
+        )
+    # an online hSFA's checkpoint acts on the features of the hSFA saved beside it
+    if settings["extractor"] == "hsfa-online":
+        extractor, model = "hsfa", saved_online_hsfa(run.root, agent.num_timesteps)
+    else:
+        extractor, model = settings["extractor"], run.feature_model
+    return partial(
+        FeatureVecEnv, extractor_class=FITTED_EXTRACTORS[extractor], device=device, model=model
+    )
+
+
+def evaluate(
+    agent: Any,
+    env_id: str,
+    seeds: Sequence[int],
+    n_envs: int = 16,
+    workers: int = 2,
+    wrap: Any = None,
+    deterministic: bool = False,
+    progress: bool = False,
+) -> Episodes:
+    """The episodes of ``seeds`` played by ``agent`` in ``n_envs`` copies of ``env_id``
+    (:mod:`experiments.episodes`); ``wrap`` converts the observations (in the workers)."""
+    env: VecEnv = episode_env(env_id, seeds, n_envs, workers, wrap)
+    try:
+        return Episodes(*play_episodes(agent, env, seeds, deterministic, progress))
+    finally:
+        env.close()
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error("--episodes must be positive")
+    for flag, value, least in (("--episodes", args.episodes, 1), ("--n-envs", args.n_envs, 1)):
+        if value < least:
+            parser.error(f"{flag} must be positive, got {value}")
+    if args.workers < 0:
+        parser.error(f"--workers must be 0 or more, got {args.workers}")
     try:
         model_path, settings, run = _resolve(args.target, args.env)
         if settings["env"] not in task_ids():
@@ -120,62 +143,49 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 f"unknown env {settings['env']!r}; choose one of: {', '.join(task_ids())}"
             )
         agent = load_agent(model_path, device=args.device)
-        agent_env: VecEnv = make_env(settings["env"], seed=args.seed)
-        if len(agent.observation_space.shape) == 1:  # a checkpoint of a --precompute-features run
-            if run is None:
-                raise ValueError(
-                    f"{model_path} acts on precomputed features: evaluate it through its run "
-                    "directory, or evaluate the run's model.zip"
-                )
-            # an online hSFA's checkpoint acts on the features of the hSFA saved beside it
-            online = settings["extractor"] == "hsfa-online"
-            extractor = FITTED_EXTRACTORS["hsfa" if online else settings["extractor"]]
-            if online:
-                model = saved_online_hsfa(run.root, agent.num_timesteps)
-            else:
-                model = run.feature_model
-            agent_env = FeatureVecEnv(agent_env, extractor, device=args.device, model=model)
+        device = "cpu" if args.workers else args.device  # workers compute features on CPU
+        wrap = _feature_wrap(agent, model_path, settings, run, device)
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))
 
+    env_id, seeds = settings["env"], range(args.seed, args.seed + args.episodes)
     policy = "deterministic" if args.deterministic else "stochastic"
-    print(f"{settings['env']}: {args.episodes} episodes per policy, seed {args.seed}, {model_path}")
-    results = {"agent": episode_lengths(agent, agent_env, args.episodes, args.deterministic)}
-    if not args.no_random:
-        random_env = make_env(settings["env"], seed=args.seed)
-        results["random"] = episode_lengths(
-            RandomPolicy(random_env, args.seed), random_env, args.episodes, deterministic=False
+    print(f"{env_id}: {args.episodes} episodes per policy, seeds {args.seed}.., {model_path}")
+    progress = not args.no_progress
+    results = {
+        "agent": evaluate(
+            agent, env_id, seeds, args.n_envs, args.workers, wrap, args.deterministic, progress
         )
-        random_env.close()
-    agent_env.close()
-
-    actions = "".join(f"{name:>13}" for name in ACTION_NAMES)
-    print(f"{'policy':<22}{'mean':>8}{'min':>7}{'max':>7}   (episode length)   {actions}")
-    names = {"agent": f"agent ({policy})", "random": "random"}
+    }
     summary: dict[str, Any] = {
-        "env": settings["env"],
+        "env": env_id,
         "model": str(model_path),
         "episodes": args.episodes,
         "seed": args.seed,
         "policy": policy,
+        "scheme": EPISODE_SCHEME,
+        "n_envs": min(args.n_envs, args.episodes),
     }
-    for key, (lengths, counts) in results.items():
-        shares = counts / max(1, counts.sum())
+    if not args.no_random:
+        results["random"], cache = random_baseline(
+            env_id, args.seed, args.episodes, args.random_cache, args.n_envs
+        )
+        summary["random_cache"] = str(cache)
+
+    actions = "".join(f"{name:>13}" for name in ACTION_NAMES)
+    print(f"{'policy':<22}{'mean':>8}{'min':>7}{'max':>7}   (episode length)   {actions}")
+    names = {"agent": f"agent ({policy})", "random": "random"}
+    for key, episodes in results.items():
+        summary[key] = episodes.summary(ACTION_NAMES)
+        lengths, shares = episodes.lengths, summary[key]["actions"].values()
         print(
             f"{names[key]:<22}{lengths.mean():8.1f}{lengths.min():7d}{lengths.max():7d}"
             f"{'':22}" + "".join(f"{x:13.1%}" for x in shares)
         )
-        summary[key] = {
-            "mean": float(lengths.mean()),
-            "min": int(lengths.min()),
-            "max": int(lengths.max()),
-            "actions": dict(zip(ACTION_NAMES, np.round(shares, 4).tolist(), strict=True)),
-            "lengths": lengths.tolist(),
-        }
     if run is not None:
         with atomic_path(run.evaluation) as tmp:
             tmp.write_text(json.dumps(summary, indent=2) + "\n")
-        verdict = run_verdict(run, settings["env"], summary["agent"]["mean"])
+        verdict = run_verdict(run, env_id, summary["agent"]["mean"])
         if verdict:
             print(verdict)
     return summary

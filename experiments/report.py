@@ -45,6 +45,8 @@ from experiments.registry import (
 )
 from experiments.runs import (
     DEFAULT_ROLLOUT,
+    EPISODE_SCHEME,
+    SEQUENTIAL_SCHEME,
     TAG,
     Run,
     RunFiles,
@@ -243,7 +245,9 @@ def _evaluation(run: Run) -> str:
         return "–"
     try:
         saved = json.loads(path.read_text())
-        return f"{saved['agent']['mean']:.1f} ({saved['episodes']})"
+        scheme = saved.get("scheme", SEQUENTIAL_SCHEME)
+        other = "" if scheme == EPISODE_SCHEME else f", {scheme}"
+        return f"{saved['agent']['mean']:.1f} ({saved['episodes']}{other})"
     except (ValueError, KeyError, TypeError):
         return f"unreadable {path.name}"
 

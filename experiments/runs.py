@@ -38,6 +38,8 @@ __all__ = [
     "claim_file",
     "claim_run",
     "DEFAULT_ROLLOUT",
+    "EPISODE_SCHEME",
+    "SEQUENTIAL_SCHEME",
     "TAG",
     "analysis_summary",
     "Run",
@@ -57,6 +59,10 @@ TAG = "rollout/ep_len_mean"
 DIAGNOSTIC_POINTS = 500
 #: the rollout of experiments.train's default, 16 environments x 8 steps (agents.Rollout)
 DEFAULT_ROLLOUT = "16x8"
+#: evaluation.json's "scheme": episode i seeded by its index (experiments.episodes); a record
+#: without one was played by SB3's evaluate_policy in one environment, as one seeded stream
+EPISODE_SCHEME = "seeded-episodes"
+SEQUENTIAL_SCHEME = "one environment"
 
 
 def analysis_summary(folder: Path) -> Path:

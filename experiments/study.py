@@ -425,6 +425,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                         files.evaluation,
                         scale.episodes * expected_length(task_name, extractor) / RATES["evaluate"]
                         + STARTUP_S,
+                        cpus=TRAIN_CPUS,  # 16 environments in 2 worker processes
                         needs=(train_key,),
                         after=files.final,
                     )

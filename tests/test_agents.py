@@ -294,32 +294,16 @@ def test_vectorised_training_then_evaluation_beside_random(
     )
     assert PPO.load(run.checkpoint).n_envs == 2 and made == ["dummy"]  # --vec-env dummy
     assert PPO.load(run.checkpoint).n_steps == 64  # 2 x 64: the paper's 128 steps per update
-    summary = evaluate.main([str(run.root), "--episodes", "1"])
+    cache = tmp_path / "random"
+    summary = evaluate.main([str(run.root), "--episodes", "1", "--random-cache", str(cache)])
     out = capsys.readouterr().out
     assert "agent (stochastic)" in out and "random" in out
     for key in ("agent", "random"):
         assert 1 <= summary[key]["min"] <= summary[key]["mean"] <= summary[key]["max"] <= 1500
         assert list(summary[key]["actions"]) == ["turn left", "turn right", "move forward"]
     assert "move forward" in out and (run.root / "evaluation.json").is_file()
-
-
-def test_evaluation_counts_the_actions_of_every_step_it_played():
-    env = vec_env.make_env("MiniWorld-WallGapEmpty-v0", seed=3)  # 300-step episodes, no target
-    lengths, counts = evaluate.episode_lengths(evaluate.RandomPolicy(env, 3), env, 2, False)
-    env.close()
-    assert lengths.tolist() == [300, 300] and counts.sum() == 600
-    assert (abs(counts / 600 - 1 / 3) < 0.1).all()  # uniform over the three actions
-
-
-def test_action_counter_counts_what_the_policy_chose():
-    class Fixed:
-        def predict(self, observation, *args, **kwargs):
-            return np.array([2, 2, 0]), "state"
-
-    counter = evaluate.ActionCounter(Fixed(), n_actions=3)
-    assert counter.predict(None)[1] == "state"
-    counter.predict(None, deterministic=True)
-    assert counter.counts.tolist() == [2, 0, 4]
+    assert summary["scheme"] == "seeded-episodes" and summary["n_envs"] == 1
+    assert summary["random_cache"].startswith(str(cache))
 
 
 def test_bad_arguments_fail_with_a_clear_message(hsfa_file, tmp_path, capsys):

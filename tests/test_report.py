@@ -62,7 +62,10 @@ def runs(tmp_path: Path) -> Path:
     (exact / "tb").mkdir(parents=True)
     (exact / "run.json").write_text(json.dumps(settings | {"n_envs": 1, "ppo": {"n_steps": 128}}))
     _log(exact / "tb", *_curve(80.0))
+    # evaluated before episodes were seeded by their index: said in its row
     (exact / "evaluation.json").write_text(json.dumps({"episodes": 100, "agent": {"mean": 61.5}}))
+    seeded = {"episodes": 30, "agent": {"mean": 250.5}, "scheme": "seeded-episodes"}
+    (odd / "evaluation.json").write_text(json.dumps(seeded))
     # event files that cannot be attributed to a run, and a run that logged nothing yet
     _log(root / "scratch", np.array([1]), np.array([1.0]))
     SummaryWriter(str(root / "StarMazeArm_pca_s0" / "tb")).close()
@@ -95,8 +98,12 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     # the run listing names the resumed run with its last step and its training time: the
     # 10 s its first session logged before the purged steps and the second's 20 s, not the
     # pause between them
-    assert "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | partly | – |" in text
-    exact = "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | 61.5 (100) |"
+    odd = "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | partly | 250.5 (30) |"
+    assert odd in text
+    exact = (
+        "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | "
+        "61.5 (100, one environment) |"
+    )
     assert exact in text
     assert "Training time of these 13 runs: 28 min summed" in text
     assert "no rollout/ep_len_mean logged yet" in text and "scratch" in text
@@ -306,7 +313,7 @@ def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: P
     assert RunFiles(kept).trained_steps() == 1920
     text = report.main([str(kept.parent), "--out", str(tmp_path / "results.md")])
     # curve.json keeps the training time of the logs it was written from (14 x 10 s)
-    exact = "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | 61.5 (100) |"
+    exact = "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | 61.5 (100, "
     assert exact in text
     # a damaged record is named, not a traceback
     (kept / "curve.json").write_text('{"steps": [1, 2], "values": [3]}')

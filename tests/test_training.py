@@ -30,7 +30,8 @@ from agents import (
     make_ppo,
     pixel_agent,
 )
-from experiments import bench_ppo, train, vec_env
+from experiments import bench_eval, bench_ppo, train, vec_env
+from experiments.machine import cpu_model
 from experiments.runs import RunFiles
 
 ENV = "MiniWorld-StarMazeArm-v0"
@@ -310,6 +311,30 @@ def test_bench_ppo_measures_both_setups_and_their_ratio(hsfa_file, capsys):
     assert all(r > 0 for r in rates.values())
     out = capsys.readouterr().out
     assert "hsfa-fast: default / paper-exact = " in out and "16 envs x 8 steps, 2 workers" in out
+
+
+def test_bench_eval_times_the_old_and_new_evaluation_of_one_agent(hsfa_file, tmp_path, capsys):
+    run = tmp_path / "run"
+    flags = ["--steps", "128", "--n-envs", "2", "--vec-env", "dummy", "--no-progress"]
+    train.main(["--model", str(hsfa_file), "--precompute-features", *flags, "--run-dir", str(run)])
+    # seed 8: a short random episode (386 steps)
+    times = bench_eval.main([str(run), "--episodes", "1", "--seed", "8", "--n-envs", "1"])
+    plays = {f"{who}, {how}" for who in ("agent", "random") for how in ("old", "new")}
+    assert set(times) == plays | {"random, cached"} and all(t > 0 for t in times.values())
+    assert times["random, cached"] < times["random, new"] / 10  # read back, not replayed
+    out = capsys.readouterr().out
+    assert "agent: old / new wall time = " in out and "CPUs" in out
+    with pytest.raises(SystemExit):
+        bench_eval.main([str(tmp_path / "nothing")])
+    assert "train one first: make starmaze" in capsys.readouterr().err
+
+
+def test_cpu_model_names_the_processor_and_its_vector_extensions(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: AMD EPYC 7B13\nflags\t\t: fpu avx2\n")
+    assert cpu_model(info).startswith("AMD EPYC 7B13, no AVX-512, ")
+    info.write_text("model name\t: Intel(R) Xeon(R)\nflags\t: avx2 avx512f\n")
+    assert cpu_model(info).startswith("Intel(R) Xeon(R), AVX-512, ")
 
 
 def test_a_signal_during_a_checkpoint_takes_effect_once_both_files_are_written(tmp_path):

@@ -1,0 +1,100 @@
+"""experiments.episodes: evaluation episodes seeded by their index, played N at a time."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+
+from envs.baselines import random_episode_lengths
+from experiments import episodes
+from experiments.episodes import episode_env, play_episodes, random_baseline
+
+ENV = "MiniWorld-StarMazeArm-v0"
+
+
+def _play(agent, seeds, n_envs, workers=0, deterministic=False):
+    env = episode_env(ENV, seeds, n_envs=n_envs, workers=workers)
+    try:
+        return play_episodes(agent, env, seeds, deterministic=deterministic)
+    finally:
+        env.close()
+
+
+@pytest.fixture(scope="module")
+def agent():
+    """An untrained PPO on raw pixels: its episodes end at different steps (seeds 7, 8)."""
+    env = episode_env(ENV, [0], n_envs=1, workers=0)
+    yield PPO("MlpPolicy", env, seed=0, device="cpu")
+    env.close()
+
+
+def test_the_episodes_do_not_depend_on_how_many_environments_play_them(agent):
+    seeds = [7, 8, 1000]
+    one = _play(agent, seeds, n_envs=1)
+    # two environments in two worker processes: environment 0 plays seeds 7 and 1000
+    two = _play(agent, seeds, n_envs=2, workers=2)
+    assert one[0].tolist() == two[0].tolist() and one[1].tolist() == two[1].tolist()
+    assert one[1].sum() == one[0].sum()  # every step of every counted episode, no more
+    assert len(set(one[0].tolist())) > 1  # the episodes differ: the seeds reached them
+
+
+def test_actions_are_drawn_by_their_probabilities_or_the_most_likely():
+    probs = np.array([0.2, 0.5, 0.3])
+    rng = np.random.default_rng(0)
+    drawn = np.bincount([episodes._act(rng, probs, False) for _ in range(4000)], minlength=3)
+    assert np.abs(drawn / 4000 - probs).max() < 0.03
+    assert {episodes._act(rng, probs, True) for _ in range(10)} == {1}
+
+
+def test_other_seeds_give_other_episodes(agent):
+    assert _play(agent, [7, 8], 2)[0].tolist() != _play(agent, [17, 18], 2)[0].tolist()
+
+
+def test_the_random_policy_plays_the_episodes_of_envs_baselines():
+    seeds = [8, 5]
+    lengths, counts = _play(None, seeds, n_envs=2)
+    assert lengths.tolist() == random_episode_lengths(ENV, seeds).tolist()
+    assert counts.sum() == lengths.sum() and (abs(counts / counts.sum() - 1 / 3) < 0.1).all()
+
+
+def test_the_random_baseline_is_computed_once_and_read_back(tmp_path, monkeypatch):
+    first, path = random_baseline(ENV, 8, 1, tmp_path, n_envs=1)
+    assert path.parent == tmp_path and json.loads(path.read_text())["lengths"] == [386]
+
+    def no_play(*args, **kwargs):
+        raise AssertionError("the cached baseline should have been read")
+
+    monkeypatch.setattr(episodes, "play_episodes", no_play)
+    again, same = random_baseline(ENV, 8, 1, tmp_path, n_envs=1)
+    assert same == path and again.lengths.tolist() == first.lengths.tolist()
+    assert again.counts.tolist() == first.counts.tolist()
+    # a damaged file, or one of other environment code, is not read
+    path.write_text("{not json")
+    with pytest.raises(AssertionError, match="should have been read"):
+        random_baseline(ENV, 8, 1, tmp_path, n_envs=1)
+    monkeypatch.setattr(episodes, "_envs_version", lambda: "other")
+    with pytest.raises(AssertionError, match="should have been read"):
+        random_baseline(ENV, 8, 1, tmp_path, n_envs=1)
+
+
+def test_the_cache_file_is_rewritten_when_damaged(tmp_path):
+    _, path = random_baseline(ENV, 8, 1, tmp_path, n_envs=1)
+    path.write_text("{not json")
+    result, again = random_baseline(ENV, 8, 1, tmp_path, n_envs=1)
+    assert again == path and json.loads(path.read_text())["lengths"] == result.lengths.tolist()
+
+
+def test_a_constant_episode_length_counts_every_step():
+    seeds = [3, 4]
+    env = episode_env("MiniWorld-WallGapEmpty-v0", seeds, n_envs=2, workers=0)  # no target
+    lengths, counts = play_episodes(None, env, seeds)
+    env.close()
+    assert lengths.tolist() == [300, 300] and counts.sum() == 600
+
+
+def test_bad_sizes_are_refused():
+    with pytest.raises(ValueError, match="n_envs must be at least 1"):
+        episode_env(ENV, [1], n_envs=0)
