@@ -74,7 +74,7 @@ starmaze: $(STARMAZE_HSFA) | $(STAMP)  ## the paper's main run: hSFA + PPO on St
 	$(PY) -m experiments.train --env MiniWorld-StarMazeArm-v0 --extractor hsfa \
 		--model $(STARMAZE_HSFA) --steps $(STEPS) --seed $(SEED) --run-dir $(STARMAZE_RUN) \
 		--resume $(TRAIN_FLAGS)
-	$(PY) -m experiments.evaluate $(STARMAZE_RUN) --episodes $(EPISODES)
+	$(PY) -m experiments.evaluate $(STARMAZE_RUN) --episodes $(EPISODES) --overwrite
 	@echo "The agent: $(STARMAZE_RUN)/model.zip (PPO.load it; it acts on raw observations)"
 	@echo "TensorBoard logs: $(STARMAZE_RUN)/tb"
 	@echo "view them with:   $(VENV)/bin/tensorboard --logdir $(STARMAZE_RUN)/tb"
@@ -98,7 +98,7 @@ compare-schedules: $(STARMAZE_HSFA) | $(STAMP)  ## default rollout vs --paper-ex
 				--model $(STARMAZE_HSFA) --precompute-features --steps $(SCHEDULE_STEPS) \
 				--seed $$seed --run-dir $$run --resume --no-progress \
 				$$([ $$mode = paper-exact ] && echo --paper-exact) || exit 1; \
-			$(PY) -m experiments.evaluate $$run --episodes $(EPISODES) --no-random || exit 1; \
+			$(PY) -m experiments.evaluate $$run --episodes $(EPISODES) --no-random --overwrite || exit 1; \
 		done; \
 	done
 	$(PY) -m experiments.report $(SCHEDULE_DIR) --section schedule --out docs/results.md
@@ -133,7 +133,7 @@ reliability: $(STARMAZE_HSFA) | $(STAMP)  ## default settings on 10 new seeds x 
 		--threads 1 --run-dir $(RELIABILITY_DIR)/StarMazeArm_hsfa_s{}
 	for seed in $(RELIABILITY_SEEDS); do \
 		$(PY) -m experiments.evaluate $(RELIABILITY_DIR)/StarMazeArm_hsfa_s$$seed \
-			--episodes $(EPISODES) --no-random || exit 1; \
+			--episodes $(EPISODES) --no-random --overwrite || exit 1; \
 	done
 	$(PY) -m experiments.report $(RELIABILITY_DIR) --section reliability --out docs/results.md
 

@@ -33,7 +33,15 @@ from envs.base import ACTION_NAMES
 from experiments.episodes import Episodes, episode_env, play_episodes, random_baseline
 from experiments.options import random_seed, torch_device
 from experiments.registry import PAPER_TABLE, TASKS, short_name
-from experiments.runs import EPISODE_SCHEME, RunFiles, load_agent, resolve_agent
+from experiments.runs import (
+    EPISODE_SCHEME,
+    Claim,
+    ClaimedError,
+    RunFiles,
+    claim_run,
+    load_agent,
+    resolve_agent,
+)
 from experiments.vec_env import task_ids
 from torch_sfa.io import atomic_path
 
@@ -82,9 +90,39 @@ def build_parser() -> argparse.ArgumentParser:
         default=RANDOM_CACHE,
         help=f"folder of the random policy's kept episode lengths (default {RANDOM_CACHE})",
     )
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace the run's earlier evaluation.json"
+    )
+    parser.add_argument(
+        "--checkpoint",
+        action="store_true",
+        help="evaluate a run that is still training: its latest checkpoint",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--device", type=torch_device, default="auto")
     return parser
+
+
+def _claim(run: RunFiles, overwrite: bool, checkpoint: bool) -> Claim | None:
+    """The run's claim, held while it is evaluated so that no training changes its agent
+    meanwhile (None: a training holds it and ``checkpoint`` allows that). ValueError for an
+    evaluation.json that would be replaced without ``overwrite``, or a run in training."""
+    if run.evaluation.is_file() and not overwrite:
+        try:
+            saved = json.loads(run.evaluation.read_text())
+            what = f" ({saved['episodes']} episodes, seed {saved['seed']})"
+        except (ValueError, KeyError, TypeError):
+            what = ""
+        raise ValueError(f"{run.evaluation} exists{what}: pass --overwrite to replace it")
+    try:
+        return claim_run(run.root).acquire()
+    except ClaimedError as err:
+        if checkpoint:
+            return None
+        raise ValueError(
+            f"{err}. Its agent is not final: evaluate it when the training ends, or pass "
+            "--checkpoint to evaluate its latest checkpoint"
+        ) from None
 
 
 def _feature_wrap(
@@ -136,18 +174,44 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             parser.error(f"{flag} must be positive, got {value}")
     if args.workers < 0:
         parser.error(f"--workers must be 0 or more, got {args.workers}")
+    claim = None
     try:
         model_path, settings, run = _resolve(args.target, args.env)
         if settings["env"] not in task_ids():
             raise ValueError(
                 f"unknown env {settings['env']!r}; choose one of: {', '.join(task_ids())}"
             )
+        if run is not None:
+            claim = _claim(run, args.overwrite, args.checkpoint)
+            if args.target.is_dir() and claim is None:  # in training: its checkpoint
+                model_path = run.checkpoint
+            elif args.target.is_dir():  # its latest agent, now that no training can change it
+                model_path = run.latest_model() or model_path
         agent = load_agent(model_path, device=args.device)
         device = "cpu" if args.workers else args.device  # workers compute features on CPU
         wrap = _feature_wrap(agent, model_path, settings, run, device)
     except (ValueError, FileNotFoundError) as err:
+        if claim is not None:
+            claim.release()
         parser.error(str(err))
+    try:
+        return _evaluate_and_record(args, agent, model_path, settings, run, wrap)
+    except KeyboardInterrupt:
+        parser.exit(130, f"{parser.prog}: interrupted; nothing was written\n")
+    finally:
+        if claim is not None:
+            claim.release()
 
+
+def _evaluate_and_record(
+    args: argparse.Namespace,
+    agent: Any,
+    model_path: Path,
+    settings: dict[str, Any],
+    run: RunFiles | None,
+    wrap: Any,
+) -> dict[str, Any]:
+    """Play both policies, print the table, write evaluation.json into the run (if any)."""
     env_id, seeds = settings["env"], range(args.seed, args.seed + args.episodes)
     policy = "deterministic" if args.deterministic else "stochastic"
     print(f"{env_id}: {args.episodes} episodes per policy, seeds {args.seed}.., {model_path}")
@@ -165,6 +229,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "policy": policy,
         "scheme": EPISODE_SCHEME,
         "n_envs": min(args.n_envs, args.episodes),
+        "agent_file": model_path.name,
+        "agent_steps": int(agent.num_timesteps),
     }
     if not args.no_random:
         results["random"], cache = random_baseline(

@@ -247,6 +247,12 @@ def _evaluation(run: Run) -> str:
         saved = json.loads(path.read_text())
         scheme = saved.get("scheme", SEQUENTIAL_SCHEME)
         other = "" if scheme == EPISODE_SCHEME else f", {scheme}"
+        files = RunFiles(run.path)
+        steps = saved.get("agent_steps")
+        if saved.get("agent_file") == files.checkpoint.name and (
+            not files.final.is_file() or steps < files.trained_steps()
+        ):
+            other += f", checkpoint at step {steps:,}"  # evaluated while it trained
         return f"{saved['agent']['mean']:.1f} ({saved['episodes']}{other})"
     except (ValueError, KeyError, TypeError):
         return f"unreadable {path.name}"

@@ -419,6 +419,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                             "--episodes",
                             str(scale.episodes),
                             "--no-random",
+                            "--overwrite",  # one older than the agent is rerun
                             "--device",
                             "cpu",
                         ],  # fmt: skip

@@ -20,7 +20,7 @@ from agents import (
     make_ppo,
 )
 from experiments import evaluate, train, vec_env
-from experiments.runs import read_scalars
+from experiments.runs import claim_run, read_scalars
 from torch_sfa import HSFA, LayerConfig
 
 ENV = "MiniWorld-StarMazeArm-v0"
@@ -304,6 +304,27 @@ def test_vectorised_training_then_evaluation_beside_random(
     assert "move forward" in out and (run.root / "evaluation.json").is_file()
     assert summary["scheme"] == "seeded-episodes" and summary["n_envs"] == 1
     assert summary["random_cache"].startswith(str(cache))
+    assert (summary["agent_file"], summary["agent_steps"]) == ("model.zip", 256)
+
+
+def test_evaluation_neither_replaces_an_evaluation_nor_takes_a_checkpoint_for_final(
+    hsfa_file, tmp_path, capsys
+):
+    flags = ["--n-envs", "2", "--vec-env", "dummy", "--no-progress", "--precompute-features"]
+    run = train.main(["--model", str(hsfa_file), *flags, "--steps", "128",
+                      "--run-dir", str(tmp_path / "run")])  # fmt: skip
+    one = [str(run.root), "--episodes", "1", "--no-random", "--seed", "7"]
+    evaluate.main(one)
+    with pytest.raises(SystemExit):
+        evaluate.main(one)
+    err = capsys.readouterr().err
+    assert "evaluation.json exists (1 episodes, seed 7): pass --overwrite to replace it" in err
+    with claim_run(run.root):  # as a training of the run holds it
+        with pytest.raises(SystemExit):
+            evaluate.main([*one, "--overwrite"])
+        assert "pass --checkpoint to evaluate its latest checkpoint" in capsys.readouterr().err
+        summary = evaluate.main([*one, "--overwrite", "--checkpoint"])
+    assert (summary["agent_file"], summary["agent_steps"]) == ("checkpoint.zip", 128)
 
 
 def test_bad_arguments_fail_with_a_clear_message(hsfa_file, tmp_path, capsys):

@@ -65,6 +65,7 @@ def runs(tmp_path: Path) -> Path:
     # evaluated before episodes were seeded by their index: said in its row
     (exact / "evaluation.json").write_text(json.dumps({"episodes": 100, "agent": {"mean": 61.5}}))
     seeded = {"episodes": 30, "agent": {"mean": 250.5}, "scheme": "seeded-episodes"}
+    seeded |= {"agent_file": "checkpoint.zip", "agent_steps": 640}  # evaluated in training
     (odd / "evaluation.json").write_text(json.dumps(seeded))
     # event files that cannot be attributed to a run, and a run that logged nothing yet
     _log(root / "scratch", np.array([1]), np.array([1.0]))
@@ -98,7 +99,10 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     # the run listing names the resumed run with its last step and its training time: the
     # 10 s its first session logged before the purged steps and the second's 20 s, not the
     # pause between them
-    odd = "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | partly | 250.5 (30) |"
+    odd = (
+        "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | partly | 250.5 (30, checkpoint "
+    )
+    odd += "at step 640) |"
     assert odd in text
     exact = (
         "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | "
