@@ -30,7 +30,7 @@ from agents import (
     make_ppo,
     pixel_agent,
 )
-from experiments import bench_eval, bench_ppo, train, vec_env
+from experiments import bench_eval, bench_ppo, profile_summary, train, vec_env
 from experiments.machine import cpu_model
 from experiments.runs import RunFiles
 
@@ -327,6 +327,28 @@ def test_bench_eval_times_the_old_and_new_evaluation_of_one_agent(hsfa_file, tmp
     with pytest.raises(SystemExit):
         bench_eval.main([str(tmp_path / "nothing")])
     assert "train one first: make starmaze" in capsys.readouterr().err
+
+
+def test_profile_summary_sorts_py_spy_samples_by_activity(tmp_path, capsys):
+    raw = tmp_path / "train.txt"
+    worker = 'process 2:"python -c forkserver";_serve (worker_env.py:73)'
+    raw.write_text(
+        f"{worker};step (base_vec_env.py:1);render_obs (miniworld.py:9) 6\n"
+        f"{worker};step (x.py:1);FeatureVecEnv.features (feature_env.py:71) 3\n"
+        'process 1:"python -m experiments.train --steps 9";learn (a.py:1);PPO.train (ppo.py:2) 1\n'
+        "garbage line\n"
+    )
+    samples = profile_summary.main([str(raw)])
+    assert samples == {
+        "worker: rendering": 6,
+        "worker: hSFA features, other": 3,
+        "trainer: PPO update": 1,
+    }  # the command line's "--steps" is not a step
+    assert "| worker: rendering | 60.0% |" in capsys.readouterr().out
+    raw.write_text("")
+    with pytest.raises(SystemExit):
+        profile_summary.main([str(raw)])
+    assert "holds no py-spy samples" in capsys.readouterr().err
 
 
 def test_cpu_model_names_the_processor_and_its_vector_extensions(tmp_path):
