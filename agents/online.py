@@ -16,7 +16,6 @@ see docs/agents.md for the options that were measured.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import zipfile
@@ -31,7 +30,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from torch_sfa import HSFA, VideoWindow, orthogonal_alignment
-from torch_sfa.io import atomic_path
+from torch_sfa.io import atomic_path, file_sha256
 
 from .extractors import HSFAExtractor
 
@@ -219,7 +218,7 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
             self.hsfa.save(folder / "online_hsfa.pt")
         # written last, naming what the files before it hold: load_state checks they match
         meta = {
-            "hsfa_sha256": None if self.hsfa is None else _sha256(folder / "online_hsfa.pt"),
+            "hsfa_sha256": None if self.hsfa is None else file_sha256(folder / "online_hsfa.pt"),
             "steps": self.steps,
             "refit_at": self.refit_at,
             "align": self.align,
@@ -239,7 +238,7 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
             saved_plan = (list(meta["refit_at"]), meta["align"])
             if refits:
                 hsfa_path = folder / "online_hsfa.pt"
-                if _sha256(hsfa_path) != meta["hsfa_sha256"]:
+                if file_sha256(hsfa_path) != meta["hsfa_sha256"]:
                     raise ValueError(f"{hsfa_path} is not the hSFA that online.json names")
                 network = HSFA.load(hsfa_path, map_location=self.device)
             window = None
@@ -268,14 +267,6 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
             ).to(self.device)
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def saved_online_hsfa(folder: Path, steps: int) -> Path:
     """The hSFA file that :meth:`OnlineHSFAVecEnv.save_state` wrote into ``folder`` beside
     a checkpoint of step ``steps``; ValueError, naming the problem, if it is from another
@@ -297,7 +288,7 @@ def saved_online_hsfa(folder: Path, steps: int) -> Path:
             "saw zeros): train the run further"
         )
     path = folder / "online_hsfa.pt"
-    if not path.is_file() or _sha256(path) != digest:
+    if not path.is_file() or file_sha256(path) != digest:
         raise ValueError(f"{path} is missing or not the hSFA that {meta_path} names")
     return path
 

@@ -333,7 +333,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         if network in FITTED:
             path = args.model
             if path.is_dir() and RunFiles(path).feature_model.is_file():  # a run's hSFA
-                path = RunFiles(path).feature_model
+                path = RunFiles(path).checked_feature_model()
             model = fitted_model(network, path).to(args.device)
             if getattr(model, "finetune_result", None) is not None:
                 model_info["finetuned"] = model.finetune_result.summary()

@@ -83,7 +83,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             parser.error(f"cannot play the run's agent ({err}); pass --episodes 0")
         playback = play(agent, settings["env"], args.episodes, args.seed)
         report["agent"] = _print_playback(playback, args)
-        report["features"] = _print_features(run, settings, playback, args.data)
+        try:
+            report["features"] = _print_features(run, settings, playback, args.data)
+        except ValueError as err:  # a feature model that is not the run's
+            parser.error(str(err))
     if not args.no_plot:
         path = args.plot or run.root / "diagnosis.png"
         _plot(curve, playback, settings["env"], path)
@@ -135,7 +138,7 @@ def _print_features(
     from envs.dataset import read_dataset
     from torch_sfa import HSFA
 
-    model = HSFA.load(run.feature_model)
+    model = HSFA.load(run.checked_feature_model())
     agent = clip_share(model, playback.frames)
     result = {"agent_frames": float(agent.mean())}
     layout = layout_of(settings["env"])

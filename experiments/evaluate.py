@@ -141,7 +141,7 @@ def _feature_wrap(
     if settings["extractor"] == "hsfa-online":
         extractor, model = "hsfa", saved_online_hsfa(run.root, agent.num_timesteps)
     else:
-        extractor, model = settings["extractor"], run.feature_model
+        extractor, model = settings["extractor"], run.checked_feature_model()
     return partial(
         FeatureVecEnv, extractor_class=FITTED_EXTRACTORS[extractor], device=device, model=model
     )

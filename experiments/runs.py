@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from experiments.registry import parse_run_name, run_name, short_name
-from torch_sfa.io import atomic_path
+from torch_sfa.io import atomic_path, file_sha256
 
 __all__ = [
     "Claim",
@@ -99,6 +99,24 @@ class RunFiles:
     @property
     def feature_model(self) -> Path:
         return self.root / "feature_model.pt"
+
+    def checked_feature_model(self) -> Path:
+        """:attr:`feature_model`, checked against the SHA-256 that run.json recorded when the
+        run began (runs from before it was recorded are not checked). FileNotFoundError if it
+        is missing; ValueError, naming both digests, if it is another file."""
+        if not self.feature_model.is_file():
+            raise FileNotFoundError(f"{self.feature_model} is missing: the run's features need it")
+        recorded = self.read_settings().get("feature_model_sha256")
+        if recorded is None:
+            return self.feature_model
+        found = file_sha256(self.feature_model)
+        if found != recorded:
+            raise ValueError(
+                f"{self.feature_model} is not the model this run was trained on (sha256 "
+                f"{found[:12]}..., run.json records {recorded[:12]}...): put the run's own model "
+                "back, or train a new run on this one"
+            )
+        return self.feature_model
 
     @property
     def evaluation(self) -> Path:

@@ -21,8 +21,9 @@ steps in this process, with SB3's normalisation and 0.01. A run directory holds
     curve.json        the episode-length curve and the step count, written at the end: what
                       experiments.report needs when the agent and logs are not kept
     monitor/          per-episode lengths and rewards (SB3 Monitor csv)
-    feature_model.pt  with --precompute-features: the fitted model the features come from
-                      (hsfa-online: the last online hSFA)
+    feature_model.pt  with --precompute-features: the fitted model the features come from,
+                      its SHA-256 in run.json (resume, evaluate, analyze and diagnose refuse
+                      another file); hsfa-online: the last online hSFA
     online.json, online_hsfa.pt, online_window.npz
                       hsfa-online: the online hSFA's state at the last checkpoint (the
                       window only while fits remain)
@@ -103,7 +104,7 @@ from experiments.runs import (
 )
 from experiments.vec_env import VEC_ENVS, make_env, task_ids
 from torch_sfa import HSFA
-from torch_sfa.io import atomic_path
+from torch_sfa.io import atomic_path, file_sha256
 
 __all__ = ["main"]
 
@@ -570,7 +571,8 @@ def _train(
     else:
         _resolve_rollout_defaults(args, None)
     try:
-        feature_model = run.feature_model if resuming else args.model
+        checked = resuming and args.precompute_features
+        feature_model = run.checked_feature_model() if checked else args.model
         env = make_env(
             args.env,
             args.rollout.n_envs,
@@ -630,7 +632,10 @@ def _train(
             if args.precompute_features:
                 with atomic_path(run.feature_model) as tmp:
                     shutil.copyfile(args.model, tmp)
-            run.write_settings(_settings(args))
+            settings = _settings(args)
+            if args.precompute_features:
+                settings["feature_model_sha256"] = file_sha256(run.feature_model)
+            run.write_settings(settings)
             if run.tensorboard.is_dir():  # a run stopped before its first checkpoint
                 _purge_logs_after(run.tensorboard, -1)
     except (ValueError, FileNotFoundError, TypeError) as err:

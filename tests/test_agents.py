@@ -22,6 +22,7 @@ from agents import (
 from experiments import evaluate, train, vec_env
 from experiments.runs import claim_run, read_scalars
 from torch_sfa import HSFA, LayerConfig
+from torch_sfa.io import file_sha256
 
 ENV = "MiniWorld-StarMazeArm-v0"
 SMALL_PPO = dict(n_steps=64, batch_size=64, n_epochs=2)  # few, short updates: a quick test
@@ -325,6 +326,25 @@ def test_evaluation_neither_replaces_an_evaluation_nor_takes_a_checkpoint_for_fi
         assert "pass --checkpoint to evaluate its latest checkpoint" in capsys.readouterr().err
         summary = evaluate.main([*one, "--overwrite", "--checkpoint"])
     assert (summary["agent_file"], summary["agent_steps"]) == ("checkpoint.zip", 128)
+
+
+def test_a_run_refuses_a_feature_model_that_is_not_its_own(hsfa_file, tmp_path, capsys):
+    flags = ["--n-envs", "2", "--vec-env", "dummy", "--no-progress", "--precompute-features"]
+    args = ["--model", str(hsfa_file), *flags, "--run-dir", str(tmp_path / "run")]
+    run = train.main([*args, "--steps", "128"])
+    recorded = run.read_settings()["feature_model_sha256"]
+    assert recorded == file_sha256(run.feature_model) == file_sha256(hsfa_file)
+    other = HSFA.load(hsfa_file)  # the same shape, other weights
+    with torch.no_grad():
+        other.layers[0].reduce.weight.mul_(1.01)
+    other.save(run.feature_model)
+    message = "feature_model.pt is not the model this run was trained on (sha256 "
+    with pytest.raises(SystemExit):
+        evaluate.main([str(run.checkpoint), "--episodes", "1", "--no-random"])
+    assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.main([*args, "--steps", "256", "--resume"])
+    assert message in capsys.readouterr().err
 
 
 def test_bad_arguments_fail_with_a_clear_message(hsfa_file, tmp_path, capsys):

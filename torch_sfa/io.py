@@ -17,6 +17,7 @@ __all__ = [
     "ModelFileError",
     "atomic_path",
     "checksum",
+    "file_sha256",
     "load_model",
     "load_module",
     "save_model",
@@ -62,6 +63,15 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 of a file's bytes (hex), read in blocks of 1 MiB."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def checksum(config: dict, state: dict[str, torch.Tensor]) -> str:
