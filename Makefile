@@ -65,10 +65,10 @@ $(STARMAZE_DATA): | $(STAMP)
 	$(PY) -m envs.collect --env MiniWorld-StarMaze-v0 --steps $(FRAMES) --seed 0 --out $@
 
 $(STARMAZE_HSFA): $(STARMAZE_DATA) | $(STAMP)
-	$(PY) -m experiments.fit_hsfa --data $< --out $@
+	$(PY) -m experiments.fit_hsfa --data $< --out $@ --overwrite
 
 models/starmaze_pca.pt: $(STARMAZE_DATA) | $(STAMP)
-	$(PY) -m experiments.fit_pca --data $< --out $@
+	$(PY) -m experiments.fit_pca --data $< --out $@ --overwrite
 
 starmaze: $(STARMAZE_HSFA) | $(STAMP)  ## the paper's main run: hSFA + PPO on StarMazeArm (STEPS=1000000)
 	$(PY) -m experiments.train --env MiniWorld-StarMazeArm-v0 --extractor hsfa \

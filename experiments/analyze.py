@@ -54,9 +54,8 @@ from experiments.features import (
 )
 from experiments.options import non_negative_int, output_folder, positive_int, torch_device
 from experiments.registry import EXTRACTORS, FITTED, layout_of
-from experiments.runs import RunFiles, analysis_summary
+from experiments.runs import RunFiles, analysis_summary, atomic_folder, writing
 from torch_sfa import HSFA, delta_values, whitened_slowness
-from torch_sfa.io import atomic_path
 
 __all__ = ["analyze", "heading_by_layer", "main"]
 
@@ -222,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", required=True, type=output_folder, help="folder for figures and summary"
     )
     parser.add_argument(
+        "--overwrite", action="store_true", help="replace an earlier analysis in --out"
+    )
+    parser.add_argument(
         "--env",
         default=None,
         help="gymnasium id of the layout for the top view (default: from the --data file name, "
@@ -347,6 +349,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                     f"{args.model} has a {found} features extractor, not {args.extractor}"
                     + (f"; pass --extractor {found.lower()}" if found.lower() in EXTRACTORS else "")
                 )
+        if args.out.is_dir() and any(args.out.iterdir()) and not args.overwrite:
+            raise ValueError(
+                f"{args.out} holds an earlier analysis: pass --overwrite to replace it"
+            )
         features = compute_features(
             extract, test_set.observations, args.batch_size, args.device, desc=args.extractor
         )
@@ -372,38 +378,35 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     name = EXTRACTORS[args.extractor].title
     if layout is not None:
         name += f", {layout.title}"
-    try:
+    with writing(args.out, parser), atomic_folder(args.out) as folder:
         results = analyze(
             features,
             test_set,
-            args.out,
+            folder,
             _top_view(env_id, test_set.positions),
             name,
             heading_feature=args.heading_feature,
             knn_neighbors=args.knn_neighbors,
         )
-    except ValueError as err:
-        parser.error(str(err))
-    summary = {
-        "extractor": args.extractor,
-        **model_info,
-        "data": str(args.data),
-        "env": env_id,
-        "layout": None if layout is None else layout.name,
-        **results,
-        **extra,
-        "seconds": {"features": round(computed, 1), "total": round(time.perf_counter() - began, 1)},
-    }
-    with atomic_path(args.out / "features.npz") as tmp:
+        seconds = {"features": round(computed, 1), "total": round(time.perf_counter() - began, 1)}
+        summary = {
+            "extractor": args.extractor,
+            **model_info,
+            "data": str(args.data),
+            "env": env_id,
+            "layout": None if layout is None else layout.name,
+            **results,
+            **extra,
+            "seconds": seconds,
+        }
         np.savez(
-            tmp,
+            folder / "features.npz",
             features=features.astype(np.float32),
             positions=test_set.positions,
             headings=test_set.headings,
             episode_starts=test_set.episode_starts,
         )
-    with atomic_path(analysis_summary(args.out)) as tmp:
-        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+        analysis_summary(folder).write_text(json.dumps(summary, indent=2) + "\n")
     print_summary(summary)
     print(f"wrote {args.out}/summary.json and figures in {summary['seconds']['total']:.0f} s")
     return summary

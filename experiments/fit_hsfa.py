@@ -54,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--out", required=True, type=output_file, help="where to save the fitted model (.pt)"
     )
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     parser.add_argument(
         "--frames", type=positive_int, default=None, help="use only the first N frames"
     )
@@ -92,6 +93,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if Path(args.out).resolve() == Path(args.data).resolve():
         parser.error(f"--out {args.out} is the data file: write the model elsewhere")
+    if Path(args.out).exists() and not args.overwrite:  # before the data is read
+        parser.error(f"{args.out} exists: pass --overwrite to replace it")
     if args.turn_weight is not None and not valid_turn_weight(args.turn_weight):
         parser.error(f"--turn-weight must be a positive number, got {args.turn_weight}")
     if args.init is not None and not args.finetune:
@@ -126,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     frames, starts = walk.observations, walk.episode_starts
     device = resolve_device(args.device)
     model = model.to(device)
-    with writing(Path(args.out), parser):  # a second fit to --out is refused
+    with writing(Path(args.out), parser, replace=args.overwrite):  # one fit at a time
         if args.init is None:
             # with --finetune the fit leaves out the frames that fine-tuning holds out
             cut = held_out_start(len(frames)) if args.finetune else len(frames)

@@ -28,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--out", required=True, type=output_file, help="where to save the fitted model (.pt)"
     )
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     parser.add_argument(
         "--frames", type=positive_int, default=None, help="use only the first N frames"
     )
@@ -43,6 +44,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if Path(args.out).resolve() == Path(args.data).resolve():
         parser.error(f"--out {args.out} is the data file: write the model elsewhere")
+    if Path(args.out).exists() and not args.overwrite:  # before the data is read
+        parser.error(f"{args.out} exists: pass --overwrite to replace it")
     try:
         walk = read_dataset(args.data, args.frames, fields=("observations",))
         device = resolve_device(args.device)
@@ -50,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     frames = walk.observations
-    with writing(Path(args.out), parser):  # a second fit to --out is refused
+    with writing(Path(args.out), parser, replace=args.overwrite):  # one fit at a time
         start = time.perf_counter()
         model.fit(frames)
         seconds = time.perf_counter() - start

@@ -17,8 +17,10 @@ import json
 import logging
 import os
 import shlex
+import shutil
 import socket
 import sys
+import tempfile
 import time
 import zipfile
 from collections.abc import Callable, Collection, Iterator
@@ -37,6 +39,7 @@ __all__ = [
     "ClaimedError",
     "claim_file",
     "claim_run",
+    "atomic_folder",
     "DEFAULT_ROLLOUT",
     "EPISODE_SCHEME",
     "SEQUENTIAL_SCHEME",
@@ -362,11 +365,15 @@ def claim_file(path: Path) -> Claim:
 
 
 @contextmanager
-def writing(out: Path, parser: argparse.ArgumentParser) -> Iterator[None]:
+def writing(
+    out: Path, parser: argparse.ArgumentParser, replace: bool | None = None
+) -> Iterator[None]:
     """Hold the claim on ``out`` while the body makes it, for a command's output file.
 
-    A claim held by another process, a place that cannot be written, or a ValueError from the
-    body end the command with ``parser.error`` (one line naming the problem).
+    A claim held by another process, a place that cannot be written, an existing ``out``
+    when ``replace`` is False (the command's ``--overwrite`` was not given; None: the body
+    updates ``out`` in place), or a ValueError from the body end the command with
+    ``parser.error`` (one line naming the problem).
     """
     try:
         claim = claim_file(out).acquire()
@@ -374,6 +381,9 @@ def writing(out: Path, parser: argparse.ArgumentParser) -> Iterator[None]:
         parser.error(str(err))
     except OSError as err:
         parser.error(f"cannot write {out}: {err}")
+    if replace is False and out.exists():
+        claim.release()
+        parser.error(f"{out} exists: pass --overwrite to replace it")
     try:
         yield
     except ValueError as err:
@@ -390,6 +400,28 @@ def writing(out: Path, parser: argparse.ArgumentParser) -> Iterator[None]:
         )
     finally:
         claim.release()
+
+
+@contextmanager
+def atomic_folder(out: Path) -> Iterator[Path]:
+    """A fresh sibling folder to fill, renamed to ``out`` when the body succeeds (an earlier
+    ``out`` is moved aside first and then removed) and removed when it fails or is killed by
+    a signal Python sees, so ``out`` holds the old result or the new one, never a mix."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+        os.replace(out, old / out.name)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def default_run_dir(env_id: str, extractor: str, seed: int, root: Path = Path("runs")) -> Path:

@@ -238,7 +238,7 @@ def test_a_trained_agents_cnn_features_are_read_from_its_run(tmp_path):
         agent_features_extractor(run)
 
 
-def test_the_command_line_analyses_a_fitted_pca(tmp_path, capsys):
+def test_the_command_line_analyses_a_fitted_pca(tmp_path, capsys, monkeypatch):
     from agents import ImagePCA
 
     n = 400
@@ -274,6 +274,25 @@ def test_the_command_line_analyses_a_fitted_pca(tmp_path, capsys):
         analysis.main(["--extractor", "hsfa", "--model", str(tmp_path / "missing.pt"),
                        "--data", str(data), "--out", str(out)])  # fmt: skip
     assert "fit one with" in capsys.readouterr().err
+    # an earlier analysis is replaced only with --overwrite, and only whole
+    argv = ["--extractor", "pca", "--model", str(model), "--data", str(data), "--out", str(out)]
+    with pytest.raises(SystemExit):
+        analysis.main(argv)
+    assert "holds an earlier analysis: pass --overwrite" in capsys.readouterr().err
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def killed(*args, **kwargs):
+        (args[2] / "feature_maps.png").write_bytes(b"half of a new analysis")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(analysis, "analyze", killed)
+    with pytest.raises(SystemExit) as stopped:
+        analysis.main([*argv, "--overwrite"])
+    assert stopped.value.code == 130
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".report")) == [
+        ".report.claim"
+    ]  # no half-written folder left beside it
 
 
 def test_per_layer_heading_of_an_hsfa_ends_in_the_features_read_out(tmp_path, capsys):

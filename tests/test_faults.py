@@ -437,6 +437,8 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.fit_hsfa", ["--data", "walk.npz", "--device", "cuda:7", "--out", "m.pt"], "CUDA"),
     ("experiments.fit_pca", ["--data", "walk.npz", "--components", "0", "--out", "m.pt"], "--com"),
     ("experiments.fit_pca", ["--data", "text.npz", "--out", "m.pt"], "not an .npz data file"),
+    ("experiments.fit_hsfa", ["--data", "walk.npz", "--out", "old.pt"], "old.pt exists: pass --ov"),
+    ("experiments.fit_pca", ["--data", "walk.npz", "--out", "old.pt"], "old.pt exists: pass --ov"),
     ("experiments.fit_pca", ["--data", "walk.npz", "--components", "99", "--out", "m.pt"], "PCA o"),
     ("experiments.train", ["--extractor", "nope"], "invalid choice: 'nope'"),
     ("experiments.train", ["--n-envs", "3"], "does not divide the rollout"),
@@ -502,6 +504,7 @@ def bad_files(tmp_path, monkeypatch):
     starts = np.eye(1, 50, dtype=bool)[0]
     np.savez(tmp_path / "walk.npz", observations=frames, episode_starts=starts,
              positions=np.zeros((50, 2)), headings=np.zeros(50))  # fmt: skip
+    (tmp_path / "old.pt").write_bytes(b"an earlier fit")
     (tmp_path / "emptyrun").mkdir()
     (tmp_path / "badrun").mkdir()
     (tmp_path / "badrun" / "model.zip").write_bytes(b"")
