@@ -87,6 +87,21 @@ def _group(runs: Iterable[Run]) -> dict[tuple[str, str], list[Run]]:
     return groups
 
 
+def distinct_seeds(runs: Iterable[Run]) -> tuple[list[Run], list[str]]:
+    """``runs`` with one run per (task, agent, seed), the first met, and a line naming each
+    run left out: two runs of one seed are one seed twice, not two seeds."""
+    kept: dict[tuple[str, str, int], Run] = {}
+    repeated = []
+    for run in runs:
+        first = kept.setdefault((run.env, run.agent, run.seed), run)
+        if first is not run:
+            repeated.append(
+                f"{run.path}: {run.env} {agent_name(run.agent)} seed {run.seed} again (counted "
+                f"once, as {first.path}); give it another --seed, or report the folders apart"
+            )
+    return list(kept.values()), repeated
+
+
 def _columns(runs: Sequence[Run]) -> list[str]:
     """The tasks that runs were trained on, in the paper's order, then any others."""
     envs = {r.env for r in runs}
@@ -705,6 +720,8 @@ def main(argv: Sequence[str] | None = None) -> str:
             else:
                 skipped.append(f"{run.path}: at step {int(run.steps[-1]):,} of {least:,}")
         skipped += passed_over
+    runs, repeated = distinct_seeds(runs)
+    skipped += repeated
     folders = ", ".join(map(str, args.runs))
     if not runs and args.analyses is None:
         reasons = "".join(f"; {line}" for line in skipped)

@@ -639,6 +639,28 @@ def _identify(run_dir: Path) -> tuple[str, str, int, str, str] | None:
     return None if parsed is None else (*parsed, "", "")
 
 
+def _kept_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """A run's curve.json: steps, values and training seconds (None in curve.json files
+    from before it was kept)."""
+    curve = RunFiles(run_dir).read_curve()
+    steps = np.asarray(curve["steps"], dtype=np.int64)
+    return steps, np.asarray(curve["values"], dtype=np.float64), curve.get("train_seconds")
+
+
+def _longer(
+    steps: np.ndarray, values: np.ndarray, seconds: float | None, run_dir: Path
+) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """The logged curve, or the run's readable curve.json where that reaches further (its
+    TensorBoard file was emptied or cut short)."""
+    try:
+        kept = _kept_curve(run_dir)
+    except ValueError:
+        return steps, values, seconds
+    if len(kept[0]) and (not len(steps) or kept[0][-1] > steps[-1]):
+        return kept
+    return steps, values, seconds
+
+
 def find_runs(
     root: Path, tag: str = TAG, extractors: Collection[str] | None = None
 ) -> tuple[list[Run], list[str]]:
@@ -668,17 +690,17 @@ def find_runs(
             if extractors is not None and identity is not None and identity[1] not in extractors:
                 continue
             if tb_dir is None:
-                curve = RunFiles(run_dir).read_curve()
-                steps = np.asarray(curve["steps"], dtype=np.int64)
-                values = np.asarray(curve["values"], dtype=np.float64)
-                seconds = curve.get("train_seconds")  # curve.json from before it was kept: None
+                steps, values, seconds = _kept_curve(run_dir)
             else:
                 steps, values = read_scalars(tb_dir, tag)
                 files = RunFiles(run_dir)
-                if tb_dir == files.tensorboard and not files.logged_since_curve():
+                kept = tb_dir == files.tensorboard and files.curve.is_file()
+                if kept and not files.logged_since_curve():
                     seconds = files.read_curve().get("train_seconds")  # computed at its end
                 else:
                     seconds = training_seconds(tb_dir)
+                if kept and tag == TAG:  # logs emptied or cut short: the curve kept at the end
+                    steps, values, seconds = _longer(steps, values, seconds, run_dir)
         except ValueError as err:  # read_settings/read_curve name the file and the problem
             skipped.append(str(err))
             continue

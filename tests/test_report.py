@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -323,6 +324,28 @@ def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: P
     (kept / "curve.json").write_text('{"steps": [1, 2], "values": [3]}')
     runs_found, skipped = find_runs(kept.parent)
     assert not runs_found and "curve.json is unreadable (2 steps but 1 values)" in skipped[0]
+
+
+def test_a_run_whose_logs_were_emptied_or_cut_is_read_from_its_curve(runs: Path, tmp_path):
+    run = runs / "StarMazeArm_hsfa_s9"
+    RunFiles(run).write_curve(trained_steps=1920)
+    (event,) = (run / "tb").glob("events.out.*")
+    intact = {r.path.name: r for r in find_runs(runs)[0]}["StarMazeArm_hsfa_s9"]
+    for cut in (0, event.stat().st_size // 3):
+        with open(event, "r+b") as f:
+            f.truncate(cut)
+        found, skipped = find_runs(runs)
+        (again,) = [r for r in found if r.path == run]
+        np.testing.assert_array_equal(again.steps, intact.steps)
+        assert again.train_seconds == intact.train_seconds and not any("s9" in s for s in skipped)
+
+
+def test_two_runs_of_one_seed_count_as_one_seed(runs: Path, tmp_path: Path):
+    copy = tmp_path / "copy"
+    shutil.copytree(runs / "StarMazeArm_hsfa_s9", copy / "StarMazeArm_hsfa_s9")
+    text = report.main([str(runs), str(copy), "--out", str(tmp_path / "r.md")])
+    assert "| hSFA, paper-exact | 80 (1 seed) |" in text
+    assert f"{copy / 'StarMazeArm_hsfa_s9'}: StarMazeArm hSFA, paper-exact seed 9 again" in text
 
 
 def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
