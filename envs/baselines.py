@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import multiprocessing as mp
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +53,11 @@ def random_episode_lengths(
     return np.asarray(lengths, dtype=np.int64)
 
 
+def _job(job: tuple[int, tuple[str, list[int]]]) -> tuple[int, np.ndarray]:
+    j, (env_id, seeds) = job
+    return j, random_episode_lengths(env_id, seeds)
+
+
 @dataclass(frozen=True)
 class Baseline:
     """Random-policy episode lengths of one environment."""
@@ -84,14 +88,11 @@ def measure(
                 parts[j] = random_episode_lengths(env_id, chunk, on_episode=bar.update)
         else:
             ctx = mp.get_context("spawn")  # fork: inherited GL contexts, unsafe on some drivers
-            with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-                futures = {
-                    pool.submit(random_episode_lengths, env_id, chunk): j
-                    for j, (env_id, chunk) in enumerate(jobs)
-                }
-                for future in as_completed(futures):
-                    j = futures[future]
-                    parts[j] = future.result()
+            # Pool's exit terminates the workers: an interrupted parent does not wait for them
+            with ctx.Pool(workers) as pool:
+                done = pool.imap_unordered(_job, list(enumerate(jobs)))
+                for j, lengths in done:
+                    parts[j] = lengths
                     bar.update(len(jobs[j][1]))
     return [
         Baseline(

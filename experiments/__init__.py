@@ -1,0 +1,8 @@
+"""experiments: the paper's runs, evaluations, analyses and reports, as commands."""
+
+import sys
+
+if sys.argv[:1] == ["-m"]:  # python -m experiments.<command>, while its module is found
+    from experiments.interrupts import install
+
+    install()  # before the command's heavy imports

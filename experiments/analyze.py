@@ -52,6 +52,7 @@ from experiments.features import (
     fitted_model,
     reduce_by_pca,
 )
+from experiments.interrupts import run_command
 from experiments.options import non_negative_int, output_folder, positive_int, torch_device
 from experiments.registry import EXTRACTORS, FITTED, layout_of
 from experiments.runs import RunFiles, analysis_summary, atomic_folder, writing
@@ -413,4 +414,4 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_command(main, "python -m experiments.analyze")

@@ -12,6 +12,7 @@ import argparse
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+from experiments.interrupts import run_command
 from experiments.registry import PAPER_TABLE, TASKS
 
 if TYPE_CHECKING:  # importing envs opens an OpenGL context
@@ -74,4 +75,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main, "python -m experiments.baselines")

@@ -15,7 +15,6 @@ seed per episode), so their means differ by sampling only.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -28,6 +27,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 from experiments.episodes import random_baseline
 from experiments.evaluate import evaluate
+from experiments.interrupts import run_command
 from experiments.machine import cpu_model
 from experiments.registry import TASKS, run_name
 from experiments.runs import load_agent, resolve_agent
@@ -131,4 +131,4 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_command(main, "python -m experiments.bench_eval")

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from envs.dataset import read_dataset
+from experiments.interrupts import run_command
 from experiments.machine import cpu_model
 from experiments.registry import PAPER_FRAMES
 from torch_sfa import HSFA, delta_values
@@ -303,4 +304,4 @@ def report(f: dict[str, float], args: argparse.Namespace) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main, "python -m experiments.bench_hsfa")

@@ -34,6 +34,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents import FITTED_EXTRACTORS, FeatureVecEnv, ImagePCA, Rollout, make_ppo
 from envs.collect import collect
+from experiments.interrupts import run_command
 from experiments.machine import cpu_model
 from experiments.options import torch_device
 from experiments.registry import TASKS, default_model_path
@@ -215,4 +216,4 @@ def main(argv: Sequence[str] | None = None) -> dict[tuple[str, str], float]:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_command(main, "python -m experiments.bench_ppo")

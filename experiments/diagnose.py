@@ -15,7 +15,6 @@ the curves and the visited positions into RUN/diagnosis.png (--plot elsewhere, -
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from experiments.diagnosis import clip_share, play, training_summary, visited_cells
+from experiments.interrupts import run_command
 from experiments.options import non_negative_int, random_seed
 from experiments.registry import TASKS, layout_of, short_name
 from experiments.runs import RunFiles, load_agent
@@ -174,4 +174,4 @@ def _plot(curve: dict[str, Any], playback: Any, env_id: str, path: Path) -> None
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_command(main, "python -m experiments.diagnose")

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
@@ -31,6 +30,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from agents import FITTED_EXTRACTORS, FeatureVecEnv, saved_online_hsfa
 from envs.base import ACTION_NAMES
 from experiments.episodes import Episodes, episode_env, play_episodes, random_baseline
+from experiments.interrupts import run_command
 from experiments.options import random_seed, torch_device
 from experiments.registry import PAPER_TABLE, TASKS, short_name
 from experiments.runs import (
@@ -283,4 +283,4 @@ def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_command(main, "python -m experiments.evaluate")

@@ -28,6 +28,7 @@ from pathlib import Path
 import torch
 
 from envs.dataset import read_dataset, valid_turn_weight
+from experiments.interrupts import run_command
 from experiments.options import (
     non_negative_int,
     output_file,
@@ -165,4 +166,4 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main, "python -m experiments.fit_hsfa")

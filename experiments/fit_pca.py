@@ -12,6 +12,7 @@ from pathlib import Path
 
 from agents import ImagePCA
 from envs.dataset import read_dataset
+from experiments.interrupts import run_command
 from experiments.options import output_file, positive_int, resolve_device, torch_device
 from experiments.runs import writing
 
@@ -66,4 +67,4 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main, "python -m experiments.fit_pca")

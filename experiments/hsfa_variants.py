@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -38,6 +37,7 @@ import torch
 from envs.dataset import read_dataset, valid_turn_weight
 from experiments.decoding import KNN_NEIGHBORS, decode_position, reconstruct_heading
 from experiments.features import compute_features
+from experiments.interrupts import run_command
 from experiments.options import (
     non_negative_float,
     non_negative_int,
@@ -195,4 +195,4 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_command(main, "python -m experiments.hsfa_variants")

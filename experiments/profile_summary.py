@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import argparse
 import gzip
-import sys
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
+
+from experiments.interrupts import run_command
 
 __all__ = ["ACTIVITIES", "activity_shares", "main"]
 
@@ -82,4 +83,4 @@ def main(argv: Sequence[str] | None = None) -> Counter[str]:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_command(main, "python -m experiments.profile_summary")

@@ -26,13 +26,13 @@ import argparse
 import dataclasses
 import json
 import shutil
-import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from experiments.interrupts import run_command
 from experiments.options import output_file, output_folder
 from experiments.registry import (
     EXTRACTORS,
@@ -766,4 +766,4 @@ def main(argv: Sequence[str] | None = None) -> str:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_command(main, "python -m experiments.report")

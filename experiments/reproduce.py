@@ -45,6 +45,7 @@ from experiments.executor import (
     check_address,
     execute,
 )
+from experiments.interrupts import run_command
 from experiments.options import positive_int
 from experiments.runs import Claim, ClaimedError
 from experiments.study import SCALES, describe, plan, select
@@ -164,4 +165,4 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_command(main, "python -m experiments.reproduce")

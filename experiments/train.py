@@ -84,6 +84,7 @@ from agents import (
     seed_envs,
     signals_held,
 )
+from experiments.interrupts import run_command
 from experiments.options import (
     non_negative_float,
     non_negative_int,
@@ -695,4 +696,4 @@ def _train(
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main, "python -m experiments.train")

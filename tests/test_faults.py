@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import signal
 import subprocess
@@ -614,3 +615,39 @@ def test_library_errors_are_value_errors_in_the_callers_terms():
         SlowFeatureAnalysis(4, 2).fit(chunks)
     with pytest.raises(ValueError, match="have weight 0 .* positive weights"):
         SlowFeatureAnalysis(4, 2).fit(torch.randn(400, 4), sample_weights=torch.zeros(400))
+
+
+def _command(tmp_path, *argv):
+    env = {**os.environ, "TMPDIR": str(tmp_path)}  # where multiprocessing's pymp-* would be
+    return subprocess.Popen(
+        [sys.executable, "-m", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env=env, cwd=tmp_path,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("sig", "code", "says"),
+    [(signal.SIGINT, 130, "interrupted (Ctrl-C)"), (signal.SIGTERM, 143, "stopped by SIGTERM")],
+)
+def test_a_command_interrupted_while_it_works_says_so_in_one_line(tmp_path, sig, code, says):
+    argv = ["experiments.baselines", "--env", "MiniWorld-StarMazeArm-v0", "--episodes", "1000"]
+    proc = _command(tmp_path, *argv, "--workers", "2")
+    assert proc.stdout.readline().startswith("random policy")  # at work, past its imports
+    time.sleep(1.0)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == code and "Traceback" not in err, err
+    assert (
+        err.strip().splitlines()[-1]
+        == f"python -m experiments.baselines: {says}; nothing more was written"
+    )
+
+
+def test_sigterm_during_a_command_s_imports_is_one_line_too(tmp_path):
+    proc = _command(tmp_path, "experiments.evaluate", "nowhere", "--episodes", "1")
+    time.sleep(0.3)  # importing torch and SB3 takes seconds
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143 and "Traceback" not in err, err
+    assert "stopped by SIGTERM" in err
+    assert not list(tmp_path.glob("pymp-*"))
