@@ -51,6 +51,7 @@ from experiments.runs import (
     Run,
     RunFiles,
     analysis_summary,
+    claim_run,
     find_runs,
     read_scalars,
     writing,
@@ -282,6 +283,13 @@ def _rewarded(run: Run) -> str:
         return "–"
 
 
+def _verdict(run: Run) -> str:
+    """Whether the run learned its task, or "in training" while a training holds it."""
+    if claim_run(run.path).holder() is not None:
+        return "in training"
+    return TASKS[run.env].verdict(run.final) if run.env in TASKS else "–"
+
+
 def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) -> list[str]:
     """One line per run: where it is, how far it trained and in what time, its final value,
     its evaluation (time and evaluation left out with ``evaluations=False``: runs cut short
@@ -295,7 +303,7 @@ def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) ->
             f"{int(run.steps[-1]):,}",
             _duration(run.train_seconds) if evaluations else "–",
             f"{run.final:.1f}",
-            TASKS[run.env].verdict(run.final) if run.env in TASKS else "–",
+            _verdict(run),
             _evaluation(run) if evaluations else "–",
             _rewarded(run),
             f"`{run.path}`",

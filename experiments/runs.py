@@ -331,6 +331,21 @@ class Claim:
         self._file = handle
         return self
 
+    def holder(self) -> dict[str, Any] | None:
+        """What the process that holds the claim now wrote of itself (host, pid, start,
+        command), or None when nobody holds it; takes nothing and writes nothing."""
+        try:
+            handle = open(self.path)  # noqa: SIM115  (flock needs only a descriptor)
+        except FileNotFoundError:
+            return None
+        with handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return _parse_json(handle.read())
+            fcntl.flock(handle, fcntl.LOCK_UN)
+            return None
+
     def release(self) -> None:
         if self._file is not None:
             self._file.seek(0)

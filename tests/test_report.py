@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from experiments import report
-from experiments.runs import Run, RunFiles, find_runs, variant_label
+from experiments.runs import Run, RunFiles, claim_run, find_runs, variant_label
 
 # final mean episode lengths per (env, extractor), one per seed, chosen to give known cells
 FINALS = {
@@ -346,6 +347,16 @@ def test_two_runs_of_one_seed_count_as_one_seed(runs: Path, tmp_path: Path):
     text = report.main([str(runs), str(copy), "--out", str(tmp_path / "r.md")])
     assert "| hSFA, paper-exact | 80 (1 seed) |" in text
     assert f"{copy / 'StarMazeArm_hsfa_s9'}: StarMazeArm hSFA, paper-exact seed 9 again" in text
+
+
+def test_a_run_in_training_is_marked_so(runs: Path, tmp_path: Path):
+    row = "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | "
+    with claim_run(runs / "StarMazeArm_hsfa_s9"):  # as its training holds it
+        text = report.main([str(runs), "--out", str(tmp_path / "r.md")])
+        assert claim_run(runs / "StarMazeArm_hsfa_s9").holder()["pid"] == os.getpid()
+    assert row + "in training |" in text
+    assert claim_run(runs / "StarMazeArm_hsfa_s9").holder() is None
+    assert row + "learned |" in report.main([str(runs), "--out", str(tmp_path / "r.md")])
 
 
 def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
