@@ -29,6 +29,7 @@ from experiments.episodes import random_baseline
 from experiments.evaluate import evaluate
 from experiments.interrupts import run_command
 from experiments.machine import cpu_model
+from experiments.options import positive_int
 from experiments.registry import TASKS, run_name
 from experiments.runs import load_agent, resolve_agent
 from experiments.vec_env import make_env
@@ -74,8 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("target", metavar="RUN_OR_MODEL", type=Path, nargs="?", default=DEFAULT_RUN)
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--n-envs", type=int, default=16)
+    parser.add_argument("--episodes", type=positive_int, default=100)
+    parser.add_argument("--n-envs", type=positive_int, default=16)
     parser.add_argument("--seed", type=int, default=1000)
     return parser
 
@@ -83,8 +84,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> dict[str, float]:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.n_envs < 1:
-        parser.error("--episodes and --n-envs must be positive")
     try:
         model_path, run = resolve_agent(args.target)
         env_id = run.read_settings()["env"]

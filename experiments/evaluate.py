@@ -31,7 +31,7 @@ from agents import FITTED_EXTRACTORS, FeatureVecEnv, saved_online_hsfa
 from envs.base import ACTION_NAMES
 from experiments.episodes import Episodes, episode_env, play_episodes, random_baseline
 from experiments.interrupts import run_command
-from experiments.options import random_seed, torch_device
+from experiments.options import non_negative_int, positive_int, random_seed, torch_device
 from experiments.registry import PAPER_TABLE, TASKS, short_name
 from experiments.runs import (
     EPISODE_SCHEME,
@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("target", metavar="RUN_OR_MODEL", type=Path)
-    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--episodes", type=positive_int, default=100)
     parser.add_argument("--env", default=None, help="gymnasium id (default: the run's)")
     parser.add_argument(
         "--seed", type=random_seed, default=1000, help="episode i is seeded with SEED + i"
@@ -79,10 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--deterministic", action="store_true", help="most likely actions")
     parser.add_argument("--no-random", action="store_true", help="skip the random baseline")
     parser.add_argument(
-        "--n-envs", type=int, default=16, help="environments played at once (default 16)"
+        "--n-envs", type=positive_int, default=16, help="environments played at once"
     )
     parser.add_argument(
-        "--workers", type=int, default=2, help="processes that step them (0: this one)"
+        "--workers", type=non_negative_int, default=2, help="processes that step them (0: this)"
     )
     parser.add_argument(
         "--random-cache",
@@ -169,11 +169,6 @@ def evaluate(
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = build_parser()
     args = parser.parse_args(argv)
-    for flag, value, least in (("--episodes", args.episodes, 1), ("--n-envs", args.n_envs, 1)):
-        if value < least:
-            parser.error(f"{flag} must be positive, got {value}")
-    if args.workers < 0:
-        parser.error(f"--workers must be 0 or more, got {args.workers}")
     claim = None
     try:
         model_path, settings, run = _resolve(args.target, args.env)
