@@ -74,8 +74,10 @@ starmaze: $(STARMAZE_HSFA) | $(STAMP)  ## the paper's main run: hSFA + PPO on St
 	$(PY) -m experiments.train --env MiniWorld-StarMazeArm-v0 --extractor hsfa \
 		--model $(STARMAZE_HSFA) --steps $(STEPS) --seed $(SEED) --run-dir $(STARMAZE_RUN) \
 		--resume $(TRAIN_FLAGS)
-	$(PY) -m experiments.evaluate $(STARMAZE_RUN) --episodes $(EPISODES) --overwrite
+	$(PY) -m experiments.evaluate $(STARMAZE_RUN) --episodes $(EPISODES) --overwrite \
+		--video $(STARMAZE_RUN)/episode.gif
 	@echo "The agent: $(STARMAZE_RUN)/model.zip (PPO.load it; it acts on raw observations)"
+	@echo "Its first evaluation episode: $(STARMAZE_RUN)/episode.gif"
 	@echo "TensorBoard logs: $(STARMAZE_RUN)/tb"
 	@echo "view them with:   $(VENV)/bin/tensorboard --logdir $(STARMAZE_RUN)/tb"
 

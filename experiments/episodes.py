@@ -56,10 +56,13 @@ class EpisodeSeeds(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
-def _seeded_task(env_id: str, seeds: Sequence[int]) -> gym.Env:
+def _seeded_task(
+    env_id: str, seeds: Sequence[int], wrap_task: Callable[[gym.Env], gym.Env] | None
+) -> gym.Env:
     import envs  # noqa: F401  (registers the ids, also inside the workers)
 
-    return EpisodeSeeds(gym.make(env_id), seeds)
+    env = EpisodeSeeds(gym.make(env_id), seeds)
+    return env if wrap_task is None else wrap_task(env)
 
 
 def episode_env(
@@ -68,6 +71,7 @@ def episode_env(
     n_envs: int = 16,
     workers: int = 2,
     wrap: Callable[[VecEnv], VecEnv] | None = None,
+    wrap_task: Callable[[gym.Env], gym.Env] | None = None,
 ) -> VecEnv:
     """``n_envs`` copies of a task, copy ``j`` playing the episodes of ``seeds[j::n_envs]``.
 
@@ -75,11 +79,12 @@ def episode_env(
         workers: processes that step them (:class:`agents.WorkerVecEnv`); 0 steps them in
             this process.
         wrap: a VecEnv wrapper (e.g. a FeatureVecEnv), applied inside each worker.
+        wrap_task: a gymnasium wrapper around each copy (e.g. a recorder).
     """
     if n_envs < 1:
         raise ValueError(f"n_envs must be at least 1, got {n_envs}")
     n_envs = min(n_envs, len(seeds))
-    fns = [partial(_seeded_task, env_id, list(seeds[j::n_envs])) for j in range(n_envs)]
+    fns = [partial(_seeded_task, env_id, list(seeds[j::n_envs]), wrap_task) for j in range(n_envs)]
     if workers == 0:
         env: VecEnv = DummyVecEnv(fns)
         return env if wrap is None else wrap(env)

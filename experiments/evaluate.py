@@ -43,6 +43,7 @@ from experiments.runs import (
     resolve_agent,
 )
 from experiments.vec_env import task_ids
+from experiments.video import FORMATS, record_episodes, write_video
 from torch_sfa.io import atomic_path
 
 __all__ = ["RANDOM_CACHE", "evaluate", "main"]
@@ -97,6 +98,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--checkpoint",
         action="store_true",
         help="evaluate a run that is still training: its latest checkpoint",
+    )
+    parser.add_argument(
+        "--video",
+        type=Path,
+        default=None,
+        help=f"also write the first episodes as a video ({', '.join(FORMATS)}): the agent's "
+        "view beside the top view with its path",
+    )
+    parser.add_argument(
+        "--video-episodes", type=positive_int, default=1, help="episodes in --video (default 1)"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--device", type=torch_device, default="auto")
@@ -169,6 +180,8 @@ def evaluate(
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.video is not None and args.video.suffix.lower() not in FORMATS:
+        parser.error(f"--video {args.video}: name a {', '.join(FORMATS)} file")
     claim = None
     try:
         model_path, settings, run = _resolve(args.target, args.env)
@@ -190,7 +203,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             claim.release()
         parser.error(str(err))
     try:
-        return _evaluate_and_record(args, agent, model_path, settings, run, wrap)
+        summary = _evaluate_and_record(args, agent, model_path, settings, run, wrap)
+        if args.video is not None:
+            seeds = range(args.seed, args.seed + min(args.video_episodes, args.episodes))
+            frames = record_episodes(agent, settings["env"], seeds, wrap, args.deterministic)
+            written = write_video(frames, args.video)
+            print(f"video of {len(seeds)} episode(s), {len(frames)} frames: {written}")
+        return summary
     except KeyboardInterrupt:
         parser.exit(130, f"{parser.prog}: interrupted; nothing was written\n")
     finally:

@@ -326,6 +326,12 @@ def test_evaluation_neither_replaces_an_evaluation_nor_takes_a_checkpoint_for_fi
         assert "pass --checkpoint to evaluate its latest checkpoint" in capsys.readouterr().err
         summary = evaluate.main([*one, "--overwrite", "--checkpoint"])
     assert (summary["agent_file"], summary["agent_steps"]) == ("checkpoint.zip", 128)
+    # --video: the first episode as the evaluation played it
+    with pytest.raises(SystemExit):
+        evaluate.main([*one, "--overwrite", "--video", str(tmp_path / "e.avi")])
+    assert "--video" in capsys.readouterr().err and not (tmp_path / "e.avi").exists()
+    evaluate.main([*one, "--overwrite", "--video", str(tmp_path / "e.gif")])
+    assert "video of 1 episode(s)" in capsys.readouterr().out and (tmp_path / "e.gif").is_file()
 
 
 def test_a_run_refuses_a_feature_model_that_is_not_its_own(hsfa_file, tmp_path, capsys):

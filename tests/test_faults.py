@@ -632,10 +632,13 @@ def _command(tmp_path, *argv):
 def test_a_command_interrupted_while_it_works_says_so_in_one_line(tmp_path, sig, code, says):
     argv = ["experiments.baselines", "--env", "MiniWorld-StarMazeArm-v0", "--episodes", "1000"]
     proc = _command(tmp_path, *argv, "--workers", "2")
-    assert proc.stdout.readline().startswith("random policy")  # at work, past its imports
-    time.sleep(1.0)
-    proc.send_signal(sig)
-    out, err = proc.communicate(timeout=60)
+    try:
+        assert proc.stdout.readline().startswith("random policy")  # at work, past its imports
+        time.sleep(1.0)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
     assert proc.returncode == code and "Traceback" not in err, err
     assert (
         err.strip().splitlines()[-1]
@@ -645,9 +648,12 @@ def test_a_command_interrupted_while_it_works_says_so_in_one_line(tmp_path, sig,
 
 def test_sigterm_during_a_command_s_imports_is_one_line_too(tmp_path):
     proc = _command(tmp_path, "experiments.evaluate", "nowhere", "--episodes", "1")
-    time.sleep(0.3)  # importing torch and SB3 takes seconds
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    try:
+        time.sleep(0.3)  # importing torch and SB3 takes seconds
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
     assert proc.returncode == 143 and "Traceback" not in err, err
     assert "stopped by SIGTERM" in err
     assert not list(tmp_path.glob("pymp-*"))
