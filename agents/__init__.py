@@ -12,7 +12,15 @@ Extractors: :class:`HSFAExtractor` and :class:`PCAExtractor` (fitted offline, fr
 from stable_baselines3.common.torch_layers import NatureCNN
 
 from .advantage import FlooredAdvantageBuffer
-from .callbacks import AtomicCheckpoint, GracefulStop, ProgressBar, StoppedNow, signals_held
+from .callbacks import (
+    HPARAM_METRICS,
+    AtomicCheckpoint,
+    GracefulStop,
+    HParamsLogger,
+    ProgressBar,
+    StoppedNow,
+    signals_held,
+)
 from .cnn import CustomCNN
 from .diagnostics import ACTION_TAG, DIAGNOSTIC_TAGS, TrainingDiagnostics
 from .extractors import N_FEATURES, FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
@@ -59,6 +67,8 @@ __all__ = [
     "PAPER_PPO_KWARGS",
     "ROLLOUT_STEPS",
     "AtomicCheckpoint",
+    "HPARAM_METRICS",
+    "HParamsLogger",
     "CustomCNN",
     "FeatureVecEnv",
     "FlooredAdvantageBuffer",

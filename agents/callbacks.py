@@ -151,3 +151,44 @@ class AtomicCheckpoint(BaseCallback):
             self._save()
             return False
         return True
+
+
+#: the scalars the TensorBoard HParams tab shows beside each run's settings: the training
+#: mean episode length and (written by experiments.evaluate) the evaluation's mean
+HPARAM_METRICS = ("rollout/ep_len_mean", "eval/mean_episode_length")
+
+
+def flat_hparams(settings: dict, prefix: str = "") -> dict[str, bool | int | float | str]:
+    """``settings`` as HParams values: nested dicts flattened to "ppo/ent_coef", values other
+    than bool, int, float and str written as strings."""
+    flat: dict[str, bool | int | float | str] = {}
+    for key, value in settings.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat |= flat_hparams(value, f"{name}/")
+        else:
+            flat[name] = value if isinstance(value, bool | int | float | str) else str(value)
+    return flat
+
+
+class HParamsLogger(BaseCallback):
+    """Logs a new run's settings as TensorBoard HParams when its training starts, with
+    :data:`HPARAM_METRICS` as the metrics the HParams tab shows for it (a resumed run logged
+    them in its first session)."""
+
+    def __init__(self, hparams: dict) -> None:
+        super().__init__()
+        self.hparams = flat_hparams(hparams)
+
+    def _on_training_start(self) -> None:
+        if self.num_timesteps > 0:
+            return
+        from stable_baselines3.common.logger import HParam
+
+        metrics = dict.fromkeys(HPARAM_METRICS, 0.0)
+        self.logger.record(
+            "hparams", HParam(self.hparams, metrics), exclude=("stdout", "log", "json", "csv")
+        )
+
+    def _on_step(self) -> bool:
+        return True

@@ -27,7 +27,7 @@ from typing import Any
 
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents import FITTED_EXTRACTORS, FeatureVecEnv, saved_online_hsfa
+from agents import FITTED_EXTRACTORS, HPARAM_METRICS, FeatureVecEnv, saved_online_hsfa
 from envs.base import ACTION_NAMES
 from experiments.episodes import Episodes, episode_env, play_episodes, random_baseline
 from experiments.interrupts import run_command
@@ -265,10 +265,23 @@ def _evaluate_and_record(
     if run is not None:
         with atomic_path(run.evaluation) as tmp:
             tmp.write_text(json.dumps(summary, indent=2) + "\n")
+        _log_evaluation(run, summary)
         verdict = run_verdict(run, env_id, summary["agent"]["mean"])
         if verdict:
             print(verdict)
     return summary
+
+
+def _log_evaluation(run: RunFiles, summary: dict[str, Any]) -> None:
+    """The evaluation's mean as a scalar of the run's TensorBoard logs, at the agent's step:
+    the metric the HParams tab shows beside the training mean (runs kept without their logs
+    are left alone)."""
+    if not run.tensorboard.is_dir():
+        return
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(run.tensorboard)) as writer:
+        writer.add_scalar(HPARAM_METRICS[1], summary["agent"]["mean"], summary["agent_steps"])
 
 
 def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:

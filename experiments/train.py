@@ -71,6 +71,7 @@ from agents import (
     AtomicCheckpoint,
     FeatureVecEnv,
     GracefulStop,
+    HParamsLogger,
     HSFAExtractor,
     OnlineHSFALogger,
     OnlineHSFAVecEnv,
@@ -653,6 +654,7 @@ def _train(
     callbacks = [
         AtomicCheckpoint(run.checkpoint, args.checkpoint_every, save_online, stop),
         _diagnostics(args, run, model.num_timesteps if resuming else 0),
+        HParamsLogger({**run.read_settings(), "steps": args.steps}),
     ]
     if online is not None:
         callbacks.append(OnlineHSFALogger())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -332,6 +333,28 @@ def test_evaluation_neither_replaces_an_evaluation_nor_takes_a_checkpoint_for_fi
     assert "--video" in capsys.readouterr().err and not (tmp_path / "e.avi").exists()
     evaluate.main([*one, "--overwrite", "--video", str(tmp_path / "e.gif")])
     assert "video of 1 episode(s)" in capsys.readouterr().out and (tmp_path / "e.gif").is_file()
+
+
+def test_a_run_s_settings_and_results_are_tensorboard_hparams(hsfa_file, tmp_path):
+    from tensorboard.plugins.hparams.plugin_data_pb2 import HParamsPluginData
+
+    flags = ["--n-envs", "2", "--vec-env", "dummy", "--no-progress", "--precompute-features"]
+    run = train.main(["--model", str(hsfa_file), *flags, "--steps", "128", "--seed", "3",
+                      "--run-dir", str(tmp_path / "run")])  # fmt: skip
+    evaluate.main([str(run.root), "--episodes", "1", "--no-random"])
+    logs = EventAccumulator(str(run.tensorboard)).Reload()
+    content = logs.PluginTagToContent("hparams")
+    start = HParamsPluginData.FromString(content["_hparams_/session_start_info"])
+    hparams = start.session_start_info.hparams
+    assert hparams["extractor"].string_value == "hsfa" and hparams["seed"].number_value == 3
+    assert hparams["ppo/ent_coef"].number_value == pytest.approx(0.003)
+    assert hparams["steps"].number_value == 128
+    experiment = HParamsPluginData.FromString(content["_hparams_/experiment"]).experiment
+    metrics = {m.name.tag for m in experiment.metric_infos}
+    assert metrics == {"rollout/ep_len_mean", "eval/mean_episode_length"}
+    (evaluated,) = logs.Scalars("eval/mean_episode_length")
+    saved = json.loads(run.evaluation.read_text())
+    assert (evaluated.step, evaluated.value) == (128, pytest.approx(saved["agent"]["mean"]))
 
 
 def test_a_run_refuses_a_feature_model_that_is_not_its_own(hsfa_file, tmp_path, capsys):
