@@ -122,22 +122,35 @@ arm: $(STARMAZE_HSFA) | $(STAMP)  ## one arm of the reliability experiments: 8 s
 		--threads 1 --run-dir runs/arms/$(ARM)/StarMazeArm_hsfa_s{} $(ARM_FLAGS)
 	$(PY) -m experiments.report runs/arms/* --section arms --out docs/reliability.md
 
-# ---- the acceptance of the defaults: 10 seeds never used elsewhere, 300k steps, evaluated -----
-RELIABILITY_SEEDS ?= 10 11 12 13 14 15 16 17 18 19
-RELIABILITY_STEPS ?= 300000
-RELIABILITY_DIR   := runs/reliability
-.PHONY: reliability
+# ---- one cell of seeds: a task and an extractor, SEEDS x STEPS, two at a time, evaluated -----
+# Its table goes into SECTION of docs/results.md. E.g. the paper's second task at its length:
+#   make seeds TASK=StarMazeRandom STEPS=2000000 SEEDS="0 1 2" DIR=runs/starmaze_random \
+#       SECTION=starmaze-random
+#   make seeds EXTRACTOR=hsfa-online EXTRACTOR_FLAGS= SEEDS="10 11 12 13 14" DIR=runs/online \
+#       SECTION=online-seeds
+TASK            ?= StarMazeArm
+EXTRACTOR       ?= hsfa
+EXTRACTOR_FLAGS ?= --model $(STARMAZE_HSFA) --precompute-features
+SEEDS           ?= 0 1 2
+DIR             ?= runs/cell
+SECTION         ?= cell
+.PHONY: seeds reliability
 
-reliability: $(STARMAZE_HSFA) | $(STAMP)  ## default settings on 10 new seeds x 300k steps, evaluated (long)
-	printf '%s\n' $(RELIABILITY_SEEDS) | xargs -P 2 -I{} $(PY) -m experiments.train \
-		--env MiniWorld-StarMazeArm-v0 --extractor hsfa --model $(STARMAZE_HSFA) \
-		--precompute-features --steps $(RELIABILITY_STEPS) --seed {} --resume --no-progress \
-		--threads 1 --run-dir $(RELIABILITY_DIR)/StarMazeArm_hsfa_s{}
-	for seed in $(RELIABILITY_SEEDS); do \
-		$(PY) -m experiments.evaluate $(RELIABILITY_DIR)/StarMazeArm_hsfa_s$$seed \
-			--episodes $(EPISODES) --no-random --overwrite || exit 1; \
+seeds: $(STARMAZE_HSFA) | $(STAMP)  ## SEEDS x STEPS of one TASK and EXTRACTOR, evaluated and tabled (long)
+	printf '%s\n' $(SEEDS) | xargs -P 2 -I{} $(PY) -m experiments.train \
+		--env MiniWorld-$(TASK)-v0 --extractor $(EXTRACTOR) $(EXTRACTOR_FLAGS) \
+		--steps $(STEPS) --seed {} --resume --no-progress --threads 1 \
+		--run-dir $(DIR)/$(TASK)_$(EXTRACTOR)_s{}
+	for seed in $(SEEDS); do \
+		$(PY) -m experiments.evaluate $(DIR)/$(TASK)_$(EXTRACTOR)_s$$seed \
+			--episodes $(EPISODES) --no-random --overwrite --no-progress || exit 1; \
 	done
-	$(PY) -m experiments.report $(RELIABILITY_DIR) --section reliability --out docs/results.md
+	$(PY) -m experiments.report $(DIR) --section $(SECTION) --out docs/results.md
+
+# the acceptance of the defaults: 10 seeds never used elsewhere, 300k steps, evaluated
+reliability:  ## default settings on 10 new seeds x 300k steps, evaluated (long)
+	$(MAKE) seeds SEEDS="10 11 12 13 14 15 16 17 18 19" STEPS=300000 DIR=runs/reliability \
+		SECTION=reliability
 
 # ---- the whole study: data, fits, representation analysis, PPO runs, evaluation, report ------
 # Steps run as Ray tasks on this machine's cores (ADDRESS=host:port joins a running cluster);
