@@ -56,6 +56,7 @@ from experiments.runs import (
     read_scalars,
     writing,
 )
+from experiments.seed_statistics import aggregate_figure, improvement_table, iqm_text, runs_csv
 from experiments.study import SCALES
 from torch_sfa.io import atomic_path
 
@@ -157,7 +158,7 @@ def results_table(runs: Sequence[Run]) -> list[str]:
                 row.append(_cell(v[0], None, None, v[0] == best[env]) + " (1 seed)")
             else:
                 cell = _cell(v.mean(), v.min(), v.max(), v.mean() == best[env])
-                row.append(f"{cell}; median {np.median(v):.0f}" + _learned(env, v))
+                row.append(f"{cell}; median {np.median(v):.0f}; {iqm_text(v)}" + _learned(env, v))
             if env in TASKS:
                 paper = PAPER_TABLE.get(agent, {}).get(env)  # rows with a rollout label: none
                 row.append("–" if paper is None else _cell(*paper))
@@ -401,6 +402,38 @@ def plot_curves(path: Path, env: str, runs: Sequence[Run]) -> None:
     plt.close(fig)
 
 
+def statistics_lines(runs: Sequence[Run], figure: Path, table: Path, out: Path) -> list[str]:
+    """The statistics over seeds: hSFA's probability of improvement per baseline, the
+    aggregate figure (written to ``figure``) and the runs as CSV (``table``)."""
+    cells = {key: np.array([r.final for r in members]) for key, members in _group(runs).items()}
+    rows = [(r.env, r.agent, r.seed, int(r.steps[-1]), float(r.final)) for r in runs]
+    runs_csv(table, sorted(rows))
+    lines = [
+        "#### Statistics over seeds",
+        "",
+        "As rliable computes them (Agarwal et al. 2021; `experiments.statistics`): the IQM in "
+        "each cell above is the mean of the middle half of its seeds' final lengths, with a 95 "
+        "% bootstrap interval over seeds (2,000 resamples); a cell of 3 seeds has a wide one. "
+        "Below, the probability that a run of hSFA ends shorter than a run of the other agent "
+        "on the same task (ties count a half), with its 95 % interval, resampling both.",
+        "",
+    ]
+    improvement = improvement_table(cells, agent_name)
+    lines += improvement or ["(no agent of another extractor shares a task with hSFA)"]
+    drawn = aggregate_figure(figure, cells, agent_name)
+    if drawn is not None:
+        lines += [
+            "",
+            "Scores normalised per task (0: the paper's random policy, 1: its optimal "
+            "length); left, each agent's IQM over all its runs of the tasks it ran (agents "
+            "that ran other tasks do not compare) with a 95 % interval stratified by task; "
+            "right, the share of its runs above each score, in the colour of its name.",
+            "",
+            f"![aggregate over tasks]({_relative(drawn, out)})",
+        ]
+    return [*lines, "", f"Every run's numbers: [{table.name}]({_relative(table, out)})."]
+
+
 def replace_section(text: str, name: str, body: str) -> str:
     """``text`` with the lines between ``<!-- name:start -->`` and ``<!-- name:end -->``
     replaced by ``body``; the marked section is appended when the markers are missing.
@@ -427,6 +460,7 @@ def results_section(
     section: str = "results-table",
     notes: Sequence[str] = (),
     at_steps: int | None = None,
+    statistics: Sequence[str] = (),
 ) -> str:
     command = "experiments.report" + ("" if section == "results-table" else f" --section {section}")
     when = "at the end of training" if at_steps is None else f"after {at_steps:,} steps"
@@ -450,6 +484,8 @@ def results_section(
         "",
         *results_table(runs),
         "",
+        *statistics,
+        *([""] if statistics else []),
         "#### Runs",
         "",
         *runs_table(runs, tag, evaluations=at_steps is None),
@@ -745,9 +781,16 @@ def main(argv: Sequence[str] | None = None) -> str:
         try:
             if runs:
                 notes = [line for root in args.runs for line in study_note(root, args.section)]
-                section = results_section(
-                    runs, skipped, curves, args.out, args.tag, args.section, notes, args.at_steps
+                prefix = "" if args.section == "results-table" else f"{args.section}_"
+                figure, table = (
+                    img_dir / f"{prefix}aggregate.png",
+                    args.out.parent / f"{args.section}.csv",
                 )
+                stats = statistics_lines(runs, figure, table, args.out)
+                section = results_section(
+                    runs, skipped, curves, args.out, args.tag, args.section, notes, args.at_steps,
+                    stats,
+                )  # fmt: skip
                 text = replace_section(text, args.section, section)
             else:
                 if args.runs:

@@ -85,10 +85,12 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     expected = [  # each task with runs, the paper's cell beside ours
         f"| agent | StarMazeArm | {paper[0]} | WallGap | {paper[1]} | FourColoredRooms | "
         f"{paper[2]} |",
-        "| hSFA | **69** (52, 82); median 73; 3 of 3 learned | 69 (52, 82) | **277** (184, 300); "
-        "median 300; 1 of 5 learned | 277 (184, 300) | – | 232 (225, 239) |",
+        "| hSFA | **69** (52, 82); median 73; IQM 69 [52, 82]; 3 of 3 learned | 69 (52, 82) | "
+        "**277** (184, 300); median 300; IQM 300 [223, 300]; 1 of 5 learned | 277 (184, 300) | "
+        "– | 232 (225, 239) |",
         "| hSFA, paper-exact | 80 (1 seed) | – | – | – | – | – |",
-        "| NatureCNN | 415 (270, 592); median 383; 0 of 3 learned | 415 (270, 592) | – | "
+        "| NatureCNN | 415 (270, 592); median 383; IQM 415 [270, 592]; 0 of 3 learned | "
+        "415 (270, 592) | – | "
         "266 (233, 300) | – | 187 (178, 201) |",
         "| PCA | – | 773 (621, 1069) | – | 179 (168, 191) | **222** (1 seed) | 222 (212, 233) |",
         "| Random (paper) | – | 1134 (53, 1500) | – | 300 (300, 300) | – | 231 (9, 250) |",
@@ -120,6 +122,13 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     assert not (out.parent / "img" / "curves_StarMazeRandom.png").exists()
     assert "small" not in text
     assert "Cells: 1 seed x 640 steps; 1 to 5 seeds x 1,920 steps;" in text
+    # the statistics over seeds: hSFA against each agent it shares a task with, the figure, CSV
+    assert "#### Statistics over seeds" in text
+    assert "| P(hSFA's run ends shorter) | StarMazeArm | WallGap | all tasks both ran |" in text
+    assert "| hSFA vs NatureCNN | 1.00 [" in text  # each hSFA seed ended shorter than each CNN
+    assert (out.parent / "img" / "aggregate.png").stat().st_size > 1000
+    rows = (out.parent / "results-table.csv").read_text().splitlines()
+    assert rows[0] == "task,agent,seed,steps,final_length,normalised_score" and len(rows) == 14
 
 
 def test_report_states_the_study_it_belongs_to(runs: Path, tmp_path: Path):
@@ -149,7 +158,10 @@ def test_tasks_and_seeds_pick_a_smaller_study_out_of_a_shared_folder(runs: Path,
     args = [str(runs), "--out", str(tmp_path / "r.md"), "--tasks", "StarMazeArm"]
     table = report.main([*args, "--seeds", "0,1"]).split("#### Runs")[0]
     # seeds 0 and 1 of 52, 73, 82
-    assert "| hSFA | **62** (52, 73); median 62; 2 of 2 learned | 69 (52, 82) |" in table
+    assert (
+        "| hSFA | **62** (52, 73); median 62; IQM 62 [52, 73]; 2 of 2 learned | 69 (52, 82) |"
+        in table
+    )
     assert "WallGap" not in table.split("| agent |")[1].splitlines()[0]
     with pytest.raises(SystemExit):
         report.main([*args, "--tasks", "StarMazeArms"])
@@ -291,8 +303,8 @@ def test_several_run_folders_make_one_table(runs: Path, tmp_path: Path):
     pca = "| PCA | – | 773 (621, 1069) | **10** (1 seed) | 179 (168, 191) | **222** (1 seed) |"
     assert pca in text  # the subfolder's WallGap run beside the others
     hsfa = (
-        "| hSFA | **69** (52, 82); median 73; 3 of 3 learned | 69 (52, 82) | 277 (184, 300); "
-        "median 300; 1 of 5 learned | 277 (184, 300) | – |"
+        "| hSFA | **69** (52, 82); median 73; IQM 69 [52, 82]; 3 of 3 learned | 69 (52, 82) | "
+        "277 (184, 300); median 300; IQM 300 [223, 300]; 1 of 5 learned | 277 (184, 300) | – |"
     )
     assert hsfa in text
 
