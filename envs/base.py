@@ -19,14 +19,28 @@
 
 from __future__ import annotations
 
+# ruff: noqa: E402
 import contextlib
 import io
 import math
 import sys
 from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
+from envs.headless import import_miniworld
+from envs.registration import ENV_IDS, register_envs
+
+# Miniworld opens its OpenGL context when first imported (with a clear error where there is
+# none), and registers its own MiniWorld-WallGap-v0: this package's ids are set aside for it
+# and registered again after, so the imports below come after this code (E402 for the file)
+for env_id in ENV_IDS:
+    gym.envs.registry.pop(env_id, None)
+import_miniworld()
+register_envs()
+
 from miniworld.entity import Box, Entity
 from miniworld.miniworld import MiniWorldEnv
 from pyglet.gl import (

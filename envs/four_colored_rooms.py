@@ -16,6 +16,7 @@ from gymnasium import utils
 from miniworld.entity import Box
 
 from envs.base import NavigationEnv
+from envs.registration import MAX_EPISODE_STEPS as LIMITS
 from envs.rooms import PerWallTextureRoom
 from envs.textures import is_registered, paper_texture, register_texture
 
@@ -46,7 +47,7 @@ OPENINGS = (
     ("bottom_left", "top_left", {"min_x": -5, "max_x": -3}),
 )
 OPENING_HEIGHT = 2.2
-MAX_EPISODE_STEPS = 250
+MAX_EPISODE_STEPS = LIMITS["fourcoloredrooms"]
 TEXTURE_SEED = 20240  # grain of wall w of room r uses TEXTURE_SEED + 4 * r + w
 
 

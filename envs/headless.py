@@ -63,13 +63,9 @@ def configure_pyglet() -> bool:
     """Set pyglet's options for offscreen rendering; returns whether EGL headless is used.
 
     Must run before ``pyglet.gl`` (and so Miniworld) is imported; if it already was, nothing
-    is changed. Raises :class:`OpenGLUnavailableError` when a needed library is missing.
+    is changed. Loads no OpenGL library (:func:`import_miniworld` does).
     """
     headless = wants_headless()
-    missing = missing_libraries(headless)
-    if missing:
-        raise OpenGLUnavailableError(f"OpenGL cannot be loaded: {install_hint(missing)}")
-
     os.environ.setdefault("LP_NUM_THREADS", "0")
 
     import pyglet
@@ -84,7 +80,13 @@ def configure_pyglet() -> bool:
 
 
 def import_miniworld():
-    """Import Miniworld (which opens its OpenGL context) with a helpful error on failure."""
+    """Import Miniworld (which opens its OpenGL context) with a helpful error on failure:
+    :class:`OpenGLUnavailableError`, naming the packages of a missing library."""
+    import pyglet
+
+    missing = missing_libraries(bool(pyglet.options["headless"]))
+    if missing:
+        raise OpenGLUnavailableError(f"OpenGL cannot be loaded: {install_hint(missing)}")
     try:
         import miniworld
     except Exception as err:  # pyglet raises many kinds of errors when no GL context opens

@@ -1,4 +1,5 @@
-"""The paper's gymnasium ids and what each builds."""
+"""The paper's gymnasium ids and what each builds: plain data, no Miniworld import (the
+entry points are strings, imported when an environment is first made)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ from dataclasses import dataclass, field
 
 import gymnasium as gym
 
-from envs import four_colored_rooms, starmaze, wallgap
+#: episode limits of the paper's layouts (truncation), as each layout's module uses them
+MAX_EPISODE_STEPS = {"starmaze": 1500, "wallgap": 300, "fourcoloredrooms": 250}
 
 
 @dataclass(frozen=True)
@@ -25,42 +27,45 @@ ENVS = (
         "MiniWorld-StarMaze-v0",
         "envs.starmaze:StarMaze",
         {"target": None},
-        starmaze.MAX_EPISODE_STEPS,
+        MAX_EPISODE_STEPS["starmaze"],
         False,
     ),
     EnvInfo(
         "MiniWorld-StarMazeArm-v0",
         "envs.starmaze:StarMaze",
         {"target": "arm"},
-        starmaze.MAX_EPISODE_STEPS,
+        MAX_EPISODE_STEPS["starmaze"],
     ),
     EnvInfo(
         "MiniWorld-StarMazeRandom-v0",
         "envs.starmaze:StarMaze",
         {"target": "random"},
-        starmaze.MAX_EPISODE_STEPS,
+        MAX_EPISODE_STEPS["starmaze"],
     ),
     EnvInfo(
-        "MiniWorld-WallGap-v0", "envs.wallgap:WallGap", {"target": True}, wallgap.MAX_EPISODE_STEPS
+        "MiniWorld-WallGap-v0",
+        "envs.wallgap:WallGap",
+        {"target": True},
+        MAX_EPISODE_STEPS["wallgap"],
     ),
     EnvInfo(
         "MiniWorld-WallGapEmpty-v0",
         "envs.wallgap:WallGap",
         {"target": False},
-        wallgap.MAX_EPISODE_STEPS,
+        MAX_EPISODE_STEPS["wallgap"],
         False,
     ),
     EnvInfo(
         "MiniWorld-FourColoredRooms-v0",
         "envs.four_colored_rooms:FourColoredRooms",
         {"target": True},
-        four_colored_rooms.MAX_EPISODE_STEPS,
+        MAX_EPISODE_STEPS["fourcoloredrooms"],
     ),
     EnvInfo(
         "MiniWorld-FourColoredRoomsEmpty-v0",
         "envs.four_colored_rooms:FourColoredRooms",
         {"target": False},
-        four_colored_rooms.MAX_EPISODE_STEPS,
+        MAX_EPISODE_STEPS["fourcoloredrooms"],
         False,
     ),
 )

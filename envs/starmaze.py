@@ -18,6 +18,7 @@ from miniworld.entity import Box
 from miniworld.math import Y_VEC, gen_rot_matrix
 
 from envs.base import NavigationEnv
+from envs.registration import MAX_EPISODE_STEPS as LIMITS
 
 HUB_OUTLINE = np.array([(0, -2), (-1.9, -0.62), (-1.18, 1.62), (1.18, 1.62), (1.9, -0.62)])
 FIRST_ARM_OUTLINE = np.array([(1.18, 1.62), (-1.18, 1.62), (-1.18, 6.62), (1.18, 6.62)])
@@ -32,7 +33,7 @@ ARMS = (
 )
 
 ARM_BOX_POS = np.array([5.5, 0.0, 1.9])  # StarMazeArm's target, at the end of the +72 deg arm
-MAX_EPISODE_STEPS = 1500
+MAX_EPISODE_STEPS = LIMITS["starmaze"]
 
 Target = Literal["arm", "random"]
 

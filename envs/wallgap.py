@@ -15,12 +15,13 @@ from gymnasium import utils
 from miniworld.entity import Box, MeshEnt
 
 from envs.base import NavigationEnv
+from envs.registration import MAX_EPISODE_STEPS as LIMITS
 
 UPPER_ROOM = {"min_x": -7, "max_x": 7, "min_z": 0.5, "max_z": 8}
 LOWER_ROOM = {"min_x": -7, "max_x": 7, "min_z": -8, "max_z": -0.5}
 GAP_X = (-1.5, 1.5)
 ROOM_STYLE = {"wall_tex": "brick_wall", "floor_tex": "asphalt", "no_ceiling": True}
-MAX_EPISODE_STEPS = 300
+MAX_EPISODE_STEPS = LIMITS["wallgap"]
 
 
 class WallGap(NavigationEnv, utils.EzPickle):

@@ -13,6 +13,7 @@ trains: it saves a checkpoint and exits 75 (``experiments.train``).
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from collections.abc import Callable
@@ -37,9 +38,12 @@ def _starting_command() -> str:
 
 
 def _stop_while_starting(signum: int, frame: Any) -> None:
+    """Only imports have run: nothing to clean up, and an exception could be swallowed by a
+    library's import-time ``except``, so the process ends here."""
     name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
     print(f"{_starting_command()}: stopped by {name} while starting", file=sys.stderr)
-    raise SystemExit(130 if signum == signal.SIGINT else 143)
+    sys.stderr.flush()
+    os._exit(130 if signum == signal.SIGINT else 143)
 
 
 def install() -> None:

@@ -14,7 +14,7 @@ import envs
 from envs import collect as collect_mod
 from envs import dataset
 from envs.four_colored_rooms import ROOMS
-from envs.headless import OpenGLUnavailableError, configure_pyglet, missing_libraries
+from envs.headless import OpenGLUnavailableError, import_miniworld, missing_libraries
 from envs.starmaze import ARM_BOX_POS, HUB_OUTLINE
 from envs.textures import paper_texture, png_pixels
 
@@ -241,8 +241,9 @@ def test_missing_opengl_names_the_packages(monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     assert list(missing_libraries(headless=True)) == ["EGL"]
     assert missing_libraries(headless=False) == {}
+    monkeypatch.setitem(__import__("pyglet").options, "headless", True)
     with pytest.raises(OpenGLUnavailableError, match="apt-get install libegl1 libegl-mesa0"):
-        configure_pyglet()
+        import_miniworld()
 
 
 def test_fast_png_decoding_matches_pyglet():
@@ -408,3 +409,33 @@ def test_baselines_table_sits_beside_the_paper_row():
     assert result.lengths.shape == (2,) and ((1 <= result.lengths) & (result.lengths <= 250)).all()
     assert "| MiniWorld-FourColoredRooms-v0 |" in format_table([result])
     assert "231 (9, 250)" in format_table([result])
+
+
+def test_reading_a_dataset_needs_no_opengl(tmp_path):
+    """envs registers its ids and reads datasets without importing Miniworld or pyglet's GL
+    (fit_hsfa, fit_pca and analyze then run where no OpenGL context opens)."""
+    import subprocess
+    import sys
+
+    data = tmp_path / "walk.npz"
+    frames = np.zeros((4, 60, 80, 3), np.uint8)
+    starts = np.eye(1, 4, dtype=bool)[0]
+    np.savez(data, observations=frames, episode_starts=starts, positions=np.zeros((4, 2)),
+             headings=np.zeros(4), actions=np.zeros(4, np.int64))  # fmt: skip
+    code = f"""
+import sys
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] == "miniworld" or name.startswith("pyglet.gl"):
+            raise ImportError(f"{{name}} is blocked")
+sys.meta_path.insert(0, Block())
+import gymnasium as gym
+import envs
+from envs.dataset import read_dataset
+walk = read_dataset({str(data)!r})
+assert walk.input_shape == (3, 60, 80) and gym.spec("MiniWorld-StarMazeArm-v0") is not None
+print("ok", len(envs.ENV_IDS))
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[-2:] == ["ok", "7"]
