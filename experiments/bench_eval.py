@@ -55,7 +55,12 @@ def _old(agent: Any, env_id: str, episodes: int, seed: int) -> np.ndarray:
     policy = agent if agent is not None else _Uniform(int(env.action_space.n), seed)
     try:
         _, lengths = evaluate_policy(
-            policy, env, n_eval_episodes=episodes, return_episode_rewards=True, warn=False
+            policy,
+            env,
+            n_eval_episodes=episodes,
+            deterministic=False,  # sampled actions, as experiments.evaluate by default
+            return_episode_rewards=True,
+            warn=False,
         )
     finally:
         env.close()

@@ -2,10 +2,13 @@
 
 Episode ``i`` of an evaluation with seed ``s`` resets its environment with seed ``s + i`` and
 draws its actions from ``envs.collect.action_rng(s + i)``, as the random baseline of
-:mod:`envs.baselines` does. Environment ``j`` of ``n`` plays episodes ``j, j + n, j + 2n, ...``
-and the observations of all ``n`` go through the policy as one batch. An episode's length so
-depends on its seed and the policy only: the lengths, and their mean, are the same whatever
-``n`` is. ::
+:mod:`envs.baselines` does; the observations of all environments go through the policy as one
+batch. Environment ``j`` of ``n`` begins with episode ``j``, and whichever finishes next
+begins the next episode not yet begun (an :class:`EpisodeCounter` that the worker processes
+share), so none idles while another works through long episodes; once all have begun, the
+environments with nothing left park (no stepping, no rendering). An episode's length depends
+on its seed and the policy only: the lengths, and their mean, are the same whatever ``n`` is
+and whichever environment plays which episode. ::
 
     env = episode_env("MiniWorld-StarMazeArm-v0", seeds=range(1000, 1100), n_envs=16)
     lengths, counts = play_episodes(agent, env, range(1000, 1100))
@@ -16,8 +19,10 @@ The random policy's lengths for an (environment, seeds) pair never change, so
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
+import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -35,6 +40,7 @@ from envs.collect import action_rng
 from torch_sfa.io import atomic_path
 
 __all__ = [
+    "EpisodeCounter",
     "EpisodeSeeds",
     "Episodes",
     "episode_env",
@@ -43,25 +49,66 @@ __all__ = [
 ]
 
 
-class EpisodeSeeds(gym.Wrapper):
-    """Resets ``env`` with the next of ``seeds``; once they are used up, without a seed
-    (episodes that nobody counts, played while other environments finish theirs)."""
+class EpisodeCounter:
+    """The next episode to begin, shared by processes through a small file locked with
+    ``flock`` (picklable: it is its path)."""
 
-    def __init__(self, env: gym.Env, seeds: Sequence[int]) -> None:
+    def __init__(self, path: Path, start: int) -> None:
+        self.path = Path(path)
+        self.path.write_text(str(start))
+
+    def take(self) -> int:
+        """The next episode's index; the counter moves on by one."""
+        with open(self.path, "r+") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)
+            episode = int(f.read())
+            f.seek(0)
+            f.write(str(episode + 1))
+            f.truncate()
+        return episode
+
+
+class EpisodeSeeds(gym.Wrapper):
+    """Plays episode ``first`` of ``seeds``, then, each time an episode ends, the one that
+    ``counter`` hands out, whose index the last step's ``info["next_episode"]`` gives. Once
+    all have begun (-1) it parks: it repeats its last observation without stepping or
+    rendering, while other environments finish their episodes."""
+
+    def __init__(self, env: gym.Env, seeds: Sequence[int], first: int, counter: EpisodeCounter):
         super().__init__(env)
-        self._seeds = [int(s) for s in seeds]
+        self._seeds, self._counter = [int(s) for s in seeds], counter
+        self._next = first if first < len(self._seeds) else -1
+        self._last: Any = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> Any:
-        seed = self._seeds.pop(0) if self._seeds else None
-        return self.env.reset(seed=seed, options=options)
+        if self._next < 0 and self._last is not None:
+            return self._last, {}
+        obs, info = self.env.reset(seed=self._seeds[max(self._next, 0)], options=options)
+        self._last = obs
+        return obs, info
+
+    def step(self, action: Any) -> Any:
+        if self._next < 0:
+            return self._last, 0.0, False, False, {}
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._last = obs
+        if terminated or truncated:
+            taken = self._counter.take()
+            self._next = taken if taken < len(self._seeds) else -1
+            info = {**info, "next_episode": self._next}
+        return obs, reward, terminated, truncated, info
 
 
 def _seeded_task(
-    env_id: str, seeds: Sequence[int], wrap_task: Callable[[gym.Env], gym.Env] | None
+    env_id: str,
+    seeds: Sequence[int],
+    first: int,
+    counter: EpisodeCounter,
+    wrap_task: Callable[[gym.Env], gym.Env] | None,
 ) -> gym.Env:
     import envs  # noqa: F401  (registers the ids, also inside the workers)
 
-    env = EpisodeSeeds(gym.make(env_id), seeds)
+    env = EpisodeSeeds(gym.make(env_id), seeds, first, counter)
     return env if wrap_task is None else wrap_task(env)
 
 
@@ -73,7 +120,8 @@ def episode_env(
     wrap: Callable[[VecEnv], VecEnv] | None = None,
     wrap_task: Callable[[gym.Env], gym.Env] | None = None,
 ) -> VecEnv:
-    """``n_envs`` copies of a task, copy ``j`` playing the episodes of ``seeds[j::n_envs]``.
+    """``n_envs`` copies of a task that play the episodes of ``seeds`` between them: copy
+    ``j`` begins with episode ``j``, and each copy whose episode ends begins the next one.
 
     Args:
         workers: processes that step them (:class:`agents.WorkerVecEnv`); 0 steps them in
@@ -84,11 +132,16 @@ def episode_env(
     if n_envs < 1:
         raise ValueError(f"n_envs must be at least 1, got {n_envs}")
     n_envs = min(n_envs, len(seeds))
-    fns = [partial(_seeded_task, env_id, list(seeds[j::n_envs]), wrap_task) for j in range(n_envs)]
+    scratch = tempfile.TemporaryDirectory(prefix="episodes-")  # removed with the VecEnv
+    counter = EpisodeCounter(Path(scratch.name) / "next", start=n_envs)
+    fns = [partial(_seeded_task, env_id, list(seeds), j, counter, wrap_task) for j in range(n_envs)]
     if workers == 0:
         env: VecEnv = DummyVecEnv(fns)
-        return env if wrap is None else wrap(env)
-    return WorkerVecEnv(fns, n_workers=min(workers, n_envs), wrap=wrap)
+        env = env if wrap is None else wrap(env)
+    else:
+        env = WorkerVecEnv(fns, n_workers=min(workers, n_envs), wrap=wrap)
+    env.episode_counter_folder = scratch  # kept alive as long as the environments
+    return env
 
 
 def _probabilities(agent: Any, observations: Any) -> np.ndarray:
@@ -124,7 +177,7 @@ def play_episodes(
         each action was taken over their steps, shape (n_actions,).
     """
     n, n_actions, total = env.num_envs, int(env.action_space.n), len(seeds)
-    episode = np.arange(n)  # the episode that each environment plays
+    episode = np.arange(n)  # the episode that each environment plays (total: none counted)
     rngs = [action_rng(int(seeds[i])) for i in episode]
     lengths, steps = np.zeros(total, np.int64), np.zeros(n, np.int64)
     finished = 0
@@ -141,15 +194,17 @@ def play_episodes(
                     [_act(r, p, deterministic) for r, p in zip(rngs, probs, strict=True)]
                 )
             counts += np.bincount(actions[active], minlength=n_actions)
-            observations, _, dones, _ = env.step(actions)
+            observations, _, dones, infos = env.step(actions)
             steps += 1
-            for j in np.flatnonzero(dones & active):
-                lengths[episode[j]] = steps[j]
-                finished += 1
-                episode[j] += n
-                if episode[j] < total:
-                    rngs[j] = action_rng(int(seeds[episode[j]]))
-                bar.update()
+            for j in np.flatnonzero(dones):
+                if active[j]:
+                    lengths[episode[j]] = steps[j]
+                    finished += 1
+                    bar.update()
+                following = infos[j]["next_episode"]
+                episode[j] = following if following >= 0 else total
+                if following >= 0:
+                    rngs[j] = action_rng(int(seeds[following]))
             steps[dones] = 0
     return lengths, counts
 

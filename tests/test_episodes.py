@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import PPO
@@ -98,3 +99,38 @@ def test_a_constant_episode_length_counts_every_step():
 def test_bad_sizes_are_refused():
     with pytest.raises(ValueError, match="n_envs must be at least 1"):
         episode_env(ENV, [1], n_envs=0)
+
+
+class _Counting(gym.Env):
+    """Episodes of 3 steps; counts the resets and steps it was asked for."""
+
+    observation_space = gym.spaces.Box(0, 10, (1,))
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self):
+        self.resets, self.steps, self.t = [], 0, 0
+
+    def reset(self, *, seed=None, options=None):
+        self.resets.append(seed)
+        self.t = 0
+        return np.array([0.0], np.float32), {}
+
+    def step(self, action):
+        self.steps, self.t = self.steps + 1, self.t + 1
+        return np.array([self.t], np.float32), 0.0, self.t == 3, False, {}
+
+
+def test_an_environment_with_no_episode_left_parks(tmp_path):
+    inner = _Counting()
+    counter = episodes.EpisodeCounter(tmp_path / "next", start=1)
+    env = episodes.EpisodeSeeds(inner, [11, 12], first=0, counter=counter)
+    env.reset()
+    infos = [env.step(0)[4] for _ in range(3)]
+    assert infos[-1]["next_episode"] == 1 and inner.resets == [11]
+    env.reset()
+    infos = [env.step(0)[4] for _ in range(3)]
+    assert infos[-1]["next_episode"] == -1 and inner.resets == [11, 12]  # all begun
+    obs, _ = env.reset()
+    for _ in range(5):
+        assert env.step(0)[0] is obs  # parked: its last observation, no step, no reset
+    assert inner.steps == 6 and inner.resets == [11, 12]
