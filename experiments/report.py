@@ -403,8 +403,9 @@ def plot_curves(path: Path, env: str, runs: Sequence[Run]) -> None:
 
 
 def statistics_lines(runs: Sequence[Run], figure: Path, table: Path, out: Path) -> list[str]:
-    """The statistics over seeds: hSFA's probability of improvement per baseline, the
-    aggregate figure (written to ``figure``) and the runs as CSV (``table``)."""
+    """The statistics over seeds: hSFA's probability of improvement over each agent of
+    another extractor (where one shares a task), the aggregate figure of a table with more
+    than one cell (written to ``figure``) and the runs as CSV (``table``)."""
     cells = {key: np.array([r.final for r in members]) for key, members in _group(runs).items()}
     rows = [(r.env, r.agent, r.seed, int(r.steps[-1]), float(r.final)) for r in runs]
     runs_csv(table, sorted(rows))
@@ -413,14 +414,18 @@ def statistics_lines(runs: Sequence[Run], figure: Path, table: Path, out: Path) 
         "",
         "As rliable computes them (Agarwal et al. 2021; `experiments.statistics`): the IQM in "
         "each cell above is the mean of the middle half of its seeds' final lengths, with a 95 "
-        "% bootstrap interval over seeds (2,000 resamples); a cell of 3 seeds has a wide one. "
-        "Below, the probability that a run of hSFA ends shorter than a run of the other agent "
-        "on the same task (ties count a half), with its 95 % interval, resampling both.",
-        "",
+        "% bootstrap interval over seeds (2,000 resamples); a cell of 3 seeds has a wide one.",
     ]
     improvement = improvement_table(cells, agent_name)
-    lines += improvement or ["(no agent of another extractor shares a task with hSFA)"]
-    drawn = aggregate_figure(figure, cells, agent_name)
+    if improvement:
+        lines += [
+            "",
+            "The probability that a run of hSFA ends shorter than a run of the other agent on "
+            "the same task (ties count a half), with its 95 % interval, resampling both:",
+            "",
+            *improvement,
+        ]
+    drawn = aggregate_figure(figure, cells, agent_name) if len(cells) > 1 else None
     if drawn is not None:
         lines += [
             "",
