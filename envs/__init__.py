@@ -36,6 +36,7 @@ __all__ = ["ENVS", "ENV_IDS", "HEADLESS", "OpenGLUnavailableError", *_TOP_VIEWS]
 
 def __getattr__(name: str) -> Any:
     if name in _TOP_VIEWS:  # they render, so they import Miniworld: on first use
+        import envs.base  # noqa: F401  (Miniworld, with the clear error where OpenGL is missing)
         from envs import topview
 
         return getattr(topview, name)

@@ -38,8 +38,10 @@ from envs.registration import ENV_IDS, register_envs
 # and registered again after, so the imports below come after this code (E402 for the file)
 for env_id in ENV_IDS:
     gym.envs.registry.pop(env_id, None)
-import_miniworld()
-register_envs()
+try:
+    import_miniworld()
+finally:  # the ids stay registered when there is no OpenGL
+    register_envs()
 
 from miniworld.entity import Box, Entity
 from miniworld.miniworld import MiniWorldEnv

@@ -53,6 +53,13 @@ def random_episode_lengths(
     return np.asarray(lengths, dtype=np.int64)
 
 
+def _ignore_sigint() -> None:
+    """In the workers: Ctrl-C is the parent's to handle (it ends them)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _job(job: tuple[int, tuple[str, list[int]]]) -> tuple[int, np.ndarray]:
     j, (env_id, seeds) = job
     return j, random_episode_lengths(env_id, seeds)
@@ -89,7 +96,7 @@ def measure(
         else:
             ctx = mp.get_context("spawn")  # fork: inherited GL contexts, unsafe on some drivers
             # Pool's exit terminates the workers: an interrupted parent does not wait for them
-            with ctx.Pool(workers) as pool:
+            with ctx.Pool(workers, initializer=_ignore_sigint) as pool:
                 done = pool.imap_unordered(_job, list(enumerate(jobs)))
                 for j, lengths in done:
                     parts[j] = lengths

@@ -307,6 +307,17 @@ def print_summary(summary: dict[str, Any]) -> None:
         )
 
 
+def _check_out(out: Path, overwrite: bool) -> None:
+    """ValueError unless ``out`` is new, empty, or (with ``overwrite``) an earlier analysis:
+    the folder is replaced whole, so one holding other files is never taken for one."""
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not analysis_summary(out).is_file():
+        raise ValueError(f"{out} holds files but no analysis (summary.json): name a new folder")
+    if not overwrite:
+        raise ValueError(f"{out} holds an earlier analysis: pass --overwrite to replace it")
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -350,10 +361,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                     f"{args.model} has a {found} features extractor, not {args.extractor}"
                     + (f"; pass --extractor {found.lower()}" if found.lower() in EXTRACTORS else "")
                 )
-        if args.out.is_dir() and any(args.out.iterdir()) and not args.overwrite:
-            raise ValueError(
-                f"{args.out} holds an earlier analysis: pass --overwrite to replace it"
-            )
+        _check_out(args.out, args.overwrite)
         features = compute_features(
             extract, test_set.observations, args.batch_size, args.device, desc=args.extractor
         )

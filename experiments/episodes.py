@@ -23,6 +23,7 @@ import fcntl
 import hashlib
 import json
 import tempfile
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -229,17 +230,23 @@ class Episodes:
 
 
 def _envs_version() -> str:
-    """A digest of the environments' source: a cached baseline of other code is not reused."""
+    """A digest of the environments' source and of this module's (the episode scheme): a
+    cached baseline of other code is not reused."""
     import envs
 
     digest = hashlib.sha256()
-    for path in sorted(Path(envs.__file__).parent.glob("*.py")):
+    for path in [*sorted(Path(envs.__file__).parent.glob("*.py")), Path(__file__)]:
         digest.update(path.name.encode() + b"\0" + path.read_bytes())
     return digest.hexdigest()[:12]
 
 
 def random_baseline(
-    env_id: str, seed: int, episodes: int, cache: Path | None, n_envs: int = 16
+    env_id: str,
+    seed: int,
+    episodes: int,
+    cache: Path | None,
+    n_envs: int = 16,
+    workers: int = 2,
 ) -> tuple[Episodes, Path | None]:
     """The random policy's episodes ``seed .. seed + episodes - 1`` of ``env_id``, and the
     file they were read from or saved to (``cache``, a folder; None: computed, not kept).
@@ -258,15 +265,19 @@ def random_baseline(
         except (FileNotFoundError, ValueError, KeyError, TypeError):
             pass
     seeds = range(seed, seed + episodes)
-    env = episode_env(env_id, seeds, n_envs)
+    env = episode_env(env_id, seeds, n_envs, workers)
     try:
         result = Episodes(*play_episodes(None, env, seeds))
     finally:
         env.close()
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
         record = {"env": env_id, "seed": seed, "episodes": episodes, "envs_version": version}
         record |= {k: v.tolist() for k, v in asdict(result).items()}
-        with atomic_path(path) as tmp:
-            tmp.write_text(json.dumps(record) + "\n")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_path(path) as tmp:
+                tmp.write_text(json.dumps(record) + "\n")
+        except OSError as err:  # the baseline is measured: not keeping it is no reason to stop
+            warnings.warn(f"the random baseline was not kept in {path}: {err}", stacklevel=2)
+            path = None
     return result, path

@@ -43,7 +43,7 @@ from experiments.runs import (
     resolve_agent,
 )
 from experiments.vec_env import task_ids
-from experiments.video import FORMATS, record_episodes, write_video
+from experiments.video import FORMATS, check_video_format, record_episodes, write_video
 from torch_sfa.io import atomic_path
 
 __all__ = ["RANDOM_CACHE", "evaluate", "main"]
@@ -180,8 +180,11 @@ def evaluate(
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.video is not None and args.video.suffix.lower() not in FORMATS:
-        parser.error(f"--video {args.video}: name a {', '.join(FORMATS)} file")
+    if args.video is not None:
+        try:
+            check_video_format(args.video)
+        except ValueError as err:
+            parser.error(f"--video: {err}")
     claim = None
     try:
         model_path, settings, run = _resolve(args.target, args.env)
@@ -202,6 +205,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         if claim is not None:
             claim.release()
         parser.error(str(err))
+    summary = None
     try:
         summary = _evaluate_and_record(args, agent, model_path, settings, run, wrap)
         if args.video is not None:
@@ -211,7 +215,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             print(f"video of {len(seeds)} episode(s), {len(frames)} frames: {written}")
         return summary
     except KeyboardInterrupt:
-        parser.exit(130, f"{parser.prog}: interrupted; nothing was written\n")
+        done = "; the evaluation was written, the video not" if summary is not None else ""
+        parser.exit(130, f"{parser.prog}: interrupted{done or '; nothing was written'}\n")
+    except (ValueError, OSError) as err:  # the video: the evaluation itself was written
+        parser.error(f"{err}; the evaluation was written, the video not")
     finally:
         if claim is not None:
             claim.release()
@@ -248,7 +255,7 @@ def _evaluate_and_record(
     }
     if not args.no_random:
         results["random"], cache = random_baseline(
-            env_id, args.seed, args.episodes, args.random_cache, args.n_envs
+            env_id, args.seed, args.episodes, args.random_cache, args.n_envs, args.workers
         )
         summary["random_cache"] = str(cache)
 

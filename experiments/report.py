@@ -413,8 +413,9 @@ def statistics_lines(runs: Sequence[Run], figure: Path, table: Path, out: Path) 
         "#### Statistics over seeds",
         "",
         "As rliable computes them (Agarwal et al. 2021; `experiments.statistics`): the IQM in "
-        "each cell above is the mean of the middle half of its seeds' final lengths, with a 95 "
-        "% bootstrap interval over seeds (2,000 resamples); a cell of 3 seeds has a wide one.",
+        "each cell above is the mean of the middle half of its seeds' final lengths (with "
+        "fewer than 4 seeds, their mean), with a 95 % bootstrap interval over seeds (2,000 "
+        "resamples); a cell of 3 seeds has a wide one.",
     ]
     improvement = improvement_table(cells, agent_name)
     if improvement:

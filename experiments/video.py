@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from experiments.episodes import episode_env, play_episodes
 from torch_sfa.io import atomic_path
 
-__all__ = ["FORMATS", "EpisodeRecorder", "record_episodes", "write_video"]
+__all__ = ["FORMATS", "EpisodeRecorder", "check_video_format", "record_episodes", "write_video"]
 
 #: the video formats :func:`write_video` writes, by suffix
 FORMATS = (".gif", ".webp", ".mp4")
@@ -121,25 +121,35 @@ def record_episodes(
     return frames
 
 
+def check_video_format(path: Path) -> None:
+    """ValueError unless ``path``'s suffix is one of :data:`FORMATS` and, for MP4, imageio
+    and its ffmpeg plugin are installed (checked before anything is played)."""
+    path = Path(path)
+    if path.suffix.lower() not in FORMATS:
+        raise ValueError(f"cannot write a video to {path}: name a {', '.join(FORMATS)} file")
+    if path.suffix.lower() == ".mp4":
+        try:
+            import imageio.v3  # noqa: F401
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            raise ValueError(
+                f"writing {path} needs imageio's ffmpeg plugin: pip install "
+                "'imageio[ffmpeg]', or write a .gif"
+            ) from None
+
+
 def write_video(frames: Sequence[Image.Image], path: Path, fps: int = FPS) -> Path:
     """Write ``frames`` to ``path`` (its suffix: one of :data:`FORMATS`), atomically."""
     path = Path(path)
+    check_video_format(path)
     suffix = path.suffix.lower()
-    if suffix not in FORMATS:
-        raise ValueError(f"cannot write a video to {path}: name a {', '.join(FORMATS)} file")
     if not frames:
         raise ValueError(f"no frames to write to {path}")
     with atomic_path(path) as tmp:
         if suffix == ".mp4":
-            try:
-                import imageio.v3 as iio
+            import imageio.v3 as iio
 
-                iio.imwrite(tmp, np.stack([np.asarray(f) for f in frames]), fps=fps)
-            except ImportError:
-                raise ValueError(
-                    f"writing {path} needs imageio's ffmpeg plugin: pip install "
-                    "'imageio[ffmpeg]', or write a .gif"
-                ) from None
+            iio.imwrite(tmp, np.stack([np.asarray(f) for f in frames]), fps=fps)
         else:  # GIF: 64 colours a frame keep the textured views small enough
             images = [f.quantize(64) for f in frames] if suffix == ".gif" else list(frames)
             images[0].save(tmp, format=suffix[1:].upper(), save_all=True, append_images=images[1:],

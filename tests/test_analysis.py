@@ -274,6 +274,15 @@ def test_the_command_line_analyses_a_fitted_pca(tmp_path, capsys, monkeypatch):
         analysis.main(["--extractor", "hsfa", "--model", str(tmp_path / "missing.pt"),
                        "--data", str(data), "--out", str(out)])  # fmt: skip
     assert "fit one with" in capsys.readouterr().err
+    # a folder of other files is never taken for an analysis
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "mine.txt").write_text("keep")
+    with pytest.raises(SystemExit):
+        analysis.main(["--extractor", "pca", "--model", str(model), "--data", str(data),
+                       "--out", str(other), "--overwrite"])  # fmt: skip
+    assert "holds files but no analysis" in capsys.readouterr().err
+    assert (other / "mine.txt").read_text() == "keep"
     # an earlier analysis is replaced only with --overwrite, and only whole
     argv = ["--extractor", "pca", "--model", str(model), "--data", str(data), "--out", str(out)]
     with pytest.raises(SystemExit):
