@@ -36,6 +36,15 @@ def _curve(final: float, steps: int = 2000) -> tuple[np.ndarray, np.ndarray]:
     return x, np.linspace(1000.0, final, len(x))
 
 
+def _in_creation_order(tb_dir: Path) -> None:
+    """Name the event files so that they sort as they were made: TensorBoard orders them by
+    name, whose last part is a per-process writer count that is not zero-padded (writer 10
+    sorts before writer 9 when both were made in the same second, as in a long test run)."""
+    made = sorted(tb_dir.glob("events.out.tfevents.*"), key=lambda p: p.stat().st_mtime_ns)
+    for i, path in enumerate(made):
+        path.rename(tb_dir / f"events.out.tfevents.1000000000.fixture.{i:03d}")
+
+
 @pytest.fixture()
 def runs(tmp_path: Path) -> Path:
     root = tmp_path / "runs"
@@ -58,6 +67,7 @@ def runs(tmp_path: Path) -> Path:
     _log(odd / "tb", np.array([128, 256, 384, 512]), np.array([250.0, 240.0, 500.0, 510.0]))
     SummaryWriter(str(odd / "tb"), purge_step=384).close()
     _log(odd / "tb", np.array([384, 512, 640]), np.array([235.0, 230.0, 222.0]), start=2e9)
+    _in_creation_order(odd / "tb")
     # a run with the paper's literal rollout is a row of its own
     exact = root / "StarMazeArm_hsfa_s9"
     settings = {"env": "MiniWorld-StarMazeArm-v0", "extractor": "hsfa", "seed": 9}
