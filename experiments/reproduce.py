@@ -21,6 +21,9 @@ matching steps and what they need). Scales:
     medium   the paper's 80,000 frames, 300,000 steps, StarMazeArm and StarMazeRandom, 3 seeds
     online   no dataset: hSFA online and NatureCNN + slowness beside hSFA and NatureCNN,
              300,000 steps, StarMazeArm, 2 seeds (shares medium's runs)
+    paper-fast  80,000 frames, 1M (StarMazeArm) / 2M steps, all four tasks, hSFA and PCA,
+             3 seeds (about two days here); --extractors naturecnn,customcnn --address HEAD
+             fills the CNN cells on a cluster
     paper    80,000 frames, 1M (StarMazeArm) / 2M steps, all four tasks, 5 seeds: days on a CPU
 
 smoke and small keep their data, models, runs and report under ``smoke/`` and ``small/``
@@ -32,6 +35,7 @@ the project machine (2 cores, no GPU; :data:`experiments.study.RATES`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shlex
 import sys
@@ -47,10 +51,23 @@ from experiments.executor import (
 )
 from experiments.interrupts import run_command
 from experiments.options import positive_int
+from experiments.registry import EXTRACTORS
 from experiments.runs import Claim, ClaimedError
 from experiments.study import SCALES, describe, plan, select
 
 __all__ = ["build_parser", "main"]
+
+
+def _extractor_list(text: str) -> tuple[str, ...]:
+    """argparse ``type``: "hsfa,pca" -> ("hsfa", "pca"), each a known extractor."""
+    names = tuple(name.strip() for name in text.split(",") if name.strip())
+    unknown = [name for name in names if name not in EXTRACTORS]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown extractor(s) {', '.join(unknown) or repr(text)}; choose from "
+            f"{', '.join(EXTRACTORS)}"
+        )
+    return names
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -87,6 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
         "steps at once on shared cores)",
     )
     parser.add_argument(
+        "--extractors",
+        type=_extractor_list,
+        default=None,
+        help="comma-separated agents to train instead of the scale's (e.g. naturecnn,customcnn "
+        "to fill a paper-fast study's CNN cells on a cluster)",
+    )
+    parser.add_argument(
         "--collect-workers", type=int, default=1, help="processes per data collection"
     )
     parser.add_argument(
@@ -107,6 +131,8 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
     if args.cpus is not None and args.address is not None:
         parser.error("--cpus sizes the local Ray; a cluster (--address) has its own CPUs")
     scale = SCALES[args.scale]
+    if args.extractors is not None:
+        scale = dataclasses.replace(scale, extractors=args.extractors)
     steps = whole = plan(scale, collect_workers=args.collect_workers)
     if args.only:
         try:

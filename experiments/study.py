@@ -180,6 +180,22 @@ SCALES = {
         extractors=("hsfa-online", "naturecnn-slow", "hsfa", "naturecnn"),
         section="online",
     ),
+    # every task at the paper's length, on the fast path (hSFA, PCA); 3 seeds: about a day on
+    # the project machine; the CNN cells with --extractors naturecnn,customcnn on a cluster
+    "paper-fast": Scale(
+        "paper-fast",
+        PAPER_FRAMES,
+        {name: task.paper_steps for name, task in TASKS.items()},
+        (0, 1, 2),
+        tuple(TASKS),
+        100,
+        "",
+        Path("runs/paper_fast"),
+        Path("docs/results.md"),
+        "3 seeds (the paper: 5); hSFA and PCA, the paper's CNN rows its own",
+        extractors=("hsfa", "pca"),
+        section="paper-fast",
+    ),
     # the paper: 80,000 frames; 1M steps on StarMazeArm, 2M on the others; 5 seeds
     "paper": Scale(
         "paper",

@@ -111,6 +111,29 @@ def _step(key, seconds, needs=(), cpus=1):
     return study.Step(key, key, ["x"], None, seconds, needs=needs, cpus=cpus)
 
 
+def test_paper_fast_trains_every_task_at_its_length_and_extractors_swaps_the_agents(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)
+    steps = reproduce.main(["--scale", "paper-fast", "--dry-run"])
+    trains = [s for s in study.plan(study.SCALES["paper-fast"]) if s.kind == "train"]
+    assert {tuple(s.key.split("/")[1:3]) for s in trains} == {
+        (task, extractor) for task in TASKS for extractor in ("hsfa", "pca")
+    } and len(trains) == len(TASKS) * 2 * 3
+    for step in trains:
+        args = step.module_args()
+        assert args[args.index("--steps") + 1] == str(TASKS[step.key.split("/")[1]].paper_steps)
+    assert steps == []  # a dry run runs nothing
+    out = capsys.readouterr().out
+    assert "train/WallGap/pca/s2" in out and "naturecnn" not in out
+    reproduce.main(["--scale", "paper-fast", "--extractors", "naturecnn,customcnn", "--dry-run"])
+    out = capsys.readouterr().out
+    assert "train/WallGap/naturecnn/s2" in out and "train/WallGap/pca" not in out
+    with pytest.raises(SystemExit):
+        reproduce.main(["--scale", "paper-fast", "--extractors", "nope", "--dry-run"])
+    assert "unknown extractor(s) nope" in capsys.readouterr().err
+
+
 def test_makespan_respects_cores_and_dependencies(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     a, b = _step("a", 10), _step("b", 10)
