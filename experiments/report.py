@@ -110,8 +110,9 @@ def _columns(runs: Sequence[Run]) -> list[str]:
     return [*(t for t in TASKS if t in envs), *sorted(envs - set(TASKS))]
 
 
-def _agents(runs: Sequence[Run]) -> list[str]:
-    """The rows: extractors in the paper's order, each default rollout before the others."""
+def _agents(runs: Sequence[Run], extra: Sequence[str] = ()) -> list[str]:
+    """The rows (the runs' agents and ``extra``): extractors in the paper's order, each
+    default rollout before the others."""
 
     def order(agent: str) -> tuple[int, str, str]:
         extractor, _, rollout = agent.partition(", ")
@@ -119,7 +120,7 @@ def _agents(runs: Sequence[Run]) -> list[str]:
         rank = names.index(extractor) if extractor in names else len(names)
         return rank, extractor, rollout
 
-    return sorted({r.agent for r in runs}, key=order)
+    return sorted({r.agent for r in runs} | set(extra), key=order)
 
 
 def _cell(mean: float, low: float | None, high: float | None, bold: bool = False) -> str:
@@ -133,12 +134,13 @@ def _markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> lis
     return lines
 
 
-def results_table(runs: Sequence[Run]) -> list[str]:
+def results_table(runs: Sequence[Run], paper_rows: Sequence[str] = ()) -> list[str]:
     """The paper's table for ``runs``: final mean episode length, mean (min, max) over seeds.
 
     Each task's column is followed by the paper's cell for the same agent. The lowest mean
     of each column among the agents is bold, as in the paper. The random and optimal rows are
-    the paper's (:data:`PAPER_TABLE`).
+    the paper's (:data:`PAPER_TABLE`); each of ``paper_rows`` (extractors) without runs gets
+    a row too, "not run here" beside the paper's cells.
     """
     groups = _group(runs)
     columns = _columns(runs)
@@ -148,12 +150,13 @@ def results_table(runs: Sequence[Run]) -> list[str]:
         for env in columns
     }
     rows = []
-    for agent in _agents(runs):
+    missing = [agent for agent in paper_rows if agent not in {r.agent for r in runs}]
+    for agent in _agents(runs, missing):
         row = [agent_name(agent)]
         for env in columns:
             v = finals.get((env, agent))
             if v is None:
-                row.append("–")
+                row.append("not run here" if agent in missing else "–")
             elif len(v) == 1:  # no spread to show
                 row.append(_cell(v[0], None, None, v[0] == best[env]) + " (1 seed)")
             else:
@@ -467,6 +470,7 @@ def results_section(
     notes: Sequence[str] = (),
     at_steps: int | None = None,
     statistics: Sequence[str] = (),
+    paper_rows: Sequence[str] = (),
 ) -> str:
     command = "experiments.report" + ("" if section == "results-table" else f" --section {section}")
     when = "at the end of training" if at_steps is None else f"after {at_steps:,} steps"
@@ -488,7 +492,7 @@ def results_section(
         "2,000,000 steps.",
         *[line for note in notes for line in ("", note)],
         "",
-        *results_table(runs),
+        *results_table(runs, paper_rows),
         "",
         *statistics,
         *([""] if statistics else []),
@@ -705,6 +709,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="table only these agents (e.g. hsfa,hsfa-online); default all",
     )
     parser.add_argument(
+        "--paper-rows",
+        type=_names,
+        default=None,
+        metavar="NAME,NAME",
+        help="rows of these extractors even without runs: 'not run here' beside the paper's",
+    )
+    parser.add_argument(
         "--tasks",
         type=_names,
         default=None,
@@ -795,7 +806,7 @@ def main(argv: Sequence[str] | None = None) -> str:
                 stats = statistics_lines(runs, figure, table, args.out)
                 section = results_section(
                     runs, skipped, curves, args.out, args.tag, args.section, notes, args.at_steps,
-                    stats,
+                    stats, args.paper_rows or (),
                 )  # fmt: skip
                 text = replace_section(text, args.section, section)
             else:

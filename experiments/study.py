@@ -98,6 +98,8 @@ class Scale:
             (the representation analysis does not need PPO).
         extractors: the agents trained on every task (default the paper's four).
         section: the marked section of ``report`` that its table goes into.
+        paper_rows: extractors whose rows the table shows even where the study trains none
+            ("not run here" beside the paper's cells).
     """
 
     name: str
@@ -113,6 +115,7 @@ class Scale:
     analysed: tuple[str, ...] = ()
     extractors: tuple[str, ...] = PAPER_EXTRACTORS
     section: str = "results-table"
+    paper_rows: tuple[str, ...] = ()
 
     def path(self, kind: str, name: str) -> Path:
         return Path(kind) / self.data_dir / name if self.data_dir else Path(kind) / name
@@ -195,6 +198,7 @@ SCALES = {
         "3 seeds (the paper: 5); hSFA and PCA, the paper's CNN rows its own",
         extractors=("hsfa", "pca"),
         section="paper-fast",
+        paper_rows=PAPER_EXTRACTORS,
     ),
     # the paper: 80,000 frames; 1M steps on StarMazeArm, 2M on the others; 5 seeds
     "paper": Scale(
@@ -478,6 +482,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                 ",".join(map(str, scale.seeds)),
                 "--min-steps",
                 str(min(scale.train_steps.values())),
+                *(["--paper-rows", ",".join(scale.paper_rows)] if scale.paper_rows else []),
             ],  # fmt: skip
             scale.report,
             STARTUP_S,

@@ -381,6 +381,18 @@ def test_a_run_in_training_is_marked_so(runs: Path, tmp_path: Path):
     assert row + "learned |" in report.main([str(runs), "--out", str(tmp_path / "r.md")])
 
 
+def test_paper_rows_without_runs_say_not_run_here_beside_the_paper(runs: Path, tmp_path: Path):
+    rows = ["hsfa", "naturecnn", "customcnn", "pca"]
+    text = report.main([str(runs), "--out", str(tmp_path / "r.md"), "--paper-rows", ",".join(rows)])
+    ours = next(line for line in text.splitlines() if line.startswith("| CustomCNN |"))
+    assert ours == (
+        "| CustomCNN | not run here | 652 (288, 1487) | not run here | 300 (299, 300) | "
+        "not run here | 237 (211, 250) |"
+    )
+    names = [line.split(" | ")[0] for line in text.splitlines() if line.startswith("| ")]
+    assert names.index("| NatureCNN") < names.index("| CustomCNN") < names.index("| PCA")
+
+
 def test_agent_variants_get_rows_of_their_own(tmp_path: Path):
     ppo = {"n_steps": 8, "normalize_advantage": False, "ent_coef": 0.003}
     base = {"env": "MiniWorld-StarMazeArm-v0", "seed": 0, "n_envs": 16, "ppo": ppo}

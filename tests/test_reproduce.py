@@ -124,6 +124,8 @@ def test_paper_fast_trains_every_task_at_its_length_and_extractors_swaps_the_age
         args = step.module_args()
         assert args[args.index("--steps") + 1] == str(TASKS[step.key.split("/")[1]].paper_steps)
     assert steps == []  # a dry run runs nothing
+    report_args = study.plan(study.SCALES["paper-fast"])[-1].module_args()
+    assert report_args[report_args.index("--paper-rows") + 1] == ",".join(PAPER_EXTRACTORS)
     out = capsys.readouterr().out
     assert "train/WallGap/pca/s2" in out and "naturecnn" not in out
     reproduce.main(["--scale", "paper-fast", "--extractors", "naturecnn,customcnn", "--dry-run"])
