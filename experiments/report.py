@@ -789,20 +789,15 @@ def main(argv: Sequence[str] | None = None) -> str:
         parser.error(f"no run in {folders} has logged {args.tag}{reasons}")
     with writing(args.out, parser):  # one writer of --out at a time: sections are merged
         text = args.out.read_text() if args.out.is_file() else "# Results\n"
-        curves = {}
-        for env in _columns(runs):
-            if any(r.env == env for r in runs):
-                prefix = "" if args.section == "results-table" else f"{args.section}_"
-                curves[env] = img_dir / f"{prefix}curves_{env}.png"
-                plot_curves(curves[env], env, runs)
+        prefix = "" if args.section == "results-table" else f"{args.section}_"
+        curves = {env: img_dir / f"{prefix}curves_{env}.png" for env in _columns(runs)}
+        for env, path in curves.items():
+            plot_curves(path, env, runs)
         try:
             if runs:
                 notes = [line for root in args.runs for line in study_note(root, args.section)]
-                prefix = "" if args.section == "results-table" else f"{args.section}_"
-                figure, table = (
-                    img_dir / f"{prefix}aggregate.png",
-                    args.out.parent / f"{args.section}.csv",
-                )
+                figure = img_dir / f"{prefix}aggregate.png"
+                table = args.out.parent / f"{args.section}.csv"
                 stats = statistics_lines(runs, figure, table, args.out)
                 section = results_section(
                     runs, skipped, curves, args.out, args.tag, args.section, notes, args.at_steps,
