@@ -189,11 +189,12 @@ def play_episodes(
             active = episode < total
             if agent is None:  # drawn as envs.baselines draws them
                 actions = np.array([rng.integers(n_actions) for rng in rngs])
-            else:
-                probs = _probabilities(agent, observations)
-                actions = np.array(
-                    [_act(r, p, deterministic) for r, p in zip(rngs, probs, strict=True)]
-                )
+            else:  # only the environments still playing a counted episode go through it
+                actions = np.zeros(n, dtype=np.int64)
+                playing = np.flatnonzero(active)
+                probs = _probabilities(agent, observations[playing]) if len(playing) else []
+                for j, p in zip(playing, probs, strict=True):
+                    actions[j] = _act(rngs[j], p, deterministic)
             counts += np.bincount(actions[active], minlength=n_actions)
             observations, _, dones, infos = env.step(actions)
             steps += 1

@@ -633,8 +633,13 @@ def test_a_command_interrupted_while_it_works_says_so_in_one_line(tmp_path, sig,
     argv = ["experiments.baselines", "--env", "MiniWorld-StarMazeArm-v0", "--episodes", "1000"]
     proc = _command(tmp_path, *argv, "--workers", "2")
     try:
-        assert proc.stdout.readline().startswith("random policy")  # at work, past its imports
-        time.sleep(1.0)
+        assert proc.stdout.readline().startswith("random policy")  # past its imports
+        for _ in range(600):  # until both workers run (a loaded machine starts them slowly)
+            found = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True)
+            if len(found.stdout.split()) >= 2:
+                break
+            time.sleep(0.1)
+        time.sleep(2.0)  # at work
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=60)
     finally:
