@@ -67,13 +67,21 @@ def _probability(x: list[np.ndarray], y: list[np.ndarray]) -> str:
     return f"{probability_of_improvement(x, y):.2f} [{low:.2f}, {high:.2f}]"
 
 
+def _task_score(env: str, lengths: np.ndarray) -> np.ndarray | None:
+    """``lengths`` on ``env`` as normalised scores by the paper's random and optimal means;
+    None for a task outside the paper's table."""
+    if env not in PAPER_TABLE["random"] or env not in PAPER_TABLE["optimal"]:
+        return None
+    return normalised_score(lengths, PAPER_TABLE["random"][env][0], PAPER_TABLE["optimal"][env][0])
+
+
 def _normalised(cells: Cells) -> dict[str, list[np.ndarray]]:
     """Each agent's normalised scores, one array per task of the paper's table."""
     scores: dict[str, list[np.ndarray]] = {}
     for (env, agent), lengths in sorted(cells.items()):
-        if env in PAPER_TABLE["random"] and env in PAPER_TABLE["optimal"]:
-            random, optimal = PAPER_TABLE["random"][env][0], PAPER_TABLE["optimal"][env][0]
-            scores.setdefault(agent, []).append(normalised_score(lengths, random, optimal))
+        score = _task_score(env, lengths)
+        if score is not None:
+            scores.setdefault(agent, []).append(score)
     return scores
 
 
@@ -120,9 +128,7 @@ def runs_csv(path: Path, runs: list[tuple[str, str, int, int, float]]) -> Path:
         writer = csv.writer(f)
         writer.writerow(["task", "agent", "seed", "steps", "final_length", "normalised_score"])
         for env, agent, seed, steps, final in runs:
-            score = ""
-            if env in PAPER_TABLE["random"] and env in PAPER_TABLE["optimal"]:
-                random, optimal = PAPER_TABLE["random"][env][0], PAPER_TABLE["optimal"][env][0]
-                score = f"{float(normalised_score(final, random, optimal)):.4f}"
-            writer.writerow([env, agent, seed, steps, f"{final:.2f}", score])
+            score = _task_score(env, np.array(final))
+            text = "" if score is None else f"{float(score):.4f}"
+            writer.writerow([env, agent, seed, steps, f"{final:.2f}", text])
     return path
