@@ -7,6 +7,8 @@ Extractors: :class:`HSFAExtractor` and :class:`PCAExtractor` (fitted offline, fr
 :class:`FeatureVecEnv` is the fast path that computes frozen features once per step,
 :class:`WorkerVecEnv` steps environments (and those features) in a few worker processes, and
 :func:`pixel_agent` turns a policy trained on features into one self-contained pixel agent.
+Each kind of extractor is a :class:`Recipe` (:data:`RECIPES`, :mod:`agents.recipes`), which
+:func:`make_ppo` builds.
 """
 
 from stable_baselines3.common.torch_layers import NatureCNN
@@ -37,21 +39,40 @@ from .pixel_agent import pixel_agent
 from .pixels import PixelInput
 from .ppo import (
     ADAM_KWARGS,
-    DEFAULT_SLOWNESS_COEF,
-    DEFAULT_SLOWNESS_HEAD,
-    EXTRACTORS,
-    FITTED_EXTRACTORS,
     MULTI_ENV_PPO_KWARGS,
     PAPER_PPO_KWARGS,
     ROLLOUT_STEPS,
     Rollout,
     make_ppo,
 )
+from .recipes import (
+    RECIPES,
+    FittedOptions,
+    FittedRecipe,
+    OnlineOptions,
+    Options,
+    Recipe,
+    SlownessOptions,
+    register,
+)
 from .seeding import env_seeds, seed_envs
-from .slowness_ppo import SlownessCnnPolicy, SlownessPPO
+from .slowness_ppo import (
+    DEFAULT_SLOWNESS_COEF,
+    DEFAULT_SLOWNESS_HEAD,
+    SlownessCnnPolicy,
+    SlownessPPO,
+)
 from .worker_env import WorkerDiedError, WorkerVecEnv
 
 __all__ = [
+    "RECIPES",
+    "FittedOptions",
+    "FittedRecipe",
+    "OnlineOptions",
+    "Options",
+    "Recipe",
+    "SlownessOptions",
+    "register",
     "ACTION_TAG",
     "DIAGNOSTIC_TAGS",
     "TrainingDiagnostics",
@@ -60,8 +81,6 @@ __all__ = [
     "DEFAULT_SLOWNESS_COEF",
     "DEFAULT_SLOWNESS_HEAD",
     "DEFAULT_WINDOW",
-    "EXTRACTORS",
-    "FITTED_EXTRACTORS",
     "N_FEATURES",
     "MULTI_ENV_PPO_KWARGS",
     "PAPER_PPO_KWARGS",

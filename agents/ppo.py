@@ -3,31 +3,20 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
-from dataclasses import dataclass
-from functools import partial
+from dataclasses import dataclass, fields
 from typing import Any
 
 import torch
 from stable_baselines3 import PPO
-from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecEnv
 
 from .advantage import FlooredAdvantageBuffer
-from .cnn import CustomCNN
-from .extractors import FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
-from .feature_env import FeatureVecEnv
-from .online import OnlineHSFAVecEnv, find_online
-from .slowness_ppo import DEFAULT_SLOWNESS_COEF, DEFAULT_SLOWNESS_HEAD, SlownessPPO
+from .recipes import RECIPES, Recipe
 
 __all__ = [
     "ADAM_KWARGS",
-    "EXTRACTORS",
-    "FITTED_EXTRACTORS",
     "PAPER_PPO_KWARGS",
     "MULTI_ENV_PPO_KWARGS",
-    "DEFAULT_SLOWNESS_COEF",
-    "DEFAULT_SLOWNESS_HEAD",
     "ROLLOUT_STEPS",
     "Rollout",
     "make_ppo",
@@ -45,14 +34,6 @@ PAPER_PPO_KWARGS: dict[str, Any] = dict(
 MULTI_ENV_PPO_KWARGS: dict[str, Any] = dict(normalize_advantage=False, ent_coef=0.003)
 #: environment steps in every PPO update, the paper's n_steps x its one environment
 ROLLOUT_STEPS = PAPER_PPO_KWARGS["n_steps"]
-FITTED_EXTRACTORS: dict[str, type[FittedFeaturesExtractor]] = {
-    "hsfa": HSFAExtractor,
-    "pca": PCAExtractor,
-}
-#: hsfa-online: an hSFA fitted on the agent's own frames while it trains (agents.online);
-#: naturecnn-slow: NatureCNN trained with PPO plus a slowness loss (agents.slowness_ppo)
-EXTRACTORS = ("hsfa", "pca", "customcnn", "naturecnn", "hsfa-online", "naturecnn-slow")
-
 # SB3's Adam (eps 1e-5) as one fused kernel per update instead of a dozen per parameter:
 # the same algorithm, and about an eighth off PPO's update on the small MLP heads (torch >= 2.4
 # on CPU; saved zips record it)
@@ -130,21 +111,15 @@ class Rollout:
 
 def make_ppo(
     env: VecEnv,
-    extractor: str,
+    extractor: str | Recipe,
     model: torch.nn.Module | str | os.PathLike | None = None,
     *,
-    precompute_features: bool = False,
-    trainable: bool = False,
-    feature_scale: float = 1.0,
     advantage_floor: float | None = None,
     zero_value_head: bool = False,
     device: torch.device | str = "auto",
-    online: dict[str, Any] | None = None,
-    slowness_coef: float = DEFAULT_SLOWNESS_COEF,
-    slowness_head: int = DEFAULT_SLOWNESS_HEAD,
-    **ppo_kwargs: Any,
+    **kwargs: Any,
 ) -> PPO:
-    """PPO with the paper's settings and one of :data:`EXTRACTORS`.
+    """PPO with the paper's settings and a features extractor of :data:`RECIPES`.
 
     With several environments the advantages are not normalised per minibatch and the entropy
     coefficient is 0.003 (the paper, with one: SB3's normalisation and 0.01):
@@ -158,14 +133,8 @@ def make_ppo(
             wrapped in an :class:`OnlineHSFAVecEnv`, the policy is an MlpPolicy on its
             features; pass :class:`OnlineHSFALogger` to ``learn`` for its TensorBoard
             curves) or "naturecnn-slow" (:class:`SlownessPPO`: NatureCNN trained with PPO
-            plus ``slowness_coef`` x the slowness of its features).
+            plus ``slowness_coef`` x the slowness of its features); see :mod:`agents.recipes`.
         model: the fitted model (module or path) for "hsfa" and "pca".
-        precompute_features: for "hsfa" and "pca": compute the features once per step in a
-            :class:`FeatureVecEnv` and train an MlpPolicy on them (the fast path); the model
-            is then not part of the saved PPO zip.
-        trainable: for "hsfa": train the hSFA with the policy.
-        feature_scale: for "hsfa" and "pca": the fitted features are multiplied by it before
-            the policy's MLP (see :class:`FittedFeaturesExtractor`).
         advantage_floor: normalise each rollout's advantages by max(std, floor) in a
             :class:`FlooredAdvantageBuffer` instead of SB3's per-minibatch normalisation;
             None: SB3's.
@@ -173,29 +142,45 @@ def make_ppo(
             every value target is then 0, the value stays 0 and the advantages are exactly
             0, so the policy moves only by its entropy bonus, towards uniform actions.
         device: torch device for the policy (and the features).
-        online: for "hsfa-online": arguments of :class:`OnlineHSFAVecEnv` (``refit_at``,
-            ``window``, ``align``, ...).
-        slowness_coef: for "naturecnn-slow": the auxiliary loss's weight.
-        slowness_head: for "naturecnn-slow": outputs of the linear head the loss is taken on
-            (0: on NatureCNN's 512 features).
-        **ppo_kwargs: override PPO settings (e.g. ``seed``, ``verbose``, ``n_epochs``).
+        **kwargs: the extractor's options (its :class:`Options` fields: e.g.
+            ``precompute_features``, ``trainable`` and ``feature_scale`` for "hsfa";
+            ``refit_at``, ``window`` and ``align`` for "hsfa-online"; ``slowness_coef`` and
+            ``slowness_head`` for "naturecnn-slow"), then PPO settings that override the
+            paper's (e.g. ``seed``, ``verbose``, ``n_epochs``).
     """
-    if extractor not in EXTRACTORS:
-        raise ValueError(f"unknown extractor {extractor!r}; choose one of {', '.join(EXTRACTORS)}")
-    fitted = FITTED_EXTRACTORS.get(extractor)
-    if fitted is not None and model is None:
-        raise ValueError(f"the {extractor} extractor needs a fitted model: pass model=")
-    if fitted is None and model is not None:
-        raise ValueError(f"the {extractor} extractor is trained end to end and takes no model")
-    if trainable and extractor != "hsfa":
-        raise ValueError("only the hsfa extractor can be made trainable")
-    if precompute_features and (fitted is None or trainable):
-        raise ValueError("precomputed features need a frozen fitted extractor (hsfa or pca)")
-    if feature_scale != 1.0 and fitted is None:
-        raise ValueError("feature_scale is for the fitted extractors (hsfa, pca)")
+    recipe = _recipe(extractor)
+    own = {f.name: f for f in fields(recipe.options_class)}
+    defaults = {f.name: f.default for r in RECIPES.values() for f in fields(r.options_class)}
+    values = {k: kwargs.pop(k) for k in list(kwargs) if k in own or k in defaults}
+    # another kind's option at its default changes nothing (precompute_features=False)
+    values = {k: v for k, v in values.items() if k in own or v != defaults[k]}
+    if model is not None:
+        values["model"] = str(model) if isinstance(model, os.PathLike) else model
+    options = recipe.options(**values)
+    ppo_kwargs = _ppo_settings(env, advantage_floor, kwargs)
+    policy_kwargs: dict[str, Any] = dict(optimizer_kwargs=dict(ADAM_KWARGS))
+    agent = recipe.build(env, options, policy_kwargs, device=device, **ppo_kwargs)
+    if zero_value_head:
+        with torch.no_grad():
+            agent.policy.value_net.weight.zero_()
+            agent.policy.value_net.bias.zero_()
+    return agent
+
+
+def _recipe(extractor: str | Recipe) -> Recipe:
+    if isinstance(extractor, Recipe):
+        return extractor
+    if extractor not in RECIPES:
+        raise ValueError(f"unknown extractor {extractor!r}; choose one of {', '.join(RECIPES)}")
+    return RECIPES[extractor]
+
+
+def _ppo_settings(
+    env: VecEnv, advantage_floor: float | None, ppo_kwargs: dict[str, Any]
+) -> dict[str, Any]:
+    """The paper's PPO settings with the rollout's defaults (n_envs x n_steps = the paper's
+    128 steps per update, unless n_steps is given) and ``ppo_kwargs`` over them."""
     if advantage_floor is not None:
-        if extractor == "naturecnn-slow":
-            raise ValueError("naturecnn-slow keeps its own rollout buffer: no advantage_floor")
         if ppo_kwargs.get("normalize_advantage") is False:
             raise ValueError("advantage_floor is a normalisation: not with normalize_advantage")
         ppo_kwargs.update(
@@ -203,50 +188,10 @@ def make_ppo(
             rollout_buffer_class=FlooredAdvantageBuffer,
             rollout_buffer_kwargs=dict(advantage_floor=advantage_floor),
         )
-
-    # n_envs x n_steps = the paper's 128 steps per update, unless n_steps is given
-    if online is not None and extractor != "hsfa-online":
-        raise ValueError("online= is for the hsfa-online extractor")
     n_steps = ppo_kwargs.pop("n_steps", None) or Rollout(env.num_envs, workers=0).n_steps
-    ppo_kwargs = {**Rollout.ppo_defaults(env.num_envs), **ppo_kwargs}
-    model = str(model) if isinstance(model, os.PathLike) else model
-    policy_kwargs: dict[str, Any] = dict(optimizer_kwargs=dict(ADAM_KWARGS))
-    algorithm: Callable[..., PPO] = PPO
-    if extractor == "hsfa-online":
-        if find_online(env) is None:
-            env = OnlineHSFAVecEnv(env, **{"device": get_device(device), **(online or {})})
-        elif online is not None:
-            raise ValueError(
-                "env already holds an OnlineHSFAVecEnv: configure it there, not by online="
-            )
-        policy = "MlpPolicy"
-    elif extractor == "naturecnn-slow":
-        policy = "CnnPolicy"
-        algorithm = partial(SlownessPPO, slowness_coef=slowness_coef, slowness_head=slowness_head)
-    elif precompute_features:
-        if len(env.observation_space.shape) > 1:  # images: compute the features here
-            env = FeatureVecEnv(env, fitted, device=device, model=model, scale=feature_scale)
-        policy = "MlpPolicy"
-    else:
-        policy = "CnnPolicy"
-        if extractor == "customcnn":
-            policy_kwargs["features_extractor_class"] = CustomCNN
-        elif fitted is not None:
-            kwargs: dict[str, Any] = dict(model=model)
-            if trainable:
-                kwargs["trainable"] = True
-            if feature_scale != 1.0:
-                kwargs["scale"] = feature_scale
-            policy_kwargs.update(features_extractor_class=fitted, features_extractor_kwargs=kwargs)
-    agent = algorithm(
-        policy,
-        env,
-        policy_kwargs=policy_kwargs,
-        device=device,
-        **{**PAPER_PPO_KWARGS, "n_steps": n_steps, **ppo_kwargs},
-    )
-    if zero_value_head:
-        with torch.no_grad():
-            agent.policy.value_net.weight.zero_()
-            agent.policy.value_net.bias.zero_()
-    return agent
+    return {
+        **PAPER_PPO_KWARGS,
+        **Rollout.ppo_defaults(env.num_envs),
+        "n_steps": n_steps,
+        **ppo_kwargs,
+    }

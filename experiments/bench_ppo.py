@@ -25,21 +25,19 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents import FITTED_EXTRACTORS, FeatureVecEnv, ImagePCA, Rollout, make_ppo
+from agents import RECIPES, Rollout, make_ppo
 from envs.collect import collect
 from experiments.interrupts import run_command
 from experiments.machine import cpu_model
 from experiments.options import torch_device
 from experiments.registry import TASKS, default_model_path
 from experiments.vec_env import make_env
-from torch_sfa import HSFA
 
 __all__ = ["SETUPS", "main"]
 
@@ -52,12 +50,7 @@ def _fitted_model(kind: str, path: Path, env_id: str, frames: int, seed: int, tm
         return path
     print(f"no fitted {kind} model at {path}: fitting one on {frames} random frames (bench only)")
     data, _ = collect(env_id, frames, seed, progress=False)
-    x, starts = data["observations"], data["episode_starts"]
-    shape = (x.shape[-1], *x.shape[1:3])
-    if kind == "hsfa":
-        model = HSFA.paper(input_shape=shape).fit(x, starts, progress=False)
-    else:
-        model = ImagePCA(shape).fit(x)
+    model = RECIPES[kind].fit_model(data["observations"], data["episode_starts"])
     model.save(tmp / f"{kind}.pt")
     return tmp / f"{kind}.pt"
 
@@ -90,13 +83,14 @@ def _ppo_runner(
     env_id: str, config: str, rollout: Rollout, models: dict, seed: int, device: str
 ) -> tuple[Callable[[int], float], VecEnv]:
     extractor, _, fast = config.partition("-")
-    model = models.get(extractor)
-    wrap = None
+    recipe = RECIPES[extractor]
+    values = {"model": str(models[extractor])} if recipe.fitted else {}
     if fast:
-        kwargs = dict(extractor_class=FITTED_EXTRACTORS[extractor], model=str(model))
-        wrap = partial(FeatureVecEnv, device="cpu" if rollout.workers else device, **kwargs)
+        values["precompute_features"] = True
+    options = recipe.options(**values)
+    wrap = recipe.feature_wrap(options, "cpu" if rollout.workers else device)
     env = _env(env_id, rollout, seed, wrap)
-    ppo = make_ppo(env, extractor, model, precompute_features=bool(fast), device=device, seed=seed)
+    ppo = make_ppo(env, recipe, device=device, seed=seed, **options.as_kwargs())
     ppo.learn(ppo.n_steps * ppo.n_envs)  # warm-up: first reset, allocations, one update
 
     def run(steps: int) -> float:
@@ -157,7 +151,9 @@ def main(argv: Sequence[str] | None = None) -> dict[tuple[str, str], float]:
         return args.threads or SETUPS[setup].training_threads(precomputed) or torch_default
 
     tmp = tempfile.TemporaryDirectory()
-    kinds = {c.partition("-")[0] for c in args.configs} & set(FITTED_EXTRACTORS)
+    kinds = {
+        k for k in (c.partition("-")[0] for c in args.configs) if k in RECIPES and RECIPES[k].fitted
+    }
     models = {
         k: _fitted_model(k, getattr(args, k), args.env, args.fit_frames, args.seed, Path(tmp.name))
         for k in sorted(kinds)

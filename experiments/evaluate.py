@@ -21,18 +21,17 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Sequence
-from functools import partial
 from pathlib import Path
 from typing import Any
 
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents import FITTED_EXTRACTORS, HPARAM_METRICS, FeatureVecEnv, saved_online_hsfa
+from agents import HPARAM_METRICS
 from envs.base import ACTION_NAMES
 from experiments.episodes import Episodes, episode_env, play_episodes, random_baseline
 from experiments.interrupts import run_command
 from experiments.options import non_negative_int, positive_int, random_seed, torch_device
-from experiments.registry import PAPER_TABLE, TASKS, short_name
+from experiments.registry import PAPER_TABLE, TASKS, recipe, short_name
 from experiments.runs import (
     EPISODE_SCHEME,
     Claim,
@@ -148,14 +147,17 @@ def _feature_wrap(
             f"{model_path} acts on precomputed features: evaluate it through its run "
             "directory, or evaluate the run's model.zip"
         )
-    # an online hSFA's checkpoint acts on the features of the hSFA saved beside it
-    if settings["extractor"] == "hsfa-online":
-        extractor, model = "hsfa", saved_online_hsfa(run.root, agent.num_timesteps)
-    else:
-        extractor, model = settings["extractor"], run.checked_feature_model()
-    return partial(
-        FeatureVecEnv, extractor_class=FITTED_EXTRACTORS[extractor], device=device, model=model
+    kind = recipe(settings["extractor"])
+    options = kind.options_class.from_record(settings)
+    wrap = kind.checkpoint_wrap(
+        options, run.root, agent.num_timesteps, run.checked_feature_model, device
     )
+    if wrap is None:
+        raise ValueError(
+            f"{model_path} acts on features that the {kind.name} extractor does not compute "
+            "from frames; evaluate the run's model.zip"
+        )
+    return wrap
 
 
 def evaluate(

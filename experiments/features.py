@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from torch_sfa import HSFA, PAPER_FEATURES, PrincipalComponents
+from torch_sfa import PAPER_FEATURES, PrincipalComponents
 
 __all__ = [
     "N_COMPONENTS",
@@ -50,15 +50,14 @@ def compute_features(
 
 def fitted_model(extractor: str, path: Path) -> torch.nn.Module:
     """The fitted hSFA or image PCA saved at ``path``."""
-    from agents import ImagePCA
+    from experiments.registry import recipe
 
     if not path.is_file():
-        fit = "fit_hsfa" if extractor == "hsfa" else "fit_pca"
         raise FileNotFoundError(
             f"no {extractor} model at {path}: fit one with "
-            f"python -m experiments.{fit} --data TRAIN.npz --out {path}"
+            f"python -m experiments.fit_{extractor} --data TRAIN.npz --out {path}"
         )
-    return (HSFA if extractor == "hsfa" else ImagePCA).load(path).eval()
+    return recipe(extractor).extractor_class.model_class.load(path).eval()
 
 
 def agent_features_extractor(target: Path, device: str = "cpu") -> tuple[Extract, dict[str, Any]]:

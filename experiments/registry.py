@@ -15,8 +15,10 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 __all__ = [
+    "DATASET_FREE",
     "EXTRACTORS",
     "FITTED",
     "PAPER_EXTRACTORS",
@@ -32,6 +34,7 @@ __all__ = [
     "layout_of",
     "layout_title",
     "parse_run_name",
+    "recipe",
     "run_name",
     "short_name",
 ]
@@ -106,6 +109,16 @@ class Extractor:
         network: the kind of network that computes its features, for the analysis ("hsfa"
             for the online hSFA, "naturecnn" for NatureCNN with the slowness loss);
             "" for its own name.
+        mlp_policy: PPO trains only an MLP on features computed outside the policy (the
+            fitted ones on the fast path, the online hSFA), so the training process needs
+            one thread.
+        fit_on_gpu: its fit gains from a GPU where the study has one.
+        analysis_flags: ``experiments.analyze`` options for its features.
+        analyze_agent: the study analyses the features of its best trained agent (for the
+            fitted ones it analyses the fitted model).
+
+    Its behaviour (options, wrappers, policy, what it saves) is its recipe's:
+    :func:`recipe`.
     """
 
     name: str
@@ -113,6 +126,10 @@ class Extractor:
     fitted: bool
     paper: bool = True
     network: str = ""
+    mlp_policy: bool = False
+    fit_on_gpu: bool = False
+    analysis_flags: tuple[str, ...] = ()
+    analyze_agent: bool = False
 
     @property
     def architecture(self) -> str:
@@ -150,13 +167,19 @@ TASKS = {
 EXTRACTORS = {
     extractor.name: extractor
     for extractor in (
-        Extractor("hsfa", "hSFA", fitted=True),
-        Extractor("naturecnn", "NatureCNN", fitted=False),
+        Extractor(
+            "hsfa", "hSFA", fitted=True, mlp_policy=True, fit_on_gpu=True,
+            analysis_flags=("--per-layer",),
+        ),
+        Extractor("naturecnn", "NatureCNN", fitted=False, analyze_agent=True),
         Extractor("customcnn", "CustomCNN", fitted=False),
-        Extractor("pca", "PCA", fitted=True),
+        Extractor("pca", "PCA", fitted=True, mlp_policy=True),
         # without a dataset: hSFA fitted on the agent's own frames as it trains, and NatureCNN
         # trained with an auxiliary slowness loss
-        Extractor("hsfa-online", "hSFA online", fitted=False, paper=False, network="hsfa"),
+        Extractor(
+            "hsfa-online", "hSFA online", fitted=False, paper=False, network="hsfa",
+            mlp_policy=True, analyze_agent=True,
+        ),
         Extractor(
             "naturecnn-slow", "NatureCNN + slowness", fitted=False, paper=False,
             network="naturecnn",
@@ -165,6 +188,8 @@ EXTRACTORS = {
 }  # fmt: skip
 FITTED = tuple(name for name, e in EXTRACTORS.items() if e.fitted)
 PAPER_EXTRACTORS = tuple(name for name, e in EXTRACTORS.items() if e.paper)
+#: the extractors beyond the paper's, which learn without a dataset
+DATASET_FREE = tuple(name for name, e in EXTRACTORS.items() if not e.paper and not e.fitted)
 #: frames of the paper's random-walk data set of each layout (training and test set alike)
 PAPER_FRAMES = 80_000
 
@@ -265,3 +290,13 @@ def parse_run_name(name: str) -> tuple[str, str, int] | None:
     if match is None:
         return None
     return short_name(match["task"]), match["extractor"], int(match["seed"])
+
+
+def recipe(extractor: str) -> Any:
+    """The :class:`agents.Recipe` of an extractor kind (imports agents, and so torch and SB3,
+    on first use); ValueError naming the kinds for an unknown one."""
+    from agents import RECIPES
+
+    if extractor not in RECIPES:
+        raise ValueError(f"unknown extractor {extractor!r}; choose one of {', '.join(RECIPES)}")
+    return RECIPES[extractor]

@@ -498,27 +498,10 @@ def variant_label(settings: dict[str, Any]) -> str:
     """The agent settings of run.json that differ from their defaults, as a row label:
     "no alignment, fits at 20k" for an online hSFA, "slowness 0.1, head of 8" for NatureCNN
     + slowness, "" for the defaults."""
-    from agents import (
-        DEFAULT_REFITS,
-        DEFAULT_SLOWNESS_COEF,
-        DEFAULT_SLOWNESS_HEAD,
-        DEFAULT_WINDOW,
-        PAPER_PPO_KWARGS,
-    )
+    from agents import PAPER_PPO_KWARGS, RECIPES
 
-    parts = []
-    online = settings.get("online")
-    if isinstance(online, dict):
-        if not online.get("align", True):
-            parts.append("no alignment")
-        refit_at = list(online.get("refit_at", DEFAULT_REFITS))
-        if refit_at != list(DEFAULT_REFITS):
-            parts.append("fits at " + "/".join(f"{s / 1000:g}k" for s in refit_at))
-        if online.get("window", DEFAULT_WINDOW) != DEFAULT_WINDOW:
-            parts.append(f"window {online['window']:,}")
-    scale = settings.get("feature_scale", 1.0)
-    if isinstance(scale, (int, float)) and scale != 1.0:
-        parts.append(f"features x{scale:g}")
+    kind = RECIPES.get(settings.get("extractor"))
+    parts = [] if kind is None else kind.options_class.from_record(settings).describe()
     ppo = settings.get("ppo") if isinstance(settings.get("ppo"), dict) else {}
     # recorded PPO settings without a key are from runs that had the paper's (and SB3's)
     defaults = _rollout_defaults(settings)
@@ -534,13 +517,6 @@ def variant_label(settings: dict[str, Any]) -> str:
         normalized = ppo.get("normalize_advantage", True) if ppo else None
         if normalized is not None and normalized != defaults["normalize_advantage"]:
             parts.append("advantage norm" if normalized else "no advantage norm")
-    coef = settings.get("slowness_coef")
-    if isinstance(coef, (int, float)) and coef != DEFAULT_SLOWNESS_COEF:
-        parts.append(f"slowness {coef:g}")
-    if settings.get("extractor") == "naturecnn-slow":
-        head = settings.get("slowness_head", 0)  # runs from before the head: on the features
-        if head != DEFAULT_SLOWNESS_HEAD:
-            parts.append(f"head of {head}" if head else "loss on the 512 features")
     return ", ".join(parts)
 
 

@@ -19,6 +19,7 @@ from functools import partial
 from pathlib import Path
 
 from experiments.registry import (
+    DATASET_FREE,
     EXTRACTORS,
     FITTED,
     LAYOUTS,
@@ -180,7 +181,7 @@ SCALES = {
         Path("runs/medium"),
         Path("docs/results.md"),
         "300,000 PPO steps (the paper: 1M), 2 seeds (the paper: 5), StarMazeArm only",
-        extractors=("hsfa-online", "naturecnn-slow", "hsfa", "naturecnn"),
+        extractors=(*DATASET_FREE, "hsfa", "naturecnn"),
         section="online",
     ),
     # every task at the paper's length, on the fast path (hSFA, PCA); 3 seeds: about a day on
@@ -373,7 +374,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                     out,
                     scale.frames / RATES[f"fit_{extractor}"] + STARTUP_S,
                     needs=(f"collect/{layout}/train",),
-                    gpu=extractor == "hsfa",
+                    gpu=EXTRACTORS[extractor].fit_on_gpu,
                 )
             )
     for layout in scale.layouts:
@@ -387,7 +388,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                      str(scale.path("models", LAYOUTS[layout].model_file(extractor))),
                      "--data", str(scale.path("data", LAYOUTS[layout].data_file("test"))),
                      "--out", str(out),
-                     *(["--per-layer"] if extractor == "hsfa" else [])],
+                     *EXTRACTORS[extractor].analysis_flags],
                     analysis_summary(out),
                     scale.frames / RATES[f"analyze_{extractor}"] + STARTUP_S,
                     needs=(f"fit/{layout}/{extractor}", f"collect/{layout}/test"),
@@ -411,8 +412,8 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                     args += ["--model", str(model), "--precompute-features"]
                     needs = (f"fit/{task.layout.name}/{extractor}",)
                 # 1 where the training process only runs an MLP beside feature-computing
-                # workers; the online hSFA computes its features and fits in that process too
-                threads = 1 if fitted or extractor == "hsfa-online" else TRAIN_CPUS
+                # workers (the online hSFA computes its features and fits there too)
+                threads = 1 if EXTRACTORS[extractor].mlp_policy else TRAIN_CPUS
                 train_key = f"train/{task_name}/{extractor}/s{seed}"
                 steps.append(
                     Step(
@@ -454,10 +455,9 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
     analyses = [s.key for s in steps if s.kind == "analyze"]
     # the features of the best agent of each trained layout: the online hSFA beside the
     # fitted one's, NatureCNN's as the paper shows them
-    for extractor, rate, flags in (
-        ("hsfa-online", "analyze_hsfa", ["--per-layer"]),
-        ("naturecnn", "analyze_naturecnn", []),
-    ):
+    for extractor in (name for name, e in EXTRACTORS.items() if e.analyze_agent):
+        network = EXTRACTORS[EXTRACTORS[extractor].architecture]
+        rate, flags = f"analyze_{network.name}", network.analysis_flags
         for step in _best_agent_analyses(scale, extractor, rate, flags):
             analyses.append(step.key)
             steps.append(step)

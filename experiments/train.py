@@ -42,12 +42,12 @@ continues it. A run stopped that way exits with status 75 (``os.EX_TEMPFAIL``: t
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -65,23 +65,17 @@ from agents import (
     DEFAULT_SLOWNESS_COEF,
     DEFAULT_SLOWNESS_HEAD,
     DEFAULT_WINDOW,
-    FITTED_EXTRACTORS,
     MULTI_ENV_PPO_KWARGS,
     PAPER_PPO_KWARGS,
+    RECIPES,
     AtomicCheckpoint,
-    FeatureVecEnv,
     GracefulStop,
     HParamsLogger,
-    HSFAExtractor,
-    OnlineHSFALogger,
-    OnlineHSFAVecEnv,
     ProgressBar,
     Rollout,
-    SlownessPPO,
     TrainingDiagnostics,
     WorkerDiedError,
     make_ppo,
-    pixel_agent,
     seed_envs,
     signals_held,
 )
@@ -95,7 +89,7 @@ from experiments.options import (
     random_seed,
     torch_device,
 )
-from experiments.registry import EXTRACTORS, TASKS, default_model_path
+from experiments.registry import EXTRACTORS, TASKS, default_model_path, recipe
 from experiments.runs import (
     ClaimedError,
     RunFiles,
@@ -105,7 +99,6 @@ from experiments.runs import (
     read_scalars,
 )
 from experiments.vec_env import VEC_ENVS, make_env, task_ids
-from torch_sfa import HSFA
 from torch_sfa.io import atomic_path, file_sha256
 
 __all__ = ["main"]
@@ -174,14 +167,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     parser.add_argument(
         "--precompute-features",
-        action="store_true",
+        action="store_const",
+        const=True,
         help="hsfa/pca: compute the frozen features once per step (fast path, MlpPolicy)",
     )
-    parser.add_argument("--trainable", action="store_true", help="hsfa: train the hSFA too")
+    parser.add_argument(
+        "--trainable", action="store_const", const=True, help="hsfa: train the hSFA too"
+    )
     parser.add_argument(
         "--feature-scale",
         type=positive_float,
-        default=1.0,
+        default=None,
         help="hsfa/pca: multiply the fitted features by this before the policy's MLP "
         "(0.25: hSFA's clipped outputs into [-1, 1]; default 1)",
     )
@@ -216,19 +212,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--refit-at",
         type=_step_list,
-        default=DEFAULT_REFITS,
+        default=None,
         help="hsfa-online: the steps after which the hSFA is fitted on the agent's frames "
         f"(default {','.join(map(str, DEFAULT_REFITS))})",
     )
     parser.add_argument(
         "--window",
         type=positive_int,
-        default=DEFAULT_WINDOW,
+        default=None,
         help=f"hsfa-online: the latest frames the fits use (default {DEFAULT_WINDOW:,})",
     )
     parser.add_argument(
         "--no-align",
-        action="store_true",
+        dest="align",
+        action="store_const",
+        const=False,
         help="hsfa-online: do not rotate a refit's features onto the previous ones",
     )
     parser.add_argument(
@@ -273,6 +271,13 @@ def _step_list(text: str) -> tuple[int, ...]:
     return steps
 
 
+#: the ``--flags`` that set an extractor kind's own options (agents.Options fields)
+KIND_OPTIONS = (
+    "model", "precompute_features", "trainable", "feature_scale", "refit_at", "window",
+    "align", "slowness_coef", "slowness_head",
+)  # fmt: skip
+
+
 def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     ids = task_ids()
     if args.env not in ids:
@@ -281,6 +286,25 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         value = getattr(args, name)
         if value is not None and value < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    _check_rollout(parser, args)
+    if args.advantage_floor is not None and args.advantage_norm is not None:
+        flag = "--advantage-norm" if args.advantage_norm else "--no-advantage-norm"
+        parser.error(f"--advantage-floor is a normalisation of its own: drop it or {flag}")
+    args.recipe = recipe(args.extractor)
+    args.model_given = args.model is not None
+    if args.recipe.fitted:
+        _check_model(parser, args)
+    try:
+        args.options = _kind_options(args)
+        args.recipe.check_training(args.options, args.steps, args.rollout.n_envs)
+    except ValueError as err:
+        parser.error(str(err))
+    if args.run_dir is None:
+        args.run_dir = default_run_dir(args.env, args.extractor, args.seed)
+
+
+def _check_rollout(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """args.rollout from --paper-exact, --n-envs, --vec-env and --workers."""
     if args.paper_exact:
         if args.n_envs not in (None, 1):
             parser.error(
@@ -296,49 +320,48 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
             parser.error(f"--n-envs: {err}")
     if args.rollout.n_envs == 1:  # one environment x 128 steps is the paper's own setting,
         args.rollout, args.vec_env = Rollout.paper_exact(), "dummy"  # with no worker process
-    fitted = args.extractor in FITTED_EXTRACTORS
-    args.model_given = args.model is not None
-    if fitted and args.model is None:
+
+
+def _check_model(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """--model of a fitted extractor: its default, and a file unless resuming."""
+    if args.model is None:
         args.model = default_model_path(args.env, args.extractor)
-    if fitted and args.model.is_dir():
+    if args.model.is_dir():
         parser.error(
             f"--model {args.model} is a folder: name the .pt file fit_{args.extractor} wrote"
         )
-    if fitted and not args.model.is_file() and not args.resume:
+    if not args.model.is_file() and not args.resume:
         parser.error(
             f"no fitted {args.extractor} model at {args.model}: fit one with "
             f"`python -m experiments.fit_{args.extractor} --data DATA.npz --out {args.model}` "
             f"(`make {args.model}` for StarMaze) or pass --model"
         )
-    if not fitted and (
-        args.model is not None
-        or args.precompute_features
-        or args.trainable
-        or args.feature_scale != 1.0
-    ):
-        parser.error(
-            "--model, --precompute-features, --trainable and --feature-scale are for hsfa/pca only"
-        )
-    online = args.extractor == "hsfa-online"
-    if not online and (
-        args.refit_at != DEFAULT_REFITS or args.window != DEFAULT_WINDOW or args.no_align
-    ):
-        parser.error("--refit-at, --window and --no-align are for --extractor hsfa-online")
-    if args.advantage_floor is not None and args.advantage_norm is not None:
-        flag = "--advantage-norm" if args.advantage_norm else "--no-advantage-norm"
-        parser.error(f"--advantage-floor is a normalisation of its own: drop it or {flag}")
-    if online and args.window < args.rollout.n_envs:
-        parser.error(f"--window must hold a frame per environment, got {args.window}")
-    if online and args.steps < args.refit_at[0]:
-        parser.error(
-            f"--steps {args.steps} ends before the online hSFA's first fit at step "
-            f"{args.refit_at[0]}: train longer or pass an earlier --refit-at"
-        )
-    for flag in ("slowness_coef", "slowness_head"):
-        if getattr(args, flag) is not None and args.extractor != "naturecnn-slow":
-            parser.error(f"--{flag.replace('_', '-')} is for --extractor naturecnn-slow")
-    if args.run_dir is None:
-        args.run_dir = default_run_dir(args.env, args.extractor, args.seed)
+
+
+def _kind_options(args: argparse.Namespace) -> Any:
+    """The extractor's options from the flags given; ValueError naming a flag of another
+    kind and the kinds it is for."""
+    given = {name: getattr(args, name) for name in KIND_OPTIONS if getattr(args, name) is not None}
+    if "model" in given:
+        given["model"] = str(given["model"])
+    own = _option_names(args.recipe)
+    foreign = [
+        f"--{_flag(name)} is for --extractor "
+        + " or ".join(r.name for r in RECIPES.values() if name in _option_names(r))
+        for name in given
+        if name not in own
+    ]
+    if foreign:
+        raise ValueError("; ".join(foreign))
+    return args.recipe.options(**given)
+
+
+def _option_names(kind: Any) -> set[str]:
+    return {f.name for f in dataclasses.fields(kind.options_class)}
+
+
+def _flag(option: str) -> str:
+    return {"align": "no-align"}.get(option, option.replace("_", "-"))
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
@@ -346,27 +369,18 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "env": args.env,
         "extractor": args.extractor,
-        "model": None if args.model is None else str(args.model),
-        "precompute_features": args.precompute_features,
-        "trainable": args.trainable,
+        **args.options.record(),
         "seed": args.seed,
         "n_envs": rollout.n_envs,
         "paper_exact": rollout.is_paper_exact,
         "rollout": rollout.describe(),
         "ppo": _ppo_kwargs(args),
-        "feature_scale": args.feature_scale,
         "value_init": _value_init(args),
         "env_seeds": "SeedSequence",
         "optimizer": {"class": "Adam", **ADAM_KWARGS},
         "vec_env": args.vec_env,
         "workers": rollout.workers,
-        **(
-            {"online": {"refit_at": list(args.refit_at), "window": args.window,
-                        "align": not args.no_align}}
-            if args.extractor == "hsfa-online" else {}
-        ),
-        **_slowness(args),
-    }  # fmt: skip
+    }
 
 
 def _ppo_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -384,35 +398,20 @@ def _value_init(args: argparse.Namespace) -> str:
     return "zero" if args.zero_value_head else "orthogonal"
 
 
-def _slowness(args: argparse.Namespace) -> dict[str, Any]:
-    """The auxiliary loss's settings (run.json, make_ppo) for naturecnn-slow, else {}."""
-    if args.extractor != "naturecnn-slow":
-        return {}
-    coef, head = args.slowness_coef, args.slowness_head
-    return {
-        "slowness_coef": DEFAULT_SLOWNESS_COEF if coef is None else coef,
-        "slowness_head": DEFAULT_SLOWNESS_HEAD if head is None else head,
-    }
-
-
-def _feature_wrap(args: argparse.Namespace, model: Path) -> Callable[[VecEnv], VecEnv] | None:
-    """With --precompute-features: the FeatureVecEnv around the environments, or None.
+def _feature_wrap(args: argparse.Namespace, model: Path | None) -> Callable | None:
+    """The wrapper that gives the policy its features from ``model`` in the environments
+    (the fast path), or None.
 
     With worker processes on the CPU the features are computed in the workers, batched over
     each worker's environments; on CUDA in this process.
     """
-    if not args.precompute_features:
-        return None
     device = args.device
     if args.vec_env == "workers" and get_device(device).type == "cpu":
         device = "cpu"
-    return partial(
-        FeatureVecEnv,
-        extractor_class=FITTED_EXTRACTORS[args.extractor],
-        device=device,
-        model=str(model),
-        scale=args.feature_scale,
-    )
+    options = args.options
+    if model is not None:
+        options = dataclasses.replace(options, model=str(model))
+    return args.recipe.feature_wrap(options, device)
 
 
 def _resolve_rollout_defaults(args: argparse.Namespace, saved: dict[str, Any] | None) -> None:
@@ -433,47 +432,37 @@ def _check_resumable(args: argparse.Namespace, run: RunFiles) -> None:
     now = _settings(args)
     # runs from before the setting was recorded had n_steps 128, so one env was paper-exact
     saved.setdefault("paper_exact", saved.get("n_envs") == 1)
-    keys = ("env", "extractor", "seed", "precompute_features", "trainable", "n_envs")
-    keys += ("paper_exact",)
     if args.model_given and saved.get("model") not in (None, str(args.model)):
         raise ValueError(
             f"{run.root} was trained on --model {saved['model']}, not {args.model}; a resumed "
             "run goes on with its own copy of its model: drop --model or choose another --run-dir"
         )
-    if saved.get("extractor") == "naturecnn-slow":  # runs from before the head existed
-        saved.setdefault("slowness_head", 0)
     # runs from before these settings were recorded had the defaults
-    saved.setdefault("feature_scale", 1.0)
     saved.setdefault("value_init", "orthogonal")
     saved_ppo = {**Rollout.paper_exact().ppo_kwargs, "advantage_floor": None}
     saved_ppo.update(saved.get("ppo", {}))
-    now_ppo = now["ppo"]
     tuned_ppo = ("ent_coef", "normalize_advantage", "advantage_floor")
     for key in tuned_ppo:
-        saved[key], now[key] = saved_ppo[key], now_ppo[key]
-    tuned = ("feature_scale", *tuned_ppo, "value_init")
-    for key in (*keys, *tuned, "online", "slowness_coef", "slowness_head"):
-        if saved.get(key) != now.get(key):
-            own = ""
+        saved[key], now[key] = saved_ppo[key], now["ppo"][key]
+    keys = ("env", "extractor", "seed", "n_envs", "paper_exact", *tuned_ppo, "value_init")
+    differences = [(key, saved.get(key), now.get(key)) for key in keys]
+    own = args.recipe.options_class.from_record(saved)
+    differences += [(key, old, new) for key, new, old in args.options.differences(own)]
+    for key, old, new in differences:
+        if old != new:
+            flag = ""
             if key in ("n_envs", "paper_exact"):
                 flag = "--paper-exact" if saved["paper_exact"] else f"--n-envs {saved['n_envs']}"
-                own = f" ({flag})"
+                flag = f" ({flag})"
             raise ValueError(
-                f"{run.root} is a run with {key}={saved.get(key)!r}, not {now.get(key)!r}; "
-                f"resume it with its own settings{own} or choose another --run-dir"
+                f"{run.root} is a run with {key}={old!r}, not {new!r}; "
+                f"resume it with its own settings{flag} or choose another --run-dir"
             )
 
 
 def _resume(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
-    cls = SlownessPPO if args.extractor == "naturecnn-slow" else None
-    model = load_agent(run.training_state(), env=env, device=args.device, cls=cls)
-    online = env if isinstance(env, OnlineHSFAVecEnv) else None
-    if online is not None and online.steps != model.num_timesteps:
-        raise ValueError(
-            f"{run.root}: the online hSFA's state is from step {online.steps:,} but the "
-            f"checkpoint from step {model.num_timesteps:,} (the run was stopped while it "
-            "saved them); continue is not possible: start the run afresh in another --run-dir"
-        )
+    model = load_agent(run.training_state(), env=env, device=args.device, cls=args.recipe.algorithm)
+    args.recipe.restore(env, run.root, model.num_timesteps)
     return model
 
 
@@ -487,16 +476,7 @@ def _save_agent(args: argparse.Namespace, run: RunFiles, model: PPO, env: VecEnv
     """The training state to the checkpoint, the self-contained agent to model.zip; Ctrl-C
     and SIGTERM wait until all is written."""
     with signals_held():
-        agent = model
-        if isinstance(env, OnlineHSFAVecEnv):  # the agent carries the online hSFA as it is now
-            env.save_state(run.root)  # before the checkpoint, as AtomicCheckpoint saves them
-            env.hsfa.save(run.feature_model)
-            pixels = env.venv.observation_space
-            agent = pixel_agent(model, pixels, run.feature_model, HSFAExtractor)
-        elif args.precompute_features:
-            pixels = env.get_attr("observation_space", indices=[0])[0]
-            extractor = FITTED_EXTRACTORS[args.extractor]
-            agent = pixel_agent(model, pixels, run.feature_model, extractor, args.feature_scale)
+        agent = args.recipe.pixel_agent(model, env, args.options, run.feature_model)
         with atomic_path(run.checkpoint) as tmp:
             model.save(tmp)
         with atomic_path(run.final) as tmp:
@@ -505,12 +485,8 @@ def _save_agent(args: argparse.Namespace, run: RunFiles, model: PPO, env: VecEnv
 
 def _diagnostics(args: argparse.Namespace, run: RunFiles, step: int) -> TrainingDiagnostics:
     """The per-update diagnostics, counting on from a resumed run's rewarded episodes; with
-    the clip bound of the features for hSFA on the fast path and online hSFA."""
-    bound = None
-    if args.extractor == "hsfa-online":
-        bound = HSFA.paper().clip  # the online hSFA is the paper's network
-    elif args.extractor == "hsfa" and args.precompute_features:
-        bound = HSFA.load(run.feature_model).clip * args.feature_scale
+    the bound of the features the policy sees, where they are clipped."""
+    bound = args.recipe.feature_bound(args.options, run.feature_model)
     rewarded = 0
     if step:
         steps, values = read_scalars(run.tensorboard, "diagnostics/rewarded_episodes")
@@ -535,9 +511,7 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
     args = parser.parse_args(argv)
     _check_args(parser, args)
     if args.threads is None:
-        # the online hSFA's features and fits run in this process, beside rendering workers
-        online = args.extractor == "hsfa-online"
-        args.threads = args.rollout.training_threads(args.precompute_features or online)
+        args.threads = args.rollout.training_threads(args.recipe.precomputed(args.options))
     if args.threads:
         torch.set_num_threads(args.threads)
     run = RunFiles(args.run_dir)
@@ -573,8 +547,8 @@ def _train(
     else:
         _resolve_rollout_defaults(args, None)
     try:
-        checked = resuming and args.precompute_features
-        feature_model = run.checked_feature_model() if checked else args.model
+        checked = resuming and args.recipe.precomputed(args.options) and args.recipe.fitted
+        feature_model = run.checked_feature_model() if checked else None
         env = make_env(
             args.env,
             args.rollout.n_envs,
@@ -585,22 +559,9 @@ def _train(
             workers=args.rollout.workers,
             wrap=_feature_wrap(args, feature_model),
         )
-        if args.extractor == "hsfa-online":
-            # the fits may use the cores of the worker processes, which wait meanwhile
-            env = OnlineHSFAVecEnv(
-                env,
-                args.refit_at,
-                args.window,
-                not args.no_align,
-                device=get_device(args.device),
-                fit_threads=max(args.threads or 1, args.rollout.workers),
-            )
-            if resuming:
-                try:
-                    env.load_state(run.root)
-                except ValueError:
-                    env.close()
-                    raise
+        # an online hSFA's fits may use the cores of the worker processes, which wait meanwhile
+        fit_threads = max(args.threads or 1, args.rollout.workers)
+        env = args.recipe.wrap_env(env, args.options, device=args.device, fit_threads=fit_threads)
     except (ValueError, FileNotFoundError, TypeError, WorkerDiedError) as err:
         parser.error(str(err))
     try:
@@ -617,25 +578,20 @@ def _train(
         else:
             model = make_ppo(
                 env,
-                args.extractor,
-                args.model,
-                precompute_features=args.precompute_features,
-                trainable=args.trainable,
-                feature_scale=args.feature_scale,
+                args.recipe,
                 device=args.device,
                 seed=args.seed,
                 ent_coef=args.ent_coef,
                 advantage_floor=args.advantage_floor,
                 zero_value_head=args.zero_value_head,
                 **({} if args.advantage_floor else {"normalize_advantage": args.advantage_norm}),
-                **_slowness(args),
+                **args.options.as_kwargs(),
             )
             run.root.mkdir(parents=True, exist_ok=True)
-            if args.precompute_features:
+            settings = _settings(args)
+            if args.recipe.fitted and args.recipe.precomputed(args.options):
                 with atomic_path(run.feature_model) as tmp:
                     shutil.copyfile(args.model, tmp)
-            settings = _settings(args)
-            if args.precompute_features:
                 settings["feature_model_sha256"] = file_sha256(run.feature_model)
             run.write_settings(settings)
             if run.tensorboard.is_dir():  # a run stopped before its first checkpoint
@@ -648,16 +604,14 @@ def _train(
     model.set_logger(
         configure(str(run.tensorboard), ["tensorboard"] + (["stdout"] if args.verbose else []))
     )
-    online = env if isinstance(env, OnlineHSFAVecEnv) else None
-    save_online = None if online is None else partial(online.save_state, run.root)
+    save_state = args.recipe.checkpoint_state(env, run.root)
     stop = GracefulStop()
     callbacks = [
-        AtomicCheckpoint(run.checkpoint, args.checkpoint_every, save_online, stop),
+        AtomicCheckpoint(run.checkpoint, args.checkpoint_every, save_state, stop),
         _diagnostics(args, run, model.num_timesteps if resuming else 0),
         HParamsLogger({**run.read_settings(), "steps": args.steps}),
+        *args.recipe.callbacks(env),
     ]
-    if online is not None:
-        callbacks.append(OnlineHSFALogger())
     if not args.no_progress:
         callbacks.append(ProgressBar())
     print(f"training {run.root}: {args.rollout.describe()}")

@@ -270,7 +270,7 @@ def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_
 def test_online_and_slowness_options_are_checked(tmp_path, capsys):
     base = ["--run-dir", str(tmp_path / "r"), "--steps", "20000", "--no-progress"]
     cases = [
-        (["--extractor", "naturecnn", "--refit-at", "1000"], "are for --extractor hsfa-online"),
+        (["--extractor", "naturecnn", "--refit-at", "1000"], "is for --extractor hsfa-online"),
         (["--extractor", "hsfa-online", "--refit-at", "2000,1000"], "positive and ascending"),
         (["--extractor", "hsfa-online", "--refit-at", "ten"], "comma-separated step counts"),
         (["--extractor", "hsfa-online", "--refit-at", "30000"], "ends before the online"),

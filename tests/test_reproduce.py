@@ -351,8 +351,13 @@ def test_registry_opens_no_gl_context_and_names_what_agents_build():
     )
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert loaded.stdout.strip() == "[]", loaded.stderr
-    assert set(EXTRACTORS) == set(agents.EXTRACTORS)
-    assert set(FITTED) == set(agents.FITTED_EXTRACTORS)
+    # the table's plain data agrees with the recipes that hold each kind's behaviour
+    assert list(EXTRACTORS) == list(agents.RECIPES)
+    assert set(FITTED) == {name for name, r in agents.RECIPES.items() if r.fitted}
+    for name, extractor in EXTRACTORS.items():
+        recipe = agents.RECIPES[name]
+        options = recipe.options_class()
+        assert extractor.mlp_policy == (recipe.fitted or recipe.precomputed(options)), name
 
 
 def test_the_light_modules_copies_of_the_rollout_match_agents():
