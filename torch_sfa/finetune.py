@@ -243,6 +243,23 @@ def finetune(
         ValueError: too few frames for the held-out split, bad arguments, or a loss that is
             not finite (the weights are then restored to those the call started from).
     """
+    _check_finetunable(model)
+    batch_pairs = check_count(batch_pairs, "batch_pairs", minimum=model.out_features + 1)
+    check_non_negative(lr, "lr", positive=True)
+    limits = _Limits.checked(max_steps, max_seconds, eval_every, patience)
+    video = _Video(frames, episode_starts, model.input_shape, layout)
+    run = _FinetuneRun(model, video, check_split(model, len(video), held_out), batch_pairs)
+    run.train(lr, limits, np.random.default_rng(seed), progress)
+    if run.result.best_step > 0 and refit:
+        refit_top(model, video, run.cut, run.device)
+        run.result.held_out_refit = run.held_out_slowness()
+    model.train(run.was_training)
+    model.finetune_result = run.result
+    return run.result
+
+
+def _check_finetunable(model: HSFA) -> None:
+    """Raise NotFittedError or ValueError unless ``model`` is fitted and has parameters."""
     if not model.is_fitted:
         raise NotFittedError("finetune() starts from the closed-form fit: call fit() first")
     if not any(True for _ in model.parameters()):
@@ -250,108 +267,148 @@ def finetune(
             "the model has no parameters to train (its weights were turned into buffers, as a "
             "frozen features extractor does): fine-tune the model loaded from its file"
         )
-    batch_pairs = check_count(batch_pairs, "batch_pairs", minimum=model.out_features + 1)
-    check_non_negative(lr, "lr", positive=True)
-    max_steps = check_count(max_steps, "max_steps")
-    eval_every = check_count(eval_every, "eval_every")
-    patience = check_count(patience, "patience")
-    if max_seconds is not None:
-        check_non_negative(max_seconds, "max_seconds", positive=True)
 
-    video = _Video(frames, episode_starts, model.input_shape, layout)
-    cut = check_split(model, len(video), held_out)
-    train_pairs = video.transitions(0, cut)
-    if len(train_pairs) < batch_pairs:
-        raise ValueError(
-            f"the training part has {len(train_pairs)} transitions, fewer than batch_pairs="
-            f"{batch_pairs}; pass a smaller batch_pairs or more frames"
-        )
-    device = model.layers[0].reduce.weight.device
-    rng = np.random.default_rng(seed)
-    result = FinetuneResult()
-    held_starts = video.starts[cut:].clone()
-    held_starts[0] = True
 
-    def held_out_slowness() -> float:
-        return whitened_slowness(_outputs(model, video, cut, len(video), device, 256), held_starts)
+@dataclass(frozen=True)
+class _Limits:
+    """When :func:`finetune`'s training loop evaluates and stops (its arguments, checked)."""
 
-    start_state = copy.deepcopy(model.state_dict())
-    was_training = model.training
-    model.eval()  # no layer behaves differently in training; eval keeps the fit's semantics
-    result.held_out_before = result.held_out_best = held_out_slowness()
-    result.history.append((0, result.held_out_before))
-    best_state = start_state
-    model.requires_grad_(True)
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
-    began = time.perf_counter()
-    stale = 0
-    bar = tqdm(total=max_steps, desc="hSFA finetune", unit="step", disable=not progress)
+    max_steps: int
+    max_seconds: float | None
+    eval_every: int
+    patience: int
 
-    def restore(state: dict) -> None:
-        model.load_state_dict(state)
+    @classmethod
+    def checked(
+        cls, max_steps: int, max_seconds: float | None, eval_every: int, patience: int
+    ) -> _Limits:
+        max_steps = check_count(max_steps, "max_steps")
+        eval_every = check_count(eval_every, "eval_every")
+        patience = check_count(patience, "patience")
+        if max_seconds is not None:
+            check_non_negative(max_seconds, "max_seconds", positive=True)
+        return cls(max_steps, max_seconds, eval_every, patience)
+
+
+class _FinetuneRun:
+    """One :func:`finetune` call: the model, its video split at ``cut``, the weights it started
+    from, the best weights so far and the :class:`FinetuneResult` being filled in."""
+
+    def __init__(self, model: HSFA, video: _Video, cut: int, batch_pairs: int) -> None:
+        self.train_pairs = video.transitions(0, cut)
+        if len(self.train_pairs) < batch_pairs:
+            raise ValueError(
+                f"the training part has {len(self.train_pairs)} transitions, fewer than "
+                f"batch_pairs={batch_pairs}; pass a smaller batch_pairs or more frames"
+            )
+        self.model, self.video, self.cut, self.batch_pairs = model, video, cut, batch_pairs
+        self.device = model.layers[0].reduce.weight.device
+        self.result = FinetuneResult()
+        self.held_starts = video.starts[cut:].clone()
+        self.held_starts[0] = True
+        self.start_state = copy.deepcopy(model.state_dict())
+        self.best_state = self.start_state
+        self.was_training = model.training
+        self.stale = 0  # evaluations since the best one
+
+    def held_out_slowness(self) -> float:
+        """Whitened slowness of the model's outputs on all held-out frames."""
+        outputs = _outputs(self.model, self.video, self.cut, len(self.video), self.device, 256)
+        return whitened_slowness(outputs, self.held_starts)
+
+    def train(self, lr: float, limits: _Limits, rng: np.random.Generator, progress: bool) -> None:
+        """Run the training loop and leave the model frozen with the best weights; on a
+        non-finite loss restore the starting weights (ValueError), on any other exception the
+        best so far (re-raised)."""
+        model, result = self.model, self.result
+        model.eval()  # no layer behaves differently in training; eval keeps the fit's semantics
+        result.held_out_before = result.held_out_best = self.held_out_slowness()
+        result.history.append((0, result.held_out_before))
+        model.requires_grad_(True)
+        optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+        began = time.perf_counter()
+        bar = tqdm(total=limits.max_steps, desc="hSFA finetune", unit="step", disable=not progress)
+        try:
+            result.stopped = self._loop(optimizer, rng, limits, began, bar)
+        except _NonFinite as err:
+            self._restore(self.start_state)
+            raise ValueError(
+                f"the slowness loss or its gradient became non-finite at step {err.args[0]} with "
+                f"lr={lr:g}; the weights were restored to those finetune() started from: use a "
+                "smaller lr"
+            ) from None
+        except BaseException:  # Ctrl-C, out of memory, ...: keep the best weights so far, frozen
+            self._restore(self.best_state)
+            raise
+        finally:
+            bar.close()
+        result.seconds = time.perf_counter() - began
+        model.load_state_dict(self.best_state)
         model.requires_grad_(False)
-        model.train(was_training)
 
-    try:
-        for step in range(1, max_steps + 1):
-            t = np.sort(rng.choice(train_pairs, batch_pairs, replace=False))
-            y = model._forward(video.batch(np.concatenate([t, t + 1]), device))
-            try:
-                loss = paired_slowness(y[:batch_pairs], y[batch_pairs:])
-            except torch.linalg.LinAlgError:  # outputs so large or alike that C is singular
-                raise _NonFinite(step) from None
-            if not torch.isfinite(loss):
-                raise _NonFinite(step)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            grads = [p.grad.isfinite().all() for p in model.parameters() if p.grad is not None]
-            if not torch.stack(grads).all():
-                raise _NonFinite(step)
-            optimizer.step()
-            result.steps = step
+    def _restore(self, state: dict) -> None:
+        self.model.load_state_dict(state)
+        self.model.requires_grad_(False)
+        self.model.train(self.was_training)
+
+    def _loop(
+        self,
+        optimizer: torch.optim.Optimizer,
+        rng: np.random.Generator,
+        limits: _Limits,
+        began: float,
+        bar: tqdm,
+    ) -> str:
+        """Gradient steps with held-out evaluations until a limit; returns which one."""
+        for step in range(1, limits.max_steps + 1):
+            loss = self._gradient_step(step, optimizer, rng)
+            self.result.steps = step
             bar.update(1)
-            bar.set_postfix(loss=f"{loss.item():.4f}", held_out=f"{result.held_out_best:.4f}")
-            out_of_time = max_seconds is not None and time.perf_counter() - began > max_seconds
-            if step % eval_every == 0 or step == max_steps or out_of_time:
-                try:
-                    score = held_out_slowness()
-                except (ValueError, torch.linalg.LinAlgError):  # NaNs, or collapsed features
-                    raise _NonFinite(step) from None
-                result.history.append((step, score))
-                if score < result.held_out_best:
-                    result.held_out_best, result.best_step, stale = score, step, 0
-                    best_state = copy.deepcopy(model.state_dict())
-                else:
-                    stale += 1
-                if stale >= patience:
-                    result.stopped = "patience"
-                    break
+            bar.set_postfix(loss=f"{loss.item():.4f}", held_out=f"{self.result.held_out_best:.4f}")
+            seconds = time.perf_counter() - began
+            out_of_time = limits.max_seconds is not None and seconds > limits.max_seconds
+            if step % limits.eval_every == 0 or step == limits.max_steps or out_of_time:
+                self._evaluate(step)
+                if self.stale >= limits.patience:
+                    return "patience"
             if out_of_time:
-                result.stopped = "max_seconds"
-                break
+                return "max_seconds"
+        return "max_steps"
+
+    def _gradient_step(
+        self, step: int, optimizer: torch.optim.Optimizer, rng: np.random.Generator
+    ) -> Tensor:
+        """One Adam step on the paired slowness of ``batch_pairs`` random transitions; returns
+        the loss (a scalar), or raises _NonFinite."""
+        n = self.batch_pairs
+        t = np.sort(rng.choice(self.train_pairs, n, replace=False))
+        y = self.model._forward(self.video.batch(np.concatenate([t, t + 1]), self.device))
+        try:
+            loss = paired_slowness(y[:n], y[n:])
+        except torch.linalg.LinAlgError:  # outputs so large or alike that C is singular
+            raise _NonFinite(step) from None
+        if not torch.isfinite(loss):
+            raise _NonFinite(step)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grads = [p.grad.isfinite().all() for p in self.model.parameters() if p.grad is not None]
+        if not torch.stack(grads).all():
+            raise _NonFinite(step)
+        optimizer.step()
+        return loss
+
+    def _evaluate(self, step: int) -> None:
+        """Score the held-out frames; keep the weights if they improved, else count it stale."""
+        try:
+            score = self.held_out_slowness()
+        except (ValueError, torch.linalg.LinAlgError):  # NaNs, or collapsed features
+            raise _NonFinite(step) from None
+        self.result.history.append((step, score))
+        if score < self.result.held_out_best:
+            self.result.held_out_best, self.result.best_step, self.stale = score, step, 0
+            self.best_state = copy.deepcopy(self.model.state_dict())
         else:
-            result.stopped = "max_steps"
-    except _NonFinite as err:
-        restore(start_state)
-        raise ValueError(
-            f"the slowness loss or its gradient became non-finite at step {err.args[0]} with "
-            f"lr={lr:g}; the weights were restored to those finetune() started from: use a "
-            "smaller lr"
-        ) from None
-    except BaseException:  # Ctrl-C, out of memory, ...: keep the best weights so far, frozen
-        restore(best_state)
-        raise
-    finally:
-        bar.close()
-    result.seconds = time.perf_counter() - began
-    model.load_state_dict(best_state)
-    model.requires_grad_(False)
-    if result.best_step > 0 and refit:
-        refit_top(model, video, cut, device)
-        result.held_out_refit = held_out_slowness()
-    model.train(was_training)
-    model.finetune_result = result
-    return result
+            self.stale += 1
 
 
 @torch.no_grad()
