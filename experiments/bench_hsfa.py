@@ -130,7 +130,7 @@ def memory_run(path: Path | None, frames: int, env_id: str) -> None:
     print(json.dumps({"frames": frames, "seconds": seconds, "peak_bytes": peak}))
 
 
-def main(argv: list[str] | None = None) -> None:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
@@ -155,106 +155,156 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--json", type=Path, help="also write the figures here")
     parser.add_argument("--_memory", action="store_true", help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
     if args._memory:
         memory_run(args.data, args.memory_frames, args.env)
         return
 
     torch.manual_seed(0)
-    n_fit, n_test = args.fit_frames, args.test_frames
-    data = load_frames(args.data, n_fit + n_test, args.env, seed=0)
-    obs, starts = data["observations"], data["episode_starts"]
-    train, test = obs[:n_fit], obs[n_fit:]
-    test_starts = starts[n_fit:].copy()
-    test_starts[0] = True
-    print(f"frames: {n_fit} to fit, {len(test)} held out, shape {obs.shape[1:]} {obs.dtype}")
+    n_fit = args.fit_frames
+    train, train_starts, test, test_starts = split_frames(args)
     figures: dict[str, float] = {}
-
-    model = HSFA.paper()
-    fit_s = timed(lambda: model.fit(train, starts[:n_fit], progress=False))
-    figures["torch_fit_fps"] = n_fit / fit_s
-    gemm = matmul_rate()
-    figures["matmul_gflops"] = gemm / 1e9
-    figures["fit_gflops_nominal"] = nominal_fit_flops(model) * n_fit / fit_s / 1e9
-
-    def torch_transform(batch: np.ndarray) -> torch.Tensor:
-        with torch.no_grad():
-            return model(torch.from_numpy(batch).permute(0, 3, 1, 2))
-
-    torch_delta = delta_values(torch_transform(test), test_starts).mean().item()
-    figures["torch_test_delta"] = torch_delta
-
-    from gymnasium import spaces
-    from stable_baselines3.common.torch_layers import NatureCNN
-
-    cnn = NatureCNN(spaces.Box(0, 255, (3, 60, 80), np.uint8), features_dim=512).eval()
-
-    def cnn_forward(batch: np.ndarray) -> torch.Tensor:
-        with torch.no_grad():
-            return cnn(torch.from_numpy(batch).permute(0, 3, 1, 2).float() / 255)
-
+    model = fit_hsfa(train, train_starts, n_fit, figures)
+    torch_transform = hsfa_forward(model)
+    figures["torch_test_delta"] = delta_values(torch_transform(test), test_starts).mean().item()
+    cnn_forward = nature_cnn_forward()
     runs = {
         "torch_fps_b1": (torch_transform, test[:300], 1),
         "torch_fps_b256": (torch_transform, test, 256),
         "cnn_fps_b1": (cnn_forward, test[:300], 1),
         "cnn_fps_b256": (cnn_forward, test, 256),
     }
-
     if args.reference is not None:
-        reference = import_reference(args.reference).HSFA.paper()
-        reference.load_state_dict(model.state_dict())
-        reference.input_max = model.input_max
-        reference.eval()
-
-        def reference_transform(batch: np.ndarray) -> torch.Tensor:
-            with torch.no_grad():
-                return reference(torch.from_numpy(batch).permute(0, 3, 1, 2))
-
+        reference_transform = hsfa_forward(reference_model(args.reference, model))
         same = torch.equal(reference_transform(test[:64]), torch_transform(test[:64]))
         print(f"reference {args.reference}: {'the same' if same else 'DIFFERENT'} outputs")
         runs["ref_fps_b1"] = (reference_transform, test[:300], 1)
         runs["ref_fps_b256"] = (reference_transform, test, 256)
-
     if not args.skip_sksfa:
-        if not hasattr(np, "product"):
-            np.product = np.prod  # sklearn-sfa 0.1.6 calls np.product, removed in numpy 2
-        try:
-            from sksfa import HSFA as SkHSFA
-        except ImportError:
-            sys.exit("sklearn-sfa is not installed: pip install -e '.[bench]' (or make bench)")
-        sk = SkHSFA(32, train.shape[1:], PAPER_LAYERS_SKSFA, noise_std=0.01)
-        train_f = train.astype(np.float64) / 255
-        fit_sk = timed(lambda: sk.fit(train_f))
-        figures["sksfa_fit_fps"] = n_fit / fit_sk
-
-        def sk_transform(batch: np.ndarray) -> np.ndarray:
-            return sk.transform(batch.astype(np.float64) / 255)
-
-        runs["sksfa_fps_b1"] = (sk_transform, test[:100], 1)
-        runs["sksfa_fps_b256"] = (sk_transform, test, 256)
-        sk_out = torch.from_numpy(sk_transform(test))
-        figures["sksfa_test_delta"] = delta_values(sk_out, test_starts).mean().item()
+        runs.update(fit_sksfa(train, test, test_starts, n_fit, figures))
     print(f"transform throughput: {args.rounds} interleaved rounds, best of each ...")
     figures.update(per_frame_rates(runs, rounds=args.rounds))
 
     report(figures, args)
     if args.memory_frames:
-        cmd = [sys.executable, "-m", "experiments.bench_hsfa", "--_memory"]
-        cmd += ["--memory-frames", str(args.memory_frames), "--env", args.env]
-        if args.data is not None:
-            cmd += ["--data", str(args.data)]
-        print(f"\nfitting {args.memory_frames} frames in a fresh process for peak memory ...")
-        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-        mem = json.loads(out.strip().splitlines()[-1])
-        figures["memory_frames"] = mem["frames"]
-        figures["memory_peak_gib"] = mem["peak_bytes"] / 2**30
-        figures["memory_fit_seconds"] = mem["seconds"]
-        print(
-            f"| fit of {mem['frames']} frames | {mem['seconds']:.0f} s | peak memory "
-            f"{mem['peak_bytes'] / 2**30:.2f} GiB (target <= 4 GiB, uint8 frames included) |"
-        )
+        figures.update(memory_figures(args))
     if args.json:
         args.json.write_text(json.dumps(figures, indent=2))
+
+
+def split_frames(args: argparse.Namespace) -> tuple[np.ndarray, ...]:
+    """``(train, train_starts, test, test_starts)``: the first ``--fit-frames`` frames
+    (N, H, W, C) to fit and the ``--test-frames`` after them, each with its (N,) episode
+    starts (the held-out part starts an episode)."""
+    n_fit = args.fit_frames
+    data = load_frames(args.data, n_fit + args.test_frames, args.env, seed=0)
+    obs, starts = data["observations"], data["episode_starts"]
+    train, test = obs[:n_fit], obs[n_fit:]
+    test_starts = starts[n_fit:].copy()
+    test_starts[0] = True
+    print(f"frames: {n_fit} to fit, {len(test)} held out, shape {obs.shape[1:]} {obs.dtype}")
+    return train, starts[:n_fit], test, test_starts
+
+
+def fit_hsfa(train: np.ndarray, starts: np.ndarray, n_fit: int, figures: dict[str, float]) -> HSFA:
+    """The paper's hSFA fitted on ``train``; adds its fit rate and this machine's matmul rate
+    to ``figures``."""
+    model = HSFA.paper()
+    fit_s = timed(lambda: model.fit(train, starts, progress=False))
+    figures["torch_fit_fps"] = n_fit / fit_s
+    gemm = matmul_rate()
+    figures["matmul_gflops"] = gemm / 1e9
+    figures["fit_gflops_nominal"] = nominal_fit_flops(model) * n_fit / fit_s / 1e9
+    return model
+
+
+def hsfa_forward(model: torch.nn.Module) -> Callable[[np.ndarray], torch.Tensor]:
+    """``model``'s outputs (B, 32) of uint8 frames (B, H, W, C), without gradients."""
+
+    def forward(batch: np.ndarray) -> torch.Tensor:
+        with torch.no_grad():
+            return model(torch.from_numpy(batch).permute(0, 3, 1, 2))
+
+    return forward
+
+
+def nature_cnn_forward() -> Callable[[np.ndarray], torch.Tensor]:
+    """A fresh NatureCNN's features (B, 512) of uint8 frames (B, 60, 80, 3)."""
+    from gymnasium import spaces
+    from stable_baselines3.common.torch_layers import NatureCNN
+
+    cnn = NatureCNN(spaces.Box(0, 255, (3, 60, 80), np.uint8), features_dim=512).eval()
+
+    def forward(batch: np.ndarray) -> torch.Tensor:
+        with torch.no_grad():
+            return cnn(torch.from_numpy(batch).permute(0, 3, 1, 2).float() / 255)
+
+    return forward
+
+
+def reference_model(package: Path, model: HSFA) -> torch.nn.Module:
+    """The paper's hSFA of the torch_sfa in folder ``package``, with ``model``'s weights."""
+    reference = import_reference(package).HSFA.paper()
+    reference.load_state_dict(model.state_dict())
+    reference.input_max = model.input_max
+    return reference.eval()
+
+
+def fit_sksfa(
+    train: np.ndarray,
+    test: np.ndarray,
+    test_starts: np.ndarray,
+    n_fit: int,
+    figures: dict[str, float],
+) -> dict[str, tuple[Callable[[np.ndarray], np.ndarray], np.ndarray, int]]:
+    """Fit sklearn-sfa's HSFA on ``train``, add its fit rate and held-out slowness to
+    ``figures``, and return its transform runs for :func:`per_frame_rates`."""
+    if not hasattr(np, "product"):
+        np.product = np.prod  # sklearn-sfa 0.1.6 calls np.product, removed in numpy 2
+    try:
+        from sksfa import HSFA as SkHSFA
+    except ImportError:
+        sys.exit("sklearn-sfa is not installed: pip install -e '.[bench]' (or make bench)")
+    sk = SkHSFA(32, train.shape[1:], PAPER_LAYERS_SKSFA, noise_std=0.01)
+    train_f = train.astype(np.float64) / 255
+    fit_sk = timed(lambda: sk.fit(train_f))
+    figures["sksfa_fit_fps"] = n_fit / fit_sk
+
+    def sk_transform(batch: np.ndarray) -> np.ndarray:
+        return sk.transform(batch.astype(np.float64) / 255)
+
+    runs = {
+        "sksfa_fps_b1": (sk_transform, test[:100], 1),
+        "sksfa_fps_b256": (sk_transform, test, 256),
+    }
+    sk_out = torch.from_numpy(sk_transform(test))
+    figures["sksfa_test_delta"] = delta_values(sk_out, test_starts).mean().item()
+    return runs
+
+
+def memory_figures(args: argparse.Namespace) -> dict[str, float]:
+    """Fit ``--memory-frames`` frames in a fresh process (:func:`memory_run`); print and return
+    its frames, peak memory and fit time."""
+    cmd = [sys.executable, "-m", "experiments.bench_hsfa", "--_memory"]
+    cmd += ["--memory-frames", str(args.memory_frames), "--env", args.env]
+    if args.data is not None:
+        cmd += ["--data", str(args.data)]
+    print(f"\nfitting {args.memory_frames} frames in a fresh process for peak memory ...")
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    mem = json.loads(out.strip().splitlines()[-1])
+    print(
+        f"| fit of {mem['frames']} frames | {mem['seconds']:.0f} s | peak memory "
+        f"{mem['peak_bytes'] / 2**30:.2f} GiB (target <= 4 GiB, uint8 frames included) |"
+    )
+    return {
+        "memory_frames": mem["frames"],
+        "memory_peak_gib": mem["peak_bytes"] / 2**30,
+        "memory_fit_seconds": mem["seconds"],
+    }
 
 
 def report(f: dict[str, float], args: argparse.Namespace) -> None:
