@@ -296,77 +296,116 @@ def execute(
     if main_thread:  # SIGTERM stops the study as Ctrl-C does (instead of Ray's handler)
         signal.signal(signal.SIGTERM, _interrupt)
     try:
-        nodes = [n for n in ray.nodes() if n.get("Alive")]
-        cpu_nodes = [n["Resources"].get("CPU", 0) for n in nodes]
-        gpu_nodes = [n["Resources"].get("CPU", 0) for n in nodes if n["Resources"].get("GPU")]
+        nodes, cpu_nodes, gpu_nodes = _node_cpus(ray)
         total_cpus = int(sum(cpu_nodes))
-        if max(cpu_nodes, default=0) < 1:
-            raise ClusterUnreachableError(
-                "the Ray cluster has no node with a CPU to run steps on; start one with "
-                "`ray start --address HEAD:PORT --num-cpus N`"
-            )
-        task = ray.remote(run_step)
-        refs: dict[str, Any] = {}
-        for step in todo:
-            gpu = bool(gpu_nodes) and step.gpu
-            # a task runs on one node: a step wanting more cores than the largest (GPU) node
-            # has gets that node's cores, and its threads are capped to them
-            cpus = int(min(step.cpus, max(gpu_nodes if gpu else cpu_nodes)))
-            needed = [refs[n] for n in step.needs if n in refs]
-            refs[step.key] = task.options(
-                num_cpus=cpus, num_gpus=1 if gpu else 0, name=step.key, max_retries=0
-            ).remote(step, str(cwd), str(log_dir), gpu, cpus, *needed)
+        refs = _submit(ray, todo, cwd, log_dir, cpu_nodes, gpu_nodes)
         if record is not None:
             record.start(total_cpus, len(nodes))
-        by_ref = {ref: key for key, ref in refs.items()}
-        remaining = {s.key: s for s in todo}
-        results: dict[str, StepResult] = {}
-        began = time.perf_counter()
-        pending = list(refs.values())
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            key = by_ref[ready[0]]
-            try:
-                result: StepResult = ray.get(ready[0])
-            except ray.exceptions.RayError as err:  # its worker or node was lost
-                result = StepResult(key, "failed", None, log="", command=f"(Ray: {err})")
-            results[key] = result
-            remaining.pop(key, None)  # dependents of a failure were dropped already
-            if not result.ok:  # what needs it will not run: leave it out of the estimate
-                for later in _dependents(key, remaining.values()):
-                    remaining.pop(later, None)
-            if record is not None:
-                record.add(result)
-            left = makespan(list(remaining.values()), total_cpus)
-            progress = (
-                f"[{len(results)}/{len(todo)} done, {duration(time.perf_counter() - began)} "
-                f"so far, about {duration(left)} left]"
-            )
-            if result.status == "ok":
-                report(f"{progress} ok: {key} ({duration(result.seconds)} on {result.node})")
-            elif result.status == "failed":
-                code = result.returncode
-                how = (
-                    "did not run" if code is None
-                    else f"killed by {signal.Signals(-code).name}" if code < 0
-                    else f"exit {code}"
-                )  # fmt: skip
-                report(
-                    f"{progress} FAILED: {key} ({how}); its output: "
-                    f"{result.log or '-'}\n    rerun it with: {result.command}"
-                )
-            elif result.status == "stopped":
-                report(
-                    f"{progress} stopped: {key}, by a signal, after saving its progress; "
-                    f"rerun the study to continue it (its output: {result.log or '-'})"
-                )
-            else:
-                report(f"{progress} not run: {key} ({result.command})")
+        results = _collect(ray, refs, todo, total_cpus, report, record)
         return [results[s.key] for s in todo]
     finally:
         ray.shutdown()
         if main_thread:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+def _node_cpus(ray: Any) -> tuple[list[dict], list[float], list[float]]:
+    """The cluster's live nodes, the CPUs of each and those of each node with a GPU; raises
+    :class:`ClusterUnreachableError` when no node has a CPU."""
+    nodes = [n for n in ray.nodes() if n.get("Alive")]
+    cpu_nodes = [n["Resources"].get("CPU", 0) for n in nodes]
+    gpu_nodes = [n["Resources"].get("CPU", 0) for n in nodes if n["Resources"].get("GPU")]
+    if max(cpu_nodes, default=0) < 1:
+        raise ClusterUnreachableError(
+            "the Ray cluster has no node with a CPU to run steps on; start one with "
+            "`ray start --address HEAD:PORT --num-cpus N`"
+        )
+    return nodes, cpu_nodes, gpu_nodes
+
+
+def _submit(
+    ray: Any,
+    todo: Sequence[Step],
+    cwd: Path,
+    log_dir: Path,
+    cpu_nodes: list[float],
+    gpu_nodes: list[float],
+) -> dict[str, Any]:
+    """Submit one Ray task per step, each given the refs of the steps it needs; returns the
+    refs by step key."""
+    task = ray.remote(run_step)
+    refs: dict[str, Any] = {}
+    for step in todo:
+        gpu = bool(gpu_nodes) and step.gpu
+        # a task runs on one node: a step wanting more cores than the largest (GPU) node
+        # has gets that node's cores, and its threads are capped to them
+        cpus = int(min(step.cpus, max(gpu_nodes if gpu else cpu_nodes)))
+        needed = [refs[n] for n in step.needs if n in refs]
+        refs[step.key] = task.options(
+            num_cpus=cpus, num_gpus=1 if gpu else 0, name=step.key, max_retries=0
+        ).remote(step, str(cwd), str(log_dir), gpu, cpus, *needed)
+    return refs
+
+
+def _collect(
+    ray: Any,
+    refs: dict[str, Any],
+    todo: Sequence[Step],
+    total_cpus: int,
+    report: Callable[[str], None],
+    record: StudyRecord | None,
+) -> dict[str, StepResult]:
+    """Wait for the tasks as they finish, recording and reporting each with the progress and
+    an estimate of the time left; returns the results by step key."""
+    by_ref = {ref: key for key, ref in refs.items()}
+    remaining = {s.key: s for s in todo}
+    results: dict[str, StepResult] = {}
+    began = time.perf_counter()
+    pending = list(refs.values())
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        key = by_ref[ready[0]]
+        try:
+            result: StepResult = ray.get(ready[0])
+        except ray.exceptions.RayError as err:  # its worker or node was lost
+            result = StepResult(key, "failed", None, log="", command=f"(Ray: {err})")
+        results[key] = result
+        remaining.pop(key, None)  # dependents of a failure were dropped already
+        if not result.ok:  # what needs it will not run: leave it out of the estimate
+            for later in _dependents(key, remaining.values()):
+                remaining.pop(later, None)
+        if record is not None:
+            record.add(result)
+        left = makespan(list(remaining.values()), total_cpus)
+        progress = (
+            f"[{len(results)}/{len(todo)} done, {duration(time.perf_counter() - began)} "
+            f"so far, about {duration(left)} left]"
+        )
+        report(_result_line(key, result, progress))
+    return results
+
+
+def _result_line(key: str, result: StepResult, progress: str) -> str:
+    """The report of step ``key``'s ``result``, after ``progress``."""
+    if result.status == "ok":
+        return f"{progress} ok: {key} ({duration(result.seconds)} on {result.node})"
+    if result.status == "failed":
+        code = result.returncode
+        how = (
+            "did not run" if code is None
+            else f"killed by {signal.Signals(-code).name}" if code < 0
+            else f"exit {code}"
+        )  # fmt: skip
+        return (
+            f"{progress} FAILED: {key} ({how}); its output: "
+            f"{result.log or '-'}\n    rerun it with: {result.command}"
+        )
+    if result.status == "stopped":
+        return (
+            f"{progress} stopped: {key}, by a signal, after saving its progress; "
+            f"rerun the study to continue it (its output: {result.log or '-'})"
+        )
+    return f"{progress} not run: {key} ({result.command})"
 
 
 def _interrupt(signum: int, frame: Any) -> None:
