@@ -530,55 +530,42 @@ def read_analyses(root: Path) -> list[dict[str, Any]]:
     return summaries
 
 
+#: the columns of :func:`representations_section`'s table, one row per analysis
+_READOUT_HEADER = [
+    "layout",
+    "features",
+    "test frames",
+    "heading error, mean (deg)",
+    "median (deg)",
+    "mean, kNN (deg)",
+    "position R², linear",
+    "R², kNN",
+    "error, linear",
+    "error, kNN",
+    "error, guessing the mean",
+    "whitened slowness",
+]
+
+_READOUTS_INTRO = (
+    "Regressions fitted on the first half of each test set, scored on the second "
+    "(`python -m experiments.analyze`). Heading: the paper's two linear regressions to sin "
+    "and cos (mean, median absolute error), and a k-nearest-neighbour regressor instead "
+    "(how much heading information a linear read-out leaves unused). Position: R² and mean "
+    "error in world units of a linear map and of kNN, beside guessing the mean position. "
+    "Whitened slowness: the mean delta value of the features once whitened together on "
+    "the test set, trace(C^-1 C_dot) / F (lower is slower; independent of scale and "
+    "mixing), over the features that are not constant on it."
+)
+
+
 def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, out: Path) -> str:
     """Heading and position read-outs side by side; copies each feature map into ``img_dir``."""
-    layouts = list(LAYOUTS) + sorted(
-        {s.get("layout") or "unknown" for s in summaries} - set(LAYOUTS)
-    )
-    # the order of the paper's representation figures: the fitted ones, then the CNNs
-    known = sorted(EXTRACTORS, key=lambda name: not EXTRACTORS[name].fitted)
-    extractor_order = [*known, *sorted({s["extractor"] for s in summaries} - set(known))]
-
-    def key(s: dict[str, Any]) -> tuple[int, int, str]:
-        return (
-            layouts.index(s.get("layout") or "unknown"),
-            extractor_order.index(s["extractor"]),
-            str(s["_dir"]),
-        )
-
     rows, images, commands, by_layer = [], [], [], []
-    for s in sorted(summaries, key=key):
+    for s in _in_figure_order(summaries):
         if "model" in s and "data" in s:
-            commands.append(
-                f"python -m experiments.analyze --extractor {s['extractor']} --model {s['model']} "
-                f"--data {s['data']} --out {s['_dir']}"
-                + (" --per-layer" if "heading_by_layer" in s else "")
-            )
-        h, p = s["heading"], s["position"]
-        layout = layout_title(s.get("layout"))
-        features = extractor_title(s["extractor"])
-        if "agent_steps" in s:
-            features += f" (agent of {s['agent_steps']:,} steps)"
-        if "finetuned" in s:
-            features += " (fine-tuned)"
-        if s.get("constant_features"):
-            features += f" ({s['constant_features']} of {s['n_features']} features constant)"
-        rows.append(
-            [
-                layout,
-                features,
-                f"{s['frames']:,}",
-                f"{h['mean_error_deg']:.1f}",
-                f"{h['median_error_deg']:.1f}",
-                f"{h['knn_mean_error_deg']:.1f}" if "knn_mean_error_deg" in h else "–",
-                f"{p['r2_linear']:.3f}",
-                f"{p['r2_knn']:.3f}",
-                f"{p['mean_error_linear']:.2f}",
-                f"{p['mean_error_knn']:.2f}",
-                f"{p['mean_error_constant']:.2f}",
-                f"{s['whitened_slowness']:.4f}" if s.get("whitened_slowness") is not None else "–",
-            ]
-        )
+            commands.append(_analyze_command(s))
+        layout, features = layout_title(s.get("layout")), _features_title(s)
+        rows.append([layout, features, *_readout_cells(s)])
         if "heading_by_layer" in s:
             by_layer.append(
                 [layout, features]
@@ -593,55 +580,98 @@ def representations_section(summaries: Sequence[dict[str, Any]], img_dir: Path, 
             with atomic_path(target) as tmp:
                 shutil.copyfile(source, tmp)
             images.append((f"{features}, {layout}", target))
-    header = [
-        "layout",
-        "features",
-        "test frames",
-        "heading error, mean (deg)",
-        "median (deg)",
-        "mean, kNN (deg)",
-        "position R², linear",
-        "R², kNN",
-        "error, linear",
-        "error, kNN",
-        "error, guessing the mean",
-        "whitened slowness",
-    ]
     lines = [
         "<!-- written by python -m experiments.report --analyses; edits inside are lost -->",
         "### Heading and position read-outs (`python -m experiments.analyze`)",
         "",
-        "Regressions fitted on the first half of each test set, scored on the second "
-        "(`python -m experiments.analyze`). Heading: the paper's two linear regressions to sin "
-        "and cos (mean, median absolute error), and a k-nearest-neighbour regressor instead "
-        "(how much heading information a linear read-out leaves unused). Position: R² and mean "
-        "error in world units of a linear map and of kNN, beside guessing the mean position. "
-        "Whitened slowness: the mean delta value of the features once whitened together on "
-        "the test set, trace(C^-1 C_dot) / F (lower is slower; independent of scale and "
-        "mixing), over the features that are not constant on it.",
+        _READOUTS_INTRO,
         "",
-        *_markdown_table(header, rows),
+        *_markdown_table(_READOUT_HEADER, rows),
         "",
     ]
     if by_layer:
-        depth = max(len(row) for row in by_layer) - 2
-        lines += [
-            "Heading read out the same way from every layer's whole output (`--per-layer`), "
-            "mean / median error in degrees (values per frame): where the hierarchy keeps or "
-            "loses heading.",
-            "",
-            *_markdown_table(
-                ["layout", "features", *(f"layer {i + 1}" for i in range(depth))],
-                [row + ["–"] * (depth + 2 - len(row)) for row in by_layer],
-            ),
-            "",
-        ]
+        lines += _per_layer_table(by_layer)
     if commands:
         lines += ["Made with:", "", "```bash", *commands, "```", ""]
     for caption, path in images:
         lines += [f"**{caption}**: first 6 features over the top view", ""]
         lines += [f"![{caption}]({_relative(path, out)})", ""]
     return "\n".join(lines)
+
+
+def _in_figure_order(summaries: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``summaries`` by layout, then extractor in the order of the paper's representation
+    figures (the fitted ones, then the CNNs; unknown ones after), then folder."""
+    layouts = list(LAYOUTS) + sorted(
+        {s.get("layout") or "unknown" for s in summaries} - set(LAYOUTS)
+    )
+    known = sorted(EXTRACTORS, key=lambda name: not EXTRACTORS[name].fitted)
+    extractor_order = [*known, *sorted({s["extractor"] for s in summaries} - set(known))]
+
+    def key(s: dict[str, Any]) -> tuple[int, int, str]:
+        return (
+            layouts.index(s.get("layout") or "unknown"),
+            extractor_order.index(s["extractor"]),
+            str(s["_dir"]),
+        )
+
+    return sorted(summaries, key=key)
+
+
+def _analyze_command(s: dict[str, Any]) -> str:
+    """The ``experiments.analyze`` command line that wrote the analysis summary ``s``."""
+    return (
+        f"python -m experiments.analyze --extractor {s['extractor']} --model {s['model']} "
+        f"--data {s['data']} --out {s['_dir']}"
+        + (" --per-layer" if "heading_by_layer" in s else "")
+    )
+
+
+def _features_title(s: dict[str, Any]) -> str:
+    """The features an analysis summary ``s`` read out from, with what sets them apart."""
+    features = extractor_title(s["extractor"])
+    if "agent_steps" in s:
+        features += f" (agent of {s['agent_steps']:,} steps)"
+    if "finetuned" in s:
+        features += " (fine-tuned)"
+    if s.get("constant_features"):
+        features += f" ({s['constant_features']} of {s['n_features']} features constant)"
+    return features
+
+
+def _readout_cells(s: dict[str, Any]) -> list[str]:
+    """The figures of an analysis summary ``s``: the columns of :data:`_READOUT_HEADER` after
+    layout and features."""
+    h, p = s["heading"], s["position"]
+    return [
+        f"{s['frames']:,}",
+        f"{h['mean_error_deg']:.1f}",
+        f"{h['median_error_deg']:.1f}",
+        f"{h['knn_mean_error_deg']:.1f}" if "knn_mean_error_deg" in h else "–",
+        f"{p['r2_linear']:.3f}",
+        f"{p['r2_knn']:.3f}",
+        f"{p['mean_error_linear']:.2f}",
+        f"{p['mean_error_knn']:.2f}",
+        f"{p['mean_error_constant']:.2f}",
+        f"{s['whitened_slowness']:.4f}" if s.get("whitened_slowness") is not None else "–",
+    ]
+
+
+def _per_layer_table(by_layer: list[list[str]]) -> list[str]:
+    """Markdown lines of the heading read-out from every layer; rows of fewer layers are
+    padded with dashes."""
+    depth = max(len(row) for row in by_layer) - 2
+    return [
+        "Heading read out the same way from every layer's whole output (`--per-layer`), "
+        "mean / median error in degrees (values per frame): where the hierarchy keeps or "
+        "loses heading.",
+        "",
+        *_markdown_table(
+            ["layout", "features", *(f"layer {i + 1}" for i in range(depth))],
+            [row + ["–"] * (depth + 2 - len(row)) for row in by_layer],
+        ),
+        "",
+    ]
 
 
 def up_to(run: Run, step: int) -> Run:
