@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import Tensor
 from tqdm.auto import tqdm
 
 from envs.dataset import RandomWalk, read_dataset
@@ -40,6 +41,7 @@ from experiments import figures
 from experiments.decoding import (
     FIT_FRACTION,
     KNN_NEIGHBORS,
+    HeadingReconstruction,
     decode_position,
     heading_feature_r2,
     reconstruct_heading,
@@ -132,42 +134,8 @@ def analyze(
         heading_feature = int(np.argmax(r2_heading)) + 1
     elif not 1 <= heading_feature <= n_features:
         raise ValueError(f"heading_feature must be in 1..{n_features}, got {heading_feature}")
-    # a trained CNN's dead units are constant: slowness is measured on the features that vary
-    varies = np.ptp(features, axis=0) > 0
-    if not varies.any():
-        raise ValueError(f"all {n_features} features are constant over the test frames")
-    starts = torch.from_numpy(test_set.episode_starts)
-    live = torch.from_numpy(features[:, varies])
-    deltas = delta_values(live, starts)
-    try:
-        whitened: float | None = whitened_slowness(live, starts)
-    except ValueError:  # collinear features: undefined
-        whitened = None
-
-    figures.plot_feature_maps(
-        out / "feature_maps.png",
-        test_set.positions,
-        features,
-        top_view,
-        f"{name}: first {min(N_MAPPED, n_features)} features ({len(test_set)} test frames)",
-        N_MAPPED,
-    )
-    figures.plot_heading_maps(
-        out / "heading_maps.png",
-        test_set.positions,
-        test_set.headings,
-        features[:, heading_feature - 1],
-        top_view,
-        f"{name}: feature {heading_feature} by heading sector (green arrow: sector centre)",
-    )
-    figures.plot_heading_scatter(
-        out / "heading.png",
-        heading.true,
-        heading.predicted,
-        f"{name}: heading from {n_features} features\nmean error "
-        f"{heading.mean_error_deg:.1f}\u00b0, median {heading.median_error_deg:.1f}\u00b0",
-    )
-    figures.plot_delta_values(out / "delta_values.png", deltas.numpy(), f"{name}: slowness")
+    varies, deltas, whitened = _slowness(features, test_set.episode_starts)
+    _plot(out, features, test_set, top_view, name, heading_feature, heading, deltas)
     return {
         "frames": len(test_set),
         "fit_frames": heading.n_fit,
@@ -201,6 +169,63 @@ def analyze(
             "delta_values": "delta_values.png",
         },
     }
+
+
+def _slowness(
+    features: np.ndarray, episode_starts: np.ndarray
+) -> tuple[np.ndarray, Tensor, float | None]:
+    """``(varies, deltas, whitened)`` of (T, F) features: which of the F vary, the delta
+    values (F',) of the F' that do, and their whitened slowness (None when collinear)."""
+    # a trained CNN's dead units are constant: slowness is measured on the features that vary
+    varies = np.ptp(features, axis=0) > 0
+    if not varies.any():
+        raise ValueError(f"all {features.shape[1]} features are constant over the test frames")
+    starts = torch.from_numpy(episode_starts)
+    live = torch.from_numpy(features[:, varies])
+    deltas = delta_values(live, starts)
+    try:
+        whitened: float | None = whitened_slowness(live, starts)
+    except ValueError:  # collinear features: undefined
+        whitened = None
+    return varies, deltas, whitened
+
+
+def _plot(
+    out: Path,
+    features: np.ndarray,
+    test_set: RandomWalk,
+    top_view: figures.TopView,
+    name: str,
+    heading_feature: int,
+    heading: HeadingReconstruction,
+    deltas: Tensor,
+) -> None:
+    """The four figures of :func:`analyze` in ``out``."""
+    n_features = features.shape[1]
+    figures.plot_feature_maps(
+        out / "feature_maps.png",
+        test_set.positions,
+        features,
+        top_view,
+        f"{name}: first {min(N_MAPPED, n_features)} features ({len(test_set)} test frames)",
+        N_MAPPED,
+    )
+    figures.plot_heading_maps(
+        out / "heading_maps.png",
+        test_set.positions,
+        test_set.headings,
+        features[:, heading_feature - 1],
+        top_view,
+        f"{name}: feature {heading_feature} by heading sector (green arrow: sector centre)",
+    )
+    figures.plot_heading_scatter(
+        out / "heading.png",
+        heading.true,
+        heading.predicted,
+        f"{name}: heading from {n_features} features\nmean error "
+        f"{heading.mean_error_deg:.1f}\u00b0, median {heading.median_error_deg:.1f}\u00b0",
+    )
+    figures.plot_delta_values(out / "delta_values.png", deltas.numpy(), f"{name}: slowness")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -321,46 +346,12 @@ def _check_out(out: Path, overwrite: bool) -> None:
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    least = max(4, 2 * args.knn_neighbors)  # the decoders fit on the first half
-    if args.frames is not None and args.frames < least:
-        parser.error(
-            f"--frames {args.frames} is too few: the read-outs fit on half of the frames, with "
-            f"{args.knn_neighbors} neighbours (--knn-neighbors); pass at least {least}"
-        )
-    network = EXTRACTORS[args.extractor].architecture  # hsfa-online: an hSFA model file
-    if args.per_layer and network != "hsfa":
-        parser.error(f"--per-layer reads the layers of an hSFA, not of {args.extractor}")
+    least, network = _check_args(parser, args)
     began = time.perf_counter()
     try:
-        test_set = read_dataset(args.data, args.frames)
-        if len(test_set) < least:
-            raise ValueError(
-                f"{args.data} has {len(test_set)} frames, too few for the read-outs (they fit "
-                f"on half, with {args.knn_neighbors} neighbours); pass a test set of at least "
-                f"{least}"
-            )
+        test_set = _read_test_set(args, least)
         fit_rows = split_index(len(test_set))
-        model_info: dict[str, Any] = {"model": str(args.model)}
-        run_env = None
-        if network in FITTED:
-            path = args.model
-            if path.is_dir() and RunFiles(path).feature_model.is_file():  # a run's hSFA
-                path = RunFiles(path).checked_feature_model()
-            model = fitted_model(network, path).to(args.device)
-            if getattr(model, "finetune_result", None) is not None:
-                model_info["finetuned"] = model.finetune_result.summary()
-            extract: Extract = model
-        else:
-            extract, model_info = agent_features_extractor(args.model, args.device)
-            run_env = model_info.pop("env")
-            found = model_info["extractor_class"]
-            if found.lower() != network:
-                raise ValueError(
-                    f"{args.model} has a {found} features extractor, not {args.extractor}"
-                    + (f"; pass --extractor {found.lower()}" if found.lower() in EXTRACTORS else "")
-                )
+        extract, model, model_info, run_env = _load_extractor(args, network)
         _check_out(args.out, args.overwrite)
         features = compute_features(
             extract, test_set.observations, args.batch_size, args.device, desc=args.extractor
@@ -370,17 +361,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     computed = time.perf_counter() - began
     if not np.isfinite(features).all():
         sys.exit(f"error: the {args.extractor} features contain NaN or inf")
-
-    extra: dict[str, Any] = {}
-    if network not in FITTED:
-        extra["raw_features"] = features.shape[1]
-        features, ratio = reduce_by_pca(features, fit_rows)
-        extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
-    elif args.extractor == "pca":
-        ratio = model.pca.explained_variance_ratio.double().cpu().numpy()
-        extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
-    if args.per_layer:
-        extra["heading_by_layer"] = heading_by_layer(model, test_set, args.batch_size, args.device)
+    features, extra = _reduced_features(args, network, features, fit_rows, model, test_set)
 
     env_id = _resolve_env(args, test_set.env_id, run_env)
     layout = layout_of(env_id)
@@ -408,17 +389,101 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             **extra,
             "seconds": seconds,
         }
-        np.savez(
-            folder / "features.npz",
-            features=features.astype(np.float32),
-            positions=test_set.positions,
-            headings=test_set.headings,
-            episode_starts=test_set.episode_starts,
-        )
+        _save_features(folder / "features.npz", features, test_set)
         analysis_summary(folder).write_text(json.dumps(summary, indent=2) + "\n")
     print_summary(summary)
     print(f"wrote {args.out}/summary.json and figures in {summary['seconds']['total']:.0f} s")
     return summary
+
+
+def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[int, str]:
+    """Set the torch threads and check the options (``parser.error`` otherwise); returns the
+    fewest frames the read-outs take and the extractor's architecture."""
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    least = max(4, 2 * args.knn_neighbors)  # the decoders fit on the first half
+    if args.frames is not None and args.frames < least:
+        parser.error(
+            f"--frames {args.frames} is too few: the read-outs fit on half of the frames, with "
+            f"{args.knn_neighbors} neighbours (--knn-neighbors); pass at least {least}"
+        )
+    network = EXTRACTORS[args.extractor].architecture  # hsfa-online: an hSFA model file
+    if args.per_layer and network != "hsfa":
+        parser.error(f"--per-layer reads the layers of an hSFA, not of {args.extractor}")
+    return least, network
+
+
+def _read_test_set(args: argparse.Namespace, least: int) -> RandomWalk:
+    """The first ``--frames`` of ``--data``; ValueError when fewer than ``least``."""
+    test_set = read_dataset(args.data, args.frames)
+    if len(test_set) < least:
+        raise ValueError(
+            f"{args.data} has {len(test_set)} frames, too few for the read-outs (they fit "
+            f"on half, with {args.knn_neighbors} neighbours); pass a test set of at least "
+            f"{least}"
+        )
+    return test_set
+
+
+def _load_extractor(
+    args: argparse.Namespace, network: str
+) -> tuple[Extract, Any, dict[str, Any], str | None]:
+    """``(extract, model, model_info, run_env)`` of ``--model``: what computes the features,
+    the fitted model (None for an agent's CNN), what the summary says of it, and the agent's
+    env (None for a fitted model). ValueError when an agent's CNN is not ``--extractor``."""
+    model_info: dict[str, Any] = {"model": str(args.model)}
+    if network in FITTED:
+        path = args.model
+        if path.is_dir() and RunFiles(path).feature_model.is_file():  # a run's hSFA
+            path = RunFiles(path).checked_feature_model()
+        model = fitted_model(network, path).to(args.device)
+        if getattr(model, "finetune_result", None) is not None:
+            model_info["finetuned"] = model.finetune_result.summary()
+        return model, model, model_info, None
+    extract, model_info = agent_features_extractor(args.model, args.device)
+    run_env = model_info.pop("env")
+    found = model_info["extractor_class"]
+    if found.lower() != network:
+        raise ValueError(
+            f"{args.model} has a {found} features extractor, not {args.extractor}"
+            + (f"; pass --extractor {found.lower()}" if found.lower() in EXTRACTORS else "")
+        )
+    return extract, None, model_info, run_env
+
+
+def _reduced_features(
+    args: argparse.Namespace,
+    network: str,
+    features: np.ndarray,
+    fit_rows: int,
+    model: Any,
+    test_set: RandomWalk,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """``(features, extra)``: an agent's (T, 512) CNN features reduced by PCA fitted on the
+    first ``fit_rows`` (a fitted model's unchanged), and what the summary adds about them
+    (PCA's explained variance, ``--per-layer``'s heading by layer)."""
+    extra: dict[str, Any] = {}
+    if network not in FITTED:
+        extra["raw_features"] = features.shape[1]
+        features, ratio = reduce_by_pca(features, fit_rows)
+        extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
+    elif args.extractor == "pca":
+        ratio = model.pca.explained_variance_ratio.double().cpu().numpy()
+        extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
+    if args.per_layer:
+        extra["heading_by_layer"] = heading_by_layer(model, test_set, args.batch_size, args.device)
+    return features, extra
+
+
+def _save_features(path: Path, features: np.ndarray, test_set: RandomWalk) -> None:
+    """The (T, F) features as float32, with the test set's positions, headings and starts."""
+    np.savez(
+        path,
+        features=features.astype(np.float32),
+        positions=test_set.positions,
+        headings=test_set.headings,
+        episode_starts=test_set.episode_starts,
+    )
 
 
 if __name__ == "__main__":
