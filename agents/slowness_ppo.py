@@ -10,6 +10,11 @@ SB3's PPO draws each minibatch from the rollout in shuffled order. :class:`Index
 remembers which samples it drew; the policy puts their features back in time order and adds
 the auxiliary loss to the objective SB3 backpropagates, through the value output (see
 :func:`add_to_objective`), so SB3's update (clipping included) sees the sum.
+
+SB3's public API does not say which samples a minibatch holds, so this hooks its internals
+(``RolloutBuffer._get_samples``, ``ActorCriticPolicy._build``) rather than copy ``PPO.train``;
+pyproject.toml pins SB3 to the tested minor versions, and ``tests/test_online.py`` names any of
+those internals that changed.
 """
 
 from __future__ import annotations

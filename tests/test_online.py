@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import tempfile
 from pathlib import Path
@@ -9,10 +10,13 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import stable_baselines3
 import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -139,6 +143,66 @@ def test_time_order_breaks_at_episode_starts_and_between_environments():
     np.testing.assert_array_equal(indices[order], [0, 1, 2, 3, 5, 6, 7])
     # 2 starts an episode, 5 follows a missing sample, nothing joins env 0 to env 1
     np.testing.assert_array_equal(breaks, [True, False, True, False, True, False, False])
+
+
+#: what agents.slowness_ppo relies on in SB3's internals: (where, what it must hold)
+_SB3_SOURCES = [
+    (PPO.train, "self.rollout_buffer.get(self.batch_size)"),
+    (PPO.train, "self.policy.evaluate_actions(rollout_data.observations"),
+    (RolloutBuffer.get, "self._get_samples(indices["),
+    (ActorCriticPolicy.__init__, "self._build(lr_schedule)"),
+    (ActorCriticPolicy._build, "self.optimizer = self.optimizer_class(self.parameters()"),
+    (ActorCriticPolicy.evaluate_actions, "self.extract_features(obs)"),
+]
+_SB3_PARAMETERS = [
+    (RolloutBuffer._get_samples, ["self", "batch_inds", "env"]),
+    (ActorCriticPolicy._build, ["self", "lr_schedule"]),
+    (BasePolicy._get_constructor_parameters, ["self"]),
+    (ActorCriticPolicy.extract_features, ["self", "obs", "features_extractor"]),
+]
+
+
+def _sb3_internals_changed() -> list[str]:
+    """The SB3 internals of _SB3_SOURCES and _SB3_PARAMETERS that are no longer as listed."""
+    changed = [
+        f"{f.__qualname__} no longer contains {text!r}"
+        for f, text in _SB3_SOURCES
+        if text not in inspect.getsource(f)
+    ]
+    for f, expected in _SB3_PARAMETERS:
+        found = list(inspect.signature(f).parameters)
+        if found != expected:
+            changed.append(f"{f.__qualname__} takes {found}, not {expected}")
+    return changed
+
+
+def _minibatch_positions_mismatched(buffer: IndexedRolloutBuffer) -> list[str]:
+    """Minibatches of ``buffer`` (observations (step, env)) whose ``last_indices`` are not
+    their positions ``env * buffer_size + step``."""
+    mismatched = []
+    for batch in buffer.get(3):
+        env, step = np.divmod(buffer.last_indices, buffer.buffer_size)
+        expected = np.stack([step, env], axis=1).astype(np.float32)
+        if not np.array_equal(batch.observations.numpy(), expected):
+            mismatched.append(f"indices {buffer.last_indices} gave {batch.observations.tolist()}")
+    return mismatched
+
+
+def test_the_sb3_internals_slowness_ppo_relies_on_are_unchanged():
+    changed = _sb3_internals_changed()
+    buffer = IndexedRolloutBuffer(4, spaces.Box(0, 9, (2,)), spaces.Discrete(2), n_envs=2)
+    for step in range(4):
+        obs = np.array([[step, env] for env in range(2)], dtype=np.float32)
+        buffer.add(obs, np.zeros((2, 1)), np.zeros(2), np.zeros(2, bool), torch.zeros(2),
+                   torch.zeros(2))  # fmt: skip
+    buffer.compute_returns_and_advantage(torch.zeros(2), np.zeros(2, bool))
+    changed += _minibatch_positions_mismatched(buffer)
+    if buffer.episode_starts.shape != (4, 2):  # time_order indexes it [step, env]
+        changed.append(f"get() reshaped episode_starts to {buffer.episode_starts.shape}")
+    assert not changed, (
+        f"stable-baselines3 {stable_baselines3.__version__} changed what agents/slowness_ppo.py "
+        "relies on (adapt it, then widen the pin in pyproject.toml):\n" + "\n".join(changed)
+    )
 
 
 def _first_gradients(model: SlownessPPO, coef: float) -> list[torch.Tensor]:
