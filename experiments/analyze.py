@@ -467,7 +467,7 @@ def _reduced_features(
         extra["raw_features"] = features.shape[1]
         features, ratio = reduce_by_pca(features, fit_rows)
         extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
-    elif args.extractor == "pca":
+    elif hasattr(model, "pca"):  # an ImagePCA: its own components' shares
         ratio = model.pca.explained_variance_ratio.double().cpu().numpy()
         extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
     if args.per_layer:

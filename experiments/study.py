@@ -343,14 +343,28 @@ def _best_agent_analyses(
 
 def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
     """The steps of the study at ``scale``, each after the steps it needs."""
-    from experiments.runs import RunFiles, analysis_summary  # imports torch: not at import time
+    steps = [*_collect_steps(scale, collect_workers), *_fit_steps(scale), *_analysis_steps(scale)]
+    trainings = list(_training_steps(scale))
+    steps += trainings
+    # the features of the best agent of each trained layout: the online hSFA beside the
+    # fitted one's, NatureCNN's as the paper shows them
+    for extractor in (name for name, e in EXTRACTORS.items() if e.analyze_agent):
+        network = EXTRACTORS[EXTRACTORS[extractor].architecture]
+        rate, flags = f"analyze_{network.name}", network.analysis_flags
+        steps += _best_agent_analyses(scale, extractor, rate, flags)
+    evaluations = [step.key for step in trainings if step.kind == "evaluate"]
+    analyses = [step.key for step in steps if step.kind == "analyze"]
+    steps.append(_report_step(scale, (*evaluations, *analyses)))
+    return steps
 
-    steps: list[Step] = []
+
+def _collect_steps(scale: Scale, collect_workers: int) -> Iterator[Step]:
+    """The random walks of each layout: a training and a test set."""
     collect_s = scale.frames / (RATES["collect"] * collect_workers) + STARTUP_S
     for layout in scale.layouts:
         for part, seed in (("train", 0), ("test", 1)):
             out = scale.path("data", LAYOUTS[layout].data_file(part))
-            steps.append(
+            yield (
                 Step(
                     f"collect/{layout}/{part}",
                     f"collect {scale.frames:,} {part} frames of {layout} (seed {seed})",
@@ -362,11 +376,15 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                     cpus=collect_workers,
                 )
             )  # fmt: skip
+
+
+def _fit_steps(scale: Scale) -> Iterator[Step]:
+    """The fitted extractors on each layout's training set."""
     for layout in scale.layouts:
         train = scale.path("data", LAYOUTS[layout].data_file("train"))
         for extractor in (e for e in FITTED if e in scale.extractors):
             out = scale.path("models", LAYOUTS[layout].model_file(extractor))
-            steps.append(
+            yield (
                 Step(
                     f"fit/{layout}/{extractor}",
                     f"fit {extractor} on {layout}",
@@ -377,10 +395,16 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                     gpu=EXTRACTORS[extractor].fit_on_gpu,
                 )
             )
+
+
+def _analysis_steps(scale: Scale) -> Iterator[Step]:
+    """The representation analysis of each fitted model on its layout's test set."""
+    from experiments.runs import analysis_summary  # imports torch: not at import time
+
     for layout in scale.layouts:
         for extractor in (e for e in FITTED if e in scale.extractors):
             out = scale.path("reports", f"{layout}_{extractor}")
-            steps.append(
+            yield (
                 Step(
                     f"analyze/{layout}/{extractor}",
                     f"analyze {extractor} on {layout}",
@@ -394,7 +418,12 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                     needs=(f"fit/{layout}/{extractor}", f"collect/{layout}/test"),
                 )
             )  # fmt: skip
-    evaluations = []
+
+
+def _training_steps(scale: Scale) -> Iterator[Step]:
+    """Each run's training and its evaluation."""
+    from experiments.runs import RunFiles  # imports torch: not at import time
+
     # seeds outermost: a study stopped part-way has every (task, extractor) cell at least once
     for task_name in scale.tasks:
         task, n_steps = TASKS[task_name], scale.train_steps[task_name]
@@ -415,7 +444,7 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                 # workers (the online hSFA computes its features and fits there too)
                 threads = 1 if EXTRACTORS[extractor].mlp_policy else TRAIN_CPUS
                 train_key = f"train/{task_name}/{extractor}/s{seed}"
-                steps.append(
+                yield (
                     Step(
                         train_key,
                         f"train PPO + {extractor} on {task_name}, seed {seed}, {n_steps:,} steps",
@@ -429,10 +458,9 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                         finished=partial(_trained, run, n_steps),
                     )
                 )
-                evaluations.append(f"evaluate/{task_name}/{extractor}/s{seed}")
-                steps.append(
+                yield (
                     Step(
-                        evaluations[-1],
+                        f"evaluate/{task_name}/{extractor}/s{seed}",
                         f"evaluate {task_name} {extractor} s{seed} over {scale.episodes} episodes",
                         [
                             "experiments.evaluate",
@@ -452,46 +480,38 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
                         after=files.final,
                     )
                 )
-    analyses = [s.key for s in steps if s.kind == "analyze"]
-    # the features of the best agent of each trained layout: the online hSFA beside the
-    # fitted one's, NatureCNN's as the paper shows them
-    for extractor in (name for name, e in EXTRACTORS.items() if e.analyze_agent):
-        network = EXTRACTORS[EXTRACTORS[extractor].architecture]
-        rate, flags = f"analyze_{network.name}", network.analysis_flags
-        for step in _best_agent_analyses(scale, extractor, rate, flags):
-            analyses.append(step.key)
-            steps.append(step)
-    steps.append(
-        Step(
-            "report",
-            f"write the results table and curves into {scale.report}",
-            [
-                "experiments.report",
-                str(scale.runs),
-                "--out",
-                str(scale.report),
-                "--analyses",
-                str(scale.path("reports", "")),
-                "--section",
-                scale.section,
-                "--extractors",
-                ",".join(scale.extractors),
-                "--tasks",
-                ",".join(scale.tasks),
-                "--seeds",
-                ",".join(map(str, scale.seeds)),
-                "--min-steps",
-                str(min(scale.train_steps.values())),
-                *(["--paper-rows", ",".join(scale.paper_rows)] if scale.paper_rows else []),
-            ],  # fmt: skip
-            scale.report,
-            STARTUP_S,
-            needs=(*evaluations, *analyses),
-            always=True,
-            despite_failures=True,
-        )
+
+
+def _report_step(scale: Scale, needs: tuple[str, ...]) -> Step:
+    """The results table and curves, written whatever failed before."""
+    return Step(
+        "report",
+        f"write the results table and curves into {scale.report}",
+        [
+            "experiments.report",
+            str(scale.runs),
+            "--out",
+            str(scale.report),
+            "--analyses",
+            str(scale.path("reports", "")),
+            "--section",
+            scale.section,
+            "--extractors",
+            ",".join(scale.extractors),
+            "--tasks",
+            ",".join(scale.tasks),
+            "--seeds",
+            ",".join(map(str, scale.seeds)),
+            "--min-steps",
+            str(min(scale.train_steps.values())),
+            *(["--paper-rows", ",".join(scale.paper_rows)] if scale.paper_rows else []),
+        ],  # fmt: skip
+        scale.report,
+        STARTUP_S,
+        needs=needs,
+        always=True,
+        despite_failures=True,
     )
-    return steps
 
 
 def select(steps: Sequence[Step], patterns: Sequence[str]) -> list[Step]:

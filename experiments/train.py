@@ -117,12 +117,6 @@ def build_parser() -> argparse.ArgumentParser:
         "--extractor", default="hsfa", choices=EXTRACTORS, help="features extractor"
     )
     parser.add_argument(
-        "--model",
-        type=Path,
-        default=None,
-        help="fitted hSFA/PCA file for hsfa/pca (default models/<layout>_<extractor>.pt)",
-    )
-    parser.add_argument(
         "--steps",
         type=int,
         default=TASKS["StarMazeArm"].paper_steps,
@@ -130,33 +124,6 @@ def build_parser() -> argparse.ArgumentParser:
         "paper's for StarMazeArm)",
     )
     parser.add_argument("--seed", type=random_seed, default=0)
-    default = Rollout()
-    parser.add_argument(
-        "--n-envs",
-        type=int,
-        default=None,
-        help=f"parallel environments, a divisor of the 128-step rollout (default {default.n_envs}:"
-        f" {default.n_envs} x {default.n_steps} steps per update)",
-    )
-    parser.add_argument(
-        "--paper-exact",
-        action="store_true",
-        help="the paper's literal setting: one environment x 128 steps, in this process",
-    )
-    parser.add_argument(
-        "--vec-env",
-        choices=VEC_ENVS,
-        default="workers",
-        help="with several environments: --workers processes with several environments each "
-        "(default), SB3's SubprocVecEnv (a process per environment) or DummyVecEnv (one process)",
-    )
-    parser.add_argument(
-        "--workers",
-        type=int,
-        default=default.workers,
-        help=f"processes that render (and compute frozen features) with --vec-env workers "
-        f"(default {default.workers})",
-    )
     parser.add_argument(
         "--run-dir",
         type=output_folder,
@@ -165,84 +132,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--checkpoint-every", type=int, default=50_000, help="steps")
     parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
-    parser.add_argument(
-        "--precompute-features",
-        action="store_const",
-        const=True,
-        help="hsfa/pca: compute the frozen features once per step (fast path, MlpPolicy)",
-    )
-    parser.add_argument(
-        "--trainable", action="store_const", const=True, help="hsfa: train the hSFA too"
-    )
-    parser.add_argument(
-        "--feature-scale",
-        type=positive_float,
-        default=None,
-        help="hsfa/pca: multiply the fitted features by this before the policy's MLP "
-        "(0.25: hSFA's clipped outputs into [-1, 1]; default 1)",
-    )
-    parser.add_argument(
-        "--ent-coef",
-        type=non_negative_float,
-        default=None,
-        help=f"PPO's entropy coefficient (default {MULTI_ENV_PPO_KWARGS['ent_coef']}, "
-        f"{PAPER_PPO_KWARGS['ent_coef']} with --paper-exact as in the paper; a resumed run keeps "
-        "its own; docs/reliability.md)",
-    )
-    parser.add_argument(
-        "--advantage-floor",
-        type=positive_float,
-        default=None,
-        help="normalise each rollout's advantages by max(std, this) instead of SB3's "
-        "per-minibatch std (agents.FlooredAdvantageBuffer); default: SB3's",
-    )
-    parser.add_argument(
-        "--zero-value-head",
-        action="store_true",
-        help="start the value head at zero: no advantage, so no policy change but the entropy "
-        "bonus's, before the first reward",
-    )
-    parser.add_argument(
-        "--advantage-norm",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="normalise the advantages of each minibatch, as SB3 does (default: off, on with "
-        "--paper-exact; a resumed run keeps its own; docs/reliability.md)",
-    )
-    parser.add_argument(
-        "--refit-at",
-        type=_step_list,
-        default=None,
-        help="hsfa-online: the steps after which the hSFA is fitted on the agent's frames "
-        f"(default {','.join(map(str, DEFAULT_REFITS))})",
-    )
-    parser.add_argument(
-        "--window",
-        type=positive_int,
-        default=None,
-        help=f"hsfa-online: the latest frames the fits use (default {DEFAULT_WINDOW:,})",
-    )
-    parser.add_argument(
-        "--no-align",
-        dest="align",
-        action="store_const",
-        const=False,
-        help="hsfa-online: do not rotate a refit's features onto the previous ones",
-    )
-    parser.add_argument(
-        "--slowness-coef",
-        type=non_negative_float,
-        default=None,
-        help="naturecnn-slow: weight of the auxiliary slowness loss "
-        f"(default {DEFAULT_SLOWNESS_COEF})",
-    )
-    parser.add_argument(
-        "--slowness-head",
-        type=non_negative_int,
-        default=None,
-        help="naturecnn-slow: outputs of the linear head on NatureCNN's 512 features that the "
-        f"loss is taken on; 0: on the features themselves (default {DEFAULT_SLOWNESS_HEAD})",
-    )
     parser.add_argument(
         "--device", type=torch_device, default="auto", help="torch device (auto: CUDA if available)"
     )
@@ -255,7 +144,130 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--verbose", action="store_true", help="print SB3's training tables")
+    _add_rollout_arguments(parser.add_argument_group("rollout"))
+    _add_ppo_arguments(parser.add_argument_group("PPO (the paper's settings by default)"))
+    _add_extractor_arguments(parser.add_argument_group("extractor options (each for its kinds)"))
     return parser
+
+
+def _add_rollout_arguments(group: argparse._ArgumentGroup) -> None:
+    default = Rollout()
+    group.add_argument(
+        "--n-envs",
+        type=int,
+        default=None,
+        help=f"parallel environments, a divisor of the 128-step rollout (default {default.n_envs}:"
+        f" {default.n_envs} x {default.n_steps} steps per update)",
+    )
+    group.add_argument(
+        "--paper-exact",
+        action="store_true",
+        help="the paper's literal setting: one environment x 128 steps, in this process",
+    )
+    group.add_argument(
+        "--vec-env",
+        choices=VEC_ENVS,
+        default="workers",
+        help="with several environments: --workers processes with several environments each "
+        "(default), SB3's SubprocVecEnv (a process per environment) or DummyVecEnv (one process)",
+    )
+    group.add_argument(
+        "--workers",
+        type=int,
+        default=default.workers,
+        help=f"processes that render (and compute frozen features) with --vec-env workers "
+        f"(default {default.workers})",
+    )
+
+
+def _add_ppo_arguments(group: argparse._ArgumentGroup) -> None:
+    group.add_argument(
+        "--ent-coef",
+        type=non_negative_float,
+        default=None,
+        help=f"PPO's entropy coefficient (default {MULTI_ENV_PPO_KWARGS['ent_coef']}, "
+        f"{PAPER_PPO_KWARGS['ent_coef']} with --paper-exact as in the paper; a resumed run keeps "
+        "its own; docs/reliability.md)",
+    )
+    group.add_argument(
+        "--advantage-floor",
+        type=positive_float,
+        default=None,
+        help="normalise each rollout's advantages by max(std, this) instead of SB3's "
+        "per-minibatch std (agents.FlooredAdvantageBuffer); default: SB3's",
+    )
+    group.add_argument(
+        "--zero-value-head",
+        action="store_true",
+        help="start the value head at zero: no advantage, so no policy change but the entropy "
+        "bonus's, before the first reward",
+    )
+    group.add_argument(
+        "--advantage-norm",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="normalise the advantages of each minibatch, as SB3 does (default: off, on with "
+        "--paper-exact; a resumed run keeps its own; docs/reliability.md)",
+    )
+
+
+def _add_extractor_arguments(group: argparse._ArgumentGroup) -> None:
+    group.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="fitted hSFA/PCA file for hsfa/pca (default models/<layout>_<extractor>.pt)",
+    )
+    group.add_argument(
+        "--precompute-features",
+        action="store_const",
+        const=True,
+        help="hsfa/pca: compute the frozen features once per step (fast path, MlpPolicy)",
+    )
+    group.add_argument(
+        "--trainable", action="store_const", const=True, help="hsfa: train the hSFA too"
+    )
+    group.add_argument(
+        "--feature-scale",
+        type=positive_float,
+        default=None,
+        help="hsfa/pca: multiply the fitted features by this before the policy's MLP "
+        "(0.25: hSFA's clipped outputs into [-1, 1]; default 1)",
+    )
+    group.add_argument(
+        "--refit-at",
+        type=_step_list,
+        default=None,
+        help="hsfa-online: the steps after which the hSFA is fitted on the agent's frames "
+        f"(default {','.join(map(str, DEFAULT_REFITS))})",
+    )
+    group.add_argument(
+        "--window",
+        type=positive_int,
+        default=None,
+        help=f"hsfa-online: the latest frames the fits use (default {DEFAULT_WINDOW:,})",
+    )
+    group.add_argument(
+        "--no-align",
+        dest="align",
+        action="store_const",
+        const=False,
+        help="hsfa-online: do not rotate a refit's features onto the previous ones",
+    )
+    group.add_argument(
+        "--slowness-coef",
+        type=non_negative_float,
+        default=None,
+        help="naturecnn-slow: weight of the auxiliary slowness loss "
+        f"(default {DEFAULT_SLOWNESS_COEF})",
+    )
+    group.add_argument(
+        "--slowness-head",
+        type=non_negative_int,
+        default=None,
+        help="naturecnn-slow: outputs of the linear head on NatureCNN's 512 features that the "
+        f"loss is taken on; 0: on the features themselves (default {DEFAULT_SLOWNESS_HEAD})",
+    )
 
 
 def _step_list(text: str) -> tuple[int, ...]:
@@ -537,69 +549,93 @@ def _train(
         parser.error(f"{run.root} already holds a run: pass --resume to continue it, or --run-dir")
     if args.resume and latest is None and args.model is not None and not args.model.is_file():
         parser.error(f"nothing to resume in {run.root}, and no fitted model at {args.model}")
-
-    if resuming:
-        try:
-            _resolve_rollout_defaults(args, run.read_settings().get("ppo", {}))
-            _check_resumable(args, run)
-        except ValueError as err:
-            parser.error(str(err))
-    else:
-        _resolve_rollout_defaults(args, None)
     try:
-        checked = resuming and args.recipe.precomputed(args.options) and args.recipe.fitted
-        feature_model = run.checked_feature_model() if checked else None
-        env = make_env(
-            args.env,
-            args.rollout.n_envs,
-            args.seed,
-            run.monitor,
-            append_monitor=resuming,
-            vec_env=args.vec_env,
-            workers=args.rollout.workers,
-            wrap=_feature_wrap(args, feature_model),
-        )
-        # an online hSFA's fits may use the cores of the worker processes, which wait meanwhile
-        fit_threads = max(args.threads or 1, args.rollout.workers)
-        env = args.recipe.wrap_env(env, args.options, device=args.device, fit_threads=fit_threads)
+        _resolve_rollout_defaults(args, run.read_settings().get("ppo", {}) if resuming else None)
+        if resuming:
+            _check_resumable(args, run)
+        env = _open_env(args, run, resuming)
     except (ValueError, FileNotFoundError, TypeError, WorkerDiedError) as err:
         parser.error(str(err))
     try:
-        if resuming:
-            model = _resume(args, run, env)
-            if model.num_timesteps >= args.steps:
-                print(f"{run.root} has {model.num_timesteps} >= {args.steps} steps already")
-                if not run.curve.is_file():
-                    run.write_curve(model.num_timesteps)
-                env.close()
-                return run
-            print(f"resuming {run.root} at step {model.num_timesteps}")
-            _purge_logs_after(run.tensorboard, model.num_timesteps)
-        else:
-            model = make_ppo(
-                env,
-                args.recipe,
-                device=args.device,
-                seed=args.seed,
-                ent_coef=args.ent_coef,
-                advantage_floor=args.advantage_floor,
-                zero_value_head=args.zero_value_head,
-                **({} if args.advantage_floor else {"normalize_advantage": args.advantage_norm}),
-                **args.options.as_kwargs(),
-            )
-            run.root.mkdir(parents=True, exist_ok=True)
-            settings = _settings(args)
-            if args.recipe.fitted and args.recipe.precomputed(args.options):
-                with atomic_path(run.feature_model) as tmp:
-                    shutil.copyfile(args.model, tmp)
-                settings["feature_model_sha256"] = file_sha256(run.feature_model)
-            run.write_settings(settings)
-            if run.tensorboard.is_dir():  # a run stopped before its first checkpoint
-                _purge_logs_after(run.tensorboard, -1)
+        model = _resume(args, run, env) if resuming else _new_agent(args, run, env)
     except (ValueError, FileNotFoundError, TypeError) as err:
         env.close()
         parser.error(str(err))
+    if model.num_timesteps >= args.steps:
+        print(f"{run.root} has {model.num_timesteps} >= {args.steps} steps already")
+        if not run.curve.is_file():
+            run.write_curve(model.num_timesteps)
+        env.close()
+        return run
+    if resuming:
+        print(f"resuming {run.root} at step {model.num_timesteps}")
+        _purge_logs_after(run.tensorboard, model.num_timesteps)
+    start_steps, start = model.num_timesteps, time.perf_counter()
+    stopped = _learn(args, run, model, env, resuming)
+    if stopped is not None:
+        env.close()
+        model.logger.close()
+        status, what = stopped
+        parser.exit(status, _stop_message(what, run, argv))
+    seconds = time.perf_counter() - start
+    _save_agent(args, run, model, env)
+    model.logger.close()
+    env.close()
+    run.write_curve(model.num_timesteps)
+    _print_summary(run, model, model.num_timesteps - start_steps, seconds)
+    return run
 
+
+def _open_env(args: argparse.Namespace, run: RunFiles, resuming: bool) -> VecEnv:
+    """The training environments, wrapped as the extractor needs; resuming a run on the fast
+    path, its features come from the run's checked copy of its model."""
+    checked = resuming and args.recipe.fitted and args.recipe.precomputed(args.options)
+    feature_model = run.checked_feature_model() if checked else None
+    env = make_env(
+        args.env,
+        args.rollout.n_envs,
+        args.seed,
+        run.monitor,
+        append_monitor=resuming,
+        vec_env=args.vec_env,
+        workers=args.rollout.workers,
+        wrap=_feature_wrap(args, feature_model),
+    )
+    # an online hSFA's fits may use the cores of the worker processes, which wait meanwhile
+    fit_threads = max(args.threads or 1, args.rollout.workers)
+    return args.recipe.wrap_env(env, args.options, device=args.device, fit_threads=fit_threads)
+
+
+def _new_agent(args: argparse.Namespace, run: RunFiles, env: VecEnv) -> PPO:
+    """A new agent, with run.json (and on the fast path a copy of the fitted model) written."""
+    model = make_ppo(
+        env,
+        args.recipe,
+        device=args.device,
+        seed=args.seed,
+        ent_coef=args.ent_coef,
+        advantage_floor=args.advantage_floor,
+        zero_value_head=args.zero_value_head,
+        **({} if args.advantage_floor else {"normalize_advantage": args.advantage_norm}),
+        **args.options.as_kwargs(),
+    )
+    run.root.mkdir(parents=True, exist_ok=True)
+    settings = _settings(args)
+    if args.recipe.fitted and args.recipe.precomputed(args.options):
+        with atomic_path(run.feature_model) as tmp:
+            shutil.copyfile(args.model, tmp)
+        settings["feature_model_sha256"] = file_sha256(run.feature_model)
+    run.write_settings(settings)
+    if run.tensorboard.is_dir():  # a run stopped before its first checkpoint
+        _purge_logs_after(run.tensorboard, -1)
+    return model
+
+
+def _learn(
+    args: argparse.Namespace, run: RunFiles, model: PPO, env: VecEnv, resuming: bool
+) -> tuple[int, str] | None:
+    """Train to --steps with checkpoints, diagnostics and the kind's callbacks; (exit status,
+    what stopped it) if a signal, Ctrl-C or a dead worker stopped it first."""
     seed_envs(env, args.seed, model.num_timesteps if resuming else 0)
     model.set_logger(
         configure(str(run.tensorboard), ["tensorboard"] + (["stdout"] if args.verbose else []))
@@ -611,11 +647,9 @@ def _train(
         _diagnostics(args, run, model.num_timesteps if resuming else 0),
         HParamsLogger({**run.read_settings(), "steps": args.steps}),
         *args.recipe.callbacks(env),
+        *([] if args.no_progress else [ProgressBar()]),
     ]
-    if not args.no_progress:
-        callbacks.append(ProgressBar())
     print(f"training {run.root}: {args.rollout.describe()}")
-    start, start_steps = time.perf_counter(), model.num_timesteps
     try:
         with stop:
             model.learn(
@@ -624,31 +658,23 @@ def _train(
                 reset_num_timesteps=not resuming,
             )
     except (WorkerDiedError, KeyboardInterrupt) as err:
-        what = str(err) or "interrupted (Ctrl-C)"
-        env.close()
-        model.logger.close()
-        parser.exit(1, _stop_message(what, run, argv))
+        return 1, str(err) or "interrupted (Ctrl-C)"
     if stop.requested is not None and model.num_timesteps < args.steps:
-        env.close()
-        model.logger.close()
         # EX_TEMPFAIL: stopped on request with nothing lost, as a study's executor understands
-        parser.exit(os.EX_TEMPFAIL, _stop_message(f"the process got {stop.requested}", run, argv))
-    seconds = time.perf_counter() - start
-    _save_agent(args, run, model, env)
-    model.logger.close()
-    env.close()
-    run.write_curve(model.num_timesteps)
+        return os.EX_TEMPFAIL, f"the process got {stop.requested}"
+    return None
 
+
+def _print_summary(run: RunFiles, model: PPO, steps: int, seconds: float) -> None:
     lengths = [info["l"] for info in model.ep_info_buffer]
     print(
         f"trained {run.root} to {model.num_timesteps} steps in {seconds / 60:.1f} min "
-        f"({(model.num_timesteps - start_steps) / seconds:.0f} steps/s on {model.device})"
+        f"({steps / seconds:.0f} steps/s on {model.device})"
     )
     if lengths:
         print(f"mean episode length over the last {len(lengths)} episodes: {np.mean(lengths):.1f}")
     print(f"final agent: {run.final}  (PPO.load it; it acts on raw observations)")
     print(f"TensorBoard logs: {run.tensorboard}  (view: tensorboard --logdir {run.tensorboard})")
-    return run
 
 
 if __name__ == "__main__":

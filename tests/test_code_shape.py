@@ -12,12 +12,7 @@ MAX_LINES = 80
 
 #: functions not yet split, as "path:qualified name" -> their length when listed. The list may
 #: only shrink: split one and remove it here; never add one or raise a length.
-LONG_FUNCTIONS = {
-    "agents/ppo.py:make_ppo": 122,
-    "experiments/study.py:plan": 152,
-    "experiments/train.py:_train": 141,
-    "experiments/train.py:build_parser": 145,
-}
+LONG_FUNCTIONS: dict[str, int] = {}
 
 
 def function_lengths() -> Iterator[tuple[str, int]]:
