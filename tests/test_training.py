@@ -262,8 +262,8 @@ def test_training_arguments_that_break_the_schedule_fail_at_once(hsfa_file, tmp_
     base = ["--model", str(hsfa_file), "--steps", "128", "--run-dir", str(tmp_path / "r")]
     cases = {
         ("--n-envs", "3"): "--n-envs: n_envs=3 does not divide the rollout of 128 steps",
-        ("--threads", "0"): "--threads must be at least 1, got 0",
-        ("--workers", "0"): "--workers must be at least 1, got 0",
+        ("--threads", "0"): "--threads: must be at least 1, got 0",
+        ("--workers", "0"): "--workers: must be at least 1, got 0",
         (
             "--paper-exact",
             "--n-envs",
