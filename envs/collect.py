@@ -356,7 +356,7 @@ def _observation_shape(env_id: str) -> tuple[int, ...]:
         env.close()
 
 
-def _parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m envs.collect",
         description="Collect a random-walk data set (observations, positions, headings, "
@@ -377,6 +377,11 @@ def _parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpar
         help="zlib level of the .npz (default 1: fast; 6 is np.savez_compressed's)",
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return parser
+
+
+def _parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.out.suffix != ".npz":
         parser.error(f"--out must end in .npz, got {args.out}")

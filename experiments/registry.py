@@ -113,7 +113,8 @@ class Extractor:
             fitted ones on the fast path, the online hSFA), so the training process needs
             one thread.
         fit_on_gpu: its fit gains from a GPU where the study has one.
-        analysis_flags: ``experiments.analyze`` options for its features.
+        analyze_per_layer: ``experiments.analyze`` reads heading from every layer of its
+            features too (``--per-layer``; an hSFA's).
         analyze_agent: the study analyses the features of its best trained agent (for the
             fitted ones it analyses the fitted model).
 
@@ -128,7 +129,7 @@ class Extractor:
     network: str = ""
     mlp_policy: bool = False
     fit_on_gpu: bool = False
-    analysis_flags: tuple[str, ...] = ()
+    analyze_per_layer: bool = False
     analyze_agent: bool = False
 
     @property
@@ -169,7 +170,7 @@ EXTRACTORS = {
     for extractor in (
         Extractor(
             "hsfa", "hSFA", fitted=True, mlp_policy=True, fit_on_gpu=True,
-            analysis_flags=("--per-layer",),
+            analyze_per_layer=True,
         ),
         Extractor("naturecnn", "NatureCNN", fitted=False, analyze_agent=True),
         Extractor("customcnn", "CustomCNN", fitted=False),

@@ -6,7 +6,8 @@
 
 A step is one command line (``python -m ...``) with the file that marks it done, the CPUs it
 uses, its torch threads, whether a GPU speeds it up, and its expected duration on the project
-machine from :data:`RATES`. :mod:`experiments.executor` runs the graph; this module only plans.
+machine from :data:`RATES`; its command line comes from :mod:`experiments.commands`.
+:mod:`experiments.executor` runs the graph; this module only plans.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
+from experiments import commands
 from experiments.registry import (
     DATASET_FREE,
     EXTRACTORS,
@@ -308,9 +310,12 @@ def _best_run(runs_root: Path, task: str, extractor: str, seeds: Sequence[int]) 
 
 
 def _best_agent_analyses(
-    scale: Scale, extractor: str, rate: str, flags: Sequence[str]
+    scale: Scale, extractor: str, rate: str, per_layer: bool
 ) -> Iterator[Step]:
-    """For each layout with a task that trains ``extractor``: analyse its best agent's features."""
+    """For each layout with a task that trains ``extractor``: analyse its best agent's features.
+
+    Which agent is best is known only once they are trained: each step's arguments are a
+    function that finds it when the step starts (planning reads no results)."""
     from experiments.runs import analysis_summary
 
     if extractor not in scale.extractors:
@@ -325,8 +330,9 @@ def _best_agent_analyses(
 
         def args(task: str = task, out: Path = out, data: Path = data) -> list[str]:
             best = _best_run(scale.runs, task, extractor, scale.seeds)
-            return ["experiments.analyze", "--extractor", extractor, "--model", str(best),
-                    "--data", str(data), "--out", str(out), *flags]  # fmt: skip
+            return commands.analyze(
+                extractor=extractor, model=best, data=data, out=out, per_layer=per_layer
+            )
 
         yield Step(
             f"analyze/{layout}/{extractor}",
@@ -350,8 +356,8 @@ def plan(scale: Scale, collect_workers: int = 1) -> list[Step]:
     # fitted one's, NatureCNN's as the paper shows them
     for extractor in (name for name, e in EXTRACTORS.items() if e.analyze_agent):
         network = EXTRACTORS[EXTRACTORS[extractor].architecture]
-        rate, flags = f"analyze_{network.name}", network.analysis_flags
-        steps += _best_agent_analyses(scale, extractor, rate, flags)
+        rate = f"analyze_{network.name}"
+        steps += _best_agent_analyses(scale, extractor, rate, network.analyze_per_layer)
     evaluations = [step.key for step in trainings if step.kind == "evaluate"]
     analyses = [step.key for step in steps if step.kind == "analyze"]
     steps.append(_report_step(scale, (*evaluations, *analyses)))
@@ -368,14 +374,19 @@ def _collect_steps(scale: Scale, collect_workers: int) -> Iterator[Step]:
                 Step(
                     f"collect/{layout}/{part}",
                     f"collect {scale.frames:,} {part} frames of {layout} (seed {seed})",
-                    ["envs.collect", "--env", LAYOUTS[layout].env_id, "--steps",
-                     str(scale.frames), "--seed", str(seed), "--out", str(out), "--workers",
-                     str(collect_workers), "--no-progress"],
+                    commands.collect(
+                        env=LAYOUTS[layout].env_id,
+                        steps=scale.frames,
+                        seed=seed,
+                        out=out,
+                        workers=collect_workers,
+                        progress=False,
+                    ),
                     out,
                     collect_s,
                     cpus=collect_workers,
                 )
-            )  # fmt: skip
+            )
 
 
 def _fit_steps(scale: Scale) -> Iterator[Step]:
@@ -388,7 +399,7 @@ def _fit_steps(scale: Scale) -> Iterator[Step]:
                 Step(
                     f"fit/{layout}/{extractor}",
                     f"fit {extractor} on {layout}",
-                    [f"experiments.fit_{extractor}", "--data", str(train), "--out", str(out)],
+                    commands.fit(extractor=extractor, data=train, out=out),
                     out,
                     scale.frames / RATES[f"fit_{extractor}"] + STARTUP_S,
                     needs=(f"collect/{layout}/train",),
@@ -408,16 +419,18 @@ def _analysis_steps(scale: Scale) -> Iterator[Step]:
                 Step(
                     f"analyze/{layout}/{extractor}",
                     f"analyze {extractor} on {layout}",
-                    ["experiments.analyze", "--extractor", extractor, "--model",
-                     str(scale.path("models", LAYOUTS[layout].model_file(extractor))),
-                     "--data", str(scale.path("data", LAYOUTS[layout].data_file("test"))),
-                     "--out", str(out),
-                     *EXTRACTORS[extractor].analysis_flags],
+                    commands.analyze(
+                        extractor=extractor,
+                        model=scale.path("models", LAYOUTS[layout].model_file(extractor)),
+                        data=scale.path("data", LAYOUTS[layout].data_file("test")),
+                        out=out,
+                        per_layer=EXTRACTORS[extractor].analyze_per_layer,
+                    ),
                     analysis_summary(out),
                     scale.frames / RATES[f"analyze_{extractor}"] + STARTUP_S,
                     needs=(f"fit/{layout}/{extractor}", f"collect/{layout}/test"),
                 )
-            )  # fmt: skip
+            )
 
 
 def _training_steps(scale: Scale) -> Iterator[Step]:
@@ -431,55 +444,58 @@ def _training_steps(scale: Scale) -> Iterator[Step]:
             for extractor in scale.extractors:
                 fitted = EXTRACTORS[extractor].fitted
                 run = scale.runs / run_name(task_name, extractor, seed)
-                files = RunFiles(run)
-                args = ["experiments.train", "--env", task.env_id, "--extractor", extractor,
-                        "--steps", str(n_steps), "--seed", str(seed), "--run-dir", str(run),
-                        "--resume", "--no-progress"]  # fmt: skip
-                needs: tuple[str, ...] = ()
-                if fitted:
-                    model = scale.path("models", task.layout.model_file(extractor))
-                    args += ["--model", str(model), "--precompute-features"]
-                    needs = (f"fit/{task.layout.name}/{extractor}",)
+                model = scale.path("models", task.layout.model_file(extractor)) if fitted else None
+                args = commands.train(
+                    env=task.env_id,
+                    extractor=extractor,
+                    steps=n_steps,
+                    seed=seed,
+                    run_dir=run,
+                    model=model,
+                    precompute_features=fitted,
+                    resume=True,
+                    progress=False,
+                )
                 # 1 where the training process only runs an MLP beside feature-computing
                 # workers (the online hSFA computes its features and fits there too)
                 threads = 1 if EXTRACTORS[extractor].mlp_policy else TRAIN_CPUS
                 train_key = f"train/{task_name}/{extractor}/s{seed}"
-                yield (
-                    Step(
-                        train_key,
-                        f"train PPO + {extractor} on {task_name}, seed {seed}, {n_steps:,} steps",
-                        args,
-                        files.final,
-                        n_steps / RATES[f"ppo_{extractor}"] + STARTUP_S,
-                        needs=needs,
-                        cpus=TRAIN_CPUS,
-                        threads=threads,
-                        gpu=EXTRACTORS[extractor].architecture not in FITTED,
-                        finished=partial(_trained, run, n_steps),
-                    )
+                yield Step(
+                    train_key,
+                    f"train PPO + {extractor} on {task_name}, seed {seed}, {n_steps:,} steps",
+                    args,
+                    RunFiles(run).final,
+                    n_steps / RATES[f"ppo_{extractor}"] + STARTUP_S,
+                    needs=(f"fit/{task.layout.name}/{extractor}",) if fitted else (),
+                    cpus=TRAIN_CPUS,
+                    threads=threads,
+                    gpu=EXTRACTORS[extractor].architecture not in FITTED,
+                    finished=partial(_trained, run, n_steps),
                 )
-                yield (
-                    Step(
-                        f"evaluate/{task_name}/{extractor}/s{seed}",
-                        f"evaluate {task_name} {extractor} s{seed} over {scale.episodes} episodes",
-                        [
-                            "experiments.evaluate",
-                            str(run),
-                            "--episodes",
-                            str(scale.episodes),
-                            "--no-random",
-                            "--overwrite",  # one older than the agent is rerun
-                            "--device",
-                            "cpu",
-                        ],  # fmt: skip
-                        files.evaluation,
-                        scale.episodes * expected_length(task_name, extractor) / RATES["evaluate"]
-                        + STARTUP_S,
-                        cpus=TRAIN_CPUS,  # 16 environments in 2 worker processes
-                        needs=(train_key,),
-                        after=files.final,
-                    )
-                )
+                yield _evaluation_step(scale, task_name, extractor, seed, train_key)
+
+
+def _evaluation_step(scale: Scale, task: str, extractor: str, seed: int, train_key: str) -> Step:
+    """The evaluation of the agent that ``train_key`` trains."""
+    from experiments.runs import RunFiles  # imports torch: not at import time
+
+    files = RunFiles(scale.runs / run_name(task, extractor, seed))
+    return Step(
+        f"evaluate/{task}/{extractor}/s{seed}",
+        f"evaluate {task} {extractor} s{seed} over {scale.episodes} episodes",
+        commands.evaluate(
+            target=files.root,
+            episodes=scale.episodes,
+            random=False,
+            overwrite=True,  # one older than the agent is rerun
+            device="cpu",
+        ),
+        files.evaluation,
+        scale.episodes * expected_length(task, extractor) / RATES["evaluate"] + STARTUP_S,
+        cpus=TRAIN_CPUS,  # 16 environments in 2 worker processes
+        needs=(train_key,),
+        after=files.final,
+    )
 
 
 def _report_step(scale: Scale, needs: tuple[str, ...]) -> Step:
@@ -487,25 +503,17 @@ def _report_step(scale: Scale, needs: tuple[str, ...]) -> Step:
     return Step(
         "report",
         f"write the results table and curves into {scale.report}",
-        [
-            "experiments.report",
-            str(scale.runs),
-            "--out",
-            str(scale.report),
-            "--analyses",
-            str(scale.path("reports", "")),
-            "--section",
-            scale.section,
-            "--extractors",
-            ",".join(scale.extractors),
-            "--tasks",
-            ",".join(scale.tasks),
-            "--seeds",
-            ",".join(map(str, scale.seeds)),
-            "--min-steps",
-            str(min(scale.train_steps.values())),
-            *(["--paper-rows", ",".join(scale.paper_rows)] if scale.paper_rows else []),
-        ],  # fmt: skip
+        commands.report(
+            runs=[scale.runs],
+            out=scale.report,
+            analyses=scale.path("reports", ""),
+            section=scale.section,
+            extractors=scale.extractors,
+            tasks=scale.tasks,
+            seeds=scale.seeds,
+            min_steps=min(scale.train_steps.values()),
+            paper_rows=scale.paper_rows or None,
+        ),
         scale.report,
         STARTUP_S,
         needs=needs,
