@@ -29,7 +29,7 @@ matching steps and what they need). Scales:
 smoke and small keep their data, models, runs and report under ``smoke/`` and ``small/``
 subfolders; medium and paper share ``data/`` and ``models/`` (``make starmaze`` uses them
 too) and write their table into docs/results.md. Time estimates come from rates measured on
-the project machine (2 cores, no GPU; :data:`experiments.study.RATES`).
+the project machine (2 cores, no GPU): experiments/rates.json, which ``--dry-run`` names.
 """
 
 from __future__ import annotations

@@ -6,17 +6,19 @@
 
 A step is one command line (``python -m ...``) with the file that marks it done, the CPUs it
 uses, its torch threads, whether a GPU speeds it up, and its expected duration on the project
-machine from :data:`RATES`; its command line comes from :mod:`experiments.commands`.
-:mod:`experiments.executor` runs the graph; this module only plans.
+machine from :data:`RATES` (experiments/rates.json). Each command line comes from
+:mod:`experiments.commands`. :mod:`experiments.executor` runs the graph; this module only plans.
 """
 
 from __future__ import annotations
 
 import fnmatch
 import heapq
+import json
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import partial
+from importlib import resources
 from pathlib import Path
 
 from experiments import commands
@@ -34,6 +36,8 @@ from experiments.registry import (
 
 __all__ = [
     "RATES",
+    "RATES_FILE",
+    "RATES_MACHINE",
     "SCALES",
     "STARTUP_S",
     "Scale",
@@ -46,37 +50,14 @@ __all__ = [
     "select",
 ]
 
-# Throughput on the project machine (2-core AMD EPYC VM without AVX-512, no GPU), per second,
-# rounded down, since the machine's speed drifts; measured as the study schedules the steps
-# (two collections, two fits at once), from the step times of the `online` and `medium`
-# studies' records (runs/medium/study-*.json) less STARTUP_S, on 80,000 frames. PPO:
-# environment steps of experiments.train with its default rollout (16 environments x 8 steps
-# in 2 workers), alone on the machine: PCA (--precompute-features) over a whole 300,000-step
-# run, NatureCNN over 150,000 steps with 2 threads, NatureCNN + slowness at NatureCNN's rate
-# times theirs side by side (45 and 48 steps/s, two at a time with one thread each); hSFA at
-# the rate of each of two runs at once (about 250; alone is faster), hSFA online
-# beside another training, its fit included; CustomCNN alone with one thread (95, over 4
-# minutes of a 300,000-step run; the study gives it two). NatureCNN's analysis was not
-# measured here: its rate is the Intel Xeon VM's (with AVX-512, where NatureCNN trained 3
-# times as fast as here), so its estimate runs short. Evaluation: environment
-# steps per second of experiments.evaluate beside a training, about the same for every
-# extractor (rendering dominates); an evaluation's episodes are expected to be as long as the
-# paper's mean for its cell (:func:`expected_length`).
-RATES = {
-    "collect": 800.0,
-    "fit_hsfa": 100.0,
-    "fit_pca": 260.0,
-    "analyze_hsfa": 140.0,  # with --per-layer
-    "analyze_pca": 740.0,
-    "analyze_naturecnn": 2000.0,
-    "ppo_hsfa": 250.0,
-    "ppo_pca": 370.0,
-    "ppo_naturecnn": 80.0,
-    "ppo_customcnn": 95.0,
-    "ppo_hsfa-online": 85.0,
-    "ppo_naturecnn-slow": 75.0,
-    "evaluate": 120.0,
-}
+#: the study's throughput per second ("ppo_hsfa": environment steps of experiments.train,
+#: "fit_pca": frames of experiments.fit_pca, ...), measured on one machine: the file names it,
+#: when and how, and what each rate counts
+RATES_FILE = "experiments/rates.json"  # as the package holds it
+_MEASURED = json.loads(resources.files("experiments").joinpath("rates.json").read_text())
+RATES: dict[str, float] = {name: float(rate) for name, rate in _MEASURED["rates"].items()}
+#: where :data:`RATES` were measured, and when
+RATES_MACHINE = f"{_MEASURED['machine']}, {_MEASURED['measured']}"
 STARTUP_S = 5.0  # per command: imports, environment and model start-up
 TRAIN_CPUS = 2  # experiments.train's default: 2 worker processes render (and compute features)
 
@@ -604,7 +585,7 @@ def describe(scale: Scale, steps: Sequence[Step], cores: Sequence[int] = (2,)) -
         f"PPO {len(scale.seeds)} seed(s) x {len(scale.extractors)} extractors x "
         f"{len(scale.tasks)} task(s) ({', '.join(scale.tasks)})",
         f"{len(steps)} steps, {len(steps) - len(todo)} already done; "
-        "estimates from the project machine's rates (2-core CPU):",
+        f"estimates from {RATES_FILE} (measured on {RATES_MACHINE}):",
     ]
     for i, step in enumerate(steps, 1):
         state = "done" if step.done else duration(step.seconds)

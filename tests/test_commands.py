@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import inspect
+import json
 import os
 import shlex
+from importlib import resources
 from pathlib import Path
 
 import pytest
 
-from experiments import commands, study
+from experiments import commands, reproduce, study
 from experiments.registry import EXTRACTORS, FITTED
 
 _PARSERS: dict[str, argparse.ArgumentParser] = {}
@@ -111,3 +113,18 @@ def test_every_step_of_every_scale_parses_and_planning_reads_no_results(
         _parse(step.module_args())
     analysed = any(EXTRACTORS[e].analyze_agent for e in study.SCALES[scale].extractors)
     assert bool(asked) == analysed  # the callables were resolved and parsed too
+
+
+def test_the_rates_name_their_machine_and_the_dry_run_names_both(capsys, tmp_path, monkeypatch):
+    measured = json.loads(resources.files("experiments").joinpath("rates.json").read_text())
+    assert {"machine", "cpu", "measured", "command", "rates"} <= set(measured)
+    assert study.RATES == measured["rates"] and all(r > 0 for r in study.RATES.values())
+    assert set(measured["notes"]) <= set(study.RATES)  # notes only of rates it has
+    assert Path(study.__file__).parent.joinpath("rates.json").is_file()  # RATES_FILE's name
+    monkeypatch.chdir(tmp_path)
+    reproduce.main(["--scale", "smoke", "--dry-run"])
+    header = capsys.readouterr().out.splitlines()[1]
+    assert header.endswith(
+        f"estimates from experiments/rates.json (measured on {measured['machine']}, "
+        f"{measured['measured']}):"
+    )
