@@ -14,10 +14,11 @@ with min-max shading.
 Only the part of ``--out`` between ``<!-- results-table:start -->`` and
 ``<!-- results-table:end -->`` is replaced (the section is appended if the markers are missing),
 so hand-written text around it survives; ``--section NAME`` writes another study's table
-between ``NAME`` markers instead. With ``--analyses``, the ``summary.json`` files of
-``experiments.analyze`` under that folder fill a second marked section, ``representations``,
-with heading and position read-outs side by side, and their feature maps are copied beside the
-curves.
+between ``NAME`` markers instead. The paper's whole table goes once per file into the
+``paper-table`` section (appended if its markers are missing). With ``--analyses``, the
+``summary.json`` files of ``experiments.analyze`` under that folder fill a second marked
+section, ``representations``, with heading and position read-outs side by side, and their
+feature maps are copied beside the curves.
 """
 
 from __future__ import annotations
@@ -256,6 +257,26 @@ def paper_table() -> list[str]:
         for agent in (*PAPER_EXTRACTORS, *(key for key, _ in REFERENCE_ROWS))
     ]
     return _markdown_table(["agent", *TASKS], rows)
+
+
+#: the marked section that holds the paper's whole table, once per file the report writes
+PAPER_SECTION = "paper-table"
+
+
+def paper_section() -> str:
+    """The paper's whole table as a marked section's body: written once per ``--out`` file
+    (appended if its markers are missing), not under every study's table."""
+    return "\n".join(
+        [
+            "<!-- written by python -m experiments.report; edits inside the markers are lost -->",
+            '### The paper\'s table (Lange et al., Table "results")',
+            "",
+            "Mean episode length at the end of training, mean (min, max) over 5 seeds, after "
+            "1,000,000 steps (StarMazeArm) or 2,000,000 (the other tasks).",
+            "",
+            *paper_table(),
+        ]
+    )
 
 
 def _evaluation(run: Run) -> str:
@@ -506,9 +527,7 @@ def results_section(
     lines += ["", "#### Training curves", ""]
     for env, path in curves.items():
         lines += [f"![{env} training curves]({_relative(path, out)})", ""]
-    lines += ['#### The paper\'s table (Lange et al., Table "results"), for comparison', ""]
-    lines += paper_table()
-    return "\n".join(lines)
+    return "\n".join(lines).rstrip()
 
 
 def _relative(path: Path, out: Path) -> str:
@@ -834,6 +853,7 @@ def main(argv: Sequence[str] | None = None) -> str:
                     stats, args.paper_rows or (),
                 )  # fmt: skip
                 text = replace_section(text, args.section, section)
+                text = replace_section(text, PAPER_SECTION, paper_section())
             else:
                 if args.runs:
                     print(f"no run in {folders} has logged {args.tag}: results table left as is")

@@ -200,17 +200,24 @@ def test_seeds_note_takes_step_counts_a_few_steps_apart_as_one():
 def test_report_replaces_only_its_section(runs: Path, tmp_path: Path):
     out = tmp_path / "results.md"
     out.write_text(
-        "# Results\n\nHand-written intro.\n\n<!-- results-table:start -->\nold table\n"
+        "# Results\n\nHand-written intro.\n\n<!-- paper-table:start -->\n<!-- paper-table:end -->"
+        "\n\n<!-- results-table:start -->\nold table\n"
         "<!-- results-table:end -->\n\nHand-written notes.\n"
     )
     first = report.main([str(runs), "--out", str(out)])
-    assert first.startswith("# Results\n\nHand-written intro.\n\n<!-- results-table:start -->")
+    assert first.startswith("# Results\n\nHand-written intro.\n\n<!-- paper-table:start -->")
+    assert "| PCA | 773 (621, 1069) | 1005 (911, 1099) |" in first  # the paper's whole table
     assert first.endswith("<!-- results-table:end -->\n\nHand-written notes.\n")
     assert "old table" not in first
     assert report.main([str(runs), "--out", str(out)]) == first  # idempotent
     # a second study's table goes into its own section; the first is kept
     both = report.main([str(runs), "--out", str(out), "--section", "schedule"])
     assert both.startswith(first.removesuffix("\n")) and "<!-- schedule:start -->" in both
+    # the paper's whole table once per file, not under each study's table
+    assert both.count("The paper's table (Lange et al.") == 1
+    alone = tmp_path / "alone.md"
+    report.main([str(runs), "--out", str(alone)])
+    assert alone.read_text().count("<!-- paper-table:start -->") == 1  # appended when missing
     assert (out.parent / "img" / "schedule_curves_StarMazeArm.png").is_file()
 
 
