@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 TORCH_PIN := torch==2.13.0
 
-.PHONY: install test lint format bench bench-ppo bench-eval clean help
+.PHONY: install test docs-check lint format bench bench-ppo bench-eval clean help
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -22,6 +22,9 @@ install: $(STAMP)  ## create .venv with torch (CPU) and the project
 
 test: $(STAMP)  ## run the test suite
 	MPLBACKEND=Agg $(PY) -m pytest tests
+
+docs-check: $(STAMP)  ## fail if README or docs/ quote a generated table's figure with another value
+	$(PY) -m pytest -q tests/test_docs.py
 
 lint: $(STAMP)  ## ruff check and ruff format --check
 	$(VENV)/bin/ruff check torch_sfa agents envs experiments tests
