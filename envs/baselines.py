@@ -32,7 +32,7 @@ def random_episode_lengths(
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the ids in worker processes)
-    from envs.collect import action_rng
+    from envs.walk import action_rng
 
     env = gym.make(env_id)
     lengths = []

@@ -25,8 +25,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from experiments.episodes import random_baseline
-from experiments.evaluate import evaluate
+from experiments.episodes import evaluate, random_baseline
 from experiments.interrupts import run_command
 from experiments.machine import cpu_model
 from experiments.options import positive_int

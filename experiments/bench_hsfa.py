@@ -42,7 +42,7 @@ def load_frames(path: Path | None, n: int, env_id: str, seed: int) -> dict[str, 
     if path is not None:
         walk = read_dataset(path, n, fields=("observations", "episode_starts"))
         return {"observations": walk.observations, "episode_starts": walk.episode_starts}
-    from envs.collect import collect
+    from envs.walk import collect
 
     arrays, _ = collect(env_id, n, seed=seed, progress=False)
     return arrays

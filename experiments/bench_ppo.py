@@ -32,7 +32,7 @@ import torch
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents import RECIPES, Rollout, make_ppo
-from envs.collect import collect
+from envs.walk import collect
 from experiments.interrupts import run_command
 from experiments.machine import cpu_model
 from experiments.options import torch_device

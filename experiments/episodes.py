@@ -1,7 +1,7 @@
 """Evaluation episodes played by several environments at once, each seeded by its index.
 
 Episode ``i`` of an evaluation with seed ``s`` resets its environment with seed ``s + i`` and
-draws its actions from ``envs.collect.action_rng(s + i)``, as the random baseline of
+draws its actions from ``envs.walk.action_rng(s + i)``, as the random baseline of
 :mod:`envs.baselines` does; the observations of all environments go through the policy as one
 batch. Environment ``j`` of ``n`` begins with episode ``j``, and whichever finishes next
 begins the next episode not yet begun (an :class:`EpisodeCounter` that the worker processes
@@ -37,11 +37,12 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from tqdm import tqdm
 
 from agents import WorkerVecEnv
-from envs.collect import action_rng
+from envs.walk import action_rng
 from torch_sfa.io import atomic_path
 
 __all__ = [
     "EpisodeCounter",
+    "evaluate",
     "EpisodeSeeds",
     "Episodes",
     "episode_env",
@@ -282,3 +283,22 @@ def random_baseline(
             warnings.warn(f"the random baseline was not kept in {path}: {err}", stacklevel=2)
             path = None
     return result, path
+
+
+def evaluate(
+    agent: Any,
+    env_id: str,
+    seeds: Sequence[int],
+    n_envs: int = 16,
+    workers: int = 2,
+    wrap: Any = None,
+    deterministic: bool = False,
+    progress: bool = False,
+) -> Episodes:
+    """The episodes of ``seeds`` played by ``agent`` in ``n_envs`` copies of ``env_id``,
+    episode i seeded by ``seeds[i]``; ``wrap`` converts the observations (in the workers)."""
+    env: VecEnv = episode_env(env_id, seeds, n_envs, workers, wrap)
+    try:
+        return Episodes(*play_episodes(agent, env, seeds, deterministic, progress))
+    finally:
+        env.close()

@@ -24,11 +24,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from stable_baselines3.common.vec_env import VecEnv
-
 from agents import HPARAM_METRICS
 from envs.base import ACTION_NAMES
-from experiments.episodes import Episodes, episode_env, play_episodes, random_baseline
+from experiments.episodes import evaluate, random_baseline
 from experiments.interrupts import run_command
 from experiments.options import non_negative_int, positive_int, random_seed, torch_device
 from experiments.registry import PAPER_TABLE, TASKS, recipe, short_name
@@ -45,7 +43,7 @@ from experiments.vec_env import task_ids
 from experiments.video import FORMATS, check_video_format, record_episodes, write_video
 from torch_sfa.io import atomic_path
 
-__all__ = ["RANDOM_CACHE", "evaluate", "main"]
+__all__ = ["RANDOM_CACHE", "main"]
 
 #: where the random policy's episode lengths are kept, per environment and seeds
 RANDOM_CACHE = Path("data/random_baselines")
@@ -158,25 +156,6 @@ def _feature_wrap(
             "from frames; evaluate the run's model.zip"
         )
     return wrap
-
-
-def evaluate(
-    agent: Any,
-    env_id: str,
-    seeds: Sequence[int],
-    n_envs: int = 16,
-    workers: int = 2,
-    wrap: Any = None,
-    deterministic: bool = False,
-    progress: bool = False,
-) -> Episodes:
-    """The episodes of ``seeds`` played by ``agent`` in ``n_envs`` copies of ``env_id``
-    (:mod:`experiments.episodes`); ``wrap`` converts the observations (in the workers)."""
-    env: VecEnv = episode_env(env_id, seeds, n_envs, workers, wrap)
-    try:
-        return Episodes(*play_episodes(agent, env, seeds, deterministic, progress))
-    finally:
-        env.close()
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

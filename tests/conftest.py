@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.collect import collect
+from envs.walk import collect
 from torch_sfa import HSFA, LayerConfig
 
 ENV = "MiniWorld-StarMazeArm-v0"

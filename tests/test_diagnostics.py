@@ -11,8 +11,8 @@ import torch
 from stable_baselines3 import PPO
 
 from agents import DIAGNOSTIC_TAGS, FlooredAdvantageBuffer, env_seeds, seed_envs
-from envs.collect import collect
 from envs.dataset import write_dataset
+from envs.walk import collect
 from experiments import diagnose, report, train
 from experiments.evaluate import run_verdict
 from experiments.registry import TASKS

@@ -22,8 +22,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from agents import OnlineHSFAVecEnv, SlownessCnnPolicy, SlownessPPO, saved_online_hsfa
 from agents.slowness_ppo import IndexedRolloutBuffer, time_order
-from envs.collect import collect
 from envs.dataset import write_dataset
+from envs.walk import collect
 from experiments import analyze, evaluate, train
 from torch_sfa import HSFA, LayerConfig, VideoWindow, orthogonal_alignment, slowness_loss
 
