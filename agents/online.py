@@ -20,6 +20,7 @@ import json
 import time
 import zipfile
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,7 @@ __all__ = [
     "OnlineHSFAVecEnv",
     "find_online",
     "saved_online_hsfa",
+    "OnlineStateFiles",
 ]
 
 #: environment steps after which the hSFA is (re)fitted: once, on a random walk as long as
@@ -58,6 +60,30 @@ def _input_shape(space: spaces.Space) -> tuple[int, int, int]:
         raise ValueError(f"online hSFA needs image observations (a 3-d Box), got {space}")
     h, w, c = space.shape
     return (c, h, w) if c in (1, 3) else tuple(space.shape)
+
+
+@dataclass(frozen=True)
+class OnlineStateFiles:
+    """Where :meth:`OnlineHSFAVecEnv.save_state` keeps the online state in a folder (a run
+    folder's :attr:`experiments.runs.RunFiles.online`)."""
+
+    folder: Path
+
+    @property
+    def meta(self) -> Path:
+        """online.json: the step, the fits so far and the SHA-256 of the network; written
+        last, naming what the other files hold."""
+        return self.folder / "online.json"
+
+    @property
+    def network(self) -> Path:
+        """online_hsfa.pt: the current hSFA (none before the first fit)."""
+        return self.folder / "online_hsfa.pt"
+
+    @property
+    def window(self) -> Path:
+        """online_window.npz: the frame window, while fits remain."""
+        return self.folder / "online_window.npz"
 
 
 class OnlineHSFAVecEnv(VecEnvWrapper):
@@ -206,47 +232,49 @@ class OnlineHSFAVecEnv(VecEnvWrapper):
     def save_state(self, folder: Path) -> None:
         """Write the online state (network, window while fits remain, counters) into
         ``folder``, each file atomically; :meth:`load_state` continues from it."""
+        files = OnlineStateFiles(folder)
         folder.mkdir(parents=True, exist_ok=True)
         if self.window is None:  # no fits left: a saved window is stale
-            (folder / "online_window.npz").unlink(missing_ok=True)
+            files.window.unlink(missing_ok=True)
         else:
             state = {**self.window.state(), "steps": self.steps}
-            with atomic_path(folder / "online_window.npz") as tmp, open(tmp, "wb") as f:
+            with atomic_path(files.window) as tmp, open(tmp, "wb") as f:
                 arrays = {k: v for k, v in state.items() if v is not None}
                 np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
         if self.hsfa is not None:
-            self.hsfa.save(folder / "online_hsfa.pt")
+            self.hsfa.save(files.network)
         # written last, naming what the files before it hold: load_state checks they match
         meta = {
-            "hsfa_sha256": None if self.hsfa is None else file_sha256(folder / "online_hsfa.pt"),
+            "hsfa_sha256": None if self.hsfa is None else file_sha256(files.network),
             "steps": self.steps,
             "refit_at": self.refit_at,
             "align": self.align,
             "refits": self.refits,
             "window": self.window is not None,
         }
-        with atomic_path(folder / "online.json") as tmp:
+        with atomic_path(files.meta) as tmp:
             tmp.write_text(json.dumps(meta, indent=2) + "\n")
 
     def load_state(self, folder: Path) -> None:
         """Continue from what :meth:`save_state` wrote into ``folder``; ValueError, naming
         the file, if a file is missing, damaged, or from another save than online.json."""
-        meta_path = folder / "online.json"
+        files = OnlineStateFiles(folder)
+        meta_path = files.meta
         try:
             meta = json.loads(meta_path.read_text())
             steps, refits, keeps_window = int(meta["steps"]), list(meta["refits"]), meta["window"]
             saved_plan = (list(meta["refit_at"]), meta["align"])
             if refits:
-                hsfa_path = folder / "online_hsfa.pt"
+                hsfa_path = files.network
                 if file_sha256(hsfa_path) != meta["hsfa_sha256"]:
                     raise ValueError(f"{hsfa_path} is not the hSFA that online.json names")
                 network = HSFA.load(hsfa_path, map_location=self.device)
             window = None
             if keeps_window:
-                with np.load(folder / "online_window.npz") as saved:
+                with np.load(files.window) as saved:
                     state = {k: saved[k] for k in saved.files}
                 if int(state.pop("steps")) != steps:
-                    raise ValueError(f"{folder / 'online_window.npz'} is from another step")
+                    raise ValueError(f"{files.window} is from another step")
                 state.setdefault("frames", None)
                 window = VideoWindow.from_state(state)
         except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as err:
@@ -271,7 +299,8 @@ def saved_online_hsfa(folder: Path, steps: int) -> Path:
     """The hSFA file that :meth:`OnlineHSFAVecEnv.save_state` wrote into ``folder`` beside
     a checkpoint of step ``steps``; ValueError, naming the problem, if it is from another
     step, was changed, or the checkpoint is from before the first fit."""
-    meta_path = folder / "online.json"
+    files = OnlineStateFiles(folder)
+    meta_path = files.meta
     try:
         meta = json.loads(meta_path.read_text())
         saved_steps, digest = int(meta["steps"]), meta["hsfa_sha256"]
@@ -287,7 +316,7 @@ def saved_online_hsfa(folder: Path, steps: int) -> Path:
             f"the checkpoint in {folder} is from before the online hSFA's first fit (its policy "
             "saw zeros): train the run further"
         )
-    path = folder / "online_hsfa.pt"
+    path = files.network
     if not path.is_file() or file_sha256(path) != digest:
         raise ValueError(f"{path} is missing or not the hSFA that {meta_path} names")
     return path

@@ -122,6 +122,13 @@ class RunFiles:
         return self.feature_model
 
     @property
+    def online(self) -> Any:
+        """The online hSFA's state files (:class:`agents.online.OnlineStateFiles`)."""
+        from agents.online import OnlineStateFiles
+
+        return OnlineStateFiles(self.root)
+
+    @property
     def evaluation(self) -> Path:
         """evaluation.json: experiments.evaluate's episode lengths of the final agent."""
         return self.root / "evaluation.json"
