@@ -9,8 +9,8 @@ changes of heading count as slower. Per-frame weights only approximate per-diffe
 lone turn gets sqrt(W), as does the forward step after it.
 
 ``--finetune`` then trains the fitted network end to end by gradient (``HSFA.finetune``: the
-whitened slowness of random transitions, early stopping on the last 10% of the frames, a
-closed-form refit of the top SFA); the closed-form fit then leaves those 10% out.
+whitened slowness of random transitions, early stopping on the last 10% of the frames, the
+outputs whitened again at the end); the closed-form fit then leaves those 10% out.
 ``--init MODEL`` fine-tunes a saved fit instead of fitting (one that did not see the last 10%
 of ``--data``: otherwise early stopping sees no gain):
 

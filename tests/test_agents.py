@@ -20,7 +20,7 @@ from agents import (
     PCAExtractor,
     make_ppo,
 )
-from experiments import evaluate, train, vec_env
+from experiments import evaluate, train, training, vec_env
 from experiments.runs import claim_run, read_scalars
 from torch_sfa import HSFA, LayerConfig
 from torch_sfa.io import file_sha256
@@ -270,9 +270,9 @@ def test_vectorised_training_then_evaluation_beside_random(
     hsfa_file, tmp_path, capsys, monkeypatch
 ):
     made = []
-    make_env = train.make_env
+    make_env = training.make_env
     monkeypatch.setattr(
-        train, "make_env", lambda *a, **k: made.append(k["vec_env"]) or make_env(*a, **k)
+        training, "make_env", lambda *a, **k: made.append(k["vec_env"]) or make_env(*a, **k)
     )
     run = train.main(
         [

@@ -304,6 +304,34 @@ def test_finetune_makes_held_out_outputs_slower_and_is_saved(fitted, blob, tmp_p
     torch.testing.assert_close(loaded(held), y)
 
 
+def test_whitening_again_keeps_the_outputs_span_and_their_slowness(fitted, blob):
+    from torch_sfa import whitened_slowness
+    from torch_sfa.finetune import _Video, finetune, refit_top, rewhiten_top
+
+    frames, _ = blob
+    starts = np.arange(len(frames)) % 500 == 0
+    model = copy.deepcopy(fitted)
+    top = model.layers[-1].extract
+    with torch.no_grad():  # as fine-tuning leaves them: mixed, no longer white
+        mix = torch.eye(4) + 0.5 * torch.randn(4, 4, generator=torch.Generator().manual_seed(0))
+        top.weight.copy_(mix.to(top.weight) @ top.weight)
+    model.layers[-1].fold_weights()
+    video, cut = _Video(frames, starts, model.input_shape, None), 900
+    x = torch.from_numpy(frames).permute(0, 3, 1, 2)
+    with torch.no_grad():
+        before = whitened_slowness(model(x[cut:]))
+        rewhitened, refitted = copy.deepcopy(model), copy.deepcopy(model)
+        rewhiten_top(rewhitened, video, cut, torch.device("cpu"))
+        refit_top(refitted, video, cut, torch.device("cpu"))
+        y = rewhitened(x[:cut])
+        assert abs(whitened_slowness(rewhitened(x[cut:])) - before) < 1e-3 * before
+        assert whitened_slowness(refitted(x[cut:])) != pytest.approx(before, rel=1e-3)
+    torch.testing.assert_close(y.std(0), torch.ones(4), atol=0.05, rtol=0)
+    assert torch.all(rewhitened.delta_values[1:] >= rewhitened.delta_values[:-1])
+    with pytest.raises(ValueError, match="refit must be True, 'whiten', 'sfa' or False"):
+        finetune(copy.deepcopy(fitted), frames, starts, refit="pca", progress=False)
+
+
 @pytest.mark.parametrize("lr", [1e3, 1e30])  # singular whitening; NaN outputs
 def test_finetune_refuses_what_it_cannot_do_and_restores_the_weights(fitted, blob, lr):
     frames, _ = blob

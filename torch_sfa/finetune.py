@@ -7,9 +7,11 @@ outputs after whitening them on the batch, ``trace(C^-1 C_dot) / F`` (:func:`pai
 That is SFA's objective itself, invariant to any linear map of the outputs, so the gradient
 only changes what the network can express and never fights the whitening. A held-out tail of
 the video is scored the same way (over all its transitions) every ``eval_every`` steps; the
-best weights are kept and training stops once they stop improving. Finally the top layer's
-last SFA is refitted in closed form on the training part, so the outputs are again whitened
-and ordered by slowness.
+best weights are kept and training stops once they stop improving. Finally the outputs are
+whitened and ordered by slowness again by a linear SFA of the outputs themselves on the
+training part, folded into the top SFA (:func:`rewhiten_top`), which keeps what fine-tuning
+gained. (Refitting the top SFA from its expansion instead, ``refit="sfa"``, picks directions
+that are slowest on the training frames alone; on small data it undoes most of the gain.)
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from tqdm.auto import tqdm
 
 from .checks import check_count, check_non_negative, episode_start_mask
 from .frames import to_network_input, video_frames
-from .sfa import NotFittedError
+from .sfa import NotFittedError, SlowFeatureAnalysis
 from .statistics import SlownessStatistics
 
 if TYPE_CHECKING:
@@ -136,8 +138,8 @@ class FinetuneResult:
         best_step: the step of the weights kept (0: none improved on the fit).
         history: ``(step, held-out slowness)`` of every evaluation.
         stopped: why training ended ("patience", "max_steps", "max_seconds").
-        held_out_refit: held-out whitened slowness after the closed-form refit of the top
-            SFA (None without a refit).
+        held_out_refit: held-out whitened slowness after the outputs were whitened again
+            (None without it).
     """
 
     steps: int = 0
@@ -158,7 +160,7 @@ class FinetuneResult:
             f"({change:+.1%}) at step {self.best_step}"
         )
         if self.held_out_refit is not None:
-            line += f", {self.held_out_refit:.4f} after the closed-form refit of the top SFA"
+            line += f", {self.held_out_refit:.4f} once whitened again"
         return line
 
 
@@ -214,7 +216,7 @@ def finetune(
     eval_every: int = 100,
     patience: int = 4,
     seed: int = 0,
-    refit: bool = True,
+    refit: bool | str = True,
     layout: str | None = None,
     progress: bool = True,
 ) -> FinetuneResult:
@@ -233,8 +235,10 @@ def finetune(
         eval_every: steps between held-out evaluations.
         patience: evaluations without improvement before stopping.
         seed: seed of the transition sampling.
-        refit: end with the closed-form refit of the top layer's last SFA on the training
-            part (its outputs whitened and ordered by slowness again).
+        refit: how the outputs are whitened and ordered by slowness again at the end, on the
+            training part: True or "whiten" (:func:`rewhiten_top`: a linear SFA of the
+            outputs, their span kept), "sfa" (:func:`refit_top`: the top SFA refitted from its
+            expansion) or False (the fine-tuned outputs as they are, no longer whitened).
         layout: "NCHW" or "NHWC", where the frames' shape fits both (see :meth:`HSFA.fit`).
         progress: show a progress bar.
 
@@ -244,6 +248,8 @@ def finetune(
             not finite (the weights are then restored to those the call started from).
     """
     _check_finetunable(model)
+    if refit not in _REFITS and refit is not False:
+        raise ValueError(f"refit must be True, 'whiten', 'sfa' or False, got {refit!r}")
     batch_pairs = check_count(batch_pairs, "batch_pairs", minimum=model.out_features + 1)
     check_non_negative(lr, "lr", positive=True)
     limits = _Limits.checked(max_steps, max_seconds, eval_every, patience)
@@ -251,7 +257,7 @@ def finetune(
     run = _FinetuneRun(model, video, check_split(model, len(video), held_out), batch_pairs)
     run.train(lr, limits, np.random.default_rng(seed), progress)
     if run.result.best_step > 0 and refit:
-        refit_top(model, video, run.cut, run.device)
+        _REFITS[refit](model, video, run.cut, run.device)
         run.result.held_out_refit = run.held_out_slowness()
     model.train(run.was_training)
     model.finetune_result = run.result
@@ -412,6 +418,33 @@ class _FinetuneRun:
 
 
 @torch.no_grad()
+def rewhiten_top(
+    model: HSFA, video: _Video, stop: int, device: torch.device, batch: int = 256
+) -> None:
+    """Whiten and order the network's outputs by slowness again with a linear SFA of the
+    outputs themselves on frames ``[0, stop)``, folded into the top SFA before its clipping.
+
+    The outputs keep their span, so the whitened slowness that fine-tuning lowered is kept
+    (exactly where no output reaches the clip bound): unlike :func:`refit_top`, which picks
+    new directions of the top expansion that are slowest on the training frames alone.
+    """
+    top = model.layers[-1]
+    f = top.extract.n_components
+    stats = SlownessStatistics(f)
+    for i in range(0, stop, batch):
+        index = np.arange(i, min(i + batch, stop))
+        y = model._forward(video.batch(index, device))
+        stats.update(y, video.starts[torch.from_numpy(index)].to(device))
+    linear = SlowFeatureAnalysis(f, f).to(device=device, dtype=top.extract.weight.dtype)
+    linear.fit_statistics(stats, name=f"{top.name} outputs (whitened after fine-tuning)")
+    w, b = top.extract.weight, top.extract.bias
+    b.copy_(b @ linear.weight.T + linear.bias)
+    w.copy_(linear.weight @ w)
+    top.extract.delta.copy_(linear.delta)
+    top.fold_weights()
+
+
+@torch.no_grad()
 def refit_top(
     model: HSFA, video: _Video, stop: int, device: torch.device, batch: int = 256
 ) -> None:
@@ -428,3 +461,7 @@ def refit_top(
     stats.add_noise(top.noise_std)
     top.extract.fit_statistics(stats, name=f"{top.name} SFA (refit after fine-tuning)")
     top.fold_weights()
+
+
+#: finetune()'s ways of whitening the outputs again at the end
+_REFITS = {True: rewhiten_top, "whiten": rewhiten_top, "sfa": refit_top}
