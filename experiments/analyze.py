@@ -24,7 +24,6 @@ in the summary), which shows where in the hierarchy heading information is lost.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Sequence
@@ -56,6 +55,7 @@ from experiments.features import (
 )
 from experiments.interrupts import run_command
 from experiments.options import non_negative_int, output_folder, positive_int, torch_device
+from experiments.records import AnalysisSummary
 from experiments.registry import EXTRACTORS, FITTED, layout_of
 from experiments.runs import RunFiles, analysis_summary, atomic_folder, writing
 from torch_sfa import HSFA, delta_values, whitened_slowness
@@ -390,7 +390,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "seconds": seconds,
         }
         _save_features(folder / "features.npz", features, test_set)
-        analysis_summary(folder).write_text(json.dumps(summary, indent=2) + "\n")
+        AnalysisSummary.from_dict(summary).write(analysis_summary(folder))
     print_summary(summary)
     print(f"wrote {args.out}/summary.json and figures in {summary['seconds']['total']:.0f} s")
     return summary

@@ -19,7 +19,6 @@ back.
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from envs.base import ACTION_NAMES
 from experiments.episodes import evaluate, random_baseline
 from experiments.interrupts import run_command
 from experiments.options import non_negative_int, positive_int, random_seed, torch_device
+from experiments.records import Evaluation, PolicyEpisodes
 from experiments.registry import PAPER_TABLE, TASKS, recipe, short_name
 from experiments.runs import (
     EPISODE_SCHEME,
@@ -41,7 +41,6 @@ from experiments.runs import (
 )
 from experiments.vec_env import task_ids
 from experiments.video import FORMATS, check_video_format, record_episodes, write_video
-from torch_sfa.io import atomic_path
 
 __all__ = ["RANDOM_CACHE", "main"]
 
@@ -117,9 +116,9 @@ def _claim(run: RunFiles, overwrite: bool, checkpoint: bool) -> Claim | None:
     evaluation.json that would be replaced without ``overwrite``, or a run in training."""
     if run.evaluation.is_file() and not overwrite:
         try:
-            saved = json.loads(run.evaluation.read_text())
-            what = f" ({saved['episodes']} episodes, seed {saved['seed']})"
-        except (ValueError, KeyError, TypeError):
+            saved = Evaluation.read(run.evaluation)
+            what = f" ({saved.episodes} episodes, seed {saved.seed})"
+        except ValueError:
             what = ""
         raise ValueError(f"{run.evaluation} exists{what}: pass --overwrite to replace it")
     try:
@@ -223,44 +222,47 @@ def _evaluate_and_record(
             agent, env_id, seeds, args.n_envs, args.workers, wrap, args.deterministic, progress
         )
     }
-    summary: dict[str, Any] = {
-        "env": env_id,
-        "model": str(model_path),
-        "episodes": args.episodes,
-        "seed": args.seed,
-        "policy": policy,
-        "scheme": EPISODE_SCHEME,
-        "n_envs": min(args.n_envs, args.episodes),
-        "agent_file": model_path.name,
-        "agent_steps": int(agent.num_timesteps),
-    }
     if not args.no_random:
         results["random"], cache = random_baseline(
             env_id, args.seed, args.episodes, args.random_cache, args.n_envs, args.workers
         )
-        summary["random_cache"] = str(cache)
+    entries = {key: PolicyEpisodes(**e.summary(ACTION_NAMES)) for key, e in results.items()}
+    record = Evaluation(
+        env=env_id,
+        model=str(model_path),
+        episodes=args.episodes,
+        seed=args.seed,
+        policy=policy,
+        scheme=EPISODE_SCHEME,
+        n_envs=min(args.n_envs, args.episodes),
+        agent_file=model_path.name,
+        agent_steps=int(agent.num_timesteps),
+        random_cache=None if args.no_random else str(cache),
+        **entries,
+    )
+    _print_table(entries, policy)
+    if run is not None:
+        record.write(run.evaluation)
+        _log_evaluation(run, record)
+        verdict = run_verdict(run, env_id, record.agent.mean)
+        if verdict:
+            print(verdict)
+    return record.to_dict()
 
+
+def _print_table(entries: dict[str, PolicyEpisodes], policy: str) -> None:
+    """Mean, min and max episode length and action shares of each policy."""
     actions = "".join(f"{name:>13}" for name in ACTION_NAMES)
     print(f"{'policy':<22}{'mean':>8}{'min':>7}{'max':>7}   (episode length)   {actions}")
     names = {"agent": f"agent ({policy})", "random": "random"}
-    for key, episodes in results.items():
-        summary[key] = episodes.summary(ACTION_NAMES)
-        lengths, shares = episodes.lengths, summary[key]["actions"].values()
+    for key, e in entries.items():
         print(
-            f"{names[key]:<22}{lengths.mean():8.1f}{lengths.min():7d}{lengths.max():7d}"
-            f"{'':22}" + "".join(f"{x:13.1%}" for x in shares)
+            f"{names[key]:<22}{e.mean:8.1f}{e.min:7d}{e.max:7d}"
+            f"{'':22}" + "".join(f"{x:13.1%}" for x in (e.actions or {}).values())
         )
-    if run is not None:
-        with atomic_path(run.evaluation) as tmp:
-            tmp.write_text(json.dumps(summary, indent=2) + "\n")
-        _log_evaluation(run, summary)
-        verdict = run_verdict(run, env_id, summary["agent"]["mean"])
-        if verdict:
-            print(verdict)
-    return summary
 
 
-def _log_evaluation(run: RunFiles, summary: dict[str, Any]) -> None:
+def _log_evaluation(run: RunFiles, record: Evaluation) -> None:
     """The evaluation's mean as a scalar of the run's TensorBoard logs, at the agent's step:
     the metric the HParams tab shows beside the training mean (runs kept without their logs
     are left alone)."""
@@ -269,7 +271,7 @@ def _log_evaluation(run: RunFiles, summary: dict[str, Any]) -> None:
     from torch.utils.tensorboard import SummaryWriter
 
     with SummaryWriter(str(run.tensorboard)) as writer:
-        writer.add_scalar(HPARAM_METRICS[1], summary["agent"]["mean"], summary["agent_steps"])
+        writer.add_scalar(HPARAM_METRICS[1], record.agent.mean, record.agent_steps)
 
 
 def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:

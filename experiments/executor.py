@@ -16,7 +16,6 @@ that every node shares, since each step reads the files earlier steps wrote.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import shlex
 import signal
@@ -30,12 +29,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from experiments.records import Session, StepOutcome, StudyRecord
 from experiments.study import Step, duration, makespan
 
 __all__ = [
     "ClusterUnreachableError",
     "StepResult",
-    "StudyRecord",
+    "StudyLog",
     "check_address",
     "execute",
 ]
@@ -179,44 +179,42 @@ def check_address(address: str, timeout: float = 5.0) -> None:
         ) from err
 
 
-class StudyRecord:
-    """``study-<scale>.json`` beside a study's runs: how each step ended and the study's sessions.
+class StudyLog:
+    """Keeps ``study-<scale>.json`` (:class:`experiments.records.StudyRecord`) beside a study's
+    runs: how each step ended and the study's sessions.
 
     Each call of :func:`execute` is a session (its start, wall time, CPUs); the study's wall
-    time is their sum. Written atomically after every step, so a killed study keeps it.
+    time is their sum. Written atomically after every step, so a killed study keeps it; an
+    earlier record in ``path`` is continued (a damaged one is started afresh).
     """
 
-    def __init__(self, path: Path, meta: dict[str, Any] | None = None) -> None:
+    def __init__(self, path: Path, scale: str | None = None, reduced: str | None = None) -> None:
         self.path = Path(path)
         try:
-            self.data = json.loads(self.path.read_text())
+            self.record = StudyRecord.read(self.path)
         except (OSError, ValueError):
-            self.data = {}
-        self.data.update(meta or {})
-        self.data.setdefault("sessions", [])
-        self.data.setdefault("steps", {})
+            self.record = StudyRecord()
+        self.record.scale = scale if scale is not None else self.record.scale
+        self.record.reduced = reduced if reduced is not None else self.record.reduced
 
     def start(self, cpus: int, nodes: int) -> None:
         self._began = time.perf_counter()
-        session = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": cpus, "nodes": nodes}
-        self.data["sessions"].append({**session, "wall_s": 0.0})
+        started = time.strftime("%Y-%m-%d %H:%M:%S")
+        self.record.sessions.append(Session(started=started, cpus=cpus, nodes=nodes, wall_s=0.0))
         self.write()
 
     def add(self, result: StepResult) -> None:
-        self.data["steps"][result.key] = {
-            "status": result.status,
-            "seconds": round(result.seconds, 1),
-            "node": result.node,
-            "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
-        }
-        self.data["sessions"][-1]["wall_s"] = round(time.perf_counter() - self._began, 1)
+        self.record.steps[result.key] = StepOutcome(
+            status=result.status,
+            seconds=round(result.seconds, 1),
+            node=result.node,
+            finished=time.strftime("%Y-%m-%d %H:%M:%S"),
+        )
+        self.record.sessions[-1].wall_s = round(time.perf_counter() - self._began, 1)
         self.write()
 
     def write(self) -> None:
-        from torch_sfa.io import atomic_path
-
-        with atomic_path(self.path) as tmp:
-            tmp.write_text(json.dumps(self.data, indent=1) + "\n")
+        self.record.write(self.path)
 
 
 def _dependents(key: str, steps: Iterable[Step]) -> set[str]:
@@ -270,7 +268,7 @@ def execute(
     log_dir: Path = Path("logs/study"),
     cwd: Path | None = None,
     report: Callable[[str], None] = print,
-    record: StudyRecord | None = None,
+    record: StudyLog | None = None,
 ) -> list[StepResult]:
     """Run the steps not yet done on Ray, each after the steps it needs.
 
@@ -353,7 +351,7 @@ def _collect(
     todo: Sequence[Step],
     total_cpus: int,
     report: Callable[[str], None],
-    record: StudyRecord | None,
+    record: StudyLog | None,
 ) -> dict[str, StepResult]:
     """Wait for the tasks as they finish, recording and reporting each with the progress and
     an estimate of the time left; returns the results by step key."""

@@ -45,7 +45,7 @@ from pathlib import Path
 from experiments.executor import (
     ClusterUnreachableError,
     StepResult,
-    StudyRecord,
+    StudyLog,
     check_address,
     execute,
 )
@@ -160,9 +160,10 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
                 address=args.address,
                 cpus=args.cpus,
                 log_dir=args.logs or Path("logs") / scale.name,
-                record=StudyRecord(
+                record=StudyLog(
                     scale.runs / f"study-{scale.name}.json",  # scales may share a folder
-                    {"scale": scale.name, "reduced": scale.reduced},
+                    scale=scale.name,
+                    reduced=scale.reduced,
                 ),
             )
     except (ClusterUnreachableError, ClaimedError) as err:
