@@ -23,6 +23,9 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import Normalize  # noqa: E402
 from PIL import Image  # noqa: E402
 
+from experiments.registry import PAPER_TABLE  # noqa: E402
+from experiments.runs import Run  # noqa: E402
+from experiments.tables import REFERENCE_ROWS, agent_name, agent_rows, group  # noqa: E402
 from torch_sfa.io import atomic_path  # noqa: E402
 
 __all__ = [
@@ -33,6 +36,8 @@ __all__ = [
     "plot_feature_maps",
     "plot_heading_maps",
     "plot_heading_scatter",
+    "plot_curves",
+    "seed_band",
 ]
 
 CMAP = "RdBu_r"  # red positive, white zero, blue negative
@@ -291,3 +296,54 @@ def plot_diagnosis(curve: dict, playback, env_id: str, path: str | Path) -> None
         ax.axis("off")
     fig.tight_layout()
     _save(fig, path)
+
+
+def seed_band(
+    runs: Sequence[Run], points: int = 200
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean, min and max over seeds of the curves, on a common step grid.
+
+    Each curve is interpolated linearly inside its own logged range only; a grid point counts
+    the seeds that reached it. Returns ``(steps, mean, low, high)``, grid points without any
+    seed dropped.
+    """
+    grid = np.linspace(0, max(int(r.steps[-1]) for r in runs), points)
+    curves = np.full((len(runs), points), np.nan)
+    for i, run in enumerate(runs):
+        inside = (grid >= run.steps[0]) & (grid <= run.steps[-1])
+        curves[i, inside] = np.interp(grid[inside], run.steps, run.values)
+    seen = ~np.isnan(curves).all(0)
+    curves = curves[:, seen]
+    return grid[seen], np.nanmean(curves, 0), np.nanmin(curves, 0), np.nanmax(curves, 0)
+
+
+def plot_curves(path: Path, env: str, runs: Sequence[Run]) -> None:
+    """Training curves of every agent on ``env``: mean over seeds, min-max shaded."""
+    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    groups = group(runs)
+    for agent in agent_rows(runs):
+        members = groups.get((env, agent))
+        if not members:
+            continue
+        steps, mean, low, high = seed_band(members)
+        label = f"{agent_name(agent)} ({len(members)})"
+        line = ax.plot(steps, mean, lw=1.4, label=label)[0]
+        ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+    for key, label in REFERENCE_ROWS:
+        if env in PAPER_TABLE[key]:
+            ax.axhline(
+                PAPER_TABLE[key][env][0],
+                color="0.4",
+                lw=0.9,
+                ls="--" if key == "random" else ":",
+                label=f"{label} (paper)",
+            )
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("mean episode length")
+    ax.set_title(f"{env}: mean over seeds (number in brackets), min-max shaded", fontsize=9)
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)

@@ -452,3 +452,34 @@ def test_at_steps_compares_runs_at_one_budget(runs: Path, tmp_path: Path):
     assert "### Mean episode length after 1,000 steps" in text
     assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,024 |" in text and "61.5 (100)" not in text
     assert "runs/my-pca-run: at step 640 of 1,000" in text
+
+
+def test_image_names_are_unique_per_analysis_folder(tmp_path: Path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    reports = Path("reports")
+    assert report.image_name(reports / "starmaze_hsfa", reports) == "starmaze_hsfa_feature_maps.png"
+    nested = reports / "finetune" / "starmaze_hsfa"
+    assert report.image_name(nested, reports) == "finetune_starmaze_hsfa_feature_maps.png"
+    assert report.image_name(nested, nested.parent) == "finetune_starmaze_hsfa_feature_maps.png"
+    elsewhere = tmp_path / "other" / "starmaze_hsfa"
+    assert report.image_name(elsewhere, elsewhere.parent) == "starmaze_hsfa_feature_maps.png"
+    summary = {
+        "extractor": "hsfa",
+        "frames": 100,
+        "heading": {"mean_error_deg": 30.0, "median_error_deg": 20.0},
+        "position": dict.fromkeys(
+            ["r2_linear", "r2_knn", "mean_error_linear", "mean_error_knn", "mean_error_constant"],
+            0.5,
+        ),
+        "figures": {"feature_maps": "feature_maps.png"},
+    }
+    for folder, content in [(reports / "starmaze_hsfa", b"top"), (nested, b"finetuned")]:
+        folder.mkdir(parents=True)
+        (folder / "feature_maps.png").write_bytes(content)
+        (folder / "summary.json").write_text(json.dumps(summary))
+    img = tmp_path / "img"
+    img.mkdir()
+    report.read_analyses(reports, img)
+    report.read_analyses(nested.parent, img)  # the same folder name, another analysis
+    assert (img / "starmaze_hsfa_feature_maps.png").read_bytes() == b"top"
+    assert (img / "finetune_starmaze_hsfa_feature_maps.png").read_bytes() == b"finetuned"

@@ -1,0 +1,630 @@
+"""The report's markdown, from records already read: no function here reads or writes a file.
+
+    lines = results_table(runs)                       # the paper's table for some runs
+    text = replace_section(text, "results-table", results_section(runs, ...))
+
+``python -m experiments.report`` (the command line) finds the runs, reads the records that
+other commands write (:mod:`experiments.records`: evaluations, analysis summaries, study
+records), draws the plots (:mod:`experiments.figures`) and copies the images; the functions
+here turn what it read into markdown lines or sections, and :func:`replace_section` splices a
+section into a document's text.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from experiments.records import AnalysisSummary, Evaluation, StudyRecord
+from experiments.registry import (
+    EXTRACTORS,
+    LAYOUTS,
+    PAPER_EXTRACTORS,
+    PAPER_TABLE,
+    TASKS,
+    extractor_title,
+    layout_title,
+)
+from experiments.runs import DEFAULT_ROLLOUT, EPISODE_SCHEME, TAG, Run
+from experiments.seed_statistics import improvement_table, iqm_text
+from experiments.study import SCALES
+
+__all__ = [
+    "Analysis",
+    "RunFacts",
+    "agent_name",
+    "distinct_seeds",
+    "paper_section",
+    "replace_section",
+    "representations_section",
+    "results_section",
+    "results_table",
+    "runs_table",
+    "seeds_note",
+    "statistics_lines",
+    "study_note",
+]
+
+
+@dataclass(frozen=True)
+class RunFacts:
+    """What the runs table shows of a run besides its curve, as the command line found it.
+
+    Attributes:
+        evaluation: its evaluation.json (None: not evaluated; a str: the name of a damaged one).
+        of_checkpoint: the evaluation is of a checkpoint taken while the run trained on.
+        rewarded: training episodes that found the target, from curve.json (None: not kept).
+        in_training: a training holds the run now.
+    """
+
+    evaluation: Evaluation | str | None = None
+    of_checkpoint: bool = False
+    rewarded: float | None = None
+    in_training: bool = False
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """One ``experiments.analyze`` output folder, its summary, and where its feature maps
+    were copied for the document (None: it has none)."""
+
+    folder: Path
+    summary: AnalysisSummary
+    image: Path | None = None
+
+
+REFERENCE_ROWS = (("random", "Random"), ("optimal", "Optimal"))
+
+
+def agent_name(agent: str) -> str:
+    """ "hsfa" -> "hSFA"; "hsfa, paper-exact" -> "hSFA, paper-exact"."""
+    extractor, _, rollout = agent.partition(", ")
+    name = extractor_title(extractor)
+    return f"{name}, {rollout}" if rollout else name
+
+
+def group(runs: Iterable[Run]) -> dict[tuple[str, str], list[Run]]:
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for run in runs:
+        groups.setdefault((run.env, run.agent), []).append(run)
+    for members in groups.values():
+        members.sort(key=lambda r: r.seed)
+    return groups
+
+
+def distinct_seeds(runs: Iterable[Run]) -> tuple[list[Run], list[str]]:
+    """``runs`` with one run per (task, agent, seed), the first met, and a line naming each
+    run left out: two runs of one seed are one seed twice, not two seeds."""
+    kept: dict[tuple[str, str, int], Run] = {}
+    repeated = []
+    for run in runs:
+        first = kept.setdefault((run.env, run.agent, run.seed), run)
+        if first is not run:
+            repeated.append(
+                f"{run.path}: {run.env} {agent_name(run.agent)} seed {run.seed} again (counted "
+                f"once, as {first.path}); give it another --seed, or report the folders apart"
+            )
+    return list(kept.values()), repeated
+
+
+def task_columns(runs: Sequence[Run]) -> list[str]:
+    """The tasks that runs were trained on, in the paper's order, then any others."""
+    envs = {r.env for r in runs}
+    return [*(t for t in TASKS if t in envs), *sorted(envs - set(TASKS))]
+
+
+def agent_rows(runs: Sequence[Run], extra: Sequence[str] = ()) -> list[str]:
+    """The rows (the runs' agents and ``extra``): extractors in the paper's order, each
+    default rollout before the others."""
+
+    def order(agent: str) -> tuple[int, str, str]:
+        extractor, _, rollout = agent.partition(", ")
+        names = list(EXTRACTORS)
+        rank = names.index(extractor) if extractor in names else len(names)
+        return rank, extractor, rollout
+
+    return sorted({r.agent for r in runs} | set(extra), key=order)
+
+
+def _cell(mean: float, low: float | None, high: float | None, bold: bool = False) -> str:
+    text = f"**{mean:.0f}**" if bold else f"{mean:.0f}"
+    return text if low is None else f"{text} ({low:.0f}, {high:.0f})"
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def results_table(runs: Sequence[Run], paper_rows: Sequence[str] = ()) -> list[str]:
+    """The paper's table for ``runs``: final mean episode length, mean (min, max) over seeds.
+
+    Each task's column is followed by the paper's cell for the same agent. The lowest mean
+    of each column among the agents is bold, as in the paper. The random and optimal rows are
+    the paper's (:data:`PAPER_TABLE`); each of ``paper_rows`` (extractors) without runs gets
+    a row too, "not run here" beside the paper's cells.
+    """
+    groups = group(runs)
+    columns = task_columns(runs)
+    finals = {key: np.array([r.final for r in members]) for key, members in groups.items()}
+    best = {
+        env: min((v.mean() for (e, _), v in finals.items() if e == env), default=None)
+        for env in columns
+    }
+    rows = []
+    missing = [agent for agent in paper_rows if agent not in {r.agent for r in runs}]
+    for agent in agent_rows(runs, missing):
+        row = [agent_name(agent)]
+        for env in columns:
+            v = finals.get((env, agent))
+            if v is None:
+                row.append("not run here" if agent in missing else "–")
+            elif len(v) == 1:  # no spread to show
+                row.append(_cell(v[0], None, None, v[0] == best[env]) + " (1 seed)")
+            else:
+                cell = _cell(v.mean(), v.min(), v.max(), v.mean() == best[env])
+                row.append(f"{cell}; median {np.median(v):.0f}; {iqm_text(v)}" + _learned(env, v))
+            if env in TASKS:
+                paper = PAPER_TABLE.get(agent, {}).get(env)  # rows with a rollout label: none
+                row.append("–" if paper is None else _cell(*paper))
+        rows.append(row)
+    for key, label in REFERENCE_ROWS:
+        row = [f"{label} (paper)"]
+        for env in columns:
+            cell = _cell(*PAPER_TABLE[key][env]) if env in PAPER_TABLE[key] else "–"
+            row += ["–", cell] if env in TASKS else [cell]
+        rows.append(row)
+    header = ["agent"]
+    for env in columns:
+        header += [env, f"{env}, paper"] if env in TASKS else [env]
+    return markdown_table(header, rows)
+
+
+def _learned(env: str, finals: np.ndarray) -> str:
+    """ "; 2 of 3 learned" by the task's threshold (experiments.registry.Task), or ""."""
+    task = TASKS.get(env)
+    if task is None:
+        return ""
+    learned = sum(task.verdict(v) == "learned" for v in finals)
+    return f"; {learned} of {len(finals)} learned"
+
+
+def seeds_note(runs: Sequence[Run]) -> str:
+    """ "3 seeds x 300,032 steps" per (task, agent) cell, "1 to 3 seeds x ..." where cells of
+    the same steps have different seed counts, one part per step count; step counts within
+    1 % of each other (runs stopped and resumed mid-rollout end a few steps later) are one
+    part, "300,032 to 300,064 steps"."""
+    cells = sorted(
+        (int(np.median(steps)), len(steps), min(steps), max(steps))
+        for steps in ([int(r.steps[-1]) for r in members] for members in group(runs).values())
+    )
+    parts: list[list[tuple[int, int, int, int]]] = []
+    for cell in cells:
+        if parts and cell[0] <= parts[-1][0][0] * 1.01:
+            parts[-1].append(cell)
+        else:
+            parts.append([cell])
+
+    def describe(part: list[tuple[int, int, int, int]]) -> str:
+        low, high = min(c[1] for c in part), max(c[1] for c in part)
+        seeds = f"{low} to {high} seeds" if low < high else f"{low} seed{'s' if low > 1 else ''}"
+        first, last = min(c[2] for c in part), max(c[3] for c in part)
+        return f"{seeds} x {first:,}" + (f" to {last:,}" if last > first else "") + " steps"
+
+    return "; ".join(describe(part) for part in parts)
+
+
+def study_note(
+    records: Sequence[StudyRecord | ValueError], section: str | None = None
+) -> list[str]:
+    """What ``experiments.reproduce`` recorded of the studies of a runs folder (its
+    ``study-<scale>.json`` files, each read or the error that reading it raised), if any; with
+    ``section``, only of the scales whose table goes there (two scales may share a runs
+    folder, each with its own table)."""
+    lines = []
+    for saved in records:
+        if isinstance(saved, ValueError):
+            lines.append(f"(unreadable {saved})")  # the error names the file
+            continue
+        scale = SCALES.get(saved.scale)
+        if section is not None and scale is not None and scale.section != section:
+            continue
+        sessions = saved.sessions
+        ok = sum(s.status == "ok" for s in saved.steps.values())
+        cpus = sorted({s.cpus for s in sessions})
+        name = "?" if saved.scale is None else saved.scale
+        lines.append(
+            f"Made by `python -m experiments.reproduce --scale {name}`: "
+            f"{ok} steps finished, in {_hours(saved.wall_s)} of wall time over {len(sessions)} "
+            f"session{'s' if len(sessions) > 1 else ''} with {'/'.join(map(str, cpus))} Ray CPUs "
+            "(`--cpus`, which may exceed the machine's cores; time spent before the steps were "
+            "run through experiments.reproduce, or on runs made by hand, is not counted)."
+        )
+        if saved.reduced:
+            lines.append(f"Reduced from the paper's study: {saved.reduced}.")
+    return lines
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 60:.0f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
+
+
+def paper_table() -> list[str]:
+    """The paper's whole table, for comparison."""
+    rows = [
+        [extractor_title(agent) if agent in EXTRACTORS else agent.capitalize()]
+        + [_cell(*PAPER_TABLE[agent][env]) for env in TASKS]
+        for agent in (*PAPER_EXTRACTORS, *(key for key, _ in REFERENCE_ROWS))
+    ]
+    return markdown_table(["agent", *TASKS], rows)
+
+
+#: the marked section that holds the paper's whole table, once per file the report writes
+PAPER_SECTION = "paper-table"
+
+
+def paper_section() -> str:
+    """The paper's whole table as a marked section's body: written once per ``--out`` file
+    (appended if its markers are missing), not under every study's table."""
+    return "\n".join(
+        [
+            "<!-- written by python -m experiments.report; edits inside the markers are lost -->",
+            '### The paper\'s table (Lange et al., Table "results")',
+            "",
+            "Mean episode length at the end of training, mean (min, max) over 5 seeds, after "
+            "1,000,000 steps (StarMazeArm) or 2,000,000 (the other tasks).",
+            "",
+            *paper_table(),
+        ]
+    )
+
+
+def _evaluation(facts: RunFacts) -> str:
+    """The run's experiments.evaluate mean, "mean (N episodes)", or "–" if not evaluated."""
+    saved = facts.evaluation
+    if saved is None:
+        return "–"
+    if isinstance(saved, str):
+        return f"unreadable {saved}"
+    other = "" if saved.scheme == EPISODE_SCHEME else f", {saved.scheme}"
+    if facts.of_checkpoint:
+        other += f", checkpoint at step {saved.agent_steps:,}"  # evaluated while it trained
+    return f"{saved.agent.mean:.1f} ({saved.episodes}{other})"
+
+
+def _verdict(run: Run, facts: RunFacts) -> str:
+    """Whether the run learned its task, or "in training" while a training holds it."""
+    if facts.in_training:
+        return "in training"
+    return TASKS[run.env].verdict(run.final) if run.env in TASKS else "–"
+
+
+def runs_table(
+    runs: Sequence[Run], facts: dict[Path, RunFacts], tag: str = TAG, evaluations: bool = True
+) -> list[str]:
+    """One line per run: where it is, how far it trained and in what time, its final value,
+    its evaluation (time and evaluation left out with ``evaluations=False``: runs cut short
+    by ``--at-steps``); ``facts`` holds what else is known of each run, by its path."""
+    known = {run.path: facts.get(run.path, RunFacts()) for run in runs}
+    rows = [
+        [
+            run.env,
+            extractor_title(run.extractor) + (f", {run.variant}" if run.variant else ""),
+            run.rollout or "?",
+            str(run.seed),
+            f"{int(run.steps[-1]):,}",
+            _duration(run.train_seconds) if evaluations else "–",
+            f"{run.final:.1f}",
+            _verdict(run, known[run.path]),
+            _evaluation(known[run.path]) if evaluations else "–",
+            _rewarded(known[run.path]),
+            f"`{run.path}`",
+        ]
+        for members in group(runs).values()
+        for run in members
+    ]
+    rows.sort(key=lambda r: (task_columns(runs).index(r[0]), r[1], r[2], int(r[3])))
+    header = [
+        "env",
+        "agent",
+        "rollout",
+        "seed",
+        "steps",
+        "training time",
+        f"final {tag}",
+        "verdict",
+    ]
+    return markdown_table([*header, "evaluation (episodes)", "rewarded episodes", "run"], rows)
+
+
+def _rewarded(facts: RunFacts) -> str:
+    return "–" if facts.rewarded is None else f"{facts.rewarded:,.0f}"
+
+
+def training_note(runs: Sequence[Run]) -> str:
+    """The training time of ``runs`` summed, and how many runs lack a record of it."""
+    known = [r.train_seconds for r in runs if r.train_seconds is not None]
+    missing = len(runs) - len(known)
+    unknown = f"; {missing} run{'s' if missing > 1 else ''} without a record of it" * bool(missing)
+    these = "this run" if len(runs) == 1 else f"these {len(runs)} runs"
+    return (
+        f"Training time of {these}: {_hours(sum(known))} summed "
+        "(each run's span of TensorBoard logs, resumed sessions added, the pauses between them "
+        "left out; a run that shared its machine with others took longer than it would alone)"
+        f"{unknown}."
+    )
+
+
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "?"
+    return f"{seconds:.0f} s" if seconds < 90 else _hours(seconds)
+
+
+def final_lengths(runs: Sequence[Run]) -> dict[tuple[str, str], np.ndarray]:
+    """The final lengths of each (task, agent) cell's runs, by seed."""
+    return {key: np.array([r.final for r in members]) for key, members in group(runs).items()}
+
+
+def csv_rows(runs: Sequence[Run]) -> list[tuple[str, str, int, int, float]]:
+    """The rows of the runs' CSV (experiments.seed_statistics.runs_csv), sorted."""
+    return sorted((r.env, r.agent, r.seed, int(r.steps[-1]), float(r.final)) for r in runs)
+
+
+def statistics_lines(runs: Sequence[Run], drawn: Path | None, table: Path, out: Path) -> list[str]:
+    """The statistics over seeds: hSFA's probability of improvement over each agent of
+    another extractor (where one shares a task), the aggregate figure (``drawn``, None: not
+    drawn) and a link to the runs as CSV (``table``), for a document at ``out``."""
+    cells = final_lengths(runs)
+    lines = [
+        "#### Statistics over seeds",
+        "",
+        "As rliable computes them (Agarwal et al. 2021; `experiments.statistics`): the IQM in "
+        "each cell above is the mean of the middle half of its seeds' final lengths (with "
+        "fewer than 4 seeds, their mean), with a 95 % bootstrap interval over seeds (2,000 "
+        "resamples); a cell of 3 seeds has a wide one.",
+    ]
+    improvement = improvement_table(cells, agent_name)
+    if improvement:
+        lines += [
+            "",
+            "The probability that a run of hSFA ends shorter than a run of the other agent on "
+            "the same task (ties count a half), with its 95 % interval, resampling both:",
+            "",
+            *improvement,
+        ]
+    if drawn is not None:
+        lines += [
+            "",
+            "Scores normalised per task (0: the paper's random policy, 1: its optimal "
+            "length); left, each agent's IQM over all its runs of the tasks it ran (agents "
+            "that ran other tasks do not compare) with a 95 % interval stratified by task; "
+            "right, the share of its runs above each score, in the colour of its name.",
+            "",
+            f"![aggregate over tasks]({relative(drawn, out)})",
+        ]
+    return [*lines, "", f"Every run's numbers: [{table.name}]({relative(table, out)})."]
+
+
+def replace_section(text: str, name: str, body: str) -> str:
+    """``text`` with the lines between ``<!-- name:start -->`` and ``<!-- name:end -->``
+    replaced by ``body``; the marked section is appended when the markers are missing.
+
+    Raises:
+        ValueError: only one of the markers is present, or they are out of order.
+    """
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    i, j = text.find(start), text.find(end)
+    section = f"{start}\n{body.rstrip()}\n{end}"
+    if i < 0 and j < 0:
+        return (text.rstrip() + "\n\n" if text.strip() else "") + section + "\n"
+    if i < 0 or j < i:
+        raise ValueError(f"the markers {start} and {end} are missing or out of order; fix them")
+    return text[:i] + section + text[j + len(end) :]
+
+
+def results_section(
+    runs: Sequence[Run],
+    skipped: Sequence[str],
+    curves: dict[str, Path],
+    out: Path,
+    tag: str = TAG,
+    section: str = "results-table",
+    notes: Sequence[str] = (),
+    at_steps: int | None = None,
+    statistics: Sequence[str] = (),
+    paper_rows: Sequence[str] = (),
+    runs_lines: Sequence[str] = (),
+) -> str:
+    """The section of a study's table: the paper's table for ``runs`` with its notes, the
+    statistics (``statistics``), the runs table (``runs_lines``, :func:`runs_table`), the runs
+    left out (``skipped``) and the curve plots (``curves``), for a document at ``out``."""
+    command = "experiments.report" + ("" if section == "results-table" else f" --section {section}")
+    when = "at the end of training" if at_steps is None else f"after {at_steps:,} steps"
+    if at_steps is not None:
+        command += f" --at-steps {at_steps}"
+    lines = [
+        "<!-- written by python -m experiments.report; edits inside the markers are lost -->",
+        f"### Mean episode length {when} (`python -m {command}`)",
+        "",
+        ("Last logged" if at_steps is None else f"At the update that reached {at_steps:,} steps,")
+        + f" `{tag}` (SB3: mean length of the last 100 training episodes) of each "
+        "run; mean over seeds with (min, max). Random and optimal rows: the paper's numbers. "
+        "Every PPO update sees 128 fresh steps (10 epochs of one minibatch of 128): rows "
+        f"without a label collected them as 16 environments x 8 steps ({DEFAULT_ROLLOUT}, "
+        "`experiments.train`'s default), rows marked paper-exact as one environment x 128 "
+        "steps (`--paper-exact`, the paper's setting).",
+        "",
+        f"Cells: {seeds_note(runs)}; the paper's: 5 seeds x 1,000,000 (StarMazeArm) or "
+        "2,000,000 steps.",
+        *[line for note in notes for line in ("", note)],
+        "",
+        *results_table(runs, paper_rows),
+        "",
+        *statistics,
+        *([""] if statistics else []),
+        "#### Runs",
+        "",
+        *runs_lines,
+        *(["", training_note(runs)] if at_steps is None else []),
+    ]
+    if skipped:
+        lines += ["", "Not included:", "", *[f"- {s}" for s in skipped]]
+    lines += ["", "#### Training curves", ""]
+    for env, path in curves.items():
+        lines += [f"![{env} training curves]({relative(path, out)})", ""]
+    return "\n".join(lines).rstrip()
+
+
+def relative(path: Path, out: Path) -> str:
+    try:
+        return path.resolve().relative_to(out.resolve().parent).as_posix()
+    except ValueError:
+        return path.resolve().as_posix()
+
+
+#: the columns of :func:`representations_section`'s table, one row per analysis
+_READOUT_HEADER = [
+    "layout",
+    "features",
+    "test frames",
+    "heading error, mean (deg)",
+    "median (deg)",
+    "mean, kNN (deg)",
+    "position R², linear",
+    "R², kNN",
+    "error, linear",
+    "error, kNN",
+    "error, guessing the mean",
+    "whitened slowness",
+]
+
+_READOUTS_INTRO = (
+    "Regressions fitted on the first half of each test set, scored on the second "
+    "(`python -m experiments.analyze`). Heading: the paper's two linear regressions to sin "
+    "and cos (mean, median absolute error), and a k-nearest-neighbour regressor instead "
+    "(how much heading information a linear read-out leaves unused). Position: R² and mean "
+    "error in world units of a linear map and of kNN, beside guessing the mean position. "
+    "Whitened slowness: the mean delta value of the features once whitened together on "
+    "the test set, trace(C^-1 C_dot) / F (lower is slower; independent of scale and "
+    "mixing), over the features that are not constant on it."
+)
+
+
+def representations_section(analyses: Sequence[Analysis], out: Path) -> str:
+    """Heading and position read-outs side by side, and the feature maps (their copies), for
+    a document at ``out``."""
+    rows, images, commands, by_layer = [], [], [], []
+    for a in in_figure_order(analyses):
+        s = a.summary
+        if s.model is not None and s.data is not None:
+            commands.append(_analyze_command(a))
+        layout, features = layout_title(s.layout), _features_title(s)
+        rows.append([layout, features, *_readout_cells(s)])
+        if s.heading_by_layer is not None:
+            by_layer.append(
+                [layout, features]
+                + [
+                    f"{r.mean_error_deg:.1f} / {r.median_error_deg:.1f} ({r.n_values:,})"
+                    for r in s.heading_by_layer
+                ]
+            )
+        if a.image is not None:
+            images.append((f"{features}, {layout}", a.image))
+    lines = [
+        "<!-- written by python -m experiments.report --analyses; edits inside are lost -->",
+        "### Heading and position read-outs (`python -m experiments.analyze`)",
+        "",
+        _READOUTS_INTRO,
+        "",
+        *markdown_table(_READOUT_HEADER, rows),
+        "",
+    ]
+    if by_layer:
+        lines += _per_layer_table(by_layer)
+    if commands:
+        lines += ["Made with:", "", "```bash", *commands, "```", ""]
+    for caption, path in images:
+        lines += [f"**{caption}**: first 6 features over the top view", ""]
+        lines += [f"![{caption}]({relative(path, out)})", ""]
+    return "\n".join(lines)
+
+
+def in_figure_order(analyses: Sequence[Analysis]) -> list[Analysis]:
+    """``analyses`` by layout, then extractor in the order of the paper's representation
+    figures (the fitted ones, then the CNNs; unknown ones after), then folder."""
+    layouts = list(LAYOUTS) + sorted(
+        {a.summary.layout or "unknown" for a in analyses} - set(LAYOUTS)
+    )
+    known = sorted(EXTRACTORS, key=lambda name: not EXTRACTORS[name].fitted)
+    extractor_order = [*known, *sorted({a.summary.extractor for a in analyses} - set(known))]
+
+    def key(a: Analysis) -> tuple[int, int, str]:
+        return (
+            layouts.index(a.summary.layout or "unknown"),
+            extractor_order.index(a.summary.extractor),
+            str(a.folder),
+        )
+
+    return sorted(analyses, key=key)
+
+
+def _analyze_command(a: Analysis) -> str:
+    """The ``experiments.analyze`` command line that wrote the analysis ``a``."""
+    s = a.summary
+    return (
+        f"python -m experiments.analyze --extractor {s.extractor} --model {s.model} "
+        f"--data {s.data} --out {a.folder}"
+        + (" --per-layer" if s.heading_by_layer is not None else "")
+    )
+
+
+def _features_title(s: AnalysisSummary) -> str:
+    """The features an analysis summary ``s`` read out from, with what sets them apart."""
+    features = extractor_title(s.extractor)
+    if s.agent_steps is not None:
+        features += f" (agent of {s.agent_steps:,} steps)"
+    if s.finetuned is not None:
+        features += " (fine-tuned)"
+    if s.constant_features:
+        features += f" ({s.constant_features} of {s.n_features} features constant)"
+    return features
+
+
+def _readout_cells(s: AnalysisSummary) -> list[str]:
+    """The figures of an analysis summary ``s``: the columns of :data:`_READOUT_HEADER` after
+    layout and features."""
+    h, p = s.heading, s.position
+    return [
+        f"{s.frames:,}",
+        f"{h.mean_error_deg:.1f}",
+        f"{h.median_error_deg:.1f}",
+        f"{h.knn_mean_error_deg:.1f}" if h.knn_mean_error_deg is not None else "–",
+        f"{p.r2_linear:.3f}",
+        f"{p.r2_knn:.3f}",
+        f"{p.mean_error_linear:.2f}",
+        f"{p.mean_error_knn:.2f}",
+        f"{p.mean_error_constant:.2f}",
+        f"{s.whitened_slowness:.4f}" if s.whitened_slowness is not None else "–",
+    ]
+
+
+def _per_layer_table(by_layer: list[list[str]]) -> list[str]:
+    """Markdown lines of the heading read-out from every layer; rows of fewer layers are
+    padded with dashes."""
+    depth = max(len(row) for row in by_layer) - 2
+    return [
+        "Heading read out the same way from every layer's whole output (`--per-layer`), "
+        "mean / median error in degrees (values per frame): where the hierarchy keeps or "
+        "loses heading.",
+        "",
+        *markdown_table(
+            ["layout", "features", *(f"layer {i + 1}" for i in range(depth))],
+            [row + ["–"] * (depth + 2 - len(row)) for row in by_layer],
+        ),
+        "",
+    ]
