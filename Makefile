@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	# torch first, pinned: a bare requirement would pull a multi-GB CUDA build.
 	$(PY) -m pip install -q $(TORCH_PIN)
-	$(PY) -m pip install -q -e '.[rl,dev,study]'
+	$(PY) -m pip install -q -e '.[rl,dev,study,zoo]'
 	touch $(STAMP)
 
 install: $(STAMP)  ## create .venv with torch (CPU) and the project
