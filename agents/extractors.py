@@ -136,9 +136,11 @@ class FittedFeaturesExtractor(NatureCNN):
 def _freeze(module: nn.Module) -> nn.Module:
     """Turn every parameter of ``module`` into a buffer of the same name.
 
-    The state dict keeps its keys, but nothing is left for the policy's optimizer (or SB3's
-    orthogonal initialisation) to see, so the optimizer is the same whether the fitted model
-    was read from its file or is rebuilt from a saved SB3 zip.
+    The state dict keeps its keys, but nothing is left for the policy's optimizer to see, so
+    the optimizer is the same whether the fitted model was read from its file or is rebuilt
+    from a saved SB3 zip. (SB3's orthogonal initialisation re-initialises only ``nn.Linear``
+    and ``nn.Conv2d`` modules, buffers too; the fitted models have none, which
+    tests/test_zoo.py checks for PPO built by ``make_ppo`` and by the RL Zoo.)
     """
     for sub in module.modules():
         for name, param in list(sub.named_parameters(recurse=False)):
