@@ -20,7 +20,7 @@ from agents import (
     PCAExtractor,
     make_ppo,
 )
-from experiments import evaluate, train, vec_env
+from experiments import evaluate, train, training, vec_env
 from experiments.runs import claim_run, read_scalars
 from torch_sfa import HSFA, LayerConfig
 from torch_sfa.io import file_sha256
@@ -36,13 +36,6 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def pca_file(frames, tmp_path_factory):
-    path = tmp_path_factory.mktemp("models") / "pca.pt"
-    ImagePCA((3, 60, 80)).fit(frames[0]).save(path)
-    return path
 
 
 @pytest.fixture
@@ -270,9 +263,9 @@ def test_vectorised_training_then_evaluation_beside_random(
     hsfa_file, tmp_path, capsys, monkeypatch
 ):
     made = []
-    make_env = train.make_env
+    make_env = training.make_env  # experiments.train's library, which builds the environments
     monkeypatch.setattr(
-        train, "make_env", lambda *a, **k: made.append(k["vec_env"]) or make_env(*a, **k)
+        training, "make_env", lambda *a, **k: made.append(k["vec_env"]) or make_env(*a, **k)
     )
     run = train.main(
         [
