@@ -1,4 +1,5 @@
-"""Fixtures shared by the agent and training tests: random-walk frames and a small hSFA."""
+"""Fixtures shared by the agent, training and study tests: random-walk frames, a small hSFA
+and an image PCA fitted on them."""
 
 from __future__ import annotations
 
@@ -32,4 +33,14 @@ def hsfa_file(frames, tmp_path_factory):
     ]
     path = tmp_path_factory.mktemp("models") / "hsfa.pt"
     HSFA((3, 60, 80), layers).fit(*frames, progress=False).save(path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def pca_file(frames, tmp_path_factory):
+    """An image PCA with the default components, fitted on ``frames``."""
+    from agents import ImagePCA
+
+    path = tmp_path_factory.mktemp("models") / "pca.pt"
+    ImagePCA((3, 60, 80)).fit(frames[0]).save(path)
     return path

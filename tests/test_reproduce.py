@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -27,6 +28,22 @@ from experiments.registry import (
     run_name,
 )
 from experiments.runs import Claim, ClaimedError, RunFiles, read_scalars
+
+
+@pytest.fixture(scope="module")
+def two_nodes():
+    """A real two-node Ray cluster of one CPU each, shared by the tests that run steps on Ray
+    (starting one takes seconds)."""
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(
+        initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False}
+    )
+    try:
+        cluster.add_node(num_cpus=1)
+        yield cluster
+    finally:
+        cluster.shutdown()
 
 
 def test_small_plan_covers_the_study_and_skips_what_exists(tmp_path, monkeypatch):
@@ -208,7 +225,8 @@ def test_study_lock_takes_over_the_claim_of_a_dead_process(tmp_path):
         assert again.took_over is None
 
 
-def test_a_failed_step_stops_only_what_needs_it(tmp_path, capsys):
+@pytest.mark.xdist_group("ray")
+def test_a_failed_step_stops_only_what_needs_it(two_nodes, tmp_path, capsys):
     fails = ["experiments.reproduce", "--scale", "nope"]  # exits 2 at once
     works = ["json.tool", "--help"]
     steps = [
@@ -217,13 +235,8 @@ def test_a_failed_step_stops_only_what_needs_it(tmp_path, capsys):
         study.Step("c", "independent", works, None, 1),
         study.Step("r", "report", works, None, 1, needs=("b", "c"), despite_failures=True),
     ]
-    from ray.cluster_utils import Cluster
-
-    other = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})  # another study's
-    try:  # a local study starts its own Ray beside it
-        results = executor.execute(steps, cpus=2, cwd=tmp_path, log_dir=Path("logs"))
-    finally:
-        other.shutdown()
+    assert two_nodes.address  # another study's cluster: a local study starts its own beside it
+    results = executor.execute(steps, cpus=2, cwd=tmp_path, log_dir=Path("logs"))
     assert [(r.key, r.status, r.returncode) for r in results] == [
         ("a", "failed", 2),
         ("b", "skipped", None),
@@ -258,39 +271,57 @@ def test_a_step_stopped_after_saving_its_progress_is_stopped_not_failed(tmp_path
 
 
 @pytest.mark.slow
-def test_smoke_study_runs_on_a_two_node_cluster(tmp_path, monkeypatch, capsys):
-    from ray.cluster_utils import Cluster
-
+@pytest.mark.xdist_group("ray")
+def test_a_tiny_study_runs_on_a_two_node_cluster(two_nodes, tmp_path, monkeypatch, capsys):
+    # the smoke scale cut to one fitted and one CNN agent of 256 steps: every kind of step
+    # (collect, fit, analysis of a fit and of the best agent, train, evaluate, report) runs;
+    # test_commands parses every step of every full scale
+    tiny = replace(
+        study.SCALES["smoke"],
+        train_steps={"StarMazeArm": 256},
+        extractors=("hsfa", "naturecnn"),
+        reduced="test: 1,000 frames, 256 PPO steps, hSFA and NatureCNN",
+    )
+    monkeypatch.setitem(study.SCALES, "smoke", tiny)
     monkeypatch.chdir(tmp_path)
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
-    cluster.add_node(num_cpus=1)
-    try:
-        results = reproduce.main(["--scale", "smoke", "--address", cluster.address])
-    finally:
-        cluster.shutdown()
+    results = reproduce.main(["--scale", "smoke", "--address", two_nodes.address])
     out = capsys.readouterr().out
-    steps = study.plan(study.SCALES["smoke"])
+    steps = study.plan(tiny)
+    assert {s.kind for s in steps} == {"collect", "fit", "analyze", "train", "evaluate", "report"}
     assert all(r.ok for r in results) and len(results) == len(steps)
     assert len({r.node_id for r in results}) == 2  # both nodes ran steps
     assert f"[{len(steps)}/{len(steps)} done" in out and "left]" in out
     report = Path("reports/smoke/results.md").read_text()
-    assert "StarMazeArm" in report and "hSFA" in report
-    assert all(s.done for s in study.plan(study.SCALES["smoke"]) if not s.always)
+    assert "StarMazeArm" in report and "hSFA" in report and "NatureCNN" in report
+    assert all(s.done for s in study.plan(tiny) if not s.always)
     assert Path("logs/smoke/train_StarMazeArm_hsfa_s0.log").is_file()
 
 
 def _kill_when_checkpointed(run: RunFiles, stop: threading.Event) -> None:
-    """Kill the training process of ``run`` once it has written a checkpoint."""
+    """Kill the training process of ``run`` (relative to this folder) once it has written a
+    checkpoint; only this test's, not another's with the same relative --run-dir."""
+    here = os.getcwd()
     while not stop.is_set():
         if run.checkpoint.is_file():
-            found = subprocess.run(
-                ["pgrep", "-f", "--", f"--run-dir {run.root}"], capture_output=True, text=True
-            ).stdout.split()
+            found = [
+                pid
+                for pid in subprocess.run(
+                    ["pgrep", "-f", "--", f"--run-dir {run.root}"], capture_output=True, text=True
+                ).stdout.split()
+                if _cwd(pid) == here
+            ]
             for pid in found:
                 os.kill(int(pid), signal.SIGKILL)
             if found:
                 return
         time.sleep(0.2)
+
+
+def _cwd(pid: str) -> str | None:
+    try:
+        return os.readlink(f"/proc/{pid}/cwd")
+    except OSError:  # gone, or another user's
+        return None
 
 
 def test_a_study_run_without_its_report_step_says_how_to_write_the_results(
@@ -309,20 +340,28 @@ def test_a_study_run_without_its_report_step_says_how_to_write_the_results(
 
 
 @pytest.mark.slow
-def test_a_killed_training_step_resumes_and_finished_steps_stay(tmp_path, monkeypatch):
+@pytest.mark.xdist_group("ray")
+def test_a_killed_training_step_resumes_and_finished_steps_stay(
+    two_nodes, pca_file, tmp_path, monkeypatch
+):
+    # the study's kill and resume, once, on its cheapest training: PCA features, 1024 steps
     monkeypatch.chdir(tmp_path)
     smoke = {s.key: s for s in study.plan(study.SCALES["smoke"])}
     collect = smoke["collect/starmaze/test"]
-    train = smoke["train/StarMazeArm/naturecnn/s0"]
+    train = smoke["train/StarMazeArm/pca/s0"]
     args = train.module_args()
+    model = Path(args[args.index("--model") + 1])
+    model.parent.mkdir(parents=True)
+    shutil.copy(pca_file, model)  # what fit/starmaze/pca would write
     args[args.index("--steps") + 1] = "1024"
-    train = replace(train, args=[*args, "--checkpoint-every", "256"], threads=1)
-    run = RunFiles(Path("runs/smoke/StarMazeArm_naturecnn_s0"))
+    train = replace(train, args=[*args, "--checkpoint-every", "256"])
+    run = RunFiles(Path("runs/smoke/StarMazeArm_pca_s0"))
+    on = dict(address=two_nodes.address, log_dir=Path("logs"), report=print)
 
     stop = threading.Event()
     killer = threading.Thread(target=_kill_when_checkpointed, args=(run, stop), daemon=True)
     killer.start()
-    first = executor.execute([collect, train], cpus=2, log_dir=Path("logs"), report=print)
+    first = executor.execute([collect, train], **on)
     stop.set()
     assert [r.status for r in first] == ["ok", "failed"]
     assert "experiments.train" in first[1].command and Path(first[1].log).is_file()
@@ -330,11 +369,11 @@ def test_a_killed_training_step_resumes_and_finished_steps_stay(tmp_path, monkey
     stopped_at = int(read_scalars(run.tensorboard, "time/fps")[0][-1])
     assert 0 < stopped_at < 1024
 
-    again = executor.execute([collect, train], cpus=2, log_dir=Path("logs"), report=print)
+    again = executor.execute([collect, train], **on)
     assert [r.key for r in again] == [train.key] and again[0].ok  # the collection was kept
     assert collect.output.stat().st_mtime_ns == made
     log = Path(again[0].log).read_text()
-    assert "resuming runs/smoke/StarMazeArm_naturecnn_s0 at step" in log
+    assert "resuming runs/smoke/StarMazeArm_pca_s0 at step" in log
     steps, _ = read_scalars(run.tensorboard, "time/fps")
     assert steps[-1] == 1024 and len(steps) == len(set(steps))  # the curve went on
 
@@ -394,6 +433,7 @@ def test_run_names_parse_back_and_file_names_come_from_the_layout():
         assert any(o.endswith(LAYOUTS[layout].model_file("hsfa")) for o in outs)
 
 
+@pytest.mark.xdist_group("ray")  # a Ray of its own beside the shared cluster
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG")
 def test_a_step_whose_worker_dies_gets_sigterm_so_it_can_finish_its_checkpoint(tmp_path):
     (tmp_path / "step.py").write_text(
@@ -420,6 +460,7 @@ def test_a_step_whose_worker_dies_gets_sigterm_so_it_can_finish_its_checkpoint(t
     assert (tmp_path / "got").read_text() == "SIGTERM"
 
 
+@pytest.mark.xdist_group("ray")  # a Ray of its own beside the shared cluster
 def test_sigterm_stops_a_study_as_ctrl_c_does_and_its_steps_with_it(tmp_path):
     sleeps = ["timeit", "-n", "1", "import time; time.sleep(60)"]
     steps = [study.Step("s", "sleeps", sleeps, None, 1)]
