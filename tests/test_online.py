@@ -288,28 +288,29 @@ def _scalars(tb_dir: Path, tag: str) -> list[tuple[int, float]]:
 
 def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_path, capsys):
     run = tmp_path / "run"
-    args = ["--extractor", "hsfa-online", "--refit-at", "1024,1536", "--run-dir", str(run),
-            "--checkpoint-every", "1280", "--no-progress"]  # fmt: skip
-    train.main([*args, "--steps", "1280"])  # stops between the two fits
+    # the first fit as early as the hSFA's 801 frames allow (rollouts of 128 steps)
+    args = ["--extractor", "hsfa-online", "--refit-at", "896,1152", "--run-dir", str(run),
+            "--checkpoint-every", "1024", "--no-progress"]  # fmt: skip
+    train.main([*args, "--steps", "1024"])  # stops between the two fits
     saved = json.loads((run / "online.json").read_text())
-    assert [r["step"] for r in saved["refits"]] == [1024] and saved["window"]
+    assert [r["step"] for r in saved["refits"]] == [896] and saved["window"]
     assert (run / "online_window.npz").is_file()
     # the checkpoint is evaluated with the hSFA saved beside it, and only with that one
-    assert saved_online_hsfa(run, 1280) == run / "online_hsfa.pt"
-    (run / "online.json").write_text(json.dumps({**saved, "steps": 1024}))
+    assert saved_online_hsfa(run, 1024) == run / "online_hsfa.pt"
+    (run / "online.json").write_text(json.dumps({**saved, "steps": 896}))
     with pytest.raises(SystemExit):
         evaluate.main([str(run / "checkpoint.zip"), "--episodes", "1", "--no-random"])
-    assert "is from step 1,024, the checkpoint from step 1,280" in capsys.readouterr().err
+    assert "is from step 896, the checkpoint from step 1,024" in capsys.readouterr().err
     (run / "online.json").write_text(json.dumps(saved))
-    train.main([*args, "--steps", "2048", "--resume"])
+    train.main([*args, "--steps", "1280", "--resume"])
     saved = json.loads((run / "online.json").read_text())
-    # the second fit used the frames from before the resume too: 16 envs x (96 steps and the
+    # the second fit used the frames from before the resume too: 16 envs x (72 steps and the
     # two resets)
-    assert [(r["step"], r["frames"]) for r in saved["refits"]] == [(1024, 1040), (1536, 1568)]
+    assert [(r["step"], r["frames"]) for r in saved["refits"]] == [(896, 912), (1152, 1184)]
     assert saved["refits"][1]["residual"] is not None and not saved["window"]
     assert not (run / "online_window.npz").exists()  # freed after the last fit
     refits = _scalars(run / "tb", "online/refits")
-    assert [s for s, v in refits if v == 1][0] == 1024 and refits[-1] == (2048, 2.0)
+    assert [s for s, v in refits if v == 1][0] == 896 and refits[-1] == (1280, 2.0)
     assert _scalars(run / "tb", "online/slowness")
     # the saved agent acts on pixels through the last online hSFA
     agent = PPO.load(run / "model.zip")
@@ -318,7 +319,7 @@ def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_
     assert carried.keys() == hsfa.state_dict().keys()
     for key, value in hsfa.state_dict().items():
         torch.testing.assert_close(carried[key], value, msg=key)
-    assert agent.num_timesteps == 2048
+    assert agent.num_timesteps == 1280
     result = evaluate.main([str(run), "--episodes", "1", "--no-random"])
     assert result["model"] == str(run / "model.zip") and len(result["agent"]["lengths"]) == 1
     # its features are analysed from the run folder, as an hSFA's, under their own name
