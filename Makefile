@@ -20,8 +20,9 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)  ## create .venv with torch (CPU) and the project
 
+# two processes (pytest-xdist); the tests that start Ray share one (their xdist_group)
 test: $(STAMP)  ## run the test suite
-	MPLBACKEND=Agg $(PY) -m pytest tests
+	MPLBACKEND=Agg $(PY) -m pytest tests -n 2 --dist loadgroup
 
 docs-check: $(STAMP)  ## fail if README or docs/ quote a generated table's figure with another value
 	$(PY) -m pytest -q tests/test_docs.py
