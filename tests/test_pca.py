@@ -45,3 +45,22 @@ def test_errors_and_state_dict():
     clone = PrincipalComponents(5, 2)
     clone.load_state_dict(pca.state_dict())
     torch.testing.assert_close(clone(torch.from_numpy(x)), pca(torch.from_numpy(x)))
+
+
+def test_the_fit_command_writes_a_model_that_loads(tmp_path, capsys):
+    """python -m experiments.fit_pca end to end (the study's fit/*/pca step, which the
+    two-node cluster test no longer runs)."""
+    from agents import ImagePCA
+    from experiments import fit_pca
+
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (60, 60, 80, 3), np.uint8)
+    data, out = tmp_path / "walk.npz", tmp_path / "models" / "pca.pt"
+    np.savez(data, observations=frames, episode_starts=np.eye(1, 60, dtype=bool)[0],
+             positions=np.zeros((60, 2)), headings=np.zeros(60))  # fmt: skip
+    fit_pca.main(["--data", str(data), "--components", "4", "--out", str(out)])
+    assert f"saved {out}" in capsys.readouterr().out
+    model = ImagePCA.load(out)
+    assert model.out_features == 4
+    x = torch.from_numpy(frames[:5]).permute(0, 3, 1, 2)
+    assert model(x).shape == (5, 4) and torch.isfinite(model(x)).all()
