@@ -38,13 +38,6 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-@pytest.fixture(scope="module")
-def pca_file(frames, tmp_path_factory):
-    path = tmp_path_factory.mktemp("models") / "pca.pt"
-    ImagePCA((3, 60, 80)).fit(frames[0]).save(path)
-    return path
-
-
 @pytest.fixture
 def models(hsfa_file, pca_file):
     return {"hsfa": hsfa_file, "pca": pca_file}
