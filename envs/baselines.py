@@ -17,6 +17,7 @@ from __future__ import annotations
 import multiprocessing as mp
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -65,6 +66,17 @@ def _job(job: tuple[int, tuple[str, list[int]]]) -> tuple[int, np.ndarray]:
     return j, random_episode_lengths(env_id, seeds)
 
 
+def _next_result(results: Any) -> Any:
+    """The next of ``imap_unordered``'s results, waking every half second: a Ctrl-C may reach
+    one of the pool's threads, and the main thread, asleep on the result, would only see it
+    when the next result came."""
+    while True:
+        try:
+            return results.next(timeout=0.5)
+        except mp.TimeoutError:
+            continue
+
+
 @dataclass(frozen=True)
 class Baseline:
     """Random-policy episode lengths of one environment."""
@@ -98,7 +110,8 @@ def measure(
             # Pool's exit terminates the workers: an interrupted parent does not wait for them
             with ctx.Pool(workers, initializer=_ignore_sigint) as pool:
                 done = pool.imap_unordered(_job, list(enumerate(jobs)))
-                for j, lengths in done:
+                for _ in jobs:
+                    j, lengths = _next_result(done)
                     parts[j] = lengths
                     bar.update(len(jobs[j][1]))
     return [

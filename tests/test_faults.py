@@ -635,7 +635,11 @@ def test_a_command_interrupted_while_it_works_says_so_in_one_line(tmp_path, sig,
     try:
         assert proc.stdout.readline().startswith("random policy")  # past its imports
         for _ in range(600):  # until both workers run (a loaded machine starts them slowly)
-            found = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True)
+            found = subprocess.run(  # the workers, not multiprocessing's resource tracker
+                ["pgrep", "-P", str(proc.pid), "-f", "multiprocessing.spawn"],
+                capture_output=True,
+                text=True,
+            )
             if len(found.stdout.split()) >= 2:
                 break
             time.sleep(0.1)
