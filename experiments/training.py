@@ -178,14 +178,16 @@ def _checked(config: TrainConfig) -> TrainConfig:
     ids = task_ids()
     if config.env not in ids:
         raise TrainingError(f"unknown env {config.env!r}; choose one of: {', '.join(ids)}")
-    for name in ("steps", "checkpoint_every", "threads"):
-        value = getattr(config, name)
-        if value is not None and value < 1:
-            raise TrainingError(f"{name} must be at least 1, got {value}")
-    if config.advantage_floor is not None and config.advantage_norm is not None:
+    _check_numbers(config)
+    if not isinstance(config.options, (Options, Mapping)):
         raise TrainingError(
-            "advantage_floor is a normalisation of its own: not with advantage_norm"
+            f"options must be the kind's Options or a mapping of its fields, e.g. "
+            f'{{"precompute_features": True}}; got {type(config.options).__name__}'
         )
+    try:
+        torch.device(config.device)
+    except (RuntimeError, TypeError):
+        raise TrainingError(f"device {config.device!r} is not a torch device, e.g. cpu") from None
     try:
         kind = config.recipe
         options = config.options
@@ -201,9 +203,34 @@ def _checked(config: TrainConfig) -> TrainConfig:
         _check_model(config)
     if config.run_dir is None:
         config.run_dir = default_run_dir(config.env, config.extractor, config.seed)
+    config.run_dir = Path(config.run_dir)
     if config.threads is None:
         config.threads = config.rollout.training_threads(kind.precomputed(options))
     return config
+
+
+def _check_numbers(config: TrainConfig) -> None:
+    """TrainingError naming a count, seed or PPO setting out of its range."""
+    for name in ("steps", "checkpoint_every", "threads"):
+        value = getattr(config, name)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
+            raise TrainingError(f"{name} must be a whole number, got {value!r}")
+        if value is not None and value < 1:
+            raise TrainingError(f"{name} must be at least 1, got {value}")
+    if isinstance(config.seed, bool) or not isinstance(config.seed, int):
+        raise TrainingError(f"seed must be a whole number, got {config.seed!r}")
+    if not 0 <= config.seed < 2**32:
+        raise TrainingError(f"seed must be in 0 .. 2**32 - 1, got {config.seed}")
+    for name in ("ent_coef", "advantage_floor"):
+        value = getattr(config, name)
+        if value is not None and not (np.isfinite(value) and value >= 0):
+            raise TrainingError(f"{name} must be a finite number >= 0, got {value}")
+    if config.advantage_floor is not None and config.advantage_floor <= 0:
+        raise TrainingError(f"advantage_floor must be positive, got {config.advantage_floor}")
+    if config.advantage_floor is not None and config.advantage_norm is not None:
+        raise TrainingError(
+            "advantage_floor is a normalisation of its own: not with advantage_norm"
+        )
 
 
 def _with_default_model(config: TrainConfig, values: dict[str, Any]) -> dict[str, Any]:
@@ -347,6 +374,12 @@ def _check_resumable(config: TrainConfig, run: RunFiles) -> None:
     now = _settings(config)
     # runs from before the setting was recorded had n_steps 128, so one env was paper-exact
     saved.setdefault("paper_exact", saved.get("n_envs") == 1)
+    if saved.get("extractor") != config.extractor:
+        raise ValueError(
+            f"{run.root} is a run of the {saved.get('extractor')} extractor, not "
+            f"{config.extractor}; resume it with --extractor {saved.get('extractor')} or choose "
+            "another --run-dir"
+        )
     if config._model_given and saved.get("model") not in (None, str(config.model)):
         raise ValueError(
             f"{run.root} was trained on --model {saved['model']}, not {config.model}; a resumed "
@@ -454,7 +487,9 @@ def _new_agent(config: TrainConfig, run: RunFiles, env: VecEnv) -> PPO:
         ent_coef=config.ent_coef,
         advantage_floor=config.advantage_floor,
         zero_value_head=config.zero_value_head,
-        **({} if config.advantage_floor else {"normalize_advantage": config.advantage_norm}),
+        **(
+            {"normalize_advantage": config.advantage_norm} if config.advantage_floor is None else {}
+        ),
         **config.options.as_kwargs(),
     )
     run.root.mkdir(parents=True, exist_ok=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -151,3 +152,26 @@ def test_fitted_recipes_fit_and_apply_their_model():
         agents.RECIPES["pca"].options(model="pca.pt", trainable=True)
     with pytest.raises(ValueError, match="needs a fitted model"):
         agents.RECIPES["hsfa"].options()
+
+
+@pytest.mark.parametrize(
+    ("change", "says"),
+    [
+        (dict(run_dir=None, seed=-1), "seed must be in 0 .. 2**32 - 1"),
+        (dict(steps="256"), "steps must be a whole number"),
+        (dict(ent_coef=float("nan")), "ent_coef must be a finite number >= 0"),
+        (dict(ent_coef=-0.5), "ent_coef must be a finite number >= 0"),
+        (dict(advantage_floor=0.0), "advantage_floor must be positive"),
+        (dict(device="tpu9"), "is not a torch device"),
+        (dict(options=["a.pt"]), "options must be the kind's Options or a mapping"),
+    ],
+)
+def test_a_training_config_out_of_range_is_refused_before_anything_is_written(
+    tmp_path, change, says
+):
+    from experiments.training import TrainConfig, TrainingError, train
+
+    config = TrainConfig(extractor="naturecnn", steps=256, run_dir=str(tmp_path / "r"))
+    with pytest.raises(TrainingError, match=re.escape(says)):
+        train(dataclasses.replace(config, **change))
+    assert not (tmp_path / "r").exists()
