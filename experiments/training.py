@@ -185,7 +185,7 @@ def _checked(config: TrainConfig) -> TrainConfig:
             f'{{"precompute_features": True}}; got {type(config.options).__name__}'
         )
     try:
-        torch.device(config.device)
+        torch.device("cpu" if config.device == "auto" else config.device)  # auto: SB3's choice
     except (RuntimeError, TypeError):
         raise TrainingError(f"device {config.device!r} is not a torch device, e.g. cpu") from None
     try:
