@@ -23,7 +23,7 @@ import numpy as np
 
 from experiments.diagnosis import clip_share, play, training_summary, visited_cells
 from experiments.interrupts import run_command
-from experiments.options import non_negative_int, random_seed
+from experiments.options import non_negative_int, output_file, random_seed
 from experiments.registry import TASKS, layout_of, short_name
 from experiments.runs import RunFiles, load_agent
 
@@ -47,7 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="the hSFA's fit data, for its saturation there (default data/<layout>_train.npz)",
     )
-    parser.add_argument("--plot", type=Path, default=None, help="default RUN/diagnosis.png")
+    parser.add_argument(
+        "--plot", type=output_file, default=None, help="an image file; default RUN/diagnosis.png"
+    )
     parser.add_argument("--no-plot", action="store_true")
     return parser
 
@@ -89,7 +91,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             parser.error(str(err))
     if not args.no_plot:
         path = args.plot or run.root / "diagnosis.png"
-        _plot(curve, playback, settings["env"], path)
+        try:
+            _plot(curve, playback, settings["env"], path)
+        except OSError as err:
+            parser.error(
+                f"cannot write the plot {path} ({err}); pass --plot elsewhere or --no-plot"
+            )
         print(f"plot: {path}")
     if verdict != "learned" and task is not None:
         print(_advice(run, verdict))

@@ -242,6 +242,20 @@ def _envs_version() -> str:
     return digest.hexdigest()[:12]
 
 
+def _cached_episodes(saved: dict, expected: dict[str, Any]) -> Episodes | None:
+    """A cached baseline's episodes if the file is what it says (``expected``'s entries match,
+    whole positive lengths, action counts that add up to them); None if not."""
+    if any(saved[key] != value for key, value in expected.items()):
+        return None
+    lengths, counts = np.asarray(saved["lengths"]), np.asarray(saved["counts"])
+    whole = lengths.dtype.kind == counts.dtype.kind == "i"
+    if not whole or lengths.ndim != 1 or counts.ndim != 1 or lengths.size == 0:
+        return None
+    if lengths.min() < 1 or counts.min() < 0 or counts.sum() != lengths.sum():
+        return None
+    return Episodes(lengths, counts)
+
+
 def random_baseline(
     env_id: str,
     seed: int,
@@ -262,9 +276,10 @@ def random_baseline(
         path = cache / f"{env_id}_seed{seed}_{episodes}episodes_{version}.json"
         try:
             saved = json.loads(path.read_text())
-            if saved["env"] == env_id and saved["envs_version"] == version:
-                return Episodes(np.asarray(saved["lengths"]), np.asarray(saved["counts"])), path
-        except (FileNotFoundError, ValueError, KeyError, TypeError):
+            kept = _cached_episodes(saved, {"env": env_id, "seed": seed, "envs_version": version})
+            if kept is not None and len(kept.lengths) == episodes:
+                return kept, path
+        except (FileNotFoundError, ValueError, KeyError, TypeError, AttributeError):
             pass
     seeds = range(seed, seed + episodes)
     env = episode_env(env_id, seeds, n_envs, workers)

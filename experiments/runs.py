@@ -15,6 +15,7 @@ import errno
 import fcntl
 import json
 import logging
+import math
 import os
 import shlex
 import shutil
@@ -206,6 +207,7 @@ class RunFiles:
                 raise TypeError("steps and values must be lists")
             if len(steps) != len(values):
                 raise ValueError(f"{len(steps)} steps but {len(values)} values")
+            _check_curve_points(steps, values)
             seconds = record.get("train_seconds")
             if seconds is not None and (isinstance(seconds, bool) or seconds < 0):
                 raise TypeError(f"train_seconds must be a number of seconds, not {seconds!r}")
@@ -287,6 +289,20 @@ def load_agent(path: Path, cls: Any = None, **kwargs: Any) -> Any:
             f"{path} is not a Stable-Baselines3 PPO agent ({reason}); pass a run folder or the "
             "model.zip / checkpoint.zip that experiments.train wrote"
         ) from None
+
+
+def _check_curve_points(steps: list, values: list) -> None:
+    """TypeError/ValueError naming the first step that is not a whole count at or after the
+    one before it, or the first episode length that is not a finite number."""
+    previous = 0
+    for i, (step, value) in enumerate(zip(steps, values, strict=True)):
+        if isinstance(step, bool) or not isinstance(step, int) or step < previous:
+            raise ValueError(f"steps[{i}] = {step!r} is not a step count after {previous}")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise TypeError(f"values[{i}] = {value!r} is not a number")
+        if not math.isfinite(value):
+            raise ValueError(f"values[{i}] (at step {step}) is {value}")
+        previous = step
 
 
 class ClaimedError(RuntimeError):

@@ -153,6 +153,10 @@ def test_diagnose_gives_the_verdict_curves_behaviour_and_saturation(trained, tmp
     with pytest.raises(SystemExit):
         diagnose.main([str(trained.root), "--data", str(tmp_path / "missing.npz")])
     assert "no such file" in capsys.readouterr().err
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(SystemExit):  # a plot under a file: refused before anything is played
+        diagnose.main([str(trained.root), "--episodes", "0", "--plot", f"{tmp_path}/afile/x.png"])
+    assert "afile is a file, not a folder" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

@@ -72,6 +72,12 @@ def test_the_random_baseline_is_computed_once_and_read_back(tmp_path, monkeypatc
     again, same = random_baseline(ENV, 8, 1, tmp_path, n_envs=1)
     assert same == path and again.lengths.tolist() == first.lengths.tolist()
     assert again.counts.tolist() == first.counts.tolist()
+    # a hand-edited file whose lengths disagree with its action counts or seed is not read
+    saved = json.loads(path.read_text())
+    for edit in ({"lengths": [7]}, {"lengths": [7, 9]}, {"seed": 9}, {"counts": [0.5, 1, 2]}):
+        path.write_text(json.dumps(saved | edit))
+        with pytest.raises(AssertionError, match="should have been read"):
+            random_baseline(ENV, 8, 1, tmp_path, n_envs=1)
     # a damaged file, or one of other environment code, is not read
     path.write_text("{not json")
     with pytest.raises(AssertionError, match="should have been read"):

@@ -202,6 +202,8 @@ BAD_LIBRARY_CALLS = [
         ValueError,
         "only their ratios matter",
     ),
+    ("hSFA bfloat16", lambda: _tiny_fitted_hsfa().to(torch.bfloat16), ValueError, "float32"),
+    ("hSFA .half()", lambda: _tiny_fitted_hsfa().half(), ValueError, r"model\(x\)\.to"),
     ("forward numpy", lambda: _fitted_sfa()(_SIGNAL.numpy()), TypeError, "as_tensor"),
     ("forward wrong D", lambda: _fitted_sfa()(_SIGNAL[:, :3]), ValueError, r"\(N, \*, 4\)"),
     ("stats numpy", lambda: _stats().update(_SIGNAL.numpy()), TypeError, "float tensor"),
@@ -269,6 +271,19 @@ def _loss(*args):
 def test_bad_library_input_gets_an_error_that_names_it(case, call, error, says):
     with pytest.raises(error, match=says):
         call()
+
+
+def test_a_refused_half_dtype_leaves_the_hsfa_as_it_was():
+    model = _tiny_fitted_hsfa()
+    frames = torch.rand(4, 1, 10, 10)
+    before = model(frames)
+    with pytest.raises(ValueError, match="bfloat16"):
+        model.bfloat16()
+    assert {p.dtype for p in model.state_dict().values() if p.is_floating_point()} == {
+        torch.float32
+    }
+    torch.testing.assert_close(model(frames), before, rtol=0, atol=0)
+    torch.testing.assert_close(model.double()(frames.double()).float(), before)  # float64 works
 
 
 def test_odd_but_valid_input_gives_the_right_answer():

@@ -354,6 +354,14 @@ def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: P
     (kept / "curve.json").write_text('{"steps": [1, 2], "values": [3]}')
     runs_found, skipped = find_runs(kept.parent)
     assert not runs_found and "curve.json is unreadable (2 steps but 1 values)" in skipped[0]
+    for points, says in (
+        ('[1, 2], "values": [3, NaN]', "values[1] (at step 2) is nan"),
+        ('[1, 2], "values": [3, "4"]', "values[1] = '4' is not a number"),
+        ('[2, 1], "values": [3, 4]', "steps[1] = 1 is not a step count after 2"),
+    ):
+        (kept / "curve.json").write_text('{"steps": ' + points + "}")
+        runs_found, skipped = find_runs(kept.parent)
+        assert not runs_found and says in skipped[0]
 
 
 def test_a_run_whose_logs_were_emptied_or_cut_is_read_from_its_curve(runs: Path, tmp_path):

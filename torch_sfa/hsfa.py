@@ -26,6 +26,7 @@ FILE_FORMAT = "torch-sfa/HSFA"
 FILE_VERSION = 2  # 2: with a checksum
 #: the slow features of the paper's network (its top layer's outputs)
 PAPER_FEATURES = 32
+_HALF_DTYPES = (torch.float16, torch.bfloat16)
 
 
 class HSFA(nn.Module):
@@ -176,6 +177,19 @@ class HSFA(nn.Module):
             raise ValueError(
                 f"expected input of shape (N, {c}, {h}, {w}), got {tuple(x.shape)}{hint}"
             )
+
+    def _apply(self, fn, recurse: bool = True) -> HSFA:
+        # .to(), .half(), .bfloat16() all pass through here: refuse a half dtype before any
+        # tensor is moved, so the model stays as it was
+        dtype = fn(torch.zeros(1)).dtype
+        if dtype in _HALF_DTYPES:
+            raise ValueError(
+                f"an hSFA in {dtype} loses its features: the quadratic expansions and "
+                "whitening need float32's precision (features of a float32 and a bfloat16 "
+                "copy correlate as little as 0.75); keep the model in float32 or float64 and "
+                f"cast its output instead: model(x).to({dtype})"
+            )
+        return super()._apply(fn, recurse)
 
     @property
     def _dtype(self) -> torch.dtype:
