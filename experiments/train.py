@@ -257,13 +257,6 @@ def _step_list(text: str) -> tuple[int, ...]:
     return steps
 
 
-#: the ``--flags`` that set an extractor kind's own options (agents.Options fields)
-KIND_OPTIONS = (
-    "model", "precompute_features", "trainable", "feature_scale", "refit_at", "window",
-    "align", "slowness_coef", "slowness_head",
-)  # fmt: skip
-
-
 def _rollout(args: argparse.Namespace) -> tuple[Rollout, str]:
     """The rollout and VecEnv kind from --paper-exact, --n-envs, --vec-env and --workers."""
     if args.paper_exact and args.n_envs not in (None, 1):
@@ -283,7 +276,8 @@ def _rollout(args: argparse.Namespace) -> tuple[Rollout, str]:
 def _kind_options(args: argparse.Namespace) -> dict[str, Any]:
     """The extractor's options from the flags given; ValueError naming a flag of another
     kind and the kinds it is for."""
-    given = {name: getattr(args, name) for name in KIND_OPTIONS if getattr(args, name) is not None}
+    names = {name for kind in RECIPES.values() for name in _option_names(kind)}
+    given = {name: getattr(args, name) for name in names if getattr(args, name, None) is not None}
     own = _option_names(recipe(args.extractor))
     foreign = [
         f"--{_flag(name)} is for --extractor "

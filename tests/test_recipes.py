@@ -133,6 +133,15 @@ def test_options_round_trip_through_run_json_and_old_records_take_the_defaults()
     ]
 
 
+def test_every_option_of_every_built_in_kind_has_a_train_flag():
+    from experiments import train
+
+    dests = {action.dest for action in train.build_parser()._actions}
+    for name, recipe in agents.RECIPES.items():
+        options = {field.name for field in dataclasses.fields(recipe.options_class)}
+        assert options <= dests, (name, options - dests)
+
+
 def test_no_module_outside_the_registry_compares_extractor_names():
     pattern = r'"hsfa-online"\|"naturecnn-slow"\|== "hsfa"\|== "pca"'
     found = subprocess.run(["grep", "-rn", pattern, "experiments/"], cwd=ROOT,
