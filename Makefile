@@ -107,7 +107,7 @@ compare-schedules: $(STARMAZE_HSFA) | $(STAMP)  ## default rollout vs --paper-ex
 			$(PY) -m experiments.evaluate $$run --episodes $(EPISODES) --no-random --overwrite || exit 1; \
 		done; \
 	done
-	$(PY) -m experiments.report $(SCHEDULE_DIR) --section schedule --out docs/results.md
+	$(PY) -m experiments.report --all --section schedule
 
 # ---- does every seed learn? One arm of docs/reliability.md's controlled experiments ---------
 # ARM names the folder runs/arms/ARM, ARM_FLAGS are its experiments.train flags; two seeds at a
@@ -124,20 +124,21 @@ arm: $(STARMAZE_HSFA) | $(STAMP)  ## one arm of the reliability experiments: 8 s
 		--env MiniWorld-StarMazeArm-v0 --extractor hsfa --model $(STARMAZE_HSFA) \
 		--precompute-features --steps $(ARM_STEPS) --seed {} --resume --no-progress \
 		--threads 1 --run-dir runs/arms/$(ARM)/StarMazeArm_hsfa_s{} $(ARM_FLAGS)
-	$(PY) -m experiments.report runs/arms/* --section arms --out docs/reliability.md
+	$(PY) -m experiments.report --all --section arms
 
 # ---- one cell of seeds: a task and an extractor, SEEDS x STEPS, two at a time, evaluated -----
-# Its table goes into SECTION of docs/results.md. E.g. the paper's second task at its length:
+# Its table goes into SECTION of DOC (docs/results.md). E.g. the paper's second task at its length:
 #   make seeds TASK=StarMazeRandom STEPS=2000000 SEEDS="0 1 2" DIR=runs/starmaze_random \
 #       SECTION=starmaze-random
 #   make seeds EXTRACTOR=hsfa-online EXTRACTOR_FLAGS= SEEDS="10 11 12 13 14" DIR=runs/online \
-#       SECTION=online-seeds
+#       SECTION=online-seeds DOC=docs/reliability.md
 TASK            ?= StarMazeArm
 EXTRACTOR       ?= hsfa
 EXTRACTOR_FLAGS ?= --model $(STARMAZE_HSFA) --precompute-features
 SEEDS           ?= 0 1 2
 DIR             ?= runs/cell
 SECTION         ?= cell
+DOC             ?= docs/results.md
 .PHONY: seeds reliability
 
 seeds: $(STARMAZE_HSFA) | $(STAMP)  ## SEEDS x STEPS of one TASK and EXTRACTOR, evaluated and tabled (long)
@@ -149,7 +150,7 @@ seeds: $(STARMAZE_HSFA) | $(STAMP)  ## SEEDS x STEPS of one TASK and EXTRACTOR, 
 		$(PY) -m experiments.evaluate $(DIR)/$(TASK)_$(EXTRACTOR)_s$$seed \
 			--episodes $(EPISODES) --no-random --overwrite --no-progress || exit 1; \
 	done
-	$(PY) -m experiments.report $(DIR) --section $(SECTION) --out docs/results.md
+	$(PY) -m experiments.report $(DIR) --section $(SECTION) --out $(DOC)
 
 # the acceptance of the defaults: 10 seeds never used elsewhere, 300k steps, evaluated
 reliability:  ## default settings on 10 new seeds x 300k steps, evaluated (long)
@@ -180,5 +181,5 @@ reproduce-small: $(STAMP)  ## the study at reduced size (20k frames, 2 seeds, 15
 reproduce-smoke: $(STAMP)  ## every kind of step on 1,000 frames and 512 PPO steps (minutes; measures nothing)
 	$(PY) -m experiments.reproduce --scale smoke $(STUDY_FLAGS)
 
-results: $(STAMP)  ## rewrite the tables and plots in docs/results.md from runs/ and reports/
-	$(PY) -m experiments.report runs --analyses reports --out docs/results.md
+results: $(STAMP)  ## rewrite every generated table and plot in docs/ from the records in runs/ and reports/
+	$(PY) -m experiments.report --all

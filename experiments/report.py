@@ -3,6 +3,7 @@
     python -m experiments.report runs/ --out docs/results.md
     python -m experiments.report runs/ --analyses reports/ --out docs/results.md
     python -m experiments.report runs/ runs/reduced/ --out docs/results.md   # several folders
+    python -m experiments.report --all     # every section of docs/ from its records (make results)
 
 Finds every run in each RUNS folder (a subfolder holding TensorBoard event files, named
 ``<Env>_<extractor>_s<seed>`` by ``experiments.train``, whose ``run.json`` is read when
@@ -18,14 +19,17 @@ between ``NAME`` markers instead. The paper's whole table goes once per file int
 ``paper-table`` section (appended if its markers are missing). With ``--analyses``, the
 ``summary.json`` files of ``experiments.analyze`` under that folder fill a second marked
 section, ``representations``, with heading and position read-outs side by side, and their
-feature maps are copied beside the curves.
+feature maps are copied beside the curves. ``--all`` writes each section that
+``experiments.sections`` lists (the docs' own) with that section's folders and options.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import shlex
 import shutil
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -47,6 +51,7 @@ from experiments.runs import (
     read_scalars,
     writing,
 )
+from experiments.sections import DOC_SECTIONS
 from experiments.seed_statistics import aggregate_figure, runs_csv
 from experiments.tables import (
     PAPER_SECTION,
@@ -250,8 +255,14 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluations are of the final agents",
     )
     parser.add_argument(
+        "--all",
+        action="store_true",
+        help="rewrite the docs' generated sections (experiments.sections; with --section, that "
+        "one) from the records they are made of; run it in the project's root (make results)",
+    )
+    parser.add_argument(
         "--section",
-        default="results-table",
+        default=None,
         help="name of the marked section of --out that the table replaces (default "
         "results-table); another name keeps a second study's table, and its plots "
         "(img/<section>_curves_<env>.png), beside the first",
@@ -302,7 +313,12 @@ def _read_runs(
 
 
 def _runs_sections(
-    text: str, args: argparse.Namespace, runs: list[Run], skipped: list[str], img_dir: Path
+    text: str,
+    args: argparse.Namespace,
+    runs: list[Run],
+    skipped: list[str],
+    img_dir: Path,
+    command: str,
 ) -> tuple[str, dict[str, Path]]:
     """``text`` with the runs' table section (and the paper's) replaced, and the curve plots
     drawn, by task; the statistics' figure and CSV written."""
@@ -324,6 +340,7 @@ def _runs_sections(
     section = results_section(
         runs, skipped, curves, args.out, args.tag, args.section, notes, args.at_steps, stats,
         args.paper_rows or (), runs_table(runs, args.tag, evaluations=args.at_steps is None),
+        command,
     )  # fmt: skip
     text = replace_section(text, args.section, section)
     return replace_section(text, PAPER_SECTION, paper_section()), curves
@@ -331,8 +348,38 @@ def _runs_sections(
 
 def main(argv: Sequence[str] | None = None) -> str:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    if args.all:
+        return write_all_sections(parser, args)
     _check_args(parser, args)
+    args.section = args.section or "results-table"
+    return _report(parser, args, "python -m experiments.report " + shlex.join(argv))
+
+
+def write_all_sections(parser: argparse.ArgumentParser, args: argparse.Namespace) -> str:
+    """Every section of :data:`DOC_SECTIONS` whose records are here, rewritten from them."""
+    if args.runs or args.analyses is not None:
+        parser.error("--all writes the sections from their own records: name no folders")
+    chosen = [s for s in DOC_SECTIONS if args.section in (None, s.name)]
+    if not chosen:
+        names = ", ".join(s.name for s in DOC_SECTIONS)
+        parser.error(f"--all --section {args.section}: no such section (the docs': {names})")
+    texts = []
+    for section in chosen:
+        if section.run_folders() is None:
+            print(f"{section.doc} {section.name}: left as is ({', '.join(section.runs)} missing)")
+            continue
+        print(f"{section.doc} {section.name}: {section.command}")
+        section_args = parser.parse_args(section.argv())
+        _check_args(parser, section_args)
+        section_args.section = section.name
+        texts.append(_report(parser, section_args, section.command))
+    return "\n".join(texts)
+
+
+def _report(parser: argparse.ArgumentParser, args: argparse.Namespace, command: str) -> str:
+    """Writes the sections that ``args`` name into ``args.out``; its new text."""
     img_dir = args.img_dir or args.out.parent / "img"
     runs, skipped = _read_runs(parser, args)
     folders = ", ".join(map(str, args.runs))
@@ -342,14 +389,14 @@ def main(argv: Sequence[str] | None = None) -> str:
     with writing(args.out, parser):  # one writer of --out at a time: sections are merged
         text = args.out.read_text() if args.out.is_file() else "# Results\n"
         try:
-            text, curves = _runs_sections(text, args, runs, skipped, img_dir)
+            text, curves = _runs_sections(text, args, runs, skipped, img_dir, command)
             if not runs and args.runs:
                 print(f"no run in {folders} has logged {args.tag}: results table left as is")
             if args.analyses is not None:
                 analyses = read_analyses(args.analyses, img_dir)
                 if not analyses:
                     parser.error(f"no experiments.analyze summary.json under {args.analyses}")
-                section = tables.representations_section(analyses, args.out)
+                section = tables.representations_section(analyses, args.out, command)
                 text = replace_section(text, args.analyses_section, section)
         except ValueError as err:
             parser.error(f"{args.out}: {err}")

@@ -272,7 +272,7 @@ def paper_section() -> str:
     (appended if its markers are missing), not under every study's table."""
     return "\n".join(
         [
-            "<!-- written by python -m experiments.report; edits inside the markers are lost -->",
+            "<!-- written by experiments.report; edits inside the markers are lost -->",
             '### The paper\'s table (Lange et al., Table "results")',
             "",
             "Mean episode length at the end of training, mean (min, max) over 5 seeds, after "
@@ -439,17 +439,18 @@ def results_section(
     statistics: Sequence[str] = (),
     paper_rows: Sequence[str] = (),
     runs_lines: Sequence[str] = (),
+    command: str = "python -m experiments.report",
 ) -> str:
     """The section of a study's table: the paper's table for ``runs`` with its notes, the
     statistics (``statistics``), the runs table (``runs_lines``, :func:`runs_table`), the runs
-    left out (``skipped``) and the curve plots (``curves``), for a document at ``out``."""
-    command = "experiments.report" + ("" if section == "results-table" else f" --section {section}")
+    left out (``skipped``) and the curve plots (``curves``), for a document at ``out``;
+    ``command`` is the command line that wrote it."""
     when = "at the end of training" if at_steps is None else f"after {at_steps:,} steps"
-    if at_steps is not None:
-        command += f" --at-steps {at_steps}"
     lines = [
-        "<!-- written by python -m experiments.report; edits inside the markers are lost -->",
-        f"### Mean episode length {when} (`python -m {command}`)",
+        "<!-- written by experiments.report; edits inside the markers are lost -->",
+        f"### Mean episode length {when}",
+        "",
+        f"Written by `{command}`.",
         "",
         ("Last logged" if at_steps is None else f"At the update that reached {at_steps:,} steps,")
         + f" `{tag}` (SB3: mean length of the last 100 training episodes) of each "
@@ -515,9 +516,11 @@ _READOUTS_INTRO = (
 )
 
 
-def representations_section(analyses: Sequence[Analysis], out: Path) -> str:
+def representations_section(
+    analyses: Sequence[Analysis], out: Path, command: str = "python -m experiments.report"
+) -> str:
     """Heading and position read-outs side by side, and the feature maps (their copies), for
-    a document at ``out``."""
+    a document at ``out``, written by ``command``."""
     rows, images, commands, by_layer = [], [], [], []
     for a in in_figure_order(analyses):
         s = a.summary
@@ -536,8 +539,10 @@ def representations_section(analyses: Sequence[Analysis], out: Path) -> str:
         if a.image is not None:
             images.append((f"{features}, {layout}", a.image))
     lines = [
-        "<!-- written by python -m experiments.report --analyses; edits inside are lost -->",
+        "<!-- written by experiments.report; edits inside the markers are lost -->",
         "### Heading and position read-outs (`python -m experiments.analyze`)",
+        "",
+        f"Written by `{command}`.",
         "",
         _READOUTS_INTRO,
         "",

@@ -179,3 +179,26 @@ def test_docs_quote_the_generated_tables():
         for line in mismatches(page.read_text(), facts)
     ]
     assert not found, "\n".join(found)
+
+
+def test_the_generated_sections_are_what_their_records_give(tmp_path, monkeypatch):
+    """``experiments.report --all`` (``make results``) leaves the docs and their CSVs as they
+    are: every generated table is current with its committed records (the plots are not
+    redrawn here)."""
+    from experiments import report
+    from experiments.sections import DOC_SECTIONS
+
+    for folder in ("runs", "reports"):
+        (tmp_path / folder).symlink_to(ROOT / folder)
+    docs = {section.doc for section in DOC_SECTIONS}
+    (tmp_path / "docs").mkdir()
+    kept = {p.name for p in (ROOT / "docs").glob("*.csv")} | {Path(d).name for d in docs}
+    for name in kept:
+        (tmp_path / "docs" / name).write_bytes((ROOT / "docs" / name).read_bytes())
+    monkeypatch.setattr(report, "plot_curves", lambda *args, **kwargs: None)
+    monkeypatch.setattr(report, "aggregate_figure", lambda path, *args, **kwargs: path)
+    monkeypatch.chdir(tmp_path)
+    report.main(["--all"])
+    stale = [n for n in sorted(kept) if (tmp_path / "docs" / n).read_text()
+             != (ROOT / "docs" / n).read_text()]  # fmt: skip
+    assert stale == [], f"regenerate them: python -m experiments.report --all ({stale})"

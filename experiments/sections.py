@@ -1,0 +1,103 @@
+"""The generated sections of the docs: which records fill each, with which report options.
+
+Plain data (no heavy imports), the one list of them: ``python -m experiments.report --all``
+(``make results``) rewrites every section whose records are in the checkout, and
+tests/test_docs.py checks that doing so leaves the docs as they are.
+"""
+
+from __future__ import annotations
+
+import glob
+import shlex
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["DOC_SECTIONS", "DocSection"]
+
+
+@dataclass(frozen=True)
+class DocSection:
+    """A marked section of ``doc`` (``<!-- name:start -->`` .. ``<!-- name:end -->``) written
+    by ``experiments.report`` from the runs under ``runs`` (shell patterns) with ``options``."""
+
+    name: str
+    doc: str
+    runs: tuple[str, ...]
+    options: tuple[str, ...] = ()
+
+    def run_folders(self, root: Path = Path()) -> list[Path] | None:
+        """The run folders under ``root``, or None if a pattern matches none (the records are
+        not in this checkout)."""
+        folders = []
+        for pattern in self.runs:
+            found = sorted(glob.glob(str(root / pattern)))
+            if not found:
+                return None
+            folders += [Path(path) for path in found]
+        return folders
+
+    def argv(self, root: Path = Path()) -> list[str]:
+        """``experiments.report``'s arguments; ValueError if the records are missing."""
+        folders = self.run_folders(root)
+        if folders is None:
+            raise ValueError(f"the {self.name} section's runs ({', '.join(self.runs)}) are missing")
+        section = [] if self.name == "results-table" else ["--section", self.name]
+        return [*map(str, folders), *section, *self.options, "--out", str(root / self.doc)]
+
+    @property
+    def command(self) -> str:
+        """The command line that writes the section, as the docs quote it."""
+        section = "" if self.name == "results-table" else f" --section {self.name}"
+        options = f" {shlex.join(self.options)}" if self.options else ""
+        return (
+            f"python -m experiments.report {' '.join(self.runs)}{section}{options} --out {self.doc}"
+        )
+
+
+DOC_SECTIONS: tuple[DocSection, ...] = (
+    DocSection(
+        "results-table",
+        "docs/results.md",
+        ("runs/medium",),
+        (
+            "--analyses",
+            "reports",
+            "--min-steps",
+            "300000",
+            "--extractors",
+            "hsfa,naturecnn,customcnn,pca",
+            "--tasks",
+            "StarMazeArm,StarMazeRandom",
+            "--seeds",
+            "0,1,2",
+        ),
+    ),  # fmt: skip
+    DocSection("reliability", "docs/results.md", ("runs/reliability",)),
+    DocSection("starmaze-random", "docs/results.md", ("runs/starmaze_random",)),
+    DocSection("schedule", "docs/results.md", ("runs/schedule",)),
+    DocSection("finetuned", "docs/results.md", ("runs/finetuned",)),
+    DocSection(
+        "online",
+        "docs/results.md",
+        ("runs/medium",),
+        (
+            "--extractors",
+            "hsfa-online,naturecnn-slow,hsfa,naturecnn",
+            "--tasks",
+            "StarMazeArm",
+            "--seeds",
+            "0,1",
+            "--min-steps",
+            "300000",
+        ),
+    ),  # fmt: skip
+    DocSection(
+        "options",
+        "docs/results.md",
+        ("runs/options", "runs/medium"),
+        ("--at-steps", "150000", "--extractors", "hsfa-online,naturecnn-slow"),
+    ),
+    DocSection("entropy", "docs/reliability.md", ("runs/reliability", "runs/reliability_ent0.01")),
+    DocSection("arms", "docs/reliability.md", ("runs/arms/*",)),
+    DocSection("online-seeds", "docs/reliability.md", ("runs/online",)),
+)
