@@ -18,16 +18,21 @@ __all__ = ["DOC_SECTIONS", "DocSection"]
 @dataclass(frozen=True)
 class DocSection:
     """A marked section of ``doc`` (``<!-- name:start -->`` .. ``<!-- name:end -->``) written
-    by ``experiments.report`` from the runs under ``runs`` (shell patterns) with ``options``."""
+    by ``experiments.report`` from the runs under ``runs`` (shell patterns) or, for a section
+    of read-outs alone, the ``experiments.analyze`` outputs under ``analyses``, with
+    ``options``."""
 
     name: str
     doc: str
-    runs: tuple[str, ...]
+    runs: tuple[str, ...] = ()
     options: tuple[str, ...] = ()
+    analyses: str | None = None
 
     def run_folders(self, root: Path = Path()) -> list[Path] | None:
-        """The run folders under ``root``, or None if a pattern matches none (the records are
-        not in this checkout)."""
+        """The run folders under ``root``, or None if a pattern (or the analyses folder)
+        matches nothing: the records are not in this checkout."""
+        if self.analyses is not None and not (root / self.analyses).is_dir():
+            return None
         folders = []
         for pattern in self.runs:
             found = sorted(glob.glob(str(root / pattern)))
@@ -40,18 +45,22 @@ class DocSection:
         """``experiments.report``'s arguments; ValueError if the records are missing."""
         folders = self.run_folders(root)
         if folders is None:
-            raise ValueError(f"the {self.name} section's runs ({', '.join(self.runs)}) are missing")
-        section = [] if self.name == "results-table" else ["--section", self.name]
-        return [*map(str, folders), *section, *self.options, "--out", str(root / self.doc)]
+            missing = ", ".join([*self.runs, *filter(None, [self.analyses])])
+            raise ValueError(f"the {self.name} section's records ({missing}) are missing")
+        analyses = None if self.analyses is None else str(root / self.analyses)
+        return [*map(str, folders), *self._flags(analyses), "--out", str(root / self.doc)]
 
     @property
     def command(self) -> str:
         """The command line that writes the section, as the docs quote it."""
-        section = "" if self.name == "results-table" else f" --section {self.name}"
-        options = f" {shlex.join(self.options)}" if self.options else ""
-        return (
-            f"python -m experiments.report {' '.join(self.runs)}{section}{options} --out {self.doc}"
-        )
+        words = [*self.runs, *map(shlex.quote, self._flags(self.analyses)), "--out", self.doc]
+        return "python -m experiments.report " + " ".join(words)
+
+    def _flags(self, analyses: str | None) -> list[str]:
+        if not self.runs:
+            return ["--analyses", analyses, "--analyses-section", self.name, *self.options]
+        section = [] if self.name == "results-table" else ["--section", self.name]
+        return [*section, *self.options]
 
 
 DOC_SECTIONS: tuple[DocSection, ...] = (
@@ -100,4 +109,10 @@ DOC_SECTIONS: tuple[DocSection, ...] = (
     DocSection("entropy", "docs/reliability.md", ("runs/reliability", "runs/reliability_ent0.01")),
     DocSection("arms", "docs/reliability.md", ("runs/arms/*",)),
     DocSection("online-seeds", "docs/reliability.md", ("runs/online",)),
+    DocSection(
+        "representations",
+        "docs/analysis.md",
+        options=("--img-dir", "docs/img"),
+        analyses="reports/finetune",
+    ),
 )
