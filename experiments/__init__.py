@@ -3,6 +3,6 @@
 import sys
 
 if sys.argv[:1] == ["-m"]:  # python -m experiments.<command>, while its module is found
-    from experiments.interrupts import install
+    from experiments.cli.interrupts import install
 
     install()  # before the command's heavy imports

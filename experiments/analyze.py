@@ -16,7 +16,8 @@ Writes into ``--out``: ``feature_maps.png`` (the first 6 features over the layou
 view), ``heading_maps.png`` (one feature split into 6 heading sectors), ``heading.png`` (true
 against reconstructed heading), ``delta_values.png``, ``features.npz`` (the features with
 positions and headings) and ``summary.json``. Heading and position are read out by regressions
-fitted on the first half of the test set and scored on the second (:mod:`experiments.decoding`).
+fitted on the first half of the test set and scored on the second
+(:mod:`experiments.analysis.decoding`).
 For an hSFA, ``--per-layer`` also reads heading from every layer's output (``heading_by_layer``
 in the summary), which shows where in the hierarchy heading information is lost.
 """
@@ -36,8 +37,7 @@ from torch import Tensor
 from tqdm.auto import tqdm
 
 from envs.dataset import RandomWalk, read_dataset
-from experiments import figures
-from experiments.decoding import (
+from experiments.analysis.decoding import (
     FIT_FRACTION,
     KNN_NEIGHBORS,
     HeadingReconstruction,
@@ -46,18 +46,19 @@ from experiments.decoding import (
     reconstruct_heading,
     split_index,
 )
-from experiments.features import (
+from experiments.analysis.features import (
     Extract,
     agent_features_extractor,
     compute_features,
     fitted_model,
     reduce_by_pca,
 )
-from experiments.interrupts import run_command
-from experiments.options import non_negative_int, output_folder, positive_int, torch_device
-from experiments.records import AnalysisSummary
+from experiments.cli.interrupts import run_command
+from experiments.cli.options import non_negative_int, output_folder, positive_int, torch_device
 from experiments.registry import EXTRACTORS, FITTED, layout_of
-from experiments.runs import RunFiles, analysis_summary, atomic_folder, writing
+from experiments.reporting import figures
+from experiments.reporting.records import AnalysisSummary
+from experiments.runs.files import RunFiles, analysis_summary, atomic_folder, writing
 from torch_sfa import HSFA, delta_values, whitened_slowness
 
 __all__ = ["analyze", "heading_by_layer", "main"]

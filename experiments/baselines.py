@@ -12,7 +12,7 @@ import argparse
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from experiments.interrupts import run_command
+from experiments.cli.interrupts import run_command
 from experiments.registry import PAPER_TABLE, TASKS
 
 if TYPE_CHECKING:  # importing envs opens an OpenGL context

@@ -1,4 +1,4 @@
-"""Evaluation time: SB3's evaluate_policy in one environment against experiments.episodes.
+"""Evaluation time: SB3's evaluate_policy in one environment against experiments.runs.episodes.
 
     python -m experiments.bench_eval runs/StarMazeArm_hsfa_s0 --episodes 100
 
@@ -25,13 +25,13 @@ import numpy as np
 import torch
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from experiments.episodes import evaluate, random_baseline
-from experiments.interrupts import run_command
-from experiments.machine import cpu_model
-from experiments.options import positive_int
+from experiments.cli.interrupts import run_command
+from experiments.cli.machine import cpu_model
+from experiments.cli.options import positive_int
 from experiments.registry import TASKS, run_name
-from experiments.runs import load_agent, resolve_agent
-from experiments.vec_env import make_env
+from experiments.runs.episodes import evaluate, random_baseline
+from experiments.runs.files import load_agent, resolve_agent
+from experiments.runs.vec_env import make_env
 
 __all__ = ["main"]
 

@@ -29,8 +29,8 @@ import numpy as np
 import torch
 
 from envs.dataset import read_dataset
-from experiments.interrupts import run_command
-from experiments.machine import cpu_model
+from experiments.cli.interrupts import run_command
+from experiments.cli.machine import cpu_model
 from experiments.registry import PAPER_FRAMES
 from torch_sfa import HSFA, delta_values
 

@@ -33,11 +33,11 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents import RECIPES, Rollout, make_ppo
 from envs.walk import collect
-from experiments.interrupts import run_command
-from experiments.machine import cpu_model
-from experiments.options import torch_device
+from experiments.cli.interrupts import run_command
+from experiments.cli.machine import cpu_model
+from experiments.cli.options import torch_device
 from experiments.registry import TASKS, default_model_path
-from experiments.vec_env import make_env
+from experiments.runs.vec_env import make_env
 
 __all__ = ["SETUPS", "main"]
 

@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from experiments.diagnosis import clip_share, play, training_summary, visited_cells
-from experiments.interrupts import run_command
-from experiments.options import non_negative_int, output_file, random_seed
+from experiments.analysis.diagnosis import clip_share, play, training_summary, visited_cells
+from experiments.cli.interrupts import run_command
+from experiments.cli.options import non_negative_int, output_file, random_seed
 from experiments.registry import TASKS, layout_of, short_name
-from experiments.runs import RunFiles, load_agent
+from experiments.runs.files import RunFiles, load_agent
 
 __all__ = ["build_parser", "main"]
 
@@ -175,7 +175,7 @@ def _advice(run: RunFiles, verdict: str) -> str:
 
 
 def _plot(curve: dict[str, Any], playback: Any, env_id: str, path: Path) -> None:
-    from experiments.figures import plot_diagnosis
+    from experiments.reporting.figures import plot_diagnosis
 
     plot_diagnosis(curve, playback, env_id, path)
 

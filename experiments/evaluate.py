@@ -10,7 +10,7 @@ features. The agent samples its actions as in training (the paper's numbers are
 training-time episode lengths); --deterministic takes the most likely action instead.
 
 Episode i is reset with seed --seed + i and samples its actions from a generator of the same
-seed, whichever of the --n-envs environments plays it (experiments.episodes), so the lengths
+seed, whichever of the --n-envs environments plays it (experiments.runs.episodes), so the lengths
 do not depend on --n-envs, and both policies play the same start states. The random policy's
 lengths for an environment and seeds never change: they are kept in --random-cache and read
 back.
@@ -25,12 +25,13 @@ from typing import Any
 
 from agents import HPARAM_METRICS
 from envs.base import ACTION_NAMES
-from experiments.episodes import evaluate, random_baseline
-from experiments.interrupts import run_command
-from experiments.options import non_negative_int, positive_int, random_seed, torch_device
-from experiments.records import Evaluation, PolicyEpisodes
+from experiments.cli.interrupts import run_command
+from experiments.cli.options import non_negative_int, positive_int, random_seed, torch_device
 from experiments.registry import PAPER_TABLE, TASKS, recipe, short_name
-from experiments.runs import (
+from experiments.reporting.records import Evaluation, PolicyEpisodes
+from experiments.reporting.video import FORMATS, check_video_format, record_episodes, write_video
+from experiments.runs.episodes import evaluate, random_baseline
+from experiments.runs.files import (
     EPISODE_SCHEME,
     Claim,
     ClaimedError,
@@ -39,8 +40,7 @@ from experiments.runs import (
     load_agent,
     resolve_agent,
 )
-from experiments.vec_env import task_ids
-from experiments.video import FORMATS, check_video_format, record_episodes, write_video
+from experiments.runs.vec_env import task_ids
 
 __all__ = ["RANDOM_CACHE", "main"]
 

@@ -28,8 +28,8 @@ from pathlib import Path
 import torch
 
 from envs.dataset import read_dataset, valid_turn_weight
-from experiments.interrupts import run_command
-from experiments.options import (
+from experiments.cli.interrupts import run_command
+from experiments.cli.options import (
     non_negative_int,
     output_file,
     positive_float,
@@ -38,7 +38,7 @@ from experiments.options import (
     resolve_device,
     torch_device,
 )
-from experiments.runs import writing
+from experiments.runs.files import writing
 from torch_sfa import HSFA
 from torch_sfa.finetune import check_split, held_out_start
 

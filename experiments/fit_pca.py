@@ -12,9 +12,9 @@ from pathlib import Path
 
 from agents import ImagePCA
 from envs.dataset import read_dataset
-from experiments.interrupts import run_command
-from experiments.options import output_file, positive_int, resolve_device, torch_device
-from experiments.runs import writing
+from experiments.cli.interrupts import run_command
+from experiments.cli.options import output_file, positive_int, resolve_device, torch_device
+from experiments.runs.files import writing
 
 __all__ = ["main"]
 

@@ -35,10 +35,10 @@ import numpy as np
 import torch
 
 from envs.dataset import read_dataset, valid_turn_weight
-from experiments.decoding import KNN_NEIGHBORS, decode_position, reconstruct_heading
-from experiments.features import compute_features
-from experiments.interrupts import run_command
-from experiments.options import (
+from experiments.analysis.decoding import KNN_NEIGHBORS, decode_position, reconstruct_heading
+from experiments.analysis.features import compute_features
+from experiments.cli.interrupts import run_command
+from experiments.cli.options import (
     non_negative_float,
     non_negative_int,
     output_file,

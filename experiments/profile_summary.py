@@ -17,7 +17,7 @@ from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
-from experiments.interrupts import run_command
+from experiments.cli.interrupts import run_command
 
 __all__ = ["ACTIVITIES", "activity_shares", "main"]
 

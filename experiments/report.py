@@ -35,25 +35,14 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import tables
-from experiments.figures import plot_curves, seed_band
-from experiments.interrupts import run_command
-from experiments.options import output_file, output_folder
-from experiments.records import AnalysisSummary, Evaluation, StudyRecord
+from experiments.cli.interrupts import run_command
+from experiments.cli.options import output_file, output_folder
 from experiments.registry import EXTRACTORS, TASKS
-from experiments.runs import (
-    TAG,
-    Run,
-    RunFiles,
-    analysis_summary,
-    claim_run,
-    find_runs,
-    read_scalars,
-    writing,
-)
-from experiments.sections import DOC_SECTIONS
-from experiments.seed_statistics import aggregate_figure, runs_csv
-from experiments.tables import (
+from experiments.reporting import tables
+from experiments.reporting.figures import plot_curves, seed_band
+from experiments.reporting.records import AnalysisSummary, Evaluation, StudyRecord
+from experiments.reporting.seed_statistics import aggregate_figure, runs_csv
+from experiments.reporting.tables import (
     PAPER_SECTION,
     Analysis,
     RunFacts,
@@ -65,6 +54,17 @@ from experiments.tables import (
     seeds_note,
     statistics_lines,
 )
+from experiments.runs.files import (
+    TAG,
+    Run,
+    RunFiles,
+    analysis_summary,
+    claim_run,
+    find_runs,
+    read_scalars,
+    writing,
+)
+from experiments.sections import DOC_SECTIONS
 from torch_sfa.io import atomic_path
 
 __all__ = [
@@ -112,7 +112,7 @@ def run_facts(run: Run) -> RunFacts:
 
 
 def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) -> list[str]:
-    """:func:`experiments.tables.runs_table` of ``runs``, with what their folders hold."""
+    """:func:`experiments.reporting.tables.runs_table` of ``runs``, with what their folders hold."""
     return tables.runs_table(runs, {r.path: run_facts(r) for r in runs}, tag, evaluations)
 
 
@@ -211,6 +211,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="name of the marked section the --analyses tables replace (default representations)",
     )
     parser.add_argument("--tag", default=TAG, help=f"scalar to report (default {TAG})")
+    _add_selection(parser)
+    parser.add_argument(
+        "--all",
+        action="store_true",
+        help="rewrite the docs' generated sections (experiments.sections; with --section, that "
+        "one) from the records they are made of; run it in the project's root (make results)",
+    )
+    parser.add_argument(
+        "--section",
+        default=None,
+        help="name of the marked section of --out that the table replaces (default "
+        "results-table); another name keeps a second study's table, and its plots "
+        "(img/<section>_curves_<env>.png), beside the first",
+    )
+    return parser
+
+
+def _add_selection(parser: argparse.ArgumentParser) -> None:
+    """The options that choose which runs (and which part of their curves) are tabled."""
     parser.add_argument(
         "--min-steps",
         type=int,
@@ -254,20 +273,6 @@ def build_parser() -> argparse.ArgumentParser:
         "after it, the update that reached it (runs that have not are left out and listed); "
         "evaluations are of the final agents",
     )
-    parser.add_argument(
-        "--all",
-        action="store_true",
-        help="rewrite the docs' generated sections (experiments.sections; with --section, that "
-        "one) from the records they are made of; run it in the project's root (make results)",
-    )
-    parser.add_argument(
-        "--section",
-        default=None,
-        help="name of the marked section of --out that the table replaces (default "
-        "results-table); another name keeps a second study's table, and its plots "
-        "(img/<section>_curves_<env>.png), beside the first",
-    )
-    return parser
 
 
 def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:

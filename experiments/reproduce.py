@@ -4,12 +4,12 @@
     python -m experiments.reproduce --scale medium                 # run it on this machine
     python -m experiments.reproduce --scale paper --address HEAD:6379   # on a Ray cluster
 
-Runs the study's steps (:mod:`experiments.study`) as a graph of Ray tasks: data -> fits ->
+Runs the study's steps (:mod:`experiments.study.plan`) as a graph of Ray tasks: data -> fits ->
 analyses, fits -> PPO training -> evaluation -> report. Each task declares the CPUs it keeps
 busy, its torch threads, and a GPU where the cluster has one and the step gains from it.
 Without ``--address`` a local Ray uses this machine's cores; ``--address`` joins a running
 cluster (the nodes need the project installed and the study's folders on a shared file
-system; see :mod:`experiments.executor`).
+system; see :mod:`experiments.study.executor`).
 
 A step whose output exists is skipped, training resumes from its checkpoint, and a failed
 step (its log and the command to rerun it are printed) stops only the steps that need it, so
@@ -29,7 +29,7 @@ matching steps and what they need). Scales:
 smoke and small keep their data, models, runs and report under ``smoke/`` and ``small/``
 subfolders; medium and paper share ``data/`` and ``models/`` (``make starmaze`` uses them
 too) and write their table into docs/results.md. Time estimates come from rates measured on
-the project machine (2 cores, no GPU): experiments/rates.json, which ``--dry-run`` names.
+the project machine (2 cores, no GPU): experiments/study/rates.json, which ``--dry-run`` names.
 """
 
 from __future__ import annotations
@@ -42,18 +42,18 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from experiments.executor import (
+from experiments.cli.interrupts import run_command
+from experiments.cli.options import positive_int
+from experiments.registry import EXTRACTORS
+from experiments.runs.files import Claim, ClaimedError
+from experiments.study.executor import (
     ClusterUnreachableError,
     StepResult,
     StudyLog,
     check_address,
     execute,
 )
-from experiments.interrupts import run_command
-from experiments.options import positive_int
-from experiments.registry import EXTRACTORS
-from experiments.runs import Claim, ClaimedError
-from experiments.study import SCALES, describe, plan, select
+from experiments.study.plan import SCALES, describe, plan, select
 
 __all__ = ["build_parser", "main"]
 

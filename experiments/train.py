@@ -32,7 +32,7 @@ steps in this process, with SB3's normalisation and 0.01. A run directory holds
 frames after the steps of --refit-at (agents.OnlineHSFAVecEnv); --extractor naturecnn-slow
 trains NatureCNN with PPO plus --slowness-coef x a slowness loss (agents.SlownessPPO).
 
-The command line of :func:`experiments.training.train` (a script passes the same settings
+The command line of :func:`experiments.runs.training.train` (a script passes the same settings
 as a ``TrainConfig``). --resume continues a run from its checkpoint: the step count and the
 TensorBoard curves go on where the checkpoint left them. Ctrl-C or SIGTERM stops a run after
 the environment step under way and checkpoints it there (a second one stops at once); a
@@ -60,8 +60,8 @@ from agents import (
     RECIPES,
     Rollout,
 )
-from experiments.interrupts import run_command
-from experiments.options import (
+from experiments.cli.interrupts import run_command
+from experiments.cli.options import (
     non_negative_float,
     non_negative_int,
     output_folder,
@@ -71,9 +71,9 @@ from experiments.options import (
     torch_device,
 )
 from experiments.registry import EXTRACTORS, TASKS, recipe
-from experiments.runs import RunFiles
-from experiments.training import TrainConfig, TrainingError, TrainingStopped, train
-from experiments.vec_env import VEC_ENVS
+from experiments.runs.files import RunFiles
+from experiments.runs.training import TrainConfig, TrainingError, TrainingStopped, train
+from experiments.runs.vec_env import VEC_ENVS
 
 __all__ = ["main"]
 

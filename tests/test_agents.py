@@ -20,8 +20,9 @@ from agents import (
     PCAExtractor,
     make_ppo,
 )
-from experiments import evaluate, train, training, vec_env
-from experiments.runs import claim_run, read_scalars
+from experiments import evaluate, train
+from experiments.runs import training, vec_env
+from experiments.runs.files import claim_run, read_scalars
 from torch_sfa import HSFA, LayerConfig
 from torch_sfa.io import file_sha256
 

@@ -11,16 +11,16 @@ import torch
 
 from envs.dataset import RandomWalk, read_dataset
 from experiments import analyze as analysis
-from experiments.decoding import (
+from experiments.analysis.decoding import (
     angular_error_deg,
     decode_position,
     heading_feature_r2,
     reconstruct_heading,
     split_index,
 )
-from experiments.features import agent_features_extractor, compute_features, reduce_by_pca
-from experiments.figures import TopView, heading_sectors
+from experiments.analysis.features import agent_features_extractor, compute_features, reduce_by_pca
 from experiments.registry import layout_of
+from experiments.reporting.figures import TopView, heading_sectors
 
 
 def _walk(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -13,8 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from experiments import commands, reproduce, study
+from experiments import reproduce
 from experiments.registry import EXTRACTORS, FITTED
+from experiments.study import commands
+from experiments.study import plan as study
 
 _PARSERS: dict[str, argparse.ArgumentParser] = {}
 
@@ -116,7 +118,7 @@ def test_every_step_of_every_scale_parses_and_planning_reads_no_results(
 
 
 def test_the_rates_name_their_machine_and_the_dry_run_names_both(capsys, tmp_path, monkeypatch):
-    measured = json.loads(resources.files("experiments").joinpath("rates.json").read_text())
+    measured = json.loads(resources.files("experiments.study").joinpath("rates.json").read_text())
     assert {"machine", "cpu", "measured", "command", "rates"} <= set(measured)
     assert study.RATES == measured["rates"] and all(r > 0 for r in study.RATES.values())
     assert set(measured["notes"]) <= set(study.RATES)  # notes only of rates it has
@@ -125,6 +127,6 @@ def test_the_rates_name_their_machine_and_the_dry_run_names_both(capsys, tmp_pat
     reproduce.main(["--scale", "smoke", "--dry-run"])
     header = capsys.readouterr().out.splitlines()[1]
     assert header.endswith(
-        f"estimates from experiments/rates.json (measured on {measured['machine']}, "
+        f"estimates from experiments/study/rates.json (measured on {measured['machine']}, "
         f"{measured['measured']}):"
     )

@@ -16,8 +16,8 @@ from envs.walk import collect
 from experiments import diagnose, report, train
 from experiments.evaluate import run_verdict
 from experiments.registry import TASKS
-from experiments.runs import RunFiles, find_runs, variant_label
-from experiments.vec_env import make_env
+from experiments.runs.files import RunFiles, find_runs, variant_label
+from experiments.runs.vec_env import make_env
 
 ENV = "MiniWorld-StarMazeArm-v0"
 

@@ -1,4 +1,4 @@
-"""experiments.episodes: evaluation episodes seeded by their index, played N at a time."""
+"""experiments.runs.episodes: evaluation episodes seeded by their index, played N at a time."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 from stable_baselines3 import PPO
 
 from envs.baselines import random_episode_lengths
-from experiments import episodes
-from experiments.episodes import episode_env, play_episodes, random_baseline
+from experiments.runs import episodes
+from experiments.runs.episodes import episode_env, play_episodes, random_baseline
 
 ENV = "MiniWorld-StarMazeArm-v0"
 

@@ -363,7 +363,7 @@ def test_killing_a_collection_leaves_no_worker_and_no_scratch(tmp_path):
 
 def test_a_second_writer_of_a_run_or_model_is_refused_at_once(tmp_path, capsys):
     from experiments import fit_hsfa, fit_pca, train
-    from experiments.runs import claim_file, claim_run
+    from experiments.runs.files import claim_file, claim_run
 
     run = tmp_path / "runs" / "StarMazeArm_naturecnn_s0"
     with claim_run(run):  # as a training of this folder holds it

@@ -43,3 +43,11 @@ def test_the_import_check_sees_lazy_imports(tmp_path):
     module = tmp_path / "m.py"
     module.write_text("def f():\n    from experiments.evaluate import main\n")
     assert "experiments.evaluate" in imported(module)
+
+
+def test_the_libraries_under_experiments_import_no_command():
+    commands = set(command_modules())
+    libraries = [p for p in (ROOT / "experiments").glob("*/*.py") if p.parent.name != "zoo"]
+    assert {p.parent.name for p in libraries} >= {"runs", "study", "reporting", "analysis", "cli"}
+    crossed = {p.relative_to(ROOT).as_posix(): sorted(imported(p) & commands) for p in libraries}
+    assert {path: found for path, found in crossed.items() if found} == {}

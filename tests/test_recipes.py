@@ -18,7 +18,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 import agents
 from agents import Options, Recipe, make_ppo
 from experiments import evaluate, registry, train
-from experiments.runs import variant_label
+from experiments.runs.files import variant_label
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -178,7 +178,7 @@ def test_fitted_recipes_fit_and_apply_their_model():
 def test_a_training_config_out_of_range_is_refused_before_anything_is_written(
     tmp_path, change, says
 ):
-    from experiments.training import TrainConfig, TrainingError, train
+    from experiments.runs.training import TrainConfig, TrainingError, train
 
     config = TrainConfig(extractor="naturecnn", steps=256, run_dir=str(tmp_path / "r"))
     with pytest.raises(TrainingError, match=re.escape(says)):

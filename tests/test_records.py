@@ -1,4 +1,4 @@
-"""The typed records (experiments.records) read every version kept in the repository."""
+"""The typed records (experiments.reporting.records) read every version kept in the repository."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from experiments.records import AnalysisSummary, Evaluation, StudyRecord
-from experiments.runs import SEQUENTIAL_SCHEME
+from experiments.reporting.records import AnalysisSummary, Evaluation, StudyRecord
+from experiments.runs.files import SEQUENTIAL_SCHEME
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -12,7 +12,7 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from experiments import report
-from experiments.runs import Run, RunFiles, claim_run, find_runs, variant_label
+from experiments.runs.files import Run, RunFiles, claim_run, find_runs, variant_label
 
 # final mean episode lengths per (env, extractor), one per seed, chosen to give known cells
 FINALS = {

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from torch.utils.tensorboard import SummaryWriter
 
-from experiments import executor, reproduce, study
+from experiments import reproduce
 from experiments.registry import (
     EXTRACTORS,
     FITTED,
@@ -27,7 +27,9 @@ from experiments.registry import (
     parse_run_name,
     run_name,
 )
-from experiments.runs import Claim, ClaimedError, RunFiles, read_scalars
+from experiments.runs.files import Claim, ClaimedError, RunFiles, read_scalars
+from experiments.study import executor
+from experiments.study import plan as study
 
 
 @pytest.fixture(scope="module")
@@ -384,7 +386,7 @@ def test_registry_opens_no_gl_context_and_names_what_agents_build():
     import agents
 
     code = (
-        "import sys, experiments.registry, experiments.study; "
+        "import sys, experiments.registry, experiments.study.plan; "
         "print(sorted(m for m in ('torch', 'pyglet', 'miniworld', 'stable_baselines3', 'ray') "
         "if m in sys.modules))"
     )
@@ -401,7 +403,7 @@ def test_registry_opens_no_gl_context_and_names_what_agents_build():
 
 def test_the_light_modules_copies_of_the_rollout_match_agents():
     from agents import PAPER_PPO_KWARGS, Rollout
-    from experiments.runs import DEFAULT_ROLLOUT, rollout_label
+    from experiments.runs.files import DEFAULT_ROLLOUT, rollout_label
 
     def settings(rollout: Rollout) -> dict:
         return {"n_envs": rollout.n_envs, "ppo": {**PAPER_PPO_KWARGS, "n_steps": rollout.n_steps}}

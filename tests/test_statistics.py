@@ -1,11 +1,11 @@
-"""experiments.statistics: rliable's few-seed statistics, in numpy."""
+"""experiments.reporting.statistics: rliable's few-seed statistics, in numpy."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from experiments import statistics as st
+from experiments.reporting import statistics as st
 
 
 def test_iqm_is_the_mean_of_the_middle_half():

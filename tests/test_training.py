@@ -30,9 +30,10 @@ from agents import (
     make_ppo,
     pixel_agent,
 )
-from experiments import bench_eval, bench_ppo, profile_summary, train, vec_env
-from experiments.machine import cpu_model
-from experiments.runs import RunFiles
+from experiments import bench_eval, bench_ppo, profile_summary, train
+from experiments.cli.machine import cpu_model
+from experiments.runs import vec_env
+from experiments.runs.files import RunFiles
 
 ENV = "MiniWorld-StarMazeArm-v0"
 REPO = Path(__file__).resolve().parents[1]

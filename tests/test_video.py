@@ -1,4 +1,4 @@
-"""experiments.video: episode videos of the evaluation's episodes."""
+"""experiments.reporting.video: episode videos of the evaluation's episodes."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 from PIL import Image
 from stable_baselines3 import PPO
 
-from experiments import video
-from experiments.episodes import episode_env, play_episodes
+from experiments.reporting import video
+from experiments.runs.episodes import episode_env, play_episodes
 
 ENV = "MiniWorld-StarMazeArm-v0"
 

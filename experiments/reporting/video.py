@@ -3,7 +3,7 @@
     frames = record_episodes(agent, "MiniWorld-StarMazeArm-v0", seeds=[1000])
     write_video(frames, "episode.gif")
 
-The episodes are those of :mod:`experiments.episodes` for the same seeds (the same start
+The episodes are those of :mod:`experiments.runs.episodes` for the same seeds (the same start
 states and action draws), played in this process. Each frame shows the agent's 60 x 80 view,
 enlarged, and the layout from above with the path so far, the agent as a triangle along its
 heading and the step count. GIF and WebP are written by Pillow; MP4 needs ``imageio`` with
@@ -21,7 +21,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 from stable_baselines3.common.vec_env import VecEnv
 
-from experiments.episodes import episode_env, play_episodes
+from experiments.runs.episodes import episode_env, play_episodes
 from torch_sfa.io import atomic_path
 
 __all__ = ["FORMATS", "EpisodeRecorder", "check_video_format", "record_episodes", "write_video"]
@@ -110,7 +110,7 @@ def record_episodes(
     max_steps: int = 500,
 ) -> list[Image.Image]:
     """The video frames of the episodes of ``seeds``, played one after another in this
-    process (``wrap``: as in :func:`experiments.episodes.episode_env`)."""
+    process (``wrap``: as in :func:`experiments.runs.episodes.episode_env`)."""
     record = lambda env: EpisodeRecorder(env, len(seeds), max_steps)  # noqa: E731
     env = episode_env(env_id, seeds, n_envs=1, workers=0, wrap=wrap, wrap_task=record)
     try:

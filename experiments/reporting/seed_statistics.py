@@ -1,5 +1,5 @@
-"""The report's statistics over seeds (:mod:`experiments.statistics`), as markdown, a figure
-and a CSV file.
+"""The report's statistics over seeds (:mod:`experiments.reporting.statistics`), as markdown,
+a figure and a CSV file.
 
 Every function takes the final training lengths grouped by cell, ``{(task, agent): (n,)}``,
 with the agent as the report names it (``"hsfa"``, ``"pca"``, ``"hsfa, paper-exact"``, ...).
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.registry import PAPER_TABLE
-from experiments.statistics import (
+from experiments.reporting.statistics import (
     improvement_ci,
     iqm,
     normalised_score,

@@ -6,8 +6,9 @@
 
 A step is one command line (``python -m ...``) with the file that marks it done, the CPUs it
 uses, its torch threads, whether a GPU speeds it up, and its expected duration on the project
-machine from :data:`RATES` (experiments/rates.json). Each command line comes from
-:mod:`experiments.commands`. :mod:`experiments.executor` runs the graph; this module only plans.
+machine from :data:`RATES` (experiments/study/rates.json). Each command line comes from
+:mod:`experiments.study.commands`. :mod:`experiments.study.executor` runs the graph; this module
+only plans.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ from functools import partial
 from importlib import resources
 from pathlib import Path
 
-from experiments import commands
 from experiments.registry import (
     DATASET_FREE,
     EXTRACTORS,
@@ -33,6 +33,7 @@ from experiments.registry import (
     TASKS,
     run_name,
 )
+from experiments.study import commands
 
 __all__ = [
     "RATES",
@@ -53,8 +54,8 @@ __all__ = [
 #: the study's throughput per second ("ppo_hsfa": environment steps of experiments.train,
 #: "fit_pca": frames of experiments.fit_pca, ...), measured on one machine: the file names it,
 #: when and how, and what each rate counts
-RATES_FILE = "experiments/rates.json"  # as the package holds it
-_MEASURED = json.loads(resources.files("experiments").joinpath("rates.json").read_text())
+RATES_FILE = "experiments/study/rates.json"  # as the package holds it
+_MEASURED = json.loads(resources.files("experiments.study").joinpath("rates.json").read_text())
 RATES: dict[str, float] = {name: float(rate) for name, rate in _MEASURED["rates"].items()}
 #: where :data:`RATES` were measured, and when
 RATES_MACHINE = f"{_MEASURED['machine']}, {_MEASURED['measured']}"
@@ -266,7 +267,7 @@ def expected_length(task: str, extractor: str) -> float:
 
 def _trained(run: Path, n_steps: int) -> bool:
     """Whether the agent of ``run`` was trained for ``n_steps`` (a shorter run is continued)."""
-    from experiments.runs import RunFiles
+    from experiments.runs.files import RunFiles
 
     return RunFiles(run).trained_steps() >= n_steps
 
@@ -277,7 +278,7 @@ def _best_run(runs_root: Path, task: str, extractor: str, seeds: Sequence[int]) 
     Runs too short to have finished an episode have no such length; then the first seed's run
     is taken if it holds a model.
     """
-    from experiments.runs import RunFiles, find_runs
+    from experiments.runs.files import RunFiles, find_runs
 
     runs, _ = find_runs(runs_root)
     own = {run_name(task, extractor, seed) for seed in seeds}  # the study's runs, by name
@@ -297,7 +298,7 @@ def _best_agent_analyses(
 
     Which agent is best is known only once they are trained: each step's arguments are a
     function that finds it when the step starts (planning reads no results)."""
-    from experiments.runs import analysis_summary
+    from experiments.runs.files import analysis_summary
 
     if extractor not in scale.extractors:
         return
@@ -391,7 +392,7 @@ def _fit_steps(scale: Scale) -> Iterator[Step]:
 
 def _analysis_steps(scale: Scale) -> Iterator[Step]:
     """The representation analysis of each fitted model on its layout's test set."""
-    from experiments.runs import analysis_summary  # imports torch: not at import time
+    from experiments.runs.files import analysis_summary  # imports torch: not at import time
 
     for layout in scale.layouts:
         for extractor in (e for e in FITTED if e in scale.extractors):
@@ -416,7 +417,7 @@ def _analysis_steps(scale: Scale) -> Iterator[Step]:
 
 def _training_steps(scale: Scale) -> Iterator[Step]:
     """Each run's training and its evaluation."""
-    from experiments.runs import RunFiles  # imports torch: not at import time
+    from experiments.runs.files import RunFiles  # imports torch: not at import time
 
     # seeds outermost: a study stopped part-way has every (task, extractor) cell at least once
     for task_name in scale.tasks:
@@ -458,7 +459,7 @@ def _training_steps(scale: Scale) -> Iterator[Step]:
 
 def _evaluation_step(scale: Scale, task: str, extractor: str, seed: int, train_key: str) -> Step:
     """The evaluation of the agent that ``train_key`` trains."""
-    from experiments.runs import RunFiles  # imports torch: not at import time
+    from experiments.runs.files import RunFiles  # imports torch: not at import time
 
     files = RunFiles(scale.runs / run_name(task, extractor, seed))
     return Step(

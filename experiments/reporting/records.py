@@ -9,7 +9,7 @@ Each type is the one its writer writes with (``write``: atomic, through
 these files by raw keys. They live here, not in their writers, because the writers
 (``experiments.evaluate``, ``experiments.analyze``) and the main reader
 (``experiments.report``) are commands, and no command imports another
-(tests/test_imports.py); the study record's writer, :class:`experiments.executor.StudyLog`,
+(tests/test_imports.py); the study record's writer, :class:`experiments.study.executor.StudyLog`,
 is a library module but shares the rule to keep the three together.
 
 ``read`` accepts every version of a record that was ever written (tests/test_records.py
@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
-from experiments.runs import SEQUENTIAL_SCHEME
+from experiments.runs.files import SEQUENTIAL_SCHEME
 from torch_sfa.io import atomic_path
 
 __all__ = [
@@ -289,12 +289,12 @@ class AnalysisSummary:
         _write_json(path, self.to_dict(), indent=2)
 
 
-# ---- study-<scale>.json: experiments.reproduce (experiments.executor.StudyLog) -----------
+# ---- study-<scale>.json: experiments.reproduce (experiments.study.executor.StudyLog) -----------
 
 
 @dataclass(kw_only=True)
 class Session:
-    """One call of ``experiments.executor.execute``: its start, CPUs, nodes, wall time."""
+    """One call of ``experiments.study.executor.execute``: its start, CPUs, nodes, wall time."""
 
     #: "YYYY-mm-dd HH:MM:SS" (None: not recorded)
     started: str | None = None
@@ -307,7 +307,7 @@ class Session:
 
 @dataclass(kw_only=True)
 class StepOutcome:
-    """How one step of a study ended (experiments.executor.StepResult, as recorded)."""
+    """How one step of a study ended (experiments.study.executor.StepResult, as recorded)."""
 
     status: str
     #: its wall time, the node it ran on, when it finished (None: not recorded)
@@ -321,11 +321,11 @@ class StepOutcome:
 class StudyRecord:
     """study-<scale>.json beside a study's runs: its scale, how each step ended, its sessions.
 
-    Written by ``experiments.executor.StudyLog`` (``python -m experiments.reproduce``) after
+    Written by ``experiments.study.executor.StudyLog`` (``python -m experiments.reproduce``) after
     every step; read by ``experiments.report`` (the note under a study's table).
     """
 
-    #: the experiments.study scale's name (None: not recorded)
+    #: the experiments.study.plan scale's name (None: not recorded)
     scale: str | None = None
     #: how the scale is reduced from the paper's study (None: it is not, or not recorded)
     reduced: str | None = None

@@ -72,7 +72,7 @@ def agent_features_extractor(target: Path, device: str = "cpu") -> tuple[Extract
         ``{"model": zip path, "env": the run's env id or None, "extractor_class": its class,
         "agent_steps": environment steps the agent was trained for}``.
     """
-    from experiments.runs import load_agent, resolve_agent
+    from experiments.runs.files import load_agent, resolve_agent
 
     zip_path, run = resolve_agent(target)
     settings = run.read_settings() if run.settings.is_file() else {}

@@ -24,8 +24,8 @@ from matplotlib.colors import Normalize  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from experiments.registry import PAPER_TABLE  # noqa: E402
-from experiments.runs import Run  # noqa: E402
-from experiments.tables import REFERENCE_ROWS, agent_name, agent_rows, group  # noqa: E402
+from experiments.reporting.tables import REFERENCE_ROWS, agent_name, agent_rows, group  # noqa: E402
+from experiments.runs.files import Run  # noqa: E402
 from torch_sfa.io import atomic_path  # noqa: E402
 
 __all__ = [
@@ -261,8 +261,8 @@ def plot_delta_values(path: str | Path, delta: np.ndarray, title: str) -> None:
 
 def plot_diagnosis(curve: dict, playback, env_id: str, path: str | Path) -> None:
     """A run's training curves (episode length and each kept diagnostic, by step) and, with a
-    :class:`experiments.diagnosis.Playback`, its agent's positions over the layout."""
-    from experiments.diagnosis import CURVES
+    :class:`experiments.analysis.diagnosis.Playback`, its agent's positions over the layout."""
+    from experiments.analysis.diagnosis import CURVES
 
     kept = curve.get("diagnostics", {})
     panels = [("mean episode length", curve["steps"], curve["values"])]

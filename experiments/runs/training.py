@@ -1,6 +1,6 @@
 """Training PPO with a features extractor into a run folder, as a library function.
 
-    from experiments.training import TrainConfig, train
+    from experiments.runs.training import TrainConfig, train
 
     run = train(TrainConfig(extractor="hsfa", steps=300_000, seed=10,
                             options={"precompute_features": True}))
@@ -49,7 +49,7 @@ from agents import (
     signals_held,
 )
 from experiments.registry import TASKS, default_model_path, recipe
-from experiments.runs import (
+from experiments.runs.files import (
     ClaimedError,
     RunFiles,
     claim_run,
@@ -57,7 +57,7 @@ from experiments.runs import (
     load_agent,
     read_scalars,
 )
-from experiments.vec_env import make_env, task_ids
+from experiments.runs.vec_env import make_env, task_ids
 from torch_sfa.io import atomic_path, file_sha256
 
 __all__ = ["TrainConfig", "TrainingError", "TrainingStopped", "train"]
@@ -102,7 +102,7 @@ class TrainConfig:
         steps: total environment steps.
         seed: the run's seed (its environments' seeds are spawned from it).
         rollout: how each update's 128 steps are collected.
-        vec_env: "workers", "subproc" or "dummy" (:mod:`experiments.vec_env`).
+        vec_env: "workers", "subproc" or "dummy" (:mod:`experiments.runs.vec_env`).
         run_dir: the run folder (default runs/<task>_<extractor>_s<seed>).
         checkpoint_every: steps between atomic checkpoints.
         resume: continue the run in ``run_dir`` from its checkpoint.

@@ -63,7 +63,7 @@ TAG = "rollout/ep_len_mean"
 DIAGNOSTIC_POINTS = 500
 #: the rollout of experiments.train's default, 16 environments x 8 steps (agents.Rollout)
 DEFAULT_ROLLOUT = "16x8"
-#: evaluation.json's "scheme": episode i seeded by its index (experiments.episodes); a record
+#: evaluation.json's "scheme": episode i seeded by its index (experiments.runs.episodes); a record
 #: without one was played by SB3's evaluate_policy in one environment, as one seeded stream
 EPISODE_SCHEME = "seeded-episodes"
 SEQUENTIAL_SCHEME = "one environment"

@@ -4,10 +4,10 @@
     text = replace_section(text, "results-table", results_section(runs, ...))
 
 ``python -m experiments.report`` (the command line) finds the runs, reads the records that
-other commands write (:mod:`experiments.records`: evaluations, analysis summaries, study
-records), draws the plots (:mod:`experiments.figures`) and copies the images; the functions
-here turn what it read into markdown lines or sections, and :func:`replace_section` splices a
-section into a document's text.
+other commands write (:mod:`experiments.reporting.records`: evaluations, analysis summaries,
+study records), draws the plots (:mod:`experiments.reporting.figures`) and copies the images;
+the functions here turn what it read into markdown lines or sections, and
+:func:`replace_section` splices a section into a document's text.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.records import AnalysisSummary, Evaluation, StudyRecord
 from experiments.registry import (
     EXTRACTORS,
     LAYOUTS,
@@ -28,9 +27,10 @@ from experiments.registry import (
     extractor_title,
     layout_title,
 )
-from experiments.runs import DEFAULT_ROLLOUT, EPISODE_SCHEME, TAG, Run
-from experiments.seed_statistics import improvement_table, iqm_text
-from experiments.study import SCALES
+from experiments.reporting.records import AnalysisSummary, Evaluation, StudyRecord
+from experiments.reporting.seed_statistics import improvement_table, iqm_text
+from experiments.runs.files import DEFAULT_ROLLOUT, EPISODE_SCHEME, TAG, Run
+from experiments.study.plan import SCALES
 
 __all__ = [
     "Analysis",
@@ -371,7 +371,7 @@ def final_lengths(runs: Sequence[Run]) -> dict[tuple[str, str], np.ndarray]:
 
 
 def csv_rows(runs: Sequence[Run]) -> list[tuple[str, str, int, int, float]]:
-    """The rows of the runs' CSV (experiments.seed_statistics.runs_csv), sorted."""
+    """The rows of the runs' CSV (experiments.reporting.seed_statistics.runs_csv), sorted."""
     return sorted((r.env, r.agent, r.seed, int(r.steps[-1]), float(r.final)) for r in runs)
 
 
@@ -383,8 +383,8 @@ def statistics_lines(runs: Sequence[Run], drawn: Path | None, table: Path, out: 
     lines = [
         "#### Statistics over seeds",
         "",
-        "As rliable computes them (Agarwal et al. 2021; `experiments.statistics`): the IQM in "
-        "each cell above is the mean of the middle half of its seeds' final lengths (with "
+        "As rliable computes them (Agarwal et al. 2021; `experiments.reporting.statistics`): the "
+        "IQM in each cell above is the mean of the middle half of its seeds' final lengths (with "
         "fewer than 4 seeds, their mean), with a 95 % bootstrap interval over seeds (2,000 "
         "resamples); a cell of 3 seeds has a wide one.",
     ]

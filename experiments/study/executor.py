@@ -29,8 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from experiments.records import Session, StepOutcome, StudyRecord
-from experiments.study import Step, duration, makespan
+from experiments.reporting.records import Session, StepOutcome, StudyRecord
+from experiments.study.plan import Step, duration, makespan
 
 __all__ = [
     "ClusterUnreachableError",
@@ -180,8 +180,8 @@ def check_address(address: str, timeout: float = 5.0) -> None:
 
 
 class StudyLog:
-    """Keeps ``study-<scale>.json`` (:class:`experiments.records.StudyRecord`) beside a study's
-    runs: how each step ended and the study's sessions.
+    """Keeps ``study-<scale>.json`` (:class:`experiments.reporting.records.StudyRecord`) beside a
+    study's runs: how each step ended and the study's sessions.
 
     Each call of :func:`execute` is a session (its start, wall time, CPUs); the study's wall
     time is their sum. Written atomically after every step, so a killed study keeps it; an

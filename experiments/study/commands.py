@@ -2,7 +2,8 @@
 
     commands.train(env=task.env_id, extractor="hsfa", steps=300_000, seed=0, run_dir=run)
     # -> ["experiments.train", "--env", ..., "--run-dir", "runs/..."]: the arguments after
-    #    ``python -m``, which :mod:`experiments.study` plans and :mod:`experiments.executor` runs
+    #    ``python -m``, which :mod:`experiments.study.plan` plans and
+    #    :mod:`experiments.study.executor` runs
 
 One function per command the study runs, named after it and taking, keyword-only, the options
 the study passes (and a few obvious ones), each named as the command's parser stores it
