@@ -65,7 +65,7 @@ def _input_shape(space: spaces.Space) -> tuple[int, int, int]:
 @dataclass(frozen=True)
 class OnlineStateFiles:
     """Where :meth:`OnlineHSFAVecEnv.save_state` keeps the online state in a folder (a run
-    folder's :attr:`experiments.runs.RunFiles.online`)."""
+    folder's :attr:`experiments.runs.files.RunFiles.online`)."""
 
     folder: Path
 
