@@ -42,6 +42,7 @@ from experiments.analysis.decoding import (
     KNN_NEIGHBORS,
     HeadingReconstruction,
     decode_position,
+    feature_slowness,
     heading_feature_r2,
     reconstruct_heading,
     split_index,
@@ -59,7 +60,7 @@ from experiments.registry import EXTRACTORS, FITTED, layout_of
 from experiments.reporting import figures
 from experiments.reporting.records import AnalysisSummary
 from experiments.runs.files import RunFiles, analysis_summary, atomic_folder, writing
-from torch_sfa import HSFA, delta_values, whitened_slowness
+from torch_sfa import HSFA
 
 __all__ = ["analyze", "heading_by_layer", "main"]
 
@@ -135,7 +136,7 @@ def analyze(
         heading_feature = int(np.argmax(r2_heading)) + 1
     elif not 1 <= heading_feature <= n_features:
         raise ValueError(f"heading_feature must be in 1..{n_features}, got {heading_feature}")
-    varies, deltas, whitened = _slowness(features, test_set.episode_starts)
+    varies, deltas, whitened = feature_slowness(features, test_set.episode_starts)
     _plot(out, features, test_set, top_view, name, heading_feature, heading, deltas)
     return {
         "frames": len(test_set),
@@ -170,25 +171,6 @@ def analyze(
             "delta_values": "delta_values.png",
         },
     }
-
-
-def _slowness(
-    features: np.ndarray, episode_starts: np.ndarray
-) -> tuple[np.ndarray, Tensor, float | None]:
-    """``(varies, deltas, whitened)`` of (T, F) features: which of the F vary, the delta
-    values (F',) of the F' that do, and their whitened slowness (None when collinear)."""
-    # a trained CNN's dead units are constant: slowness is measured on the features that vary
-    varies = np.ptp(features, axis=0) > 0
-    if not varies.any():
-        raise ValueError(f"all {features.shape[1]} features are constant over the test frames")
-    starts = torch.from_numpy(episode_starts)
-    live = torch.from_numpy(features[:, varies])
-    deltas = delta_values(live, starts)
-    try:
-        whitened: float | None = whitened_slowness(live, starts)
-    except ValueError:  # collinear features: undefined
-        whitened = None
-    return varies, deltas, whitened
 
 
 def _plot(

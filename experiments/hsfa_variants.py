@@ -17,6 +17,15 @@ test set, scored on the second):
 - ``--turn-weight``: learning-rate adaptation for fast rotations, the weight of the frames a
   turn reached (``experiments.fit_hsfa --turn-weight``; 1: none, the paper's fit).
 
+``--finetune`` fits each variant on the first 90 % of its frames instead and then fine-tunes
+it end to end (``HSFA.finetune`` with its defaults; the last 10 % are its held-out part), and
+scores it both ways: the row's ``closed_form`` and ``finetuned`` read-outs, with the time the
+fine-tuning took and the machine. ``experiments.report --variants`` tables such rows:
+
+    python -m experiments.hsfa_variants --train data/wallgap_train.npz \
+        --test data/wallgap_test.npz --frames 5000 10000 20000 --finetune --threads 1 \
+        --out reports/finetune_sizes/wallgap.json
+
 Results are appended to ``--out`` (JSON) as each variant finishes; variants already there are
 skipped, so the command resumes.
 """
@@ -35,17 +44,25 @@ import numpy as np
 import torch
 
 from envs.dataset import read_dataset, valid_turn_weight
-from experiments.analysis.decoding import KNN_NEIGHBORS, decode_position, reconstruct_heading
+from experiments.analysis.decoding import (
+    KNN_NEIGHBORS,
+    decode_position,
+    feature_slowness,
+    reconstruct_heading,
+)
 from experiments.analysis.features import compute_features
 from experiments.cli.interrupts import run_command
+from experiments.cli.machine import cpu_model
 from experiments.cli.options import (
     non_negative_float,
     non_negative_int,
     output_file,
+    positive_float,
     positive_int,
     random_seed,
 )
 from torch_sfa import HSFA, PAPER_FEATURES, delta_values
+from torch_sfa.finetune import held_out_start
 from torch_sfa.io import atomic_path
 
 __all__ = ["fit_variant", "main", "score"]
@@ -75,6 +92,7 @@ def score(
     heading_knn = reconstruct_heading(features, test_set.headings, k=knn_neighbors)
     position = decode_position(features, test_set.positions, k=knn_neighbors)
     deltas = delta_values(torch.from_numpy(features), torch.from_numpy(test_set.episode_starts))
+    _, _, whitened = feature_slowness(features, test_set.episode_starts)
     return {
         "heading_mean_error_deg": heading.mean_error_deg,
         "heading_median_error_deg": heading.median_error_deg,
@@ -83,6 +101,7 @@ def score(
         "position_r2_knn": position.r2_knn,
         "position_mean_error_knn": position.mean_error_knn,
         "test_delta_median": float(deltas.median()),
+        "test_whitened_slowness": whitened,
     }
 
 
@@ -110,6 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--test-frames", type=positive_int, default=None, help="first N test frames"
+    )
+    parser.add_argument(
+        "--finetune",
+        action="store_true",
+        help="fit on the first 90 %% of the frames, fine-tune (HSFA.finetune), score both",
+    )
+    parser.add_argument(
+        "--max-minutes", type=positive_float, default=10.0, help="fine-tuning time at most"
     )
     parser.add_argument("--seed", type=random_seed, default=0)
     parser.add_argument(
@@ -155,43 +182,86 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
             "episodes": episodes,
             "components": components,
             "turn_weight": turn_weight,
+            "finetune": args.finetune,
         }
         defaults = {
             "components": PAPER_FEATURES,
             "turn_weight": 1.0,
+            "finetune": False,
         }  # results written before the option
         if any({k: {**defaults, **r}.get(k) for k in variant} == variant for r in results):
             print(f"done already: {variant}")
             continue
         print(f"fitting {variant}", flush=True)
-        began = time.perf_counter()
-        starts = train.episode_starts[:n] if episodes == "marked" else None
-        weights = None
-        if turn_weight != 1.0:
-            weights = train.turn_weights(turn_weight)[:n]
         try:
-            model = fit_variant(
-                train.observations[:n], starts, noise, components, args.seed, weights
-            )
+            row = {**variant, **_fit_and_score(args, train, test_set, variant)}
         except ValueError as err:
             parser.error(f"{variant}: {err}")
-        fitted = time.perf_counter() - began
-        features = compute_features(model, test_set.observations, desc="test features")
-        row = {**variant, "test": str(args.test), "test_frames": len(test_set)}
-        row.update(score(features, test_set))
-        row["fit_seconds"] = round(fitted, 1)
         results.append(row)
         with atomic_path(args.out) as tmp:
             tmp.write_text(json.dumps(results, indent=2) + "\n")
-        print(
-            f"  heading {row['heading_mean_error_deg']:.1f} deg mean "
-            f"({row['heading_median_error_deg']:.1f} median, kNN "
-            f"{row['heading_knn_mean_error_deg']:.1f}); position R^2 linear "
-            f"{row['position_r2_linear']:.3f}, kNN {row['position_r2_knn']:.3f}; "
-            f"fit {fitted:.0f} s",
-            flush=True,
-        )
+        print(_result_line(row), flush=True)
     return results
+
+
+def _fit_and_score(
+    args: argparse.Namespace, train: Any, test_set: Any, variant: dict[str, Any]
+) -> dict[str, Any]:
+    """A results row's measurements: the variant fitted (and with ``--finetune`` fine-tuned)
+    on the first ``variant["frames"]`` training frames, scored on the test set."""
+    n = variant["frames"]
+    cut = held_out_start(n) if args.finetune else n
+    starts = train.episode_starts[:n] if variant["episodes"] == "marked" else None
+    weights = None
+    if variant["turn_weight"] != 1.0:
+        weights = train.turn_weights(variant["turn_weight"])[:cut]
+    began = time.perf_counter()
+    model = fit_variant(
+        train.observations[:cut],
+        None if starts is None else starts[:cut],
+        variant["noise_std"],
+        variant["components"],
+        args.seed,
+        weights,
+    )
+    row: dict[str, Any] = {"test": str(args.test), "test_frames": len(test_set)}
+    row["fit_seconds"] = round(time.perf_counter() - began, 1)
+    row.update(
+        score(compute_features(model, test_set.observations, desc="test features"), test_set)
+    )
+    if not args.finetune:
+        return row
+    row = {"closed_form": row, "machine": cpu_model(), "threads": torch.get_num_threads()}
+    model.finetune(
+        train.observations[:n], starts, max_seconds=60 * args.max_minutes, seed=args.seed
+    )
+    result = model.finetune_result
+    features = compute_features(model, test_set.observations, desc="test features")
+    row["finetuned"] = score(features, test_set)
+    row["finetune_seconds"] = round(result.seconds, 1)
+    row["finetune_result"] = {
+        "steps": result.steps,
+        "stopped": result.stopped,
+        "summary": result.summary(),
+    }
+    return row
+
+
+def _result_line(row: dict[str, Any]) -> str:
+    """What a finished variant printed: its read-outs (closed-form and fine-tuned)."""
+    scores = [("", row)] if "closed_form" not in row else [
+        ("closed form: ", row["closed_form"]), ("fine-tuned: ", row["finetuned"])
+    ]  # fmt: skip
+    lines = [
+        f"  {label}heading {r['heading_mean_error_deg']:.1f} deg mean "
+        f"({r['heading_median_error_deg']:.1f} median, kNN {r['heading_knn_mean_error_deg']:.1f});"
+        f" position R^2 linear {r['position_r2_linear']:.3f}, kNN {r['position_r2_knn']:.3f}; "
+        f"whitened slowness {r.get('test_whitened_slowness') or float('nan'):.4f}"
+        for label, r in scores
+    ]
+    if "finetune_result" in row:
+        lines.append(f"  {row['finetune_result']['summary']}")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -40,7 +40,12 @@ from experiments.cli.options import output_file, output_folder
 from experiments.registry import EXTRACTORS, TASKS
 from experiments.reporting import tables
 from experiments.reporting.figures import plot_curves, seed_band
-from experiments.reporting.records import AnalysisSummary, Evaluation, StudyRecord
+from experiments.reporting.records import (
+    AnalysisSummary,
+    Evaluation,
+    FinetuneComparison,
+    StudyRecord,
+)
 from experiments.reporting.seed_statistics import aggregate_figure, runs_csv
 from experiments.reporting.tables import (
     PAPER_SECTION,
@@ -206,6 +211,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--analyses", type=Path, default=None, help="folder of experiments.analyze outputs"
     )
     parser.add_argument(
+        "--variants",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="FILE",
+        help="experiments.hsfa_variants --finetune results: the closed-form against fine-tuned "
+        "table, into the --variants-section section",
+    )
+    parser.add_argument(
+        "--variants-section",
+        default="finetune-sizes",
+        help="name of the marked section the --variants table replaces (default finetune-sizes)",
+    )
+    parser.add_argument(
         "--analyses-section",
         default="representations",
         help="name of the marked section the --analyses tables replace (default representations)",
@@ -277,8 +296,8 @@ def _add_selection(parser: argparse.ArgumentParser) -> None:
 
 def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """``parser.error`` for options that name nothing to report or unknown names."""
-    if not args.runs and args.analyses is None:
-        parser.error("name a folder of runs, or --analyses FOLDER, or both")
+    if not args.runs and args.analyses is None and not args.variants:
+        parser.error("name a folder of runs, or --analyses FOLDER, or --variants FILE")
     unknown = sorted(set(args.extractors or ()) - set(EXTRACTORS))
     if unknown:
         parser.error(
@@ -364,7 +383,7 @@ def main(argv: Sequence[str] | None = None) -> str:
 
 def write_all_sections(parser: argparse.ArgumentParser, args: argparse.Namespace) -> str:
     """Every section of :data:`DOC_SECTIONS` whose records are here, rewritten from them."""
-    if args.runs or args.analyses is not None:
+    if args.runs or args.analyses is not None or args.variants:
         parser.error("--all writes the sections from their own records: name no folders")
     chosen = [s for s in DOC_SECTIONS if args.section in (None, s.name)]
     if not chosen:
@@ -383,12 +402,26 @@ def write_all_sections(parser: argparse.ArgumentParser, args: argparse.Namespace
     return "\n".join(texts)
 
 
+def _variants_section(args: argparse.Namespace, command: str) -> str:
+    """The fine-tuning table of the ``--variants`` files; ValueError naming a file that is
+    missing, damaged or holds no fine-tuned row."""
+    rows = []
+    for path in args.variants:
+        if not path.is_file():
+            raise ValueError(f"--variants {path}: no such file (experiments.hsfa_variants --out)")
+        found = FinetuneComparison.read_all(path)
+        if not found:
+            raise ValueError(f"{path} holds no experiments.hsfa_variants --finetune row")
+        rows += found
+    return tables.finetune_section(rows, command)
+
+
 def _report(parser: argparse.ArgumentParser, args: argparse.Namespace, command: str) -> str:
     """Writes the sections that ``args`` name into ``args.out``; its new text."""
     img_dir = args.img_dir or args.out.parent / "img"
     runs, skipped = _read_runs(parser, args)
     folders = ", ".join(map(str, args.runs))
-    if not runs and args.analyses is None:
+    if not runs and args.analyses is None and not args.variants:
         reasons = "".join(f"; {line}" for line in skipped)
         parser.error(f"no run in {folders} has logged {args.tag}{reasons}")
     with writing(args.out, parser):  # one writer of --out at a time: sections are merged
@@ -397,6 +430,10 @@ def _report(parser: argparse.ArgumentParser, args: argparse.Namespace, command: 
             text, curves = _runs_sections(text, args, runs, skipped, img_dir, command)
             if not runs and args.runs:
                 print(f"no run in {folders} has logged {args.tag}: results table left as is")
+            if args.variants:
+                text = replace_section(
+                    text, args.variants_section, _variants_section(args, command)
+                )
             if args.analyses is not None:
                 analyses = read_analyses(args.analyses, img_dir)
                 if not analyses:

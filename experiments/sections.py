@@ -18,20 +18,24 @@ __all__ = ["DOC_SECTIONS", "DocSection"]
 @dataclass(frozen=True)
 class DocSection:
     """A marked section of ``doc`` (``<!-- name:start -->`` .. ``<!-- name:end -->``) written
-    by ``experiments.report`` from the runs under ``runs`` (shell patterns) or, for a section
-    of read-outs alone, the ``experiments.analyze`` outputs under ``analyses``, with
-    ``options``."""
+    by ``experiments.report`` with ``options`` from the runs under ``runs`` (shell patterns),
+    or for a section of read-outs alone from the ``experiments.analyze`` outputs under
+    ``analyses``, or for a fine-tuning table from the ``experiments.hsfa_variants`` results
+    that ``variants`` (a shell pattern) matches."""
 
     name: str
     doc: str
     runs: tuple[str, ...] = ()
     options: tuple[str, ...] = ()
     analyses: str | None = None
+    variants: str | None = None
 
     def run_folders(self, root: Path = Path()) -> list[Path] | None:
         """The run folders under ``root``, or None if a pattern (or the analyses folder)
         matches nothing: the records are not in this checkout."""
         if self.analyses is not None and not (root / self.analyses).is_dir():
+            return None
+        if self.variants is not None and not glob.glob(str(root / self.variants)):
             return None
         folders = []
         for pattern in self.runs:
@@ -45,16 +49,24 @@ class DocSection:
         """``experiments.report``'s arguments; ValueError if the records are missing."""
         folders = self.run_folders(root)
         if folders is None:
-            missing = ", ".join([*self.runs, *filter(None, [self.analyses])])
+            missing = ", ".join([*self.runs, *filter(None, [self.analyses, self.variants])])
             raise ValueError(f"the {self.name} section's records ({missing}) are missing")
-        analyses = None if self.analyses is None else str(root / self.analyses)
-        return [*map(str, folders), *self._flags(analyses), "--out", str(root / self.doc)]
+        if self.variants is not None:
+            files = sorted(glob.glob(str(root / self.variants)))
+            flags = ["--variants", *files, "--variants-section", self.name, *self.options]
+        else:
+            analyses = None if self.analyses is None else str(root / self.analyses)
+            flags = self._flags(analyses)
+        return [*map(str, folders), *flags, "--out", str(root / self.doc)]
 
     @property
     def command(self) -> str:
         """The command line that writes the section, as the docs quote it."""
-        words = [*self.runs, *map(shlex.quote, self._flags(self.analyses)), "--out", self.doc]
-        return "python -m experiments.report " + " ".join(words)
+        if self.variants is not None:
+            flags = ["--variants", self.variants, "--variants-section", self.name, *self.options]
+        else:
+            flags = [*map(shlex.quote, self._flags(self.analyses))]
+        return "python -m experiments.report " + " ".join([*self.runs, *flags, "--out", self.doc])
 
     def _flags(self, analyses: str | None) -> list[str]:
         if not self.runs:
@@ -115,4 +127,5 @@ DOC_SECTIONS: tuple[DocSection, ...] = (
         options=("--img-dir", "docs/img"),
         analyses="reports/finetune",
     ),
+    DocSection("finetune-sizes", "docs/analysis.md", variants="reports/finetune_sizes/*.json"),
 )

@@ -434,3 +434,55 @@ def test_hsfa_variants_fit_each_turn_weight_once(tmp_path, monkeypatch):
     assert [r["turn_weight"] for r in json.loads(out.read_text())] == [1.0, 0.1]
     hsfa_variants.main(argv)  # both done already: nothing is fitted again
     assert len(fitted) == 2
+
+
+def test_hsfa_variants_finetune_fits_on_the_first_90_percent_and_scores_both(tmp_path, monkeypatch):
+    from experiments import hsfa_variants
+    from torch_sfa.finetune import FinetuneResult
+
+    t = 40
+    rng = np.random.default_rng(0)
+    data = dict(
+        observations=rng.integers(0, 255, (t, 60, 80, 3), dtype=np.uint8),
+        positions=rng.normal(size=(t, 2)),
+        headings=rng.uniform(0, 2 * np.pi, t),
+        episode_starts=np.eye(1, t, dtype=bool)[0],
+    )
+    np.savez(tmp_path / "walk.npz", **data)
+    calls = []
+
+    class Fitted:
+        def finetune(self, frames, starts, **kwargs):
+            calls.append(("finetune", len(frames), kwargs["max_seconds"]))
+            self.finetune_result = FinetuneResult(
+                steps=7, seconds=1.5, stopped="patience", held_out_before=0.2, held_out_best=0.1
+            )
+
+    def fake_fit(frames, starts, noise, components, seed, weights):
+        calls.append(("fit", len(frames)))
+        return Fitted()
+
+    monkeypatch.setattr(hsfa_variants, "fit_variant", fake_fit)
+    monkeypatch.setattr(hsfa_variants, "compute_features", lambda model, x, desc: np.zeros((t, 2)))
+    n_scores = iter(range(10))
+    keys = ("heading_mean_error_deg", "heading_median_error_deg", "heading_knn_mean_error_deg",
+            "position_r2_linear", "position_r2_knn")  # fmt: skip
+    monkeypatch.setattr(
+        hsfa_variants,
+        "score",
+        lambda f, test: {**dict.fromkeys(keys, 0.0), "test_whitened_slowness": next(n_scores)},
+    )
+    walk, out = str(tmp_path / "walk.npz"), tmp_path / "variants.json"
+    argv = ["--train", walk, "--test", walk, "--out", str(out), "--frames", "30",
+            "--finetune", "--max-minutes", "2"]  # fmt: skip
+    hsfa_variants.main(argv)
+    assert calls == [("fit", 27), ("finetune", 30, 120.0)]  # held out: the last 3 of 30
+    (row,) = json.loads(out.read_text())
+    assert row["finetune"] is True and row["frames"] == 30
+    assert row["closed_form"]["test_whitened_slowness"] == 0
+    assert row["finetuned"]["test_whitened_slowness"] == 1
+    assert row["finetune_seconds"] == 1.5 and row["finetune_result"]["steps"] == 7
+    assert row["machine"] and row["threads"] >= 1
+    hsfa_variants.main(argv)  # done already
+    hsfa_variants.main(argv[:-3] + ["--max-minutes", "2"])  # the closed form alone is another
+    assert calls[2:] == [("fit", 30)]

@@ -491,3 +491,30 @@ def test_image_names_are_unique_per_analysis_folder(tmp_path: Path, monkeypatch)
     report.read_analyses(nested.parent, img)  # the same folder name, another analysis
     assert (img / "starmaze_hsfa_feature_maps.png").read_bytes() == b"top"
     assert (img / "finetune_starmaze_hsfa_feature_maps.png").read_bytes() == b"finetuned"
+
+
+def test_the_finetune_table_from_hsfa_variants_rows(tmp_path: Path):
+    def row(train: str, frames: int, before: float, after: float) -> dict:
+        scores = [
+            {"test_whitened_slowness": v, "heading_mean_error_deg": 20.0} for v in (before, after)
+        ]
+        return {"train": train, "test": "t.npz", "frames": frames, "finetune": True,
+                "closed_form": scores[0], "finetuned": scores[1], "finetune_seconds": 61.2,
+                "finetune_result": {"steps": 300, "stopped": "patience"},
+                "machine": "Intel Xeon", "threads": 1}  # fmt: skip
+
+    results = tmp_path / "wallgap.json"
+    rows = [row("data/wallgap_train.npz", 10000, 0.5, 0.4), {"frames": 5, "finetune": False}]
+    results.write_text(json.dumps(rows))
+    other = tmp_path / "starmaze.json"
+    other.write_text(json.dumps([row("data/starmaze_train.npz", 5000, 0.2, 0.25)]))
+    out = tmp_path / "analysis.md"
+    text = report.main(["--variants", str(results), str(other), "--out", str(out)])
+    table = [line for line in text.splitlines() if line.startswith(("| StarMaze", "| WallGap"))]
+    assert table[0].startswith("| StarMaze | 5,000 | 0.2000 | 0.2500 | +25.0% | 20.0 | 20.0 |")
+    assert table[1].startswith("| WallGap | 10,000 | 0.5000 | 0.4000 | -20.0% |")
+    assert "300 steps, 61 s (patience)" in table[1] and "Intel Xeon, 1 torch thread(s)" in text
+    assert "<!-- finetune-sizes:start -->" in out.read_text()
+    results.write_text(json.dumps([{"frames": 5}]))
+    with pytest.raises(SystemExit):
+        report.main(["--variants", str(results), "--out", str(out)])

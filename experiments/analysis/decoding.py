@@ -9,6 +9,7 @@ fitted on the first part of a time-ordered test set and evaluated on the rest, s
     heading.mean_error_deg, heading.median_error_deg
     position = decode_position(features, positions)      # positions (T, 2)
     position.r2_linear, position.r2_knn, position.mean_error_knn
+    varies, deltas, whitened = feature_slowness(features, episode_starts)   # how slow they are
 """
 
 from __future__ import annotations
@@ -16,11 +17,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 from sklearn.linear_model import LinearRegression
 from sklearn.metrics import r2_score
 from sklearn.neighbors import KNeighborsRegressor
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
+from torch import Tensor
+
+from torch_sfa import delta_values, whitened_slowness
 
 __all__ = [
     "FIT_FRACTION",
@@ -29,6 +34,7 @@ __all__ = [
     "PositionDecoding",
     "angular_error_deg",
     "decode_position",
+    "feature_slowness",
     "heading_feature_r2",
     "reconstruct_heading",
     "split_index",
@@ -221,3 +227,22 @@ def decode_position(
         k=k,
         n_fit=cut,
     )
+
+
+def feature_slowness(
+    features: np.ndarray, episode_starts: np.ndarray
+) -> tuple[np.ndarray, Tensor, float | None]:
+    """``(varies, deltas, whitened)`` of (T, F) features: which of the F vary, the delta
+    values (F',) of the F' that do, and their whitened slowness (None when collinear)."""
+    # a trained CNN's dead units are constant: slowness is measured on the features that vary
+    varies = np.ptp(features, axis=0) > 0
+    if not varies.any():
+        raise ValueError(f"all {features.shape[1]} features are constant over the test frames")
+    starts = torch.from_numpy(episode_starts)
+    live = torch.from_numpy(features[:, varies])
+    deltas = delta_values(live, starts)
+    try:
+        whitened: float | None = whitened_slowness(live, starts)
+    except ValueError:  # collinear features: undefined
+        whitened = None
+    return varies, deltas, whitened

@@ -3,6 +3,7 @@
     evaluation = Evaluation.read(RunFiles(run).evaluation)    # experiments.evaluate's
     summary = AnalysisSummary.read(analysis_summary(folder))   # experiments.analyze's
     study = StudyRecord.read(runs / "study-medium.json")        # experiments.reproduce's
+    rows = FinetuneComparison.read_all(results)                # hsfa_variants --finetune's
 
 Each type is the one its writer writes with (``write``: atomic, through
 :func:`torch_sfa.io.atomic_path`) and its readers read with (``read``), so no module reads
@@ -34,6 +35,7 @@ from torch_sfa.io import atomic_path
 __all__ = [
     "AnalysisSummary",
     "Evaluation",
+    "FinetuneComparison",
     "HeadingReadout",
     "LayerReadout",
     "PolicyEpisodes",
@@ -357,3 +359,39 @@ class StudyRecord:
     def wall_s(self) -> float:
         """The study's wall time: its sessions' summed."""
         return sum(s.wall_s for s in self.sessions)
+
+
+@dataclass
+class FinetuneComparison:
+    """A row of ``experiments.hsfa_variants --finetune``: the closed-form fit of ``frames``
+    training frames (on their first 90 %) and its fine-tuned copy, each scored on a test set
+    (``experiments.hsfa_variants.score``'s read-outs), with the fine-tuning's time."""
+
+    train: str
+    test: str
+    frames: int
+    closed_form: dict[str, Any]
+    finetuned: dict[str, Any]
+    finetune_seconds: float
+    finetune_result: dict[str, Any]
+    machine: str = ""
+    threads: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def read_all(cls, path: Path) -> list[FinetuneComparison]:
+        """The fine-tuned rows of a results file (its closed-form-only rows are left out);
+        ValueError naming the file if it is not one."""
+        rows = _read_json(path)
+        if not isinstance(rows, list):
+            raise ValueError(f"{path}: not a list of experiments.hsfa_variants rows")
+        return [
+            _from_dict(cls, row, f"{path} row {i}")
+            for i, row in enumerate(rows)
+            if isinstance(row, dict) and row.get("finetune") is True
+        ]
+
+    def change(self, key: str = "test_whitened_slowness") -> float | None:
+        """The fine-tuned value of ``key`` relative to the closed form's (-0.1: 10 % lower)."""
+        before, after = self.closed_form.get(key), self.finetuned.get(key)
+        return None if not before or after is None else after / before - 1

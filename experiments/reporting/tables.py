@@ -25,9 +25,15 @@ from experiments.registry import (
     PAPER_TABLE,
     TASKS,
     extractor_title,
+    layout_of,
     layout_title,
 )
-from experiments.reporting.records import AnalysisSummary, Evaluation, StudyRecord
+from experiments.reporting.records import (
+    AnalysisSummary,
+    Evaluation,
+    FinetuneComparison,
+    StudyRecord,
+)
 from experiments.reporting.seed_statistics import improvement_table, iqm_text
 from experiments.runs.files import DEFAULT_ROLLOUT, EPISODE_SCHEME, TAG, Run
 from experiments.study.plan import SCALES
@@ -40,6 +46,7 @@ __all__ = [
     "paper_section",
     "replace_section",
     "representations_section",
+    "finetune_section",
     "results_section",
     "results_table",
     "runs_table",
@@ -633,3 +640,60 @@ def _per_layer_table(by_layer: list[list[str]]) -> list[str]:
         ),
         "",
     ]
+
+
+#: the columns of :func:`finetune_section`'s table, one row per layout and data size
+_FINETUNE_HEADER = [
+    "layout",
+    "training frames",
+    "whitened slowness, closed form",
+    "fine-tuned",
+    "change",
+    "heading error (deg), closed form",
+    "fine-tuned",
+    "fine-tuning",
+]
+
+
+def finetune_section(rows: Sequence[FinetuneComparison], command: str) -> str:
+    """Closed-form against fine-tuned hSFA by layout and data size (``experiments.hsfa_variants
+    --finetune`` rows), with the machines the fine-tuning ran on, written by ``command``."""
+
+    def order(row: FinetuneComparison) -> tuple[int, int]:
+        layout = layout_of(row.train)
+        return (list(LAYOUTS).index(layout.name) if layout else len(LAYOUTS), row.frames)
+
+    def number(value: float | None, digits: int) -> str:
+        return "–" if value is None else f"{value:.{digits}f}"
+
+    lines = []
+    for row in sorted(rows, key=order):
+        layout = layout_of(row.train)
+        change = row.change()
+        result = row.finetune_result
+        lines.append([
+            layout.title if layout else row.train,
+            f"{row.frames:,}",
+            number(row.closed_form.get("test_whitened_slowness"), 4),
+            number(row.finetuned.get("test_whitened_slowness"), 4),
+            "–" if change is None else f"{change:+.1%}",
+            number(row.closed_form.get("heading_mean_error_deg"), 1),
+            number(row.finetuned.get("heading_mean_error_deg"), 1),
+            f"{result.get('steps', 0):,} steps, {row.finetune_seconds:.0f} s "
+            f"({result.get('stopped', '?')})",
+        ])  # fmt: skip
+    machines = sorted({f"{r.machine}, {r.threads} torch thread(s)" for r in rows})
+    return "\n".join([
+        "<!-- written by experiments.report; edits inside the markers are lost -->",
+        "### Fine-tuned against closed-form hSFA, by layout and data size",
+        "",
+        f"Written by `{command}`.",
+        "",
+        "Each row: the paper's hSFA fitted in closed form on the first 90 % of the training "
+        "frames, then fine-tuned end to end with `HSFA.finetune`'s defaults (the last 10 % held "
+        "out), both scored on the layout's test set: whitened slowness (lower is slower) and "
+        "the mean heading error of the paper's linear read-out. Fine-tuning ran on "
+        + "; ".join(machines) + ".",
+        "",
+        *markdown_table(_FINETUNE_HEADER, lines),
+    ])  # fmt: skip
