@@ -18,7 +18,8 @@ test set, scored on the second):
   turn reached (``experiments.fit_hsfa --turn-weight``; 1: none, the paper's fit).
 
 ``--finetune`` fits each variant on the first 90 % of its frames instead and then fine-tunes
-it end to end (``HSFA.finetune`` with its defaults; the last 10 % are its held-out part), and
+it end to end (``HSFA.finetune`` with its defaults; the last 10 % are its held-out part, or
+more where 10 % is too few frames to score: 17 % of 5,000), and
 scores it both ways: the row's ``closed_form`` and ``finetuned`` read-outs, with the time the
 fine-tuning took and the machine. ``experiments.report --variants`` tables such rows:
 
@@ -35,6 +36,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -62,7 +64,7 @@ from experiments.cli.options import (
     random_seed,
 )
 from torch_sfa import HSFA, PAPER_FEATURES, delta_values
-from torch_sfa.finetune import held_out_start
+from torch_sfa.finetune import HELD_OUT, check_split, held_out_start
 from torch_sfa.io import atomic_path
 
 __all__ = ["fit_variant", "main", "score"]
@@ -170,6 +172,12 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
             f"{args.train} records no actions, which --turn-weight needs: collect it again "
             "with python -m envs.collect"
         )
+    if args.finetune:  # each size must leave a held-out part, before anything is fitted
+        try:
+            for frames in args.frames:
+                held_out_share(HSFA.paper(input_shape=train.input_shape), frames or len(train))
+        except ValueError as err:
+            parser.error(f"--frames {frames}: {err}")
     grid = itertools.product(
         args.frames, args.noise_std, args.episodes, args.components, args.turn_weight
     )
@@ -204,13 +212,24 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     return results
 
 
+def held_out_share(model: HSFA, n_frames: int) -> float:
+    """The share of ``n_frames`` that fine-tuning holds out: ``HSFA.finetune``'s 10 %, or the
+    least whole percentage that leaves enough frames to score ``model`` on; ValueError when
+    no split of ``n_frames`` has enough on both sides."""
+    need = max(model.min_frames(), 4 * model.out_features)
+    share = max(HELD_OUT, math.ceil(100 * need / n_frames) / 100)
+    check_split(model, n_frames, min(share, 0.5))
+    return share
+
+
 def _fit_and_score(
     args: argparse.Namespace, train: Any, test_set: Any, variant: dict[str, Any]
 ) -> dict[str, Any]:
     """A results row's measurements: the variant fitted (and with ``--finetune`` fine-tuned)
     on the first ``variant["frames"]`` training frames, scored on the test set."""
     n = variant["frames"]
-    cut = held_out_start(n) if args.finetune else n
+    held_out = held_out_share(HSFA.paper(input_shape=train.input_shape), n) if args.finetune else 0
+    cut = held_out_start(n, held_out) if args.finetune else n
     starts = train.episode_starts[:n] if variant["episodes"] == "marked" else None
     weights = None
     if variant["turn_weight"] != 1.0:
@@ -232,8 +251,14 @@ def _fit_and_score(
     if not args.finetune:
         return row
     row = {"closed_form": row, "machine": cpu_model(), "threads": torch.get_num_threads()}
+    row["held_out"] = held_out
     model.finetune(
-        train.observations[:n], starts, max_seconds=60 * args.max_minutes, seed=args.seed
+        train.observations[:n],
+        starts,
+        held_out=held_out,
+        max_seconds=60 * args.max_minutes,
+        seed=args.seed,
+        progress=False,
     )
     result = model.finetune_result
     features = compute_features(model, test_set.observations, desc="test features")

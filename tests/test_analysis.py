@@ -436,6 +436,17 @@ def test_hsfa_variants_fit_each_turn_weight_once(tmp_path, monkeypatch):
     assert len(fitted) == 2
 
 
+def test_the_held_out_share_grows_where_a_tenth_is_too_few_frames():
+    from experiments.hsfa_variants import held_out_share
+    from torch_sfa import HSFA
+
+    paper = HSFA.paper()
+    assert held_out_share(paper, 80_000) == held_out_share(paper, 10_000) == 0.1
+    assert held_out_share(paper, 5_000) == 0.17  # 801 frames to score 32 features on
+    with pytest.raises(ValueError, match="too few frames for a held-out split"):
+        held_out_share(paper, 1_500)
+
+
 def test_hsfa_variants_finetune_fits_on_the_first_90_percent_and_scores_both(tmp_path, monkeypatch):
     from experiments import hsfa_variants
     from torch_sfa.finetune import FinetuneResult
@@ -463,6 +474,7 @@ def test_hsfa_variants_finetune_fits_on_the_first_90_percent_and_scores_both(tmp
         return Fitted()
 
     monkeypatch.setattr(hsfa_variants, "fit_variant", fake_fit)
+    monkeypatch.setattr(hsfa_variants, "held_out_share", lambda model, n: 0.1)  # for 30 frames
     monkeypatch.setattr(hsfa_variants, "compute_features", lambda model, x, desc: np.zeros((t, 2)))
     n_scores = iter(range(10))
     keys = ("heading_mean_error_deg", "heading_median_error_deg", "heading_knn_mean_error_deg",
@@ -478,7 +490,7 @@ def test_hsfa_variants_finetune_fits_on_the_first_90_percent_and_scores_both(tmp
     hsfa_variants.main(argv)
     assert calls == [("fit", 27), ("finetune", 30, 120.0)]  # held out: the last 3 of 30
     (row,) = json.loads(out.read_text())
-    assert row["finetune"] is True and row["frames"] == 30
+    assert row["finetune"] is True and row["frames"] == 30 and row["held_out"] == 0.1
     assert row["closed_form"]["test_whitened_slowness"] == 0
     assert row["finetuned"]["test_whitened_slowness"] == 1
     assert row["finetune_seconds"] == 1.5 and row["finetune_result"]["steps"] == 7
