@@ -250,7 +250,8 @@ def _fit_and_score(
     )
     if not args.finetune:
         return row
-    row = {"closed_form": row, "machine": cpu_model(), "threads": torch.get_num_threads()}
+    where = {key: row.pop(key) for key in ("test", "test_frames", "fit_seconds")}
+    row = {**where, "closed_form": row, "machine": cpu_model(), "threads": torch.get_num_threads()}
     row["held_out"] = held_out
     model.finetune(
         train.observations[:n],

@@ -449,6 +449,7 @@ def test_the_held_out_share_grows_where_a_tenth_is_too_few_frames():
 
 def test_hsfa_variants_finetune_fits_on_the_first_90_percent_and_scores_both(tmp_path, monkeypatch):
     from experiments import hsfa_variants
+    from experiments.reporting.records import FinetuneComparison
     from torch_sfa.finetune import FinetuneResult
 
     t = 40
@@ -491,6 +492,8 @@ def test_hsfa_variants_finetune_fits_on_the_first_90_percent_and_scores_both(tmp
     assert calls == [("fit", 27), ("finetune", 30, 120.0)]  # held out: the last 3 of 30
     (row,) = json.loads(out.read_text())
     assert row["finetune"] is True and row["frames"] == 30 and row["held_out"] == 0.1
+    assert row["test"] == walk and row["test_frames"] == t and "fit_seconds" in row
+    assert FinetuneComparison.read_all(out)[0].finetuned == row["finetuned"]  # as report reads it
     assert row["closed_form"]["test_whitened_slowness"] == 0
     assert row["finetuned"]["test_whitened_slowness"] == 1
     assert row["finetune_seconds"] == 1.5 and row["finetune_result"]["steps"] == 7
