@@ -8,12 +8,24 @@ Extractors: :class:`HSFAExtractor` and :class:`PCAExtractor` (fitted offline, fr
 :class:`WorkerVecEnv` steps environments (and those features) in a few worker processes, and
 :func:`pixel_agent` turns a policy trained on features into one self-contained pixel agent.
 Each kind of extractor is a :class:`Recipe` (:data:`RECIPES`, :mod:`agents.recipes`), which
-:func:`make_ppo` builds.
+:func:`make_ppo` builds; the algorithm that trains it (PPO, sb3-contrib's RecurrentPPO) is
+one of :data:`ALGORITHMS` (:mod:`agents.algorithms`).
 """
 
 from stable_baselines3.common.torch_layers import NatureCNN
 
 from .advantage import FlooredAdvantageBuffer
+from .algorithms import (
+    ALGORITHMS,
+    DEFAULT_ALGORITHM,
+    Algorithm,
+    AlgorithmUnavailable,
+    RecurrentStepper,
+    Stepper,
+    algorithm_named,
+    algorithm_of,
+    saved_algorithm,
+)
 from .callbacks import (
     HPARAM_METRICS,
     AtomicCheckpoint,
@@ -65,6 +77,15 @@ from .slowness_ppo import (
 from .worker_env import WorkerDiedError, WorkerVecEnv
 
 __all__ = [
+    "ALGORITHMS",
+    "DEFAULT_ALGORITHM",
+    "Algorithm",
+    "AlgorithmUnavailable",
+    "RecurrentStepper",
+    "Stepper",
+    "algorithm_named",
+    "algorithm_of",
+    "saved_algorithm",
     "RECIPES",
     "FittedOptions",
     "FittedRecipe",

@@ -5,6 +5,8 @@ fitted model; that zip needs the model file and a FeatureVecEnv to act. :func:`p
 rebuilds the same agent as a CnnPolicy whose features extractor carries the fitted model
 (frozen, as :class:`HSFAExtractor` keeps it) and whose MLP, action and value heads are the
 trained ones, so ``PPO.load(path)`` acts on the environment's raw pixels and nothing else.
+A RecurrentPPO feature agent (an MlpLstmPolicy) becomes a RecurrentPPO with a CnnLstmPolicy,
+its LSTMs the trained ones.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from .algorithms import algorithm_of
 from .extractors import FittedFeaturesExtractor, HSFAExtractor
 
 __all__ = ["pixel_agent"]
@@ -48,7 +51,8 @@ def pixel_agent(
 
     Args:
         feature_agent: PPO with an MlpPolicy trained on ``extractor_class`` features of
-            ``model`` (e.g. on a FeatureVecEnv).
+            ``model`` (e.g. on a FeatureVecEnv), or RecurrentPPO with an MlpLstmPolicy (the
+            agent is then of its class, with its CnnLstmPolicy).
         observation_space: the environment's image observations, e.g. Box(0, 255, (60, 80, 3),
             uint8); SB3 transposes channel-last images as it does for any CnnPolicy.
         model: the fitted model the features came from (module or file).
@@ -67,8 +71,8 @@ def pixel_agent(
     if scale != 1.0:
         policy_kwargs["features_extractor_kwargs"]["scale"] = scale
     env = DummyVecEnv([lambda: _Spaces(observation_space, feature_agent.action_space)])
-    agent = PPO(
-        "CnnPolicy",
+    agent = type(feature_agent)(
+        algorithm_of(feature_agent).policy("CnnPolicy"),
         env,
         learning_rate=feature_agent.learning_rate,
         n_steps=feature_agent.n_steps * feature_agent.n_envs,  # the same rollout, one env

@@ -11,6 +11,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv
 
 from .advantage import FlooredAdvantageBuffer
+from .algorithms import DEFAULT_ALGORITHM, Algorithm, algorithm_named
 from .recipes import RECIPES, Recipe
 
 __all__ = [
@@ -114,12 +115,14 @@ def make_ppo(
     extractor: str | Recipe,
     model: torch.nn.Module | str | os.PathLike | None = None,
     *,
+    algorithm: str | Algorithm = DEFAULT_ALGORITHM,
     advantage_floor: float | None = None,
     zero_value_head: bool = False,
     device: torch.device | str = "auto",
     **kwargs: Any,
 ) -> PPO:
-    """PPO with the paper's settings and a features extractor of :data:`RECIPES`.
+    """PPO (or another algorithm of :data:`agents.ALGORITHMS`) with the paper's settings and
+    a features extractor of :data:`RECIPES`.
 
     With several environments the advantages are not normalised per minibatch and the entropy
     coefficient is 0.003 (the paper, with one: SB3's normalisation and 0.01):
@@ -135,6 +138,10 @@ def make_ppo(
             curves) or "naturecnn-slow" (:class:`SlownessPPO`: NatureCNN trained with PPO
             plus ``slowness_coef`` x the slowness of its features); see :mod:`agents.recipes`.
         model: the fitted model (module or path) for "hsfa" and "pca".
+        algorithm: "ppo" (SB3's PPO, or the kind's own: SlownessPPO) or "recurrent-ppo"
+            (sb3-contrib's RecurrentPPO: an LSTM of 256 units, sb3-contrib's default, between
+            the features and the heads, with the same settings as PPO); see
+            :mod:`agents.algorithms`.
         advantage_floor: normalise each rollout's advantages by max(std, floor) in a
             :class:`FlooredAdvantageBuffer` instead of SB3's per-minibatch normalisation;
             None: SB3's.
@@ -157,9 +164,11 @@ def make_ppo(
     if model is not None:
         values["model"] = str(model) if isinstance(model, os.PathLike) else model
     options = recipe.options(**values)
+    algorithm = algorithm if isinstance(algorithm, Algorithm) else algorithm_named(algorithm)
+    algorithm.check(advantage_floor=advantage_floor)
     ppo_kwargs = _ppo_settings(env, advantage_floor, kwargs)
     policy_kwargs: dict[str, Any] = dict(optimizer_kwargs=dict(ADAM_KWARGS))
-    agent = recipe.build(env, options, policy_kwargs, device=device, **ppo_kwargs)
+    agent = recipe.build(env, options, policy_kwargs, algorithm, device=device, **ppo_kwargs)
     if zero_value_head:
         with torch.no_grad():
             agent.policy.value_net.weight.zero_()

@@ -11,6 +11,10 @@ built-in kinds; :func:`agents.make_ppo` builds any of them in one call::
     env = recipe.feature_wrap(options, "cpu")(env)  # the fast path's features
     agent = recipe.build(env, options, policy_kwargs={}, seed=0)
 
+The algorithm is orthogonal to the kind (:mod:`agents.algorithms`): :meth:`Recipe.build`
+trains with PPO unless told another, whose policy takes the place of the recipe's PPO
+policy; a kind with an algorithm of its own (SlownessPPO) refuses the others.
+
 A new kind is a :class:`Recipe` subclass passed to :func:`register`; nothing else in the
 project compares extractor names.
 """
@@ -33,6 +37,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from torch_sfa import HSFA
 
+from .algorithms import ALGORITHMS, DEFAULT_ALGORITHM, Algorithm
 from .cnn import CustomCNN
 from .extractors import FittedFeaturesExtractor, HSFAExtractor, PCAExtractor
 from .feature_env import FeatureVecEnv
@@ -180,6 +185,8 @@ class Recipe:
 
     name: ClassVar[str] = "naturecnn"
     options_class: ClassVar[type[Options]] = Options
+    #: its own algorithm where it has one (a PPO subclass), else PPO: then it trains with any
+    #: of :data:`agents.algorithms.ALGORITHMS`
     algorithm: ClassVar[type[PPO]] = PPO
     #: its features come from a model fitted before training (``model=``)
     fitted: ClassVar[bool] = False
@@ -219,21 +226,45 @@ class Recipe:
         return env
 
     def policy(self, options: Options) -> tuple[str, dict[str, Any]]:
-        """SB3's policy name and this kind's ``policy_kwargs``."""
+        """SB3's PPO policy name ("CnnPolicy" on frames, "MlpPolicy" on precomputed features)
+        and this kind's ``policy_kwargs``; another algorithm uses its counterpart
+        (:meth:`Algorithm.policy`)."""
         return "CnnPolicy", {}
 
     def algorithm_kwargs(self, options: Options) -> dict[str, Any]:
         """Arguments of :attr:`algorithm` beyond PPO's."""
         return {}
 
+    def algorithm_class(self, algorithm: Algorithm) -> type:
+        """The class that trains this kind with ``algorithm``: its own :attr:`algorithm` where
+        that is a kind of ``algorithm``, else ``algorithm``'s; ValueError, naming the
+        combination and the fix, for a kind whose own algorithm is another."""
+        if self.algorithm is not PPO:  # its own PPO subclass: only with PPO
+            if algorithm.covers(self.algorithm):
+                return self.algorithm
+            raise ValueError(
+                f"the {self.name} extractor trains with its own {self.algorithm.__name__}, which "
+                f"--algo {algorithm.name} cannot replace: train it with --algo "
+                f"{DEFAULT_ALGORITHM}, or choose another extractor"
+            )
+        return algorithm.cls
+
     def build(
-        self, env: VecEnv, options: Options, policy_kwargs: dict[str, Any], **ppo_kwargs: Any
+        self,
+        env: VecEnv,
+        options: Options,
+        policy_kwargs: dict[str, Any],
+        algorithm: Algorithm | None = None,
+        **ppo_kwargs: Any,
     ) -> PPO:
-        """A new agent on ``env`` (wrapped by :meth:`wrap_env`)."""
+        """A new agent on ``env`` (wrapped by :meth:`wrap_env`), trained by ``algorithm``
+        (default PPO) with its policy for this kind's."""
+        algorithm = algorithm or ALGORITHMS[DEFAULT_ALGORITHM]
+        cls = self.algorithm_class(algorithm)
         env = self.wrap_env(env, options, device=ppo_kwargs.get("device", "auto"))
         policy, own = self.policy(options)
         kwargs = {**ppo_kwargs, **self.algorithm_kwargs(options)}
-        return self.algorithm(policy, env, policy_kwargs={**policy_kwargs, **own}, **kwargs)
+        return cls(algorithm.policy(policy), env, policy_kwargs={**policy_kwargs, **own}, **kwargs)
 
     def feature_bound(self, options: Options, feature_model: Path) -> float | None:
         """The bound the policy's input features are clipped to, for the diagnostics of

@@ -78,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     playback = None
     if args.episodes:
         try:
-            agent = load_agent(run.final, device="cpu")
+            agent = load_agent(run.final, algorithm=settings.get("algorithm"), device="cpu")
         except (FileNotFoundError, ValueError) as err:
             parser.error(f"cannot play the run's agent ({err}); pass --episodes 0")
         playback = play(agent, settings["env"], args.episodes, args.seed)

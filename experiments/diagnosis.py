@@ -84,12 +84,16 @@ class Playback:
 
 
 def play(agent: Any, env_id: str, episodes: int, seed: int, keep_every: int = 5) -> Playback:
-    """Run ``agent`` (SB3's ``predict`` on raw observations) for ``episodes`` episodes of a
-    fresh ``env_id``, sampling its actions as in training; episode i starts from
+    """Run ``agent`` (SB3's ``predict`` on raw observations, through its algorithm's stepper:
+    a recurrent policy's state goes from step to step) for ``episodes`` episodes of a fresh
+    ``env_id``, sampling its actions as in training; episode i starts from
     ``reset(seed=seed + i)``."""
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the ids)
+    from agents import algorithm_of
+
+    stepper = algorithm_of(agent).stepper(agent, n_envs=1)
 
     env = gym.make(env_id)
     lengths, actions, positions, episode, frames = [], [], [], [], []
@@ -102,7 +106,7 @@ def play(agent: Any, env_id: str, episodes: int, seed: int, keep_every: int = 5)
             while not done:
                 if steps % keep_every == 0:
                     frames.append(obs)
-                action, _ = agent.predict(obs, deterministic=False)
+                action = stepper.predict(obs[None], np.array([steps == 0]))[0]
                 obs, _, terminated, truncated, info = env.step(int(action))
                 actions.append(int(action))
                 positions.append(info["pos"])

@@ -32,11 +32,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from tqdm import tqdm
 
-from agents import WorkerVecEnv
+from agents import WorkerVecEnv, algorithm_of
 from envs.walk import action_rng
 from torch_sfa.io import atomic_path
 
@@ -146,14 +145,6 @@ def episode_env(
     return env
 
 
-def _probabilities(agent: Any, observations: Any) -> np.ndarray:
-    """The agent's action probabilities, shape (n_envs, n_actions)."""
-    tensor, _ = agent.policy.obs_to_tensor(observations)
-    with torch.no_grad():
-        probs = agent.policy.get_distribution(tensor).distribution.probs
-    return probs.double().cpu().numpy()
-
-
 def _act(rng: np.random.Generator, probs: np.ndarray, deterministic: bool) -> int:
     """An action drawn from ``probs`` (n_actions,) by inverse CDF, or the most likely one."""
     if deterministic:
@@ -172,6 +163,9 @@ def play_episodes(
 
     Args:
         agent: an SB3 agent with a categorical policy, or None for uniformly random actions.
+            Its algorithm's stepper (:meth:`agents.Algorithm.stepper`) gives the action
+            probabilities: a recurrent policy's LSTM state goes from each step of an
+            environment into its next and starts afresh with each episode.
         deterministic: take each step's most likely action instead of sampling it.
 
     Returns:
@@ -184,6 +178,8 @@ def play_episodes(
     lengths, steps = np.zeros(total, np.int64), np.zeros(n, np.int64)
     finished = 0
     counts = np.zeros(n_actions, np.int64)
+    stepper = None if agent is None else algorithm_of(agent).stepper(agent, n)
+    starts = np.ones(n, bool)  # whether each environment's observation begins an episode
     observations = env.reset()
     with tqdm(total=total, unit="episode", disable=not progress, leave=False) as bar:
         while finished < total:
@@ -193,11 +189,14 @@ def play_episodes(
             else:  # only the environments still playing a counted episode go through it
                 actions = np.zeros(n, dtype=np.int64)
                 playing = np.flatnonzero(active)
-                probs = _probabilities(agent, observations[playing]) if len(playing) else []
+                probs = []
+                if len(playing):
+                    probs = stepper.probabilities(observations[playing], playing, starts[playing])
                 for j, p in zip(playing, probs, strict=True):
                     actions[j] = _act(rngs[j], p, deterministic)
             counts += np.bincount(actions[active], minlength=n_actions)
             observations, _, dones, infos = env.step(actions)
+            starts = np.asarray(dones, bool)
             steps += 1
             for j in np.flatnonzero(dones):
                 if active[j]:

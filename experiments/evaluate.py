@@ -6,7 +6,9 @@
 RUN_OR_MODEL is a run directory of experiments.train (its latest saved model) or an SB3
 zip; a zip outside a run directory needs --env. A run's model.zip acts on raw observations
 whichever path trained it; a checkpoint of a --precompute-features run is given the run's
-features. The agent samples its actions as in training (the paper's numbers are
+features. An agent of --algo recurrent-ppo (the run's run.json says so; a zip outside a run is
+recognised by its policy) carries its LSTM state from step to step, afresh with each
+episode. The agent samples its actions as in training (the paper's numbers are
 training-time episode lengths); --deterministic takes the most likely action instead.
 
 Episode i is reset with seed --seed + i and samples its actions from a generator of the same
@@ -23,7 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agents import HPARAM_METRICS
+from agents import HPARAM_METRICS, algorithm_of
 from envs.base import ACTION_NAMES
 from experiments.episodes import evaluate, random_baseline
 from experiments.interrupts import run_command
@@ -178,7 +180,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 model_path = run.checkpoint
             elif args.target.is_dir():  # its latest agent, now that no training can change it
                 model_path = run.latest_model() or model_path
-        agent = load_agent(model_path, device=args.device)
+        agent = load_agent(model_path, algorithm=settings.get("algorithm"), device=args.device)
         device = "cpu" if args.workers else args.device  # workers compute features on CPU
         wrap = _feature_wrap(agent, model_path, settings, run, device)
     except (ValueError, FileNotFoundError) as err:
@@ -237,6 +239,7 @@ def _evaluate_and_record(
         n_envs=min(args.n_envs, args.episodes),
         agent_file=model_path.name,
         agent_steps=int(agent.num_timesteps),
+        algorithm=algorithm_of(agent).name,
         random_cache=None if args.no_random else str(cache),
         **entries,
     )

@@ -82,7 +82,7 @@ def agent_features_extractor(target: Path, device: str = "cpu") -> tuple[Extract
             "policy has no image features extractor. Analyse the fitted model instead: "
             f"--extractor {settings.get('extractor')} --model {settings.get('model')}"
         )
-    agent = load_agent(zip_path, device=device)
+    agent = load_agent(zip_path, algorithm=settings.get("algorithm"), device=device)
     policy = agent.policy.eval()
     extractor = policy.features_extractor
 

@@ -162,6 +162,8 @@ class Evaluation:
     agent_file: str | None = None
     #: the agent's training steps (None: not recorded)
     agent_steps: int | None = None
+    #: the algorithm that trained it, an ``--algo`` name (None: not recorded, "ppo")
+    algorithm: str | None = None
     #: the random baseline's cache file (None: no random policy played)
     random_cache: str | None = None
     agent: PolicyEpisodes

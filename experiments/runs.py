@@ -245,6 +245,7 @@ class RunFiles:
 SETTING_TYPES: dict[str, type] = {
     "env": str,
     "extractor": str,
+    "algorithm": str,
     "model": str,
     "seed": int,
     "n_envs": int,
@@ -270,22 +271,37 @@ def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
     raise FileNotFoundError(f"no run directory or SB3 model file at {target}")
 
 
-def load_agent(path: Path, cls: Any = None, **kwargs: Any) -> Any:
-    """``cls.load(path, **kwargs)`` (default SB3's PPO); a file that is not an SB3 agent
-    raises ValueError naming it."""
-    from stable_baselines3 import PPO
+def load_agent(path: Path, cls: Any = None, algorithm: str | None = None, **kwargs: Any) -> Any:
+    """``cls.load(path, **kwargs)``; by default ``cls`` is the class of the algorithm whose
+    policy the zip holds (:func:`agents.saved_algorithm`: PPO for SB3's own policies).
 
+    Args:
+        algorithm: the ``--algo`` a run's run.json records (None: not known); a zip of
+            another algorithm's agent raises ValueError naming both.
+
+    A file that is not an SB3 agent raises ValueError naming it; an algorithm whose package is
+    missing, :class:`agents.AlgorithmUnavailable` (a ValueError) naming its install command.
+    """
+    from agents import algorithm_named, saved_algorithm
     from torch_sfa.io import ModelFileError
 
+    saved = saved_algorithm(path)
+    if algorithm is not None and saved is not None and saved.name != algorithm:
+        raise ValueError(
+            f"{path} holds a {saved.title} agent, but its run.json records --algo {algorithm}: "
+            "restore the run's own agent file"
+        )
+    expected = saved or algorithm_named(algorithm)
+    cls = cls or expected.cls
     try:
-        return (cls or PPO).load(path, **kwargs)
+        return cls.load(path, **kwargs)
     except (OSError, MemoryError, ModelFileError):  # these name their file and cause
         raise
     except Exception as err:  # SB3 fails with AssertionError, KeyError, BadZipFile, ...
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ValueError(
-            f"{path} is not a Stable-Baselines3 PPO agent ({reason}); pass a run folder or the "
-            "model.zip / checkpoint.zip that experiments.train wrote"
+            f"{path} is not a Stable-Baselines3 {expected.title} agent ({reason}); pass a run "
+            "folder or the model.zip / checkpoint.zip that experiments.train wrote"
         ) from None
 
 
@@ -504,11 +520,14 @@ def rollout_label(settings: dict[str, Any]) -> str:
 def variant_label(settings: dict[str, Any]) -> str:
     """The agent settings of run.json that differ from their defaults, as a row label:
     "no alignment, fits at 20k" for an online hSFA, "slowness 0.1, head of 8" for NatureCNN
-    + slowness, "" for the defaults."""
-    from agents import PAPER_PPO_KWARGS, RECIPES
+    + slowness, "RecurrentPPO" for a run of --algo recurrent-ppo, "" for the defaults."""
+    from agents import ALGORITHMS, DEFAULT_ALGORITHM, PAPER_PPO_KWARGS, RECIPES
 
     kind = RECIPES.get(settings.get("extractor"))
     parts = [] if kind is None else kind.options_class.from_record(settings).describe()
+    algorithm = settings.get("algorithm") or DEFAULT_ALGORITHM
+    if algorithm != DEFAULT_ALGORITHM:
+        parts.insert(0, ALGORITHMS[algorithm].title if algorithm in ALGORITHMS else algorithm)
     ppo = settings.get("ppo") if isinstance(settings.get("ppo"), dict) else {}
     # recorded PPO settings without a key are from runs that had the paper's (and SB3's)
     defaults = _rollout_defaults(settings)

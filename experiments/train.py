@@ -32,6 +32,11 @@ steps in this process, with SB3's normalisation and 0.01. A run directory holds
 frames after the steps of --refit-at (agents.OnlineHSFAVecEnv); --extractor naturecnn-slow
 trains NatureCNN with PPO plus --slowness-coef x a slowness loss (agents.SlownessPPO).
 
+--algo recurrent-ppo trains sb3-contrib's RecurrentPPO with the same settings: its policy
+puts an LSTM (256 units) between the features and the heads, a CnnLstmPolicy with the
+extractor or an MlpLstmPolicy on --precompute-features; run.json records the algorithm, and
+evaluate, analyze and report load and step the agent by it (docs/agents.md).
+
 The command line of :func:`experiments.training.train` (a script passes the same settings
 as a ``TrainConfig``). --resume continues a run from its checkpoint: the step count and the
 TensorBoard curves go on where the checkpoint left them. Ctrl-C or SIGTERM stops a run after
@@ -51,6 +56,8 @@ from pathlib import Path
 from typing import Any
 
 from agents import (
+    ALGORITHMS,
+    DEFAULT_ALGORITHM,
     DEFAULT_REFITS,
     DEFAULT_SLOWNESS_COEF,
     DEFAULT_SLOWNESS_HEAD,
@@ -89,6 +96,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env", default=DEFAULT_ENV, help=f"gymnasium id (default {DEFAULT_ENV})")
     parser.add_argument(
         "--extractor", default="hsfa", choices=EXTRACTORS, help="features extractor"
+    )
+    parser.add_argument(
+        "--algo",
+        default=DEFAULT_ALGORITHM,
+        choices=ALGORITHMS,
+        help="ppo (SB3's PPO, the paper's; default) or recurrent-ppo (sb3-contrib's "
+        "RecurrentPPO, an LSTM policy with the same PPO settings; a resumed run needs its own)",
     )
     parser.add_argument(
         "--steps",
@@ -313,6 +327,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     return TrainConfig(
         env=args.env,
         extractor=args.extractor,
+        algo=args.algo,
         options=_kind_options(args),
         steps=args.steps,
         seed=args.seed,

@@ -6,6 +6,9 @@
                             options={"precompute_features": True}))
     run.final      # runs/StarMazeArm_hsfa_s10/model.zip: PPO.load it, it acts on pixels
 
+``TrainConfig(algo="recurrent-ppo")`` trains sb3-contrib's RecurrentPPO instead (an LSTM
+policy, :mod:`agents.algorithms`), with the same settings; run.json records the algorithm.
+
 :func:`train` claims the run folder, builds or resumes the agent through its extractor's
 recipe (:mod:`agents.recipes`), trains with atomic checkpoints, per-update diagnostics and
 TensorBoard logs, and writes the final agent and curve.json (the files: :class:`RunFiles`).
@@ -34,7 +37,9 @@ from torch.utils.tensorboard import SummaryWriter
 
 from agents import (
     ADAM_KWARGS,
+    DEFAULT_ALGORITHM,
     PAPER_PPO_KWARGS,
+    Algorithm,
     AtomicCheckpoint,
     GracefulStop,
     HParamsLogger,
@@ -44,6 +49,7 @@ from agents import (
     Rollout,
     TrainingDiagnostics,
     WorkerDiedError,
+    algorithm_named,
     make_ppo,
     seed_envs,
     signals_held,
@@ -97,6 +103,8 @@ class TrainConfig:
     Attributes:
         env: gymnasium id of the task.
         extractor: a kind of :data:`agents.RECIPES`.
+        algo: the algorithm that trains it, one of :data:`agents.ALGORITHMS`: "ppo" (the
+            kind's own PPO) or "recurrent-ppo" (sb3-contrib's RecurrentPPO, an LSTM policy).
         options: the kind's options (an :class:`agents.Options` or a mapping of its fields);
             a fitted kind without ``model`` takes models/<layout>_<extractor>.pt.
         steps: total environment steps.
@@ -116,6 +124,7 @@ class TrainConfig:
 
     env: str = TASKS["StarMazeArm"].env_id
     extractor: str = "hsfa"
+    algo: str = DEFAULT_ALGORITHM
     options: Options | Mapping[str, Any] = dataclasses.field(default_factory=dict)
     steps: int = TASKS["StarMazeArm"].paper_steps
     seed: int = 0
@@ -138,6 +147,15 @@ class TrainConfig:
     @property
     def recipe(self) -> Recipe:
         return recipe(self.extractor)
+
+    @property
+    def algorithm(self) -> Algorithm:
+        return algorithm_named(self.algo)
+
+    @property
+    def agent_class(self) -> type:
+        """The class that trains the run: the algorithm's, or the kind's own PPO subclass."""
+        return self.recipe.algorithm_class(self.algorithm)
 
     @property
     def model(self) -> Path | None:
@@ -194,6 +212,8 @@ def _checked(config: TrainConfig) -> TrainConfig:
         if not isinstance(options, Options):
             options = kind.options(**_with_default_model(config, dict(options)))
         kind.check_training(options, config.steps, config.rollout.n_envs)
+        kind.algorithm_class(config.algorithm)  # a kind and algorithm that do not combine
+        config.algorithm.check(advantage_floor=config.advantage_floor)
     except ValueError as err:
         raise TrainingError(str(err)) from None
     given = dict(config.options) if not isinstance(config.options, Options) else {}
@@ -295,7 +315,7 @@ def _train(config: TrainConfig, run: RunFiles) -> RunFiles:
         model.logger.close()
         status, what = stopped
         checkpoint = run.training_state()
-        step = PPO.load(checkpoint, device="cpu").num_timesteps if checkpoint else 0
+        step = load_agent(checkpoint, device="cpu").num_timesteps if checkpoint else 0
         raise TrainingStopped(what, status, checkpoint, step)
     seconds = time.perf_counter() - start
     _save_agent(config, run, model, env)
@@ -311,6 +331,7 @@ def _settings(config: TrainConfig) -> dict[str, Any]:
     return {
         "env": config.env,
         "extractor": config.extractor,
+        "algorithm": config.algo,
         **config.options.record(),
         "seed": config.seed,
         "n_envs": rollout.n_envs,
@@ -380,6 +401,12 @@ def _check_resumable(config: TrainConfig, run: RunFiles) -> None:
             f"{config.extractor}; resume it with --extractor {saved.get('extractor')} or choose "
             "another --run-dir"
         )
+    trained_with = saved.get("algorithm") or DEFAULT_ALGORITHM  # runs from before: PPO
+    if trained_with != config.algo:
+        raise ValueError(
+            f"{run.root} is a run of --algo {trained_with}, not {config.algo}; resume it with "
+            f"--algo {trained_with} or choose another --run-dir"
+        )
     if config._model_given and saved.get("model") not in (None, str(config.model)):
         raise ValueError(
             f"{run.root} was trained on --model {saved['model']}, not {config.model}; a resumed "
@@ -410,7 +437,11 @@ def _check_resumable(config: TrainConfig, run: RunFiles) -> None:
 
 def _resume(config: TrainConfig, run: RunFiles, env: VecEnv) -> PPO:
     model = load_agent(
-        run.training_state(), env=env, device=config.device, cls=config.recipe.algorithm
+        run.training_state(),
+        cls=config.agent_class,
+        algorithm=config.algo,
+        env=env,
+        device=config.device,
     )
     config.recipe.restore(env, run.root, model.num_timesteps)
     return model
@@ -482,6 +513,7 @@ def _new_agent(config: TrainConfig, run: RunFiles, env: VecEnv) -> PPO:
     model = make_ppo(
         env,
         config.recipe,
+        algorithm=config.algorithm,
         device=config.device,
         seed=config.seed,
         ent_coef=config.ent_coef,
@@ -542,5 +574,6 @@ def _print_summary(run: RunFiles, model: PPO, steps: int, seconds: float) -> Non
     )
     if lengths:
         print(f"mean episode length over the last {len(lengths)} episodes: {np.mean(lengths):.1f}")
-    print(f"final agent: {run.final}  (PPO.load it; it acts on raw observations)")
+    loads = f"{type(model).__name__}.load it"
+    print(f"final agent: {run.final}  ({loads}; it acts on raw observations)")
     print(f"TensorBoard logs: {run.tensorboard}  (view: tensorboard --logdir {run.tensorboard})")
