@@ -71,7 +71,7 @@ def _serve(remote: Connection, parent_remote: Connection, payload: CloudpickleWr
                 remote.send((venv.reset(), envs.reset_infos))
             else:
                 remote.send(commands[command](*args))
-    except (EOFError, BrokenPipeError, KeyboardInterrupt):
+    except (EOFError, ConnectionError, KeyboardInterrupt):  # BrokenPipe, ConnectionReset
         pass  # the training process has gone: nobody to answer
     finally:
         venv.close()

@@ -30,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.headless import import_miniworld
+from envs.headless import import_miniworld, wants_headless
 from envs.registration import ENV_IDS, register_envs
 
 # Miniworld opens its OpenGL context when first imported (with a clear error where there is
@@ -107,6 +107,20 @@ def _quiet_multisample_fallback():
             print(line, file=sys.stdout)
 
 
+def _check_options(options: dict) -> None:
+    """ValueError for frame sizes below one pixel or a window on a machine without a display
+    (rendering here is headless EGL: ``render_mode="human"`` would show nothing)."""
+    for name in ("obs_width", "obs_height", "window_width", "window_height"):
+        value = options.get(name)
+        if value is not None and not (isinstance(value, int | np.integer) and value >= 1):
+            raise ValueError(f"{name} must be a whole number of pixels >= 1, got {value!r}")
+    if options.get("render_mode") == "human" and wants_headless():
+        raise ValueError(
+            'render_mode="human" opens a window, but this process renders headless (EGL): '
+            'use render_mode="rgb_array" for frames, or experiments.evaluate --video'
+        )
+
+
 class NavigationEnv(MiniWorldEnv):
     """Base class: subclasses add rooms in ``_gen_rooms``, place entities in ``_place_entities``
     and set ``self.box`` (or None) there.
@@ -122,6 +136,7 @@ class NavigationEnv(MiniWorldEnv):
         self._static_list = 0
         self._static_key: tuple | None = None  # what the display list was compiled from
         self._layout: _Layout | None = None
+        _check_options(kwargs)
         with _quiet_multisample_fallback():
             MiniWorldEnv.__init__(self, max_episode_steps=max_episode_steps, **kwargs)
         self.action_space = spaces.Discrete(len(ACTION_NAMES))

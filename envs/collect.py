@@ -30,6 +30,13 @@ def _raise_interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
+def _stopped(message: str, err: KeyboardInterrupt) -> None:
+    """One line on stderr, then exit 130 after Ctrl-C and 143 after SIGTERM."""
+    name = str(err) or "SIGINT"
+    print(message.format(signal=name), file=sys.stderr)
+    sys.exit(143 if name == "SIGTERM" else 130)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m envs.collect",
@@ -85,7 +92,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         _main(argv)
     except KeyboardInterrupt as err:  # before the collection's own handling (e.g. GL start-up)
-        sys.exit(f"collection stopped ({str(err) or 'SIGINT'}): nothing was written")
+        _stopped("collection stopped ({signal}): nothing was written", err)
 
 
 def _main(argv: list[str] | None) -> None:
@@ -116,15 +123,13 @@ def _main(argv: list[str] | None) -> None:
     except ValueError as err:
         parser.error(str(err))
     except KeyboardInterrupt as err:
-        sys.exit(f"collection stopped ({str(err) or 'SIGINT'}): {args.out} was not written")
+        _stopped(f"collection stopped ({{signal}}): {args.out} was not written", err)
     collected = time.perf_counter() - began
     arrays |= metadata(args.env, args.seed)
     try:
         write_dataset(args.out, arrays, overwrite=args.overwrite, compresslevel=args.compress_level)
     except KeyboardInterrupt as err:  # write_dataset removed its temporary file
-        sys.exit(
-            f"collection stopped while writing ({str(err) or 'SIGINT'}): {args.out} was not written"
-        )
+        _stopped(f"collection stopped while writing ({{signal}}): {args.out} was not written", err)
     except OSError as err:
         raw = sum(a.nbytes for a in arrays.values()) / 2**20
         full = err.errno in (errno.ENOSPC, errno.EDQUOT)

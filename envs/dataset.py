@@ -50,6 +50,7 @@ FIELDS = ("observations", "positions", "headings", "actions", "episode_starts")
 METADATA = ("env_id", "seed", "has_target")
 #: the turning actions of the environments' action set (0 left, 1 right; 2 moves forward)
 TURN_ACTIONS = (0, 1)
+FORWARD_ACTION = 2
 #: read unless asked otherwise; ``actions`` is optional (older files lack it)
 REQUIRED = ("observations", "positions", "headings", "episode_starts")
 
@@ -104,6 +105,14 @@ class RandomWalk:
             raise ValueError(
                 f"{self.path or 'the data'} records no actions, which turn weights "
                 "(--turn-weight) need: collect it again with python -m envs.collect"
+            )
+        foreign = ~np.isin(self.actions, (*TURN_ACTIONS, FORWARD_ACTION))
+        if foreign.any():
+            first = int(np.argmax(foreign))
+            raise ValueError(
+                f"{self.path or 'the data'} records action {self.actions[first]} at frame "
+                f"{first}, not one of this project's (0 left, 1 right, 2 forward): turn weights "
+                "need the actions envs.collect records"
             )
         weights = np.ones(len(self.actions))
         weights[1:][np.isin(self.actions[:-1], TURN_ACTIONS)] = weight

@@ -25,7 +25,7 @@ from experiments.analysis.diagnosis import clip_share, play, training_summary, v
 from experiments.cli.interrupts import run_command
 from experiments.cli.options import non_negative_int, output_file, random_seed
 from experiments.registry import TASKS, layout_of, short_name
-from experiments.runs.files import RunFiles, load_agent
+from experiments.runs.files import RunFiles, claim_run, load_agent
 
 __all__ = ["build_parser", "main"]
 
@@ -51,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--plot", type=output_file, default=None, help="an image file; default RUN/diagnosis.png"
     )
     parser.add_argument("--no-plot", action="store_true")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --plot file")
     return parser
 
 
@@ -60,13 +61,24 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     run = RunFiles(args.run)
     if args.data is not None and not args.data.is_file():
         parser.error(f"--data {args.data}: no such file (an envs.collect .npz)")
+    if args.plot is not None and args.plot.exists() and not args.overwrite:
+        parser.error(f"--plot {args.plot} exists: pass --overwrite to replace it")
+    holder = claim_run(run.root).holder()
+    if holder is not None and not run.curve.is_file():
+        parser.error(
+            f"{args.run} is still training (pid {holder.get('pid', '?')} on "
+            f"{holder.get('host', '?')}): diagnose it when it ends, or evaluate its latest "
+            f"checkpoint with python -m experiments.evaluate {args.run} --checkpoint"
+        )
     try:
         settings, curve = run.read_settings(), run.read_curve()
     except ValueError as err:
         parser.error(f"{args.run} is not a finished training run: {err}")
     task = TASKS.get(short_name(settings["env"]))
     final = curve["values"][-1] if curve["values"] else float("nan")
-    verdict = task.verdict(final) if task and curve["values"] else "unknown"
+    steps = curve.get("trained_steps") or (curve["steps"][-1] if curve["steps"] else 0)
+    n_envs = int(settings.get("n_envs") or 1)
+    verdict = task.verdict(final, steps, n_envs) if task and curve["values"] else "unknown"
     print(
         f"{run.root}: {short_name(settings['env'])}, {settings['extractor']}, seed "
         f"{settings['seed']}, {settings.get('rollout', '')}, {curve['trained_steps']:,} steps"

@@ -28,7 +28,13 @@ from typing import Any
 from agents import HPARAM_METRICS, algorithm_of
 from envs.base import ACTION_NAMES
 from experiments.cli.interrupts import run_command
-from experiments.cli.options import non_negative_int, positive_int, random_seed, torch_device
+from experiments.cli.options import (
+    non_negative_int,
+    output_file,
+    positive_int,
+    random_seed,
+    torch_device,
+)
 from experiments.registry import PAPER_TABLE, TASKS, recipe, short_name
 from experiments.reporting.records import Evaluation, PolicyEpisodes
 from experiments.reporting.video import FORMATS, check_video_format, record_episodes, write_video
@@ -90,7 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"folder of the random policy's kept episode lengths (default {RANDOM_CACHE})",
     )
     parser.add_argument(
-        "--overwrite", action="store_true", help="replace the run's earlier evaluation.json"
+        "--overwrite",
+        action="store_true",
+        help="replace the run's earlier evaluation.json (and --video)",
     )
     parser.add_argument(
         "--checkpoint",
@@ -99,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--video",
-        type=Path,
+        type=output_file,
         default=None,
         help=f"also write the first episodes as a video ({', '.join(FORMATS)}): the agent's "
         "view beside the top view with its path",
@@ -167,6 +175,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             check_video_format(args.video)
         except ValueError as err:
             parser.error(f"--video: {err}")
+        if args.video.exists() and not args.overwrite:
+            parser.error(f"--video {args.video} exists: pass --overwrite to replace it")
     claim = None
     try:
         model_path, settings, run = _resolve(args.target, args.env)
@@ -283,17 +293,30 @@ def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:
     that says why; "" for a task outside the paper's table or a run without its curve."""
     task = TASKS.get(short_name(env_id))
     try:
-        values = run.read_curve()["values"]
+        curve = run.read_curve()
     except ValueError:
-        values = []
+        curve = {"values": []}
+    values = curve["values"]
     if task is None or not values:
         return ""
-    verdict = task.verdict(values[-1])
+    steps = curve.get("trained_steps") or curve["steps"][-1]
+    try:
+        n_envs = int(run.read_settings().get("n_envs") or 1)
+    except ValueError:
+        n_envs = 1
+    verdict = task.verdict(values[-1], steps, n_envs)
     mean, low, high = PAPER_TABLE["hsfa"][task.name]
     line = (
         f"{verdict.upper()}: final training mean {values[-1]:.1f} (learned <= {task.learned_at:g}),"
         f" evaluation {evaluated:.1f}; the paper's hSFA: {mean:g} ({low:g} to {high:g})"
     )
+    if verdict == "too short":
+        return (
+            f"TOO SHORT TO TELL: {steps:,} steps in {n_envs} environment(s), fewer than one "
+            f"episode's limit ({task.episode_limit:,}) each, so the training mean "
+            f"{values[-1]:.1f} is of the episodes that ended early; evaluation "
+            f"{evaluated:.1f}. Train longer (--resume --steps N)"
+        )
     if verdict != "learned":
         line += (
             f"\nwhy not: python -m experiments.diagnose {run.root}"

@@ -84,8 +84,13 @@ class Task:
     learned_at: float
     collapsed_at: float
 
-    def verdict(self, final_mean: float) -> str:
-        """ "learned", "collapsed" or "partly" for a run's final training mean."""
+    def verdict(self, final_mean: float, trained_steps: int | None = None, n_envs: int = 1) -> str:
+        """ "learned", "collapsed" or "partly" for a run's final training mean; "too short"
+        when ``trained_steps`` in ``n_envs`` environments did not give each environment one
+        episode's limit of steps (:attr:`episode_limit`): its mean is then of the episodes
+        that happened to end early."""
+        if trained_steps is not None and trained_steps < n_envs * self.episode_limit:
+            return "too short"
         if final_mean <= self.learned_at:
             return "learned"
         return "collapsed" if final_mean >= self.collapsed_at else "partly"
@@ -93,6 +98,13 @@ class Task:
     @property
     def env_id(self) -> str:
         return f"MiniWorld-{self.name}-v0"
+
+    @property
+    def episode_limit(self) -> int:
+        """The steps after which an episode is cut off (truncated)."""
+        from envs.registration import MAX_EPISODE_STEPS  # imported here: this module is light
+
+        return MAX_EPISODE_STEPS[self.layout.name]
 
 
 @dataclass(frozen=True)

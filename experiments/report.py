@@ -308,6 +308,8 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         parser.error(f"unknown task(s) {', '.join(unknown)}; choose from {', '.join(TASKS)}")
     if args.at_steps is not None and args.at_steps < 1:
         parser.error(f"--at-steps must be positive, got {args.at_steps}")
+    if args.analyses is not None and not args.analyses.is_dir():
+        parser.error(f"--analyses {args.analyses}: no such folder (experiments.analyze --out's)")
 
 
 def _read_runs(
@@ -316,12 +318,13 @@ def _read_runs(
     """The runs to table (one per task, agent and seed; cut at ``--at-steps``) and a line
     for each run left out."""
     least = max(args.min_steps, args.at_steps or 0)
-    runs, skipped = [], []
+    runs, skipped, present = [], [], []
     for root in args.runs:
         try:
             found, passed_over = find_runs(root, args.tag, args.extractors)
         except FileNotFoundError as err:
             parser.error(str(err))
+        present += found
         for run in found:
             if (args.tasks is not None and run.env not in args.tasks) or (
                 args.seeds is not None and run.seed not in args.seeds
@@ -332,6 +335,13 @@ def _read_runs(
             else:
                 skipped.append(f"{run.path}: at step {int(run.steps[-1]):,} of {least:,}")
         skipped += passed_over
+    if present and not runs and not skipped:
+        tasks = ", ".join(sorted({r.env for r in present}))
+        seeds = ", ".join(map(str, sorted({r.seed for r in present})))
+        parser.error(
+            f"none of the {len(present)} runs matches --tasks / --seeds; they have tasks "
+            f"{tasks} and seeds {seeds}"
+        )
     runs, repeated = tables.distinct_seeds(runs)
     return runs, skipped + repeated
 

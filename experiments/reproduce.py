@@ -67,6 +67,9 @@ def _extractor_list(text: str) -> tuple[str, ...]:
             f"unknown extractor(s) {', '.join(unknown) or repr(text)}; choose from "
             f"{', '.join(EXTRACTORS)}"
         )
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise argparse.ArgumentTypeError(f"{', '.join(repeated)} named twice; name each once")
     return names
 
 
@@ -169,11 +172,13 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
     except (ClusterUnreachableError, ClaimedError) as err:
         parser.error(str(err))
     except KeyboardInterrupt:
-        sys.exit(
+        print(
             "study stopped (Ctrl-C or SIGTERM): its steps were stopped too; rerun the same "
             "command to continue (finished steps are kept, training resumes from its "
-            "checkpoint)"
+            "checkpoint)",
+            file=sys.stderr,
         )
+        sys.exit(130)
     failed = [r for r in results if not r.ok]
     if failed:
         lines = [f"  {r.key}: {r.status} ({r.log})" for r in failed]

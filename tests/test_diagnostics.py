@@ -143,7 +143,7 @@ def test_diagnose_gives_the_verdict_curves_behaviour_and_saturation(trained, tmp
     )  # fmt: skip
     out = capsys.readouterr().out
     final = trained.read_curve()["values"][-1]
-    assert report["verdict"] == TASKS["StarMazeArm"].verdict(final) != "learned"  # 4,096 steps
+    assert report["verdict"] == "too short" == TASKS["StarMazeArm"].verdict(final, 4096, 16)
     assert f"final training mean episode length {final:,.1f}: {report['verdict']}" in out
     assert "policy entropy" in out and "features at the clip bound" in out
     assert "docs/reliability.md" in out
@@ -166,6 +166,10 @@ def test_evaluate_ends_with_whether_the_run_learned(tmp_path, final, verdict):
     run = RunFiles(tmp_path / "run")
     run.root.mkdir()
     run.curve.write_text(json.dumps({"steps": [128, 256], "values": [1500.0, final]}))
+    assert run_verdict(run, "MiniWorld-StarMazeArm-v0", 61.0).startswith(
+        "TOO SHORT TO TELL: 256 steps in 1 environment(s), fewer than one episode's limit (1,500)"
+    )  # the mean of the episodes that ended early
+    run.curve.write_text(json.dumps({"steps": [128, 1536], "values": [1500.0, final]}))
     line = run_verdict(run, "MiniWorld-StarMazeArm-v0", 61.0)
     assert line.startswith(f"{verdict}: final training mean {final:.1f}")
     assert "the paper's hSFA: 69 (52 to 82)" in line
@@ -247,5 +251,4 @@ def test_the_runs_table_gives_each_runs_verdict_and_rewarded_episodes(trained):
     kept = trained.read_curve()["diagnostics"]["diagnostics/rewarded_episodes"]["values"]
     final = trained.read_curve()["values"][-1]
     row = next(line for line in report.runs_table(runs) if "| 0 | 4,096 |" in line)
-    verdict = TASKS["StarMazeArm"].verdict(final)
-    assert f"| {final:.1f} | {verdict} | – | {kept[-1]:,.0f} |" in row
+    assert f"| {final:.1f} | too short | – | {kept[-1]:,.0f} |" in row  # 4,096 steps

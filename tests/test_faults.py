@@ -342,7 +342,7 @@ def test_killing_a_collection_leaves_no_worker_and_no_scratch(tmp_path):
     out = tmp_path / "walk.npz"
     proc, children = _start_collection(out)
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(30) == 1 and "collection stopped (SIGTERM)" in proc.stdout.read()
+    assert proc.wait(30) == 143 and "collection stopped (SIGTERM)" in proc.stdout.read()
     assert _all_die(children)
     assert not list(tmp_path.glob(".walk.npz.collect-*")) and not out.exists()  # cleaned up
 

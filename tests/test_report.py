@@ -114,7 +114,7 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     # 10 s its first session logged before the purged steps and the second's 20 s, not the
     # pause between them
     odd = (
-        "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | partly | 250.5 (30, checkpoint "
+        "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | too short | 250.5 (30, checkpoint "
     )
     odd += "at step 640) |"
     assert odd in text
@@ -456,7 +456,7 @@ def test_at_steps_compares_runs_at_one_budget(runs: Path, tmp_path: Path):
     )
     # the curves fall linearly from 1000 to each final over 128..1920: at step 1024 (the
     # first logged at or after 1,000) hSFA seed 0 (final 52) is at 1000 - 948 * 7/14
-    assert "| StarMazeArm | hSFA | ? | 0 | 1,024 | – | 526.0 | partly | – |" in text
+    assert "| StarMazeArm | hSFA | ? | 0 | 1,024 | – | 526.0 | too short | – |" in text
     assert "### Mean episode length after 1,000 steps" in text
     assert "| StarMazeArm | hSFA | paper-exact | 9 | 1,024 |" in text and "61.5 (100)" not in text
     assert "runs/my-pca-run: at step 640 of 1,000" in text

@@ -14,6 +14,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 from torch.utils.tensorboard import SummaryWriter
 
@@ -80,7 +81,16 @@ def test_small_plan_covers_the_study_and_skips_what_exists(tmp_path, monkeypatch
     assert "0 already done" in text and "expected time on 16 cores" in text
     first = steps[0].output
     first.parent.mkdir(parents=True)
-    first.write_bytes(b"")
+    first.write_bytes(b"")  # not a walk
+    assert not study.plan(scale)[0].done
+    layout = next(layout for layout in LAYOUTS.values() if layout.name in first.name)
+    walk = {"env_id": np.array(layout.env_id), "episode_starts": np.zeros(1000, bool)}
+    with open(first, "wb") as f:  # a shorter walk is not the study's
+        np.savez(f, seed=np.array(int("test" in first.name)), **walk)
+    assert not study.plan(scale)[0].done
+    walk["episode_starts"] = np.zeros(scale.frames, bool)
+    with open(first, "wb") as f:
+        np.savez(f, seed=np.array(int("test" in first.name)), **walk)
     again = study.plan(scale)
     assert again[0].done and not again[1].done
     assert "1 already done" in study.describe(scale, again)

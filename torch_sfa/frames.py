@@ -138,7 +138,7 @@ class FrameSource:
         return frames, starts, weights
 
     def __iter__(self) -> Iterator[Chunk]:
-        offset = 0
+        offset, pixels = 0, None
         for part in self._parts:
             if self._single:
                 frames, starts, weights = part
@@ -151,6 +151,14 @@ class FrameSource:
                 frames, starts, weights = self._validate(*part)
             else:
                 frames, starts, weights = self._validate(part, None, None)
+            if pixels is not None and pixels != (frames.dtype == torch.uint8):
+                raise ValueError(
+                    f"the chunk at frame {offset} is {frames.dtype} but an earlier one was "
+                    f"{'uint8' if pixels else 'float'}: uint8 pixels are divided by 255 and "
+                    "floats are taken as they are, so the chunks would be on two scales; give "
+                    "every chunk the same dtype"
+                )
+            pixels = frames.dtype == torch.uint8
             for i in range(0, frames.shape[0], self.batch_size):
                 j = i + self.batch_size
                 x = to_network_input(frames[i:j].to(self.device, non_blocking=True))

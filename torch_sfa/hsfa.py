@@ -256,6 +256,12 @@ class HSFA(nn.Module):
         self._scale_checked = True
         if not math.isfinite(peak):
             check_finite(x, "the frames", unit="frame", fix="clean them")
+        if 0 < peak < self.input_max / 100:  # e.g. pixels divided by 255 twice
+            raise ValueError(
+                f"this hSFA was fitted on inputs up to {self.input_max:.4g} but got floats up "
+                f"to only {peak:.4g} (a hundredth of that): were they divided by 255 twice? "
+                "scale the input as the fitting data was"
+            )
         if peak <= 2 * self.input_max + 1e-6:
             return
         if self.input_max <= 1.5:

@@ -52,6 +52,11 @@ def fitted_model(extractor: str, path: Path) -> torch.nn.Module:
     """The fitted hSFA or image PCA saved at ``path``."""
     from experiments.registry import recipe
 
+    if path.is_dir():
+        raise FileNotFoundError(
+            f"--model {path} is a folder: for {extractor}, name the fitted .pt file "
+            f"(experiments.fit_{extractor} --out, or a run's feature_model.pt)"
+        )
     if not path.is_file():
         raise FileNotFoundError(
             f"no {extractor} model at {path}: fit one with "

@@ -1,4 +1,5 @@
-"""Ctrl-C and SIGTERM in the commands: one line on stderr, exit status 130 or 143.
+"""Ctrl-C and SIGTERM in the commands: one line on stderr, exit status 130 or 143 (no
+OpenGL: one line, 1; a closed output pipe: quietly, 1).
 
 ``python -m experiments.<command>`` imports this package before the command's module, and
 the package's ``__init__`` calls :func:`install` then, before any heavy import or worker
@@ -75,3 +76,13 @@ def run_command(main: Callable[[list[str]], Any], prog: str) -> None:
     except Terminated:
         print(f"{prog}: stopped by SIGTERM; nothing more was written", file=sys.stderr)
         sys.exit(143)
+    except BrokenPipeError:  # `| head` closed the output: nothing left to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(1)
+    except Exception as err:
+        from envs import OpenGLUnavailableError  # plain data until an environment is made
+
+        if not isinstance(err, OpenGLUnavailableError):
+            raise
+        print(f"{prog}: {err}", file=sys.stderr)
+        sys.exit(1)

@@ -132,6 +132,13 @@ def output_file(text: str) -> Path:
     if not text or path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r} is a folder; name a file in it")
     _writable_place(path)
+    if path.is_file():
+        try:  # an immutable or read-only file cannot be replaced, though its folder is writable
+            open(path, "ab").close()
+        except OSError as err:
+            raise argparse.ArgumentTypeError(
+                f"{path} cannot be replaced ({err.strerror}); choose another path"
+            ) from None
     return path
 
 

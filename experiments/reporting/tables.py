@@ -158,6 +158,9 @@ def results_table(runs: Sequence[Run], paper_rows: Sequence[str] = ()) -> list[s
     groups = group(runs)
     columns = task_columns(runs)
     finals = {key: np.array([r.final for r in members]) for key, members in groups.items()}
+    trained = {
+        key: [(int(r.steps[-1]), r.n_envs) for r in members] for key, members in groups.items()
+    }
     best = {
         env: min((v.mean() for (e, _), v in finals.items() if e == env), default=None)
         for env in columns
@@ -174,7 +177,8 @@ def results_table(runs: Sequence[Run], paper_rows: Sequence[str] = ()) -> list[s
                 row.append(_cell(v[0], None, None, v[0] == best[env]) + " (1 seed)")
             else:
                 cell = _cell(v.mean(), v.min(), v.max(), v.mean() == best[env])
-                row.append(f"{cell}; median {np.median(v):.0f}; {iqm_text(v)}" + _learned(env, v))
+                learned = _learned(env, v, trained[(env, agent)])
+                row.append(f"{cell}; median {np.median(v):.0f}; {iqm_text(v)}" + learned)
             if env in TASKS:
                 paper = PAPER_TABLE.get(agent, {}).get(env)  # rows with a rollout label: none
                 row.append("–" if paper is None else _cell(*paper))
@@ -191,13 +195,16 @@ def results_table(runs: Sequence[Run], paper_rows: Sequence[str] = ()) -> list[s
     return markdown_table(header, rows)
 
 
-def _learned(env: str, finals: np.ndarray) -> str:
-    """ "; 2 of 3 learned" by the task's threshold (experiments.registry.Task), or ""."""
+def _learned(env: str, finals: np.ndarray, trained: Sequence[tuple[int, int]]) -> str:
+    """ "; 2 of 3 learned" by the task's threshold (experiments.registry.Task), with the runs
+    too short to tell named, or ""."""
     task = TASKS.get(env)
     if task is None:
         return ""
-    learned = sum(task.verdict(v) == "learned" for v in finals)
-    return f"; {learned} of {len(finals)} learned"
+    verdicts = [task.verdict(v, *steps) for v, steps in zip(finals, trained, strict=True)]
+    short = verdicts.count("too short")
+    note = f" ({short} too short to tell)" if short else ""
+    return f"; {verdicts.count('learned')} of {len(finals)} learned{note}"
 
 
 def seeds_note(runs: Sequence[Run]) -> str:
@@ -307,7 +314,9 @@ def _verdict(run: Run, facts: RunFacts) -> str:
     """Whether the run learned its task, or "in training" while a training holds it."""
     if facts.in_training:
         return "in training"
-    return TASKS[run.env].verdict(run.final) if run.env in TASKS else "–"
+    if run.env not in TASKS:
+        return "–"
+    return TASKS[run.env].verdict(run.final, int(run.steps[-1]), run.n_envs)
 
 
 def runs_table(

@@ -514,6 +514,12 @@ class Run:
     train_seconds: float | None = None
 
     @property
+    def n_envs(self) -> int:
+        """The environments it stepped, from :attr:`rollout` (1 when not recorded)."""
+        head = self.rollout.partition("x")[0]
+        return int(head) if head.isdigit() else 1
+
+    @property
     def final(self) -> float:
         return float(self.values[-1])
 

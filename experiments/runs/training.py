@@ -23,6 +23,7 @@ import dataclasses
 import os
 import shutil
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -54,7 +55,7 @@ from agents import (
     seed_envs,
     signals_held,
 )
-from experiments.registry import TASKS, default_model_path, recipe
+from experiments.registry import LAYOUTS, TASKS, default_model_path, recipe
 from experiments.runs.files import (
     ClaimedError,
     RunFiles,
@@ -196,7 +197,20 @@ def _checked(config: TrainConfig) -> TrainConfig:
     ids = task_ids()
     if config.env not in ids:
         raise TrainingError(f"unknown env {config.env!r}; choose one of: {', '.join(ids)}")
+    collecting = {layout.env_id: layout for layout in LAYOUTS.values()}
+    if config.env in collecting:
+        tasks = [t.env_id for t in TASKS.values() if t.layout == collecting[config.env]]
+        warnings.warn(
+            f"{config.env} has no target, so no reward: it is for collecting random-walk "
+            f"data; to learn the task, train on {' or '.join(tasks)}",
+            stacklevel=2,
+        )
     _check_numbers(config)
+    if not isinstance(config.rollout, Rollout):
+        raise TrainingError(
+            "rollout must be an agents.Rollout, e.g. Rollout(16, 2) or Rollout.paper_exact(); "
+            f"got {config.rollout!r}"
+        )
     if not isinstance(config.options, (Options, Mapping)):
         raise TrainingError(
             f"options must be the kind's Options or a mapping of its fields, e.g. "
@@ -424,6 +438,11 @@ def _check_resumable(config: TrainConfig, run: RunFiles) -> None:
     own = config.recipe.options_class.from_record(saved)
     differences += [(key, old, new) for key, new, old in config.options.differences(own)]
     for key, old, new in differences:
+        if old is None and key in ("env", "seed", "n_envs"):  # every run records these
+            raise ValueError(
+                f"{run.settings} does not record {key} (damaged or edited): restore it, or "
+                "choose another --run-dir"
+            )
         if old != new:
             flag = ""
             if key in ("n_envs", "paper_exact"):

@@ -272,6 +272,21 @@ def _trained(run: Path, n_steps: int) -> bool:
     return RunFiles(run).trained_steps() >= n_steps
 
 
+def _collected(out: Path, env_id: str, frames: int, seed: int) -> bool:
+    """Whether ``out`` holds this walk: its environment, seed and number of frames (a file of
+    another walk is not taken for it; its collect step then refuses to replace it)."""
+    import numpy as np
+
+    if not out.is_file():
+        return False
+    try:
+        with np.load(out) as data:
+            recorded = (str(data["env_id"]), int(data["seed"]), len(data["episode_starts"]))
+    except (OSError, ValueError, KeyError, EOFError):
+        return False
+    return recorded == (env_id, seed, frames)
+
+
 def _best_run(runs_root: Path, task: str, extractor: str, seeds: Sequence[int]) -> Path:
     """The run of ``extractor`` on ``task`` with the shortest final mean episode length.
 
@@ -367,6 +382,7 @@ def _collect_steps(scale: Scale, collect_workers: int) -> Iterator[Step]:
                     out,
                     collect_s,
                     cpus=collect_workers,
+                    finished=partial(_collected, out, LAYOUTS[layout].env_id, scale.frames, seed),
                 )
             )
 

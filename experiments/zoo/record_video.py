@@ -8,13 +8,20 @@ the same arguments::
 
 from __future__ import annotations
 
+import importlib.util
 import runpy
+import sys
 
 import envs  # noqa: F401  (registers the MiniWorld ids)
 
 
 def main() -> None:
     """Run ``rl_zoo3.record_video`` on this process's command line."""
+    if importlib.util.find_spec("rl_zoo3") is None:
+        sys.exit(
+            "python -m experiments.zoo.record_video: the RL Zoo is not installed; "
+            "pip install '.[zoo]' (or 'torch-sfa[zoo]')"
+        )
     runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=True)
 
 
