@@ -273,6 +273,66 @@ def test_bad_library_input_gets_an_error_that_names_it(case, call, error, says):
         call()
 
 
+def test_inputs_on_a_tiny_scale_and_chunks_of_two_dtypes_are_refused():
+    model = _tiny_fitted_hsfa()  # fitted on floats in [0, 1]
+    frames = torch.rand(4, 1, 10, 10)
+    with pytest.raises(ValueError, match="divided by 255 twice"):
+        model(frames / 255)
+    assert model(torch.zeros(4, 1, 10, 10)).shape == (4, 3)  # an all-black batch is fine
+    pixels = (frames * 255).to(torch.uint8)
+    fresh = HSFA((1, 10, 10), [LayerConfig(3, field=(5, 5)), LayerConfig(3)])
+    with pytest.raises(ValueError, match="chunks would be on two scales"):
+        fresh.fit([pixels.repeat(50, 1, 1, 1), frames.repeat(50, 1, 1, 1)], progress=False)
+
+
+def test_turn_weights_refuse_actions_of_another_action_set(tmp_path):
+    from envs.dataset import read_dataset
+
+    t = 20
+    np.savez(tmp_path / "walk.npz", observations=np.zeros((t, 60, 80, 3), np.uint8),
+             positions=np.zeros((t, 2)), headings=np.zeros(t),
+             episode_starts=np.eye(1, t, dtype=bool)[0], actions=np.full(t, 5))  # fmt: skip
+    with pytest.raises(ValueError, match="records action 5 at frame 0, not one of this proj"):
+        read_dataset(tmp_path / "walk.npz").turn_weights(2.0)
+
+
+@pytest.mark.parametrize(
+    ("options", "says"),
+    [({"obs_width": 0}, "obs_width must be a whole number of pixels >= 1"),
+     ({"render_mode": "human"}, "opens a window, but this process renders headless")],
+)  # fmt: skip
+def test_environment_options_that_cannot_work_are_refused(options, says, monkeypatch):
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with pytest.raises(ValueError, match=says):
+        gym.make("MiniWorld-StarMaze-v0", **options)
+
+
+def test_the_commands_end_a_closed_pipe_and_missing_opengl_quietly(monkeypatch, capsys):
+    from envs import OpenGLUnavailableError
+    from experiments.cli.interrupts import run_command
+
+    def fails_with(error):
+        def main(argv):
+            raise error
+
+        return main
+
+    monkeypatch.setattr(sys, "argv", ["x"])
+    for error, says in ((BrokenPipeError(), ""), (OpenGLUnavailableError("no EGL"), "no EGL")):
+        with pytest.raises(SystemExit) as stopped:
+            run_command(fails_with(error), "python -m experiments.x")
+        assert stopped.value.code == 1
+        assert capsys.readouterr().err.strip() == (
+            f"python -m experiments.x: {says}" if says else ""
+        )
+    with pytest.raises(KeyError):  # anything else is a bug: its traceback is kept
+        run_command(fails_with(KeyError("bug")), "python -m experiments.x")
+
+
 def test_a_refused_half_dtype_leaves_the_hsfa_as_it_was():
     model = _tiny_fitted_hsfa()
     frames = torch.rand(4, 1, 10, 10)
@@ -508,6 +568,17 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
         ["--train", "walk.npz", "--test", "walk.npz", "--out", "v.json", "--noise-std", "nan"],
         "must be a finite number >= 0, got nan",
     ),  # fmt: skip
+    ("experiments.evaluate", ["emptyrun", "--video", "old.pt"], "name a .gif, .webp, .mp4 file"),
+    ("experiments.evaluate", ["emptyrun", "--video", "old.gif"], "old.gif exists: pass --overwr"),
+    ("experiments.diagnose", ["emptyrun", "--plot", "old.gif"], "old.gif exists: pass --overwr"),
+    ("experiments.report", ["typedruns", "--analyses", "nowhere"], "--analyses nowhere: no such"),
+    ("experiments.report", ["--variants", "text.npz"], "text.npz: not JSON"),
+    ("experiments.reproduce", ["--extractors", "hsfa,hsfa", "--dry-run"], "hsfa named twice"),
+    (
+        "experiments.analyze",
+        ["--extractor", "pca", "--model", "emptyrun", "--data", "walk.npz", "--out", "o"],
+        "--model emptyrun is a folder: for pca, name the fitted .pt file",
+    ),  # fmt: skip
 ]
 
 
@@ -521,6 +592,7 @@ def bad_files(tmp_path, monkeypatch):
     np.savez(tmp_path / "walk.npz", observations=frames, episode_starts=starts,
              positions=np.zeros((50, 2)), headings=np.zeros(50))  # fmt: skip
     (tmp_path / "old.pt").write_bytes(b"an earlier fit")
+    (tmp_path / "old.gif").write_bytes(b"an earlier video")
     (tmp_path / "emptyrun").mkdir()
     (tmp_path / "badrun").mkdir()
     (tmp_path / "badrun" / "model.zip").write_bytes(b"")

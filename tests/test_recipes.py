@@ -173,6 +173,7 @@ def test_fitted_recipes_fit_and_apply_their_model():
         (dict(advantage_floor=0.0), "advantage_floor must be positive"),
         (dict(device="tpu9"), "is not a torch device"),
         (dict(options=["a.pt"]), "options must be the kind's Options or a mapping"),
+        (dict(rollout=(2, 0)), "rollout must be an agents.Rollout, e.g. Rollout(16, 2)"),
     ],
 )
 def test_a_training_config_out_of_range_is_refused_before_anything_is_written(
@@ -184,3 +185,21 @@ def test_a_training_config_out_of_range_is_refused_before_anything_is_written(
     with pytest.raises(TrainingError, match=re.escape(says)):
         train(dataclasses.replace(config, **change))
     assert not (tmp_path / "r").exists()
+
+
+def test_training_where_there_is_no_reward_warns_and_a_damaged_run_json_is_named(tmp_path):
+    from agents import Rollout
+    from experiments.runs.training import TrainConfig, TrainingError, train
+
+    config = TrainConfig(env="MiniWorld-StarMaze-v0", extractor="naturecnn", steps=64,
+                         rollout=Rollout(2, 0), vec_env="dummy", device="cpu", progress=False,
+                         run_dir=tmp_path / "r")  # fmt: skip
+    with pytest.warns(
+        UserWarning, match="has no target, so no reward: .* MiniWorld-StarMazeArm-v0"
+    ):
+        run = train(config)
+    settings = json.loads(run.settings.read_text())
+    del settings["n_envs"]
+    run.settings.write_text(json.dumps(settings))
+    with pytest.warns(UserWarning), pytest.raises(TrainingError, match="does not record n_envs"):
+        train(dataclasses.replace(config, steps=128, resume=True))

@@ -77,7 +77,10 @@ def run_command(main: Callable[[list[str]], Any], prog: str) -> None:
         print(f"{prog}: stopped by SIGTERM; nothing more was written", file=sys.stderr)
         sys.exit(143)
     except BrokenPipeError:  # `| head` closed the output: nothing left to say
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        try:  # Python would otherwise fail again flushing stdout at exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):  # stdout is not a file descriptor (captured)
+            pass
         sys.exit(1)
     except Exception as err:
         from envs import OpenGLUnavailableError  # plain data until an environment is made
