@@ -113,8 +113,8 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
     # the run listing names the resumed run with its last step and its training time: the
     # 10 s its first session logged before the purged steps and the second's 20 s, not the
     # pause between them
-    odd = "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | too short | 250.5 (30, checkpoint "
-    odd += "at step 640) |"
+    odd = "| FourColoredRooms | PCA | 16x8 | 7 | 640 | 30 s | 222.0 | too short | "
+    odd += "250.5 (30, checkpoint at step 640) |"
     assert odd in text
     exact = (
         "| StarMazeArm | hSFA | paper-exact | 9 | 1,920 | 2 min | 80.0 | learned | "
