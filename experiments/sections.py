@@ -118,6 +118,9 @@ DOC_SECTIONS: tuple[DocSection, ...] = (
         ("runs/options", "runs/medium"),
         ("--at-steps", "150000", "--extractors", "hsfa-online,naturecnn-slow"),
     ),
+    DocSection(
+        "memory", "docs/results.md", ("runs/wallgap_memory/ppo", "runs/wallgap_memory/recurrent")
+    ),
     DocSection("entropy", "docs/reliability.md", ("runs/reliability", "runs/reliability_ent0.01")),
     DocSection("arms", "docs/reliability.md", ("runs/arms/*",)),
     DocSection("online-seeds", "docs/reliability.md", ("runs/online",)),
