@@ -495,6 +495,8 @@ RECIPES: dict[str, Recipe] = {}
 
 def register(recipe: Recipe) -> Recipe:
     """Add a kind (replacing one of its name); returns it."""
+    if not isinstance(recipe, Recipe):
+        raise TypeError(f"register takes an agents.Recipe, got {type(recipe).__name__}")
     RECIPES[recipe.name] = recipe
     return recipe
 

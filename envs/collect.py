@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.dataset import metadata, write_dataset
+from envs.headless import OpenGLUnavailableError
 from envs.walk import claim_output, collect, remove_stale_scratch, scratch_prefix
 
 
@@ -34,7 +35,7 @@ def _stopped(message: str, err: KeyboardInterrupt) -> None:
     """One line on stderr, then exit 130 after Ctrl-C and 143 after SIGTERM."""
     name = str(err) or "SIGINT"
     print(message.format(signal=name), file=sys.stderr)
-    sys.exit(143 if name == "SIGTERM" else 130)
+    sys.exit({"SIGTERM": 143, "SIGHUP": 129}.get(name, 130))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -93,6 +94,8 @@ def main(argv: list[str] | None = None) -> None:
         _main(argv)
     except KeyboardInterrupt as err:  # before the collection's own handling (e.g. GL start-up)
         _stopped("collection stopped ({signal}): nothing was written", err)
+    except OpenGLUnavailableError as err:
+        sys.exit(f"python -m envs.collect: {err}")
 
 
 def _main(argv: list[str] | None) -> None:
@@ -108,7 +111,8 @@ def _main(argv: list[str] | None) -> None:
         parser.error(f"{args.out} exists; pass --overwrite to replace it")
     for folder in remove_stale_scratch(args.out):
         print(f"removed {folder}, left by a collection that was killed")
-    signal.signal(signal.SIGTERM, _raise_interrupt)  # clean up as after Ctrl-C
+    for signum in (signal.SIGTERM, signal.SIGHUP):  # clean up as after Ctrl-C
+        signal.signal(signum, _raise_interrupt)
     began = time.perf_counter()
     try:
         arrays, timings = collect(

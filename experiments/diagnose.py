@@ -61,6 +61,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     run = RunFiles(args.run)
     if args.data is not None and not args.data.is_file():
         parser.error(f"--data {args.data}: no such file (an envs.collect .npz)")
+    if args.plot is not None and args.plot.suffix.lower() not in (".png", ".svg", ".pdf"):
+        parser.error(f"--plot {args.plot}: name a .png, .svg or .pdf file")
     if args.plot is not None and args.plot.exists() and not args.overwrite:
         parser.error(f"--plot {args.plot} exists: pass --overwrite to replace it")
     holder = claim_run(run.root).holder()

@@ -298,7 +298,7 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
     """``parser.error`` for options that name nothing to report or unknown names."""
     if not args.runs and args.analyses is None and not args.variants:
         parser.error("name a folder of runs, or --analyses FOLDER, or --variants FILE")
-    unknown = sorted(set(args.extractors or ()) - set(EXTRACTORS))
+    unknown = sorted((set(args.extractors or ()) | set(args.paper_rows or ())) - set(EXTRACTORS))
     if unknown:
         parser.error(
             f"unknown extractor(s) {', '.join(unknown)}; choose from {', '.join(EXTRACTORS)}"

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -354,8 +355,9 @@ def main(argv: Sequence[str] | None = None) -> RunFiles:
     except TrainingError as err:
         parser.error(str(err))
     except TrainingStopped as stop:
-        rerun = ["python -m experiments.train", *argv, *(["--resume"] * ("--resume" not in argv))]
-        parser.exit(stop.status, f"{stop}. Continue with:\n  {' '.join(rerun)}\n")
+        rerun = ["python", "-m", "experiments.train", *argv]
+        rerun += ["--resume"] * ("--resume" not in argv)
+        parser.exit(stop.status, f"{stop}. Continue with:\n  {shlex.join(rerun)}\n")
 
 
 if __name__ == "__main__":

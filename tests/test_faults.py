@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from torch_sfa import HSFA, LayerConfig, SlowFeatureAnalysis, default_rank_tol
+import agents
+from torch_sfa import HSFA, LayerConfig, QuadraticExpansion, SlowFeatureAnalysis, default_rank_tol
 from torch_sfa.io import ModelFileError
 
 
@@ -204,6 +205,9 @@ BAD_LIBRARY_CALLS = [
     ),
     ("hSFA bfloat16", lambda: _tiny_fitted_hsfa().to(torch.bfloat16), ValueError, "float32"),
     ("hSFA .half()", lambda: _tiny_fitted_hsfa().half(), ValueError, r"model\(x\)\.to"),
+    ("expansion of 0", lambda: QuadraticExpansion(0), ValueError, "in_features must be at le"),
+    ("degree 2.5", lambda: QuadraticExpansion(3, degree=2.5), TypeError, "degree must be a whole"),
+    ("register(object())", lambda: agents.register(object()), TypeError, "takes an agents.Recipe"),
     ("forward numpy", lambda: _fitted_sfa()(_SIGNAL.numpy()), TypeError, "as_tensor"),
     ("forward wrong D", lambda: _fitted_sfa()(_SIGNAL[:, :3]), ValueError, r"\(N, \*, 4\)"),
     ("stats numpy", lambda: _stats().update(_SIGNAL.numpy()), TypeError, "float tensor"),
@@ -570,7 +574,9 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ),  # fmt: skip
     ("experiments.evaluate", ["emptyrun", "--video", "old.pt"], "name a .gif, .webp, .mp4 file"),
     ("experiments.evaluate", ["emptyrun", "--video", "old.gif"], "old.gif exists: pass --overwr"),
-    ("experiments.diagnose", ["emptyrun", "--plot", "old.gif"], "old.gif exists: pass --overwr"),
+    ("experiments.diagnose", ["emptyrun", "--plot", "old.gif"], "name a .png, .svg or .pdf"),
+    ("experiments.diagnose", ["emptyrun", "--plot", "old.png"], "old.png exists: pass --overwr"),
+    ("experiments.report", ["typedruns", "--paper-rows", "hsfa,bogus"], "unknown extractor(s) b"),
     ("experiments.report", ["typedruns", "--analyses", "nowhere"], "--analyses nowhere: no such"),
     ("experiments.report", ["--variants", "text.npz"], "text.npz: not JSON"),
     ("experiments.reproduce", ["--extractors", "hsfa,hsfa", "--dry-run"], "hsfa named twice"),
@@ -593,6 +599,7 @@ def bad_files(tmp_path, monkeypatch):
              positions=np.zeros((50, 2)), headings=np.zeros(50))  # fmt: skip
     (tmp_path / "old.pt").write_bytes(b"an earlier fit")
     (tmp_path / "old.gif").write_bytes(b"an earlier video")
+    (tmp_path / "old.png").write_bytes(b"an earlier plot")
     (tmp_path / "emptyrun").mkdir()
     (tmp_path / "badrun").mkdir()
     (tmp_path / "badrun" / "model.zip").write_bytes(b"")

@@ -174,6 +174,8 @@ def test_fitted_recipes_fit_and_apply_their_model():
         (dict(device="tpu9"), "is not a torch device"),
         (dict(options=["a.pt"]), "options must be the kind's Options or a mapping"),
         (dict(rollout=(2, 0)), "rollout must be an agents.Rollout, e.g. Rollout(16, 2)"),
+        (dict(resume="no"), "resume must be True or False, got 'no'"),
+        (dict(checkpoint_every=None), "checkpoint_every must be a whole number, got None"),
     ],
 )
 def test_a_training_config_out_of_range_is_refused_before_anything_is_written(

@@ -10,6 +10,8 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import Tensor, nn
 
+from .checks import check_count
+
 __all__ = ["QuadraticExpansion", "expanded_features"]
 
 
@@ -34,8 +36,8 @@ class QuadraticExpansion(nn.Module):
 
     def __init__(self, in_features: int, degree: int = 2) -> None:
         super().__init__()
-        if degree < 1:
-            raise ValueError(f"degree must be at least 1, got {degree}")
+        in_features = check_count(in_features, "in_features")
+        degree = check_count(degree, "degree")
         self.in_features, self.degree = in_features, degree
         self.out_features = expanded_features(in_features, degree)
         i, j = torch.triu_indices(in_features, in_features)

@@ -206,6 +206,9 @@ def _checked(config: TrainConfig) -> TrainConfig:
             stacklevel=2,
         )
     _check_numbers(config)
+    for name in ("resume", "progress"):
+        if not isinstance(getattr(config, name), bool):
+            raise TrainingError(f"{name} must be True or False, got {getattr(config, name)!r}")
     if not isinstance(config.rollout, Rollout):
         raise TrainingError(
             "rollout must be an agents.Rollout, e.g. Rollout(16, 2) or Rollout.paper_exact(); "
@@ -247,6 +250,8 @@ def _check_numbers(config: TrainConfig) -> None:
     """TrainingError naming a count, seed or PPO setting out of its range."""
     for name in ("steps", "checkpoint_every", "threads"):
         value = getattr(config, name)
+        if value is None and name != "threads":  # threads None: the rollout's choice
+            raise TrainingError(f"{name} must be a whole number, got None")
         if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
             raise TrainingError(f"{name} must be a whole number, got {value!r}")
         if value is not None and value < 1:
