@@ -51,24 +51,22 @@ class DocSection:
         if folders is None:
             missing = ", ".join([*self.runs, *filter(None, [self.analyses, self.variants])])
             raise ValueError(f"the {self.name} section's records ({missing}) are missing")
-        if self.variants is not None:
-            files = sorted(glob.glob(str(root / self.variants)))
-            flags = ["--variants", *files, "--variants-section", self.name, *self.options]
-        else:
-            analyses = None if self.analyses is None else str(root / self.analyses)
-            flags = self._flags(analyses)
+        variants = sorted(glob.glob(str(root / self.variants))) if self.variants else []
+        analyses = None if self.analyses is None else str(root / self.analyses)
+        flags = self._flags(analyses, variants)
         return [*map(str, folders), *flags, "--out", str(root / self.doc)]
 
     @property
     def command(self) -> str:
-        """The command line that writes the section, as the docs quote it."""
-        if self.variants is not None:
-            flags = ["--variants", self.variants, "--variants-section", self.name, *self.options]
-        else:
-            flags = [*map(shlex.quote, self._flags(self.analyses))]
-        return "python -m experiments.report " + " ".join([*self.runs, *flags, "--out", self.doc])
+        """The command line that writes the section, as the docs quote it (patterns as given)."""
+        flags = self._flags(self.analyses, [self.variants] if self.variants else [])
+        words = [*self.runs, *(f if "*" in f else shlex.quote(f) for f in flags), "--out", self.doc]
+        return "python -m experiments.report " + " ".join(words)
 
-    def _flags(self, analyses: str | None) -> list[str]:
+    def _flags(self, analyses: str | None, variants: list[str]) -> list[str]:
+        """The options after the run folders: which inputs, which section, ``options``."""
+        if variants:
+            return ["--variants", *variants, "--variants-section", self.name, *self.options]
         if not self.runs:
             return ["--analyses", analyses, "--analyses-section", self.name, *self.options]
         section = [] if self.name == "results-table" else ["--section", self.name]
