@@ -198,12 +198,7 @@ def read_dataset(
             meta = {key: data[key][()] for key in METADATA if key in data.files}
         except damaged as err:
             raise ValueError(f"{path} is damaged ({err}); collect it again") from err
-    observations = arrays.get("observations")
-    if observations is not None and (observations.ndim != 4 or observations.dtype != np.uint8):
-        raise ValueError(
-            f"{path}: expected (T, H, W, C) uint8 observations, got {observations.shape} "
-            f"{observations.dtype}"
-        )
+    _check_shapes(path, arrays)
     walk = RandomWalk(
         **arrays,
         env_id=str(meta["env_id"]) if "env_id" in meta else None,
@@ -214,6 +209,32 @@ def read_dataset(
     if warn_target:
         _warn_if_target_data(walk)
     return walk
+
+
+_ROW_SHAPES = {"positions": (2,), "headings": (), "episode_starts": (), "actions": ()}
+
+
+def _check_shapes(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Raise ValueError naming the first field whose shape or length is not a data file's."""
+    observations = arrays.get("observations")
+    if observations is not None and (observations.ndim != 4 or observations.dtype != np.uint8):
+        raise ValueError(
+            f"{path}: expected (T, H, W, C) uint8 observations, got {observations.shape} "
+            f"{observations.dtype}"
+        )
+    for name, row in _ROW_SHAPES.items():
+        value = arrays.get(name)
+        if value is not None and value.shape[1:] != row:
+            expected = "(T, " + ", ".join(map(str, row)) + ")" if row else "(T,)"
+            raise ValueError(
+                f"{path}: expected {expected} {name}, got shape {value.shape}; "
+                "it is not a data file of envs.collect"
+            )
+    lengths = {name: len(value) for name, value in arrays.items()}
+    if len(set(lengths.values())) > 1:
+        raise ValueError(
+            f"{path}: its fields differ in length ({lengths}); it is damaged: collect it again"
+        )
 
 
 def metadata(env_id: str, seed: int) -> dict[str, np.ndarray]:

@@ -45,11 +45,21 @@ def _env_from(env: gym.Env | str, seed: int):
         made = gym.make(env)
         try:
             made.reset(seed=seed)
-            yield made.unwrapped
+            yield _miniworld(made)
         finally:
             made.close()
     else:
-        yield env.unwrapped
+        yield _miniworld(env)
+
+
+def _miniworld(env: gym.Env):
+    world = env.unwrapped
+    if not hasattr(world, "rooms"):
+        raise ValueError(
+            f"{type(world).__name__} is not a Miniworld environment (it has no rooms): "
+            "pass a MiniWorld-* env or id"
+        )
+    return world
 
 
 def floor_polygons(env: gym.Env | str, seed: int = 0) -> list[np.ndarray]:

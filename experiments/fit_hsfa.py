@@ -30,6 +30,7 @@ import torch
 from envs.dataset import read_dataset, valid_turn_weight
 from experiments.cli.interrupts import run_command
 from experiments.cli.options import (
+    held_out_fraction,
     non_negative_int,
     output_file,
     positive_float,
@@ -40,7 +41,7 @@ from experiments.cli.options import (
 )
 from experiments.runs.files import writing
 from torch_sfa import HSFA
-from torch_sfa.finetune import check_split, held_out_start
+from torch_sfa.finetune import HELD_OUT, check_split, held_out_start
 
 __all__ = ["main"]
 
@@ -79,6 +80,12 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--finetune", action="store_true", help="fine-tune after fitting")
     tune.add_argument(
         "--init", type=Path, default=None, help="start from this fitted model instead of fitting"
+    )
+    tune.add_argument(
+        "--held-out",
+        type=held_out_fraction,
+        default=HELD_OUT,
+        help="last share of the frames that early stopping scores on (default 0.1)",
     )
     tune.add_argument("--lr", type=positive_float, default=3e-4, help="Adam's learning rate")
     tune.add_argument("--max-steps", type=positive_int, default=2000, help="gradient steps at most")
@@ -124,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                     f"receptive fields do not tile ({err}); collect 60 x 80 RGB frames"
                 ) from None
         if args.finetune:
-            check_split(model, len(walk.observations))  # before the fit, not after
+            check_split(model, len(walk.observations), args.held_out)  # before the fit
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     frames, starts = walk.observations, walk.episode_starts
@@ -133,7 +140,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     with writing(Path(args.out), parser, replace=args.overwrite):  # one fit at a time
         if args.init is None:
             # with --finetune the fit leaves out the frames that fine-tuning holds out
-            cut = held_out_start(len(frames)) if args.finetune else len(frames)
+            cut = held_out_start(len(frames), args.held_out) if args.finetune else len(frames)
             start = time.perf_counter()
             model.fit(
                 frames[:cut],
@@ -155,6 +162,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             model.finetune(
                 frames,
                 starts,
+                held_out=args.held_out,
                 lr=args.lr,
                 max_steps=args.max_steps,
                 max_seconds=60 * args.max_minutes,

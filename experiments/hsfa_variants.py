@@ -50,6 +50,7 @@ from experiments.analysis.decoding import (
     KNN_NEIGHBORS,
     decode_position,
     feature_slowness,
+    fewest_frames,
     reconstruct_heading,
 )
 from experiments.analysis.features import compute_features
@@ -159,6 +160,12 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         train = read_dataset(args.train)
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
+    least = fewest_frames(max(args.components))
+    if len(test_set) < least:
+        parser.error(
+            f"{args.test} gives {len(test_set)} test frames, too few for the read-outs of "
+            f"{max(args.components)} features (fitted on half): pass at least {least}"
+        )
     try:
         results = json.loads(args.out.read_text()) if args.out.is_file() else []
     except (OSError, UnicodeDecodeError, ValueError) as err:

@@ -148,6 +148,10 @@ def test_bad_input_gets_a_clear_error():
         decode_position(np.zeros((100, 3)), headings[:, None])
     with pytest.raises(ValueError, match="k must be"):
         decode_position(np.zeros((100, 3)), positions, k=500)
+    few = np.random.default_rng(0).normal(size=(100, 60))  # 50 fitting rows, 61 coefficients
+    for read_out in (reconstruct_heading, decode_position):
+        with pytest.raises(ValueError, match="too few for a linear read-out of 60 features"):
+            read_out(few, headings if read_out is reconstruct_heading else positions)
 
 
 def test_reduce_by_pca_orders_components_and_fits_on_the_first_rows():
@@ -404,7 +408,7 @@ def test_fit_hsfa_asks_for_actions_when_weighting_turns(tmp_path, capsys):
 def test_hsfa_variants_fit_each_turn_weight_once(tmp_path, monkeypatch):
     from experiments import hsfa_variants
 
-    t = 12
+    t = 80  # enough for the read-outs of 32 features
     rng = np.random.default_rng(0)
     data = dict(
         observations=np.zeros((t, 60, 80, 3), np.uint8),
@@ -487,7 +491,7 @@ def test_hsfa_variants_finetune_fits_on_the_first_90_percent_and_scores_both(tmp
     )
     walk, out = str(tmp_path / "walk.npz"), tmp_path / "variants.json"
     argv = ["--train", walk, "--test", walk, "--out", str(out), "--frames", "30",
-            "--finetune", "--max-minutes", "2"]  # fmt: skip
+            "--components", "4", "--finetune", "--max-minutes", "2"]  # fmt: skip
     hsfa_variants.main(argv)
     assert calls == [("fit", 27), ("finetune", 30, 120.0)]  # held out: the last 3 of 30
     (row,) = json.loads(out.read_text())

@@ -230,7 +230,23 @@ BAD_LIBRARY_CALLS = [
     ("clip 0", lambda: HSFA((1, 4, 4), [LayerConfig(2)], clip=0), ValueError, "positive"),
     ("HSFA int64", lambda: _hsfa_on(torch.zeros(2, 1, 10, 10).long()), TypeError, "uint8"),
     ("HSFA NaN", lambda: _hsfa_on(torch.full((2, 1, 10, 10), _NAN)), ValueError, "NaN or inf"),
+    ("align NaN", lambda: _align_with_a_nan(), ValueError, "target features hold NaN"),
+    ("CartPole floor", lambda: _floor_of("CartPole-v1"), ValueError, "not a Miniworld env"),
 ]  # fmt: skip
+
+
+def _align_with_a_nan():
+    from torch_sfa import orthogonal_alignment
+
+    target = _SIGNAL.clone()
+    target[3, 2] = _NAN
+    return orthogonal_alignment(_SIGNAL, target)
+
+
+def _floor_of(env_id):
+    import envs
+
+    return envs.floor_polygons(env_id)
 
 
 def _hsfa_on(x):
@@ -508,6 +524,8 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.fit_hsfa", ["--data", "missing.npz", "--out", "m.pt"], "no data at missing"),
     ("experiments.fit_hsfa", ["--data", "text.npz", "--out", "m.pt"], "not an .npz data file"),
     ("experiments.fit_hsfa", ["--data", "nokeys.npz", "--out", "m.pt"], "lacks ['episode_st"),
+    ("experiments.fit_hsfa", ["--data", "walk.npz", "--finetune", "--out", "m.pt"], "8,010 fr"),
+    ("experiments.fit_hsfa", ["--data", "walk.npz", "--held-out", "0.7", "--out", "m"], "most 0.5"),
     (
         "experiments.fit_hsfa",
         ["--data", "walk.npz", "--frames", "-5", "--out", "m.pt"],
@@ -581,6 +599,11 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.report", ["--variants", "text.npz"], "text.npz: not JSON"),
     ("experiments.reproduce", ["--extractors", "hsfa,hsfa", "--dry-run"], "hsfa named twice"),
     (
+        "experiments.hsfa_variants",
+        ["--train", "walk.npz", "--test", "walk.npz", "--out", "v.json"],
+        "gives 50 test frames, too few for the read-outs of 32 features",
+    ),  # fmt: skip
+    (
         "experiments.analyze",
         ["--extractor", "pca", "--model", "emptyrun", "--data", "walk.npz", "--out", "o"],
         "--model emptyrun is a folder: for pca, name the fitted .pt file",
@@ -616,6 +639,24 @@ def bad_files(tmp_path, monkeypatch):
     nulled = tmp_path / "nullseed" / "StarMazeArm_hsfa_s0"
     shutil.copytree(typed / "tb", nulled / "tb")
     (nulled / "run.json").write_text('{"env": "MiniWorld-StarMazeArm-v0", "extractor": "hsfa"}')
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "says"),
+    [
+        ("headings", np.zeros((20, 2)), r"expected \(T,\) headings, got shape \(20, 2\)"),
+        ("positions", np.zeros((20, 3)), r"expected \(T, 2\) positions"),
+        ("episode_starts", np.zeros(19, bool), "differ in length"),
+    ],
+)
+def test_a_data_file_with_a_field_of_another_shape_is_named(tmp_path, field, value, says):
+    from envs.dataset import read_dataset
+
+    arrays = {"observations": np.zeros((20, 6, 8, 3), np.uint8), "positions": np.zeros((20, 2)),
+              "headings": np.zeros(20), "episode_starts": np.eye(1, 20, dtype=bool)[0]}  # fmt: skip
+    np.savez(tmp_path / "walk.npz", **{**arrays, field: value})
+    with pytest.raises(ValueError, match=says):
+        read_dataset(tmp_path / "walk.npz")
 
 
 @pytest.mark.parametrize(("command", "argv", "says"), BAD_COMMANDS)

@@ -154,6 +154,8 @@ def test_save_load_round_trip(fitted, blob, tmp_path):
     with torch.no_grad():
         torch.testing.assert_close(loaded(x), fitted(x), atol=0, rtol=0)
     assert [p.name for p in tmp_path.iterdir()] == ["model.pt"]  # no temporary file left
+    on_meta = HSFA.load(path, map_location="meta")  # built on the CPU, then moved
+    assert {b.device.type for b in on_meta.buffers()} == {"meta"}
 
 
 def test_load_rejects_other_files(tmp_path, fitted):

@@ -67,9 +67,14 @@ def check_split(model: HSFA, n_frames: int, held_out: float = HELD_OUT) -> int:
     cut = held_out_start(n_frames, held_out)
     need = max(model.min_frames(), 4 * model.out_features)
     if cut < need or n_frames - cut < need:
+        at_least = math.ceil(need / min(held_out, 1 - held_out))
+        share = math.ceil(100 * need / n_frames) / 100
+        fix = f"use at least {at_least:,} frames"
+        if 2 * need <= n_frames and share != held_out:
+            fix += f", or hold out {share:.0%} of them"
         raise ValueError(
-            f"too few frames for a held-out split: got {n_frames}, {held_out:.0%} held out; "
-            f"both parts need at least {need} frames: fit on more frames or change held_out"
+            f"too few frames for a held-out split: got {n_frames:,}, {held_out:.0%} held out; "
+            f"both parts need at least {need:,} frames: {fix}"
         )
     return cut
 

@@ -170,7 +170,7 @@ def load_module(
     A config or tensors that do not make the module (missing entries, wrong shapes) raise
     :class:`ModelFileError` naming the file.
     """
-    config, state = load_model(path, kind, version, map_location)
+    config, state = load_model(path, kind, version)  # built on the CPU, then moved
     try:
         module = from_config(config)
         expected = module.state_dict()

@@ -155,6 +155,9 @@ def orthogonal_alignment(source: Tensor, target: Tensor) -> Tensor:
             f"expected two (N, F) feature matrices of one shape, got {tuple(source.shape)} and "
             f"{tuple(target.shape)}"
         )
+    for name, features in (("source", source), ("target", target)):
+        if not torch.isfinite(features).all():
+            raise ValueError(f"{name} features hold NaN or inf: align finite features only")
     cross = source.double().T @ target.double()
     u, _, vh = torch.linalg.svd(cross)
     return (u @ vh).to(source.dtype)

@@ -35,6 +35,7 @@ __all__ = [
     "angular_error_deg",
     "decode_position",
     "feature_slowness",
+    "fewest_frames",
     "heading_feature_r2",
     "reconstruct_heading",
     "split_index",
@@ -62,6 +63,24 @@ def split_index(n: int, fit_fraction: float = FIT_FRACTION) -> int:
             "each part needs at least 2"
         )
     return cut
+
+
+def fewest_frames(n_features: int, k: int = KNN_NEIGHBORS) -> int:
+    """The fewest test frames the read-outs of ``n_features`` features take: their fitting
+    half needs more rows than a linear read-out has coefficients (F + 1), and k neighbours."""
+    return 2 * max(n_features + 2, k, 2)
+
+
+def _check_fit_rows(cut: int, n_features: int, k: int | None) -> None:
+    """ValueError unless ``cut`` fitting rows determine a linear read-out and k neighbours."""
+    if k is not None and not 1 <= k <= cut:
+        raise ValueError(f"k must be between 1 and the {cut} fitting rows, got {k}")
+    if cut < n_features + 2:
+        raise ValueError(
+            f"{cut} fitting rows are too few for a linear read-out of {n_features} features "
+            f"(it has {n_features + 1} coefficients): give at least "
+            f"{fewest_frames(n_features, k or 2)} test frames"
+        )
 
 
 def angular_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -137,8 +156,7 @@ def reconstruct_heading(
     """
     features, headings = _check(features, headings, "headings")
     cut = split_index(len(features), fit_fraction)
-    if k is not None and not 1 <= k <= cut:
-        raise ValueError(f"k must be between 1 and the {cut} fitting rows, got {k}")
+    _check_fit_rows(cut, features.shape[1] if k is None else 0, k)
     shifted = headings - np.pi
     targets = np.stack([np.sin(shifted), np.cos(shifted)], axis=1)  # (T, 2)
     regression = LinearRegression() if k is None else _knn(k)
@@ -211,8 +229,7 @@ def decode_position(
     if positions.ndim != 2 or positions.shape[1] != 2:
         raise ValueError(f"positions must be (T, 2) (x, z), got shape {positions.shape}")
     cut = split_index(len(features), fit_fraction)
-    if not 1 <= k <= cut:
-        raise ValueError(f"k must be between 1 and the {cut} fitting rows, got {k}")
+    _check_fit_rows(cut, features.shape[1], k)
     fit_x, fit_y, eval_x, eval_y = features[:cut], positions[:cut], features[cut:], positions[cut:]
     linear = LinearRegression().fit(fit_x, fit_y).predict(eval_x)
     knn_predicted = _knn(k).fit(fit_x, fit_y).predict(eval_x)

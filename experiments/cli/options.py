@@ -10,6 +10,7 @@ from pathlib import Path
 import torch
 
 __all__ = [
+    "held_out_fraction",
     "non_negative_float",
     "non_negative_int",
     "output_file",
@@ -61,6 +62,14 @@ def positive_float(text: str) -> float:
     value = non_negative_float(text)
     if value == 0:
         raise argparse.ArgumentTypeError("must be positive, got 0")
+    return value
+
+
+def held_out_fraction(text: str) -> float:
+    """argparse ``type``: a share of the frames above 0 and at most 0.5."""
+    value = positive_float(text)
+    if value > 0.5:
+        raise argparse.ArgumentTypeError(f"must be at most 0.5 (a share of the frames), got {text}")
     return value
 
 
