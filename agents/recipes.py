@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.torch_layers import NatureCNN
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -235,6 +236,12 @@ class Recipe:
         """Arguments of :attr:`algorithm` beyond PPO's."""
         return {}
 
+    def agent_extractor(self, options: Options) -> type | None:
+        """The features extractor class of a run's final agent (its model.zip, which acts on
+        frames); None where this kind does not fix one."""
+        name, kwargs = self.policy(options)
+        return kwargs.get("features_extractor_class", NatureCNN if name == "CnnPolicy" else None)
+
     def algorithm_class(self, algorithm: Algorithm) -> type:
         """The class that trains this kind with ``algorithm``: its own :attr:`algorithm` where
         that is a kind of ``algorithm``, else ``algorithm``'s; ValueError, naming the
@@ -360,6 +367,9 @@ class FittedRecipe(Recipe):
             features_extractor_class=self.extractor_class, features_extractor_kwargs=kwargs
         )
 
+    def agent_extractor(self, options: Options) -> type | None:
+        return self.extractor_class
+
     def pixel_agent(self, model: PPO, env: VecEnv, options: Options, feature_model: Path) -> PPO:
         if not options.precompute_features:
             return model
@@ -463,6 +473,9 @@ class OnlineHSFARecipe(Recipe):
                 f"checkpoint from step {steps:,} (the run was stopped while it saved them); "
                 "continue is not possible: start the run afresh in another --run-dir"
             )
+
+    def agent_extractor(self, options: Options) -> type | None:
+        return HSFAExtractor
 
     def pixel_agent(self, model: PPO, env: VecEnv, options: Options, feature_model: Path) -> PPO:
         online = find_online(env)

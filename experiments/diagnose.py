@@ -25,7 +25,7 @@ from experiments.analysis.diagnosis import clip_share, play, training_summary, v
 from experiments.cli.interrupts import run_command
 from experiments.cli.options import non_negative_int, output_file, random_seed
 from experiments.registry import TASKS, layout_of, short_name
-from experiments.runs.files import RunFiles, claim_run, load_agent
+from experiments.runs.files import RunFiles, claim_run, load_run_agent
 
 __all__ = ["build_parser", "main"]
 
@@ -94,7 +94,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     playback = None
     if args.episodes:
         try:
-            agent = load_agent(run.final, algorithm=settings.get("algorithm"), device="cpu")
+            agent = load_run_agent(run.final, settings, device="cpu")
         except (FileNotFoundError, ValueError) as err:
             parser.error(f"cannot play the run's agent ({err}); pass --episodes 0")
         playback = play(agent, settings["env"], args.episodes, args.seed)

@@ -45,7 +45,7 @@ from experiments.runs.files import (
     ClaimedError,
     RunFiles,
     claim_run,
-    load_agent,
+    load_run_agent,
     resolve_agent,
 )
 from experiments.runs.vec_env import task_ids
@@ -57,15 +57,21 @@ RANDOM_CACHE = Path("data/random_baselines")
 
 
 def _resolve(target: Path, env_id: str | None) -> tuple[Path, dict[str, Any], RunFiles | None]:
-    """The model zip, the run settings and the run (if any) that RUN_OR_MODEL names."""
+    """The model zip, the run settings (with ``env_id`` as its env) and the run (if any)
+    that RUN_OR_MODEL names."""
     model, run = resolve_agent(target)
     settings = run.read_settings() if run.settings.is_file() else None
     if settings is None:
         if env_id is None:
             raise ValueError(f"{model} is not in a run directory: pass --env")
         settings, run = {"env": env_id, "precompute_features": False}, None
-    elif env_id is not None:
-        settings = {**settings, "env": env_id}
+    elif env_id is not None and env_id != settings["env"]:
+        print(
+            f"{run.root} was trained on {settings['env']}: its evaluation on {env_id} is "
+            "printed, not recorded in the run",
+            flush=True,
+        )
+        settings = {**settings, "env": env_id, "transfer": True}
     return model, settings, run
 
 
@@ -185,12 +191,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 f"unknown env {settings['env']!r}; choose one of: {', '.join(task_ids())}"
             )
         if run is not None:
-            claim = _claim(run, args.overwrite, args.checkpoint)
+            replace = args.overwrite or settings.get("transfer", False)  # nothing is written
+            claim = _claim(run, replace, args.checkpoint)
             if args.target.is_dir() and claim is None:  # in training: its checkpoint
                 model_path = run.checkpoint
             elif args.target.is_dir():  # its latest agent, now that no training can change it
                 model_path = run.latest_model() or model_path
-        agent = load_agent(model_path, algorithm=settings.get("algorithm"), device=args.device)
+        agent = load_run_agent(model_path, settings, device=args.device)
         device = "cpu" if args.workers else args.device  # workers compute features on CPU
         wrap = _feature_wrap(agent, model_path, settings, run, device)
     except (ValueError, FileNotFoundError) as err:
@@ -254,7 +261,7 @@ def _evaluate_and_record(
         **entries,
     )
     _print_table(entries, policy)
-    if run is not None:
+    if run is not None and not settings.get("transfer"):
         record.write(run.evaluation)
         _log_evaluation(run, record)
         verdict = run_verdict(run, env_id, record.agent.mean)

@@ -327,6 +327,30 @@ def test_evaluation_neither_replaces_an_evaluation_nor_takes_a_checkpoint_for_fi
     assert "--video" in capsys.readouterr().err and not (tmp_path / "e.avi").exists()
     evaluate.main([*one, "--overwrite", "--video", str(tmp_path / "e.gif")])
     assert "video of 1 episode(s)" in capsys.readouterr().out and (tmp_path / "e.gif").is_file()
+    # on another task: printed, not recorded in the run
+    before = run.evaluation.read_bytes()
+    evaluate.main([*one, "--env", "MiniWorld-WallGap-v0"])
+    assert "printed, not recorded in the run" in capsys.readouterr().out
+    assert run.evaluation.read_bytes() == before
+    # an agent of another kind copied in: refused
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.pixel_agent import _Spaces
+
+    agent = PPO.load(run.final)
+    spaces_only = _Spaces(agent.observation_space, agent.action_space)
+    PPO("CnnPolicy", DummyVecEnv([lambda: spaces_only]), n_steps=8).save(run.final)
+    with pytest.raises(SystemExit):
+        evaluate.main([*one, "--overwrite"])
+    assert "NatureCNN features extractor, but its run.json records the hsfa" in (
+        capsys.readouterr().err
+    )
+    # a training that has saved no checkpoint yet
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    with claim_run(fresh), pytest.raises(SystemExit):
+        evaluate.main([str(fresh), "--episodes", "1"])
+    assert "is still training (pid" in capsys.readouterr().err
 
 
 def test_a_run_s_settings_and_results_are_tensorboard_hparams(hsfa_file, tmp_path):

@@ -77,7 +77,7 @@ def agent_features_extractor(target: Path, device: str = "cpu") -> tuple[Extract
         ``{"model": zip path, "env": the run's env id or None, "extractor_class": its class,
         "agent_steps": environment steps the agent was trained for}``.
     """
-    from experiments.runs.files import load_agent, resolve_agent
+    from experiments.runs.files import load_run_agent, resolve_agent
 
     zip_path, run = resolve_agent(target)
     settings = run.read_settings() if run.settings.is_file() else {}
@@ -87,7 +87,7 @@ def agent_features_extractor(target: Path, device: str = "cpu") -> tuple[Extract
             "policy has no image features extractor. Analyse the fitted model instead: "
             f"--extractor {settings.get('extractor')} --model {settings.get('model')}"
         )
-    agent = load_agent(zip_path, algorithm=settings.get("algorithm"), device=device)
+    agent = load_run_agent(zip_path, settings, device=device)
     policy = agent.policy.eval()
     extractor = policy.features_extractor
 

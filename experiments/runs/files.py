@@ -50,6 +50,8 @@ __all__ = [
     "RunFiles",
     "default_run_dir",
     "find_runs",
+    "load_agent",
+    "load_run_agent",
     "read_scalars",
     "resolve_agent",
     "training_seconds",
@@ -265,6 +267,13 @@ def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
     run = RunFiles(target if target.is_dir() else target.parent)
     if target.is_dir():
         model = run.latest_model()
+        holder = claim_run(run.root).holder() if model is None else None
+        if holder is not None:
+            raise FileNotFoundError(
+                f"{target} is still training (pid {holder.get('pid', '?')} on "
+                f"{holder.get('host', '?')}) and has saved no checkpoint yet: evaluate it with "
+                "--checkpoint once it has, or when the training ends"
+            )
         if model is None:
             raise FileNotFoundError(f"{target} holds no model.zip or checkpoint.zip")
         return model, run
@@ -305,6 +314,27 @@ def load_agent(path: Path, cls: Any = None, algorithm: str | None = None, **kwar
             f"{path} is not a Stable-Baselines3 {expected.title} agent ({reason}); pass a run "
             "folder or the model.zip / checkpoint.zip that experiments.train wrote"
         ) from None
+
+
+def load_run_agent(path: Path, settings: dict[str, Any], **kwargs: Any) -> Any:
+    """:func:`load_agent` for an agent of a run whose run.json holds ``settings``: ValueError
+    when it is a pixel agent whose features extractor is not the one the run's kind makes
+    (a model.zip or checkpoint.zip copied in from another run)."""
+    from experiments.registry import recipe
+
+    agent = load_agent(path, algorithm=settings.get("algorithm"), **kwargs)
+    if "extractor" not in settings or len(agent.observation_space.shape) != 3:
+        return agent  # not a run's agent, or a checkpoint that acts on features
+    kind = recipe(settings["extractor"])
+    expected = kind.agent_extractor(kind.options_class.from_record(settings))
+    found = type(agent.policy.features_extractor)
+    if expected is not None and found is not expected:
+        raise ValueError(
+            f"{path} holds an agent with a {found.__name__} features extractor, but its "
+            f"run.json records the {kind.name} extractor ({expected.__name__}): it is another "
+            "run's agent; restore this run's own agent file"
+        )
+    return agent
 
 
 def _check_curve_points(steps: list, values: list) -> None:
