@@ -60,6 +60,7 @@ from .ppo import (
 from .recipes import (
     RECIPES,
     FittedOptions,
+    HSFAOptions,
     FittedRecipe,
     OnlineOptions,
     Options,
@@ -88,6 +89,7 @@ __all__ = [
     "saved_algorithm",
     "RECIPES",
     "FittedOptions",
+    "HSFAOptions",
     "FittedRecipe",
     "OnlineOptions",
     "Options",

@@ -52,7 +52,8 @@ class Rollout:
 
     Attributes:
         n_envs: environments; must divide :data:`ROLLOUT_STEPS`.
-        workers: processes that step the environments (0: all in the training process).
+        workers: processes that step the environments (0: all in the training process);
+            at most one per environment, so more than ``n_envs`` become ``n_envs``.
     """
 
     n_envs: int = 16
@@ -67,6 +68,7 @@ class Rollout:
             )
         if self.workers < 0:
             raise ValueError(f"workers must be 0 (no worker processes) or more, got {self.workers}")
+        object.__setattr__(self, "workers", min(self.workers, self.n_envs))  # one env each
 
     @classmethod
     def paper_exact(cls) -> Rollout:

@@ -57,6 +57,7 @@ from .slowness_ppo import DEFAULT_SLOWNESS_COEF, DEFAULT_SLOWNESS_HEAD, Slowness
 __all__ = [
     "RECIPES",
     "FittedOptions",
+    "HSFAOptions",
     "FittedRecipe",
     "OnlineOptions",
     "Options",
@@ -113,19 +114,28 @@ class FittedOptions(Options):
         model: the fitted model's file.
         precompute_features: compute the frozen features once per step in a
             :class:`FeatureVecEnv` and train an MlpPolicy on them (the fast path).
-        trainable: train the model with the policy (hSFA only).
         feature_scale: the features are multiplied by it before the policy's MLP.
     """
 
     model: str | None = None
     precompute_features: bool = False
-    trainable: bool = False
     feature_scale: float = 1.0
 
     resumable_changes: ClassVar[tuple[str, ...]] = ("model",)
 
     def describe(self) -> list[str]:
         return [f"features x{self.feature_scale:g}"] if self.feature_scale != 1.0 else []
+
+
+@dataclasses.dataclass(frozen=True)
+class HSFAOptions(FittedOptions):
+    """:class:`FittedOptions` of the hSFA, which can also be trained.
+
+    Attributes:
+        trainable: train the hSFA with the policy, end to end.
+    """
+
+    trainable: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -326,8 +336,6 @@ class FittedRecipe(Recipe):
     def check(self, options: Options) -> None:
         if options.model is None:
             raise ValueError(f"the {self.name} extractor needs a fitted model: pass model=")
-        if options.trainable and options.precompute_features:
-            raise ValueError("precomputed features need a frozen model: not trainable")
 
     def precomputed(self, options: Options) -> bool:
         return options.precompute_features
@@ -358,14 +366,16 @@ class FittedRecipe(Recipe):
     def policy(self, options: Options) -> tuple[str, dict[str, Any]]:
         if options.precompute_features:
             return "MlpPolicy", {}
-        kwargs: dict[str, Any] = dict(model=options.model)
-        if options.trainable:
-            kwargs["trainable"] = True
+        kwargs: dict[str, Any] = dict(model=options.model, **self._extractor_options(options))
         if options.feature_scale != 1.0:
             kwargs["scale"] = options.feature_scale
         return "CnnPolicy", dict(
             features_extractor_class=self.extractor_class, features_extractor_kwargs=kwargs
         )
+
+    def _extractor_options(self, options: Options) -> dict[str, Any]:
+        """This kind's own arguments of its features extractor."""
+        return {}
 
     def agent_extractor(self, options: Options) -> type | None:
         return self.extractor_class
@@ -391,7 +401,16 @@ class HSFARecipe(FittedRecipe):
     """The paper's hSFA (:class:`HSFAExtractor`)."""
 
     name = "hsfa"
+    options_class = HSFAOptions
     extractor_class = HSFAExtractor
+
+    def check(self, options: Options) -> None:
+        super().check(options)
+        if options.trainable and options.precompute_features:
+            raise ValueError("precomputed features need a frozen model: not trainable")
+
+    def _extractor_options(self, options: Options) -> dict[str, Any]:
+        return {"trainable": True} if options.trainable else {}
 
     def fit_model(self, observations: np.ndarray, episode_starts: np.ndarray) -> HSFA:
         shape = (observations.shape[-1], *observations.shape[1:3])
@@ -408,11 +427,6 @@ class PCARecipe(FittedRecipe):
 
     name = "pca"
     extractor_class = PCAExtractor
-
-    def check(self, options: Options) -> None:
-        super().check(options)
-        if options.trainable:
-            raise ValueError("only the hsfa extractor can be made trainable")
 
     def fit_model(self, observations: np.ndarray, episode_starts: np.ndarray) -> ImagePCA:
         return ImagePCA((observations.shape[-1], *observations.shape[1:3])).fit(observations)

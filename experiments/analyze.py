@@ -416,9 +416,15 @@ def _load_extractor(
     env (None for a fitted model). ValueError when an agent's CNN is not ``--extractor``."""
     model_info: dict[str, Any] = {"model": str(args.model)}
     if network in FITTED:
-        path = args.model
-        if path.is_dir() and RunFiles(path).feature_model.is_file():  # a run's hSFA
-            path = RunFiles(path).checked_feature_model()
+        path, run = args.model, RunFiles(args.model)
+        kind = run.read_settings().get("extractor") if run.settings.is_file() else None
+        if path.is_dir() and kind not in (None, args.extractor):
+            raise ValueError(
+                f"--model {path} is a run of the {kind} extractor, not of {args.extractor}: "
+                f"pass --extractor {kind}"
+            )
+        if path.is_dir() and run.feature_model.is_file():  # a run's hSFA
+            path = run.checked_feature_model()
         model = fitted_model(network, path).to(args.device)
         if getattr(model, "finetune_result", None) is not None:
             model_info["finetuned"] = model.finetune_result.summary()

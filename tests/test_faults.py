@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -586,6 +587,11 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.evaluate", ["text.npz", "--env", "MiniWorld-StarMazeArm-v0"], "is not a Stable"),
     ("experiments.analyze", [*_PCA_ANALYSIS, "--frames", "4"], "--frames 4 is too few"),
     (
+        "experiments.analyze",
+        ["--extractor", "hsfa-online", "--model", "pcarun", "--data", "walk.npz", "--out", "o"],
+        "pcarun is a run of the pca extractor, not of hsfa-online: pass --extractor pca",
+    ),
+    (
         "experiments.hsfa_variants",
         ["--train", "walk.npz", "--test", "walk.npz", "--out", "v.json", "--noise-std", "nan"],
         "must be a finite number >= 0, got nan",
@@ -624,6 +630,9 @@ def bad_files(tmp_path, monkeypatch):
     (tmp_path / "old.gif").write_bytes(b"an earlier video")
     (tmp_path / "old.png").write_bytes(b"an earlier plot")
     (tmp_path / "emptyrun").mkdir()
+    (tmp_path / "pcarun").mkdir()
+    settings = {"env": "MiniWorld-StarMazeArm-v0", "extractor": "pca", "seed": 0}
+    (tmp_path / "pcarun" / "run.json").write_text(json.dumps(settings))
     (tmp_path / "badrun").mkdir()
     (tmp_path / "badrun" / "model.zip").write_bytes(b"")
     (tmp_path / "badrun" / "run.json").write_text("{")

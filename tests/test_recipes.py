@@ -156,8 +156,8 @@ def test_fitted_recipes_fit_and_apply_their_model():
     pca = agents.RECIPES["pca"].fit_model(frames, starts)
     assert isinstance(pca, agents.ImagePCA)
     assert agents.RECIPES["pca"].extractor_class.model_class is agents.ImagePCA
-    assert agents.RECIPES["hsfa"].options_class is agents.FittedOptions
-    with pytest.raises(ValueError, match="only the hsfa extractor can be made trainable"):
+    assert issubclass(agents.RECIPES["hsfa"].options_class, agents.FittedOptions)
+    with pytest.raises(ValueError, match="the pca extractor takes no trainable"):
         agents.RECIPES["pca"].options(model="pca.pt", trainable=True)
     with pytest.raises(ValueError, match="needs a fitted model"):
         agents.RECIPES["hsfa"].options()

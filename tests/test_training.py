@@ -103,6 +103,7 @@ def test_a_dead_worker_is_named_and_the_others_are_stopped():
 def test_rollout_keeps_the_paper_update_and_rejects_what_does_not_divide_it():
     assert (Rollout().n_envs, Rollout().n_steps, Rollout().workers) == (16, 8, 2)
     assert Rollout.paper_exact().n_steps == 128 and Rollout.paper_exact().is_paper_exact
+    assert Rollout(n_envs=2, workers=3).workers == 2  # at most a worker per environment
     with pytest.raises(
         ValueError, match="does not divide the rollout of 128 steps; choose one of 1, 2, 4"
     ):
