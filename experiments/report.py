@@ -318,13 +318,14 @@ def _read_runs(
     """The runs to table (one per task, agent and seed; cut at ``--at-steps``) and a line
     for each run left out."""
     least = max(args.min_steps, args.at_steps or 0)
-    runs, skipped, present = [], [], []
+    runs, skipped, present, unlogged = [], [], [], []
     for root in args.runs:
         try:
             found, passed_over = find_runs(root, args.tag, args.extractors)
         except FileNotFoundError as err:
             parser.error(str(err))
         present += found
+        unlogged += passed_over
         for run in found:
             if (args.tasks is not None and run.env not in args.tasks) or (
                 args.seeds is not None and run.seed not in args.seeds
@@ -334,14 +335,15 @@ def _read_runs(
                 runs.append(run if args.at_steps is None else up_to(run, args.at_steps))
             else:
                 skipped.append(f"{run.path}: at step {int(run.steps[-1]):,} of {least:,}")
-        skipped += passed_over
     if present and not runs and not skipped:
         tasks = ", ".join(sorted({r.env for r in present}))
         seeds = ", ".join(map(str, sorted({r.seed for r in present})))
+        more = f"; {len(unlogged)} more have logged nothing yet" if unlogged else ""
         parser.error(
-            f"none of the {len(present)} runs matches --tasks / --seeds; they have tasks "
-            f"{tasks} and seeds {seeds}"
+            f"none of the {len(present)} logged runs matches --tasks / --seeds; they have "
+            f"tasks {tasks} and seeds {seeds}{more}"
         )
+    skipped += unlogged
     runs, repeated = tables.distinct_seeds(runs)
     return runs, skipped + repeated
 
@@ -399,10 +401,16 @@ def write_all_sections(parser: argparse.ArgumentParser, args: argparse.Namespace
     if not chosen:
         names = ", ".join(s.name for s in DOC_SECTIONS)
         parser.error(f"--all --section {args.section}: no such section (the docs': {names})")
+    absent = sorted({s.doc for s in chosen if not Path(s.doc).is_file()})
+    if absent:
+        parser.error(
+            f"--all rewrites the project's docs, and {', '.join(absent)} "
+            f"{'is' if len(absent) == 1 else 'are'} not here: run it in the project's root"
+        )
     texts = []
     for section in chosen:
         if section.run_folders() is None:
-            print(f"{section.doc} {section.name}: left as is ({', '.join(section.runs)} missing)")
+            print(f"{section.doc} {section.name}: left as is ({', '.join(section.records)} missing)")
             continue
         print(f"{section.doc} {section.name}: {section.command}")
         section_args = parser.parse_args(section.argv())

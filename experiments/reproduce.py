@@ -43,7 +43,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from experiments.cli.interrupts import run_command
-from experiments.cli.options import positive_int
+from experiments.cli.options import output_folder, positive_int
 from experiments.registry import EXTRACTORS
 from experiments.runs.files import Claim, ClaimedError
 from experiments.study.executor import (
@@ -117,7 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--collect-workers", type=int, default=1, help="processes per data collection"
     )
     parser.add_argument(
-        "--logs", type=Path, default=None, help="folder of the steps' logs (default logs/SCALE)"
+        "--logs",
+        type=output_folder,
+        default=None,
+        help="folder of the steps' logs (default logs/SCALE)",
     )
     return parser
 

@@ -45,11 +45,16 @@ class DocSection:
             folders += [Path(path) for path in found]
         return folders
 
+    @property
+    def records(self) -> tuple[str, ...]:
+        """What the section is written from: run patterns, analyses folder, variants files."""
+        return (*self.runs, *filter(None, [self.analyses, self.variants]))
+
     def argv(self, root: Path = Path()) -> list[str]:
         """``experiments.report``'s arguments; ValueError if the records are missing."""
         folders = self.run_folders(root)
         if folders is None:
-            missing = ", ".join([*self.runs, *filter(None, [self.analyses, self.variants])])
+            missing = ", ".join(self.records)
             raise ValueError(f"the {self.name} section's records ({missing}) are missing")
         variants = sorted(glob.glob(str(root / self.variants))) if self.variants else []
         analyses = None if self.analyses is None else str(root / self.analyses)

@@ -603,6 +603,8 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.report", ["typedruns", "--paper-rows", "hsfa,bogus"], "unknown extractor(s) b"),
     ("experiments.report", ["typedruns", "--analyses", "nowhere"], "--analyses nowhere: no such"),
     ("experiments.report", ["--variants", "text.npz"], "text.npz: not JSON"),
+    ("experiments.report", ["--all"], "are not here: run it in the project's root"),
+    ("experiments.reproduce", ["--logs", "text.npz", "--dry-run"], "text.npz is a file; name a"),
     ("experiments.reproduce", ["--extractors", "hsfa,hsfa", "--dry-run"], "hsfa named twice"),
     (
         "experiments.hsfa_variants",

@@ -102,7 +102,8 @@ def test_report_reproduces_a_known_table(runs: Path, tmp_path: Path):
         "| NatureCNN | 415 (270, 592); median 383; IQM 415 [270, 592]; 0 of 3 learned | "
         "415 (270, 592) | – | "
         "266 (233, 300) | – | 187 (178, 201) |",
-        "| PCA | – | 773 (621, 1069) | – | 179 (168, 191) | **222** (1 seed) | 222 (212, 233) |",
+        "| PCA | – | 773 (621, 1069) | – | 179 (168, 191) | 222 (1 seed, too short to tell) | "
+        "222 (212, 233) |",  # 640 steps: too short to tell, never bold
         "| Random (paper) | – | 1134 (53, 1500) | – | 300 (300, 300) | – | 231 (9, 250) |",
         "| Optimal (paper) | – | 36 | – | 76 | – | 53 |",
     ]
@@ -162,7 +163,7 @@ def test_report_states_the_study_it_belongs_to(runs: Path, tmp_path: Path):
     assert "unreadable" in report.main([str(runs), "--out", str(tmp_path / "r.md")])
 
 
-def test_tasks_and_seeds_pick_a_smaller_study_out_of_a_shared_folder(runs: Path, tmp_path):
+def test_tasks_and_seeds_pick_a_smaller_study_out_of_a_shared_folder(runs: Path, tmp_path, capsys):
     args = [str(runs), "--out", str(tmp_path / "r.md"), "--tasks", "StarMazeArm"]
     table = report.main([*args, "--seeds", "0,1"]).split("#### Runs")[0]
     # seeds 0 and 1 of 52, 73, 82
@@ -173,6 +174,10 @@ def test_tasks_and_seeds_pick_a_smaller_study_out_of_a_shared_folder(runs: Path,
     assert "WallGap" not in table.split("| agent |")[1].splitlines()[0]
     with pytest.raises(SystemExit):
         report.main([*args, "--tasks", "StarMazeArms"])
+    with pytest.raises(SystemExit):  # a run that logged nothing yet does not hide the cause
+        report.main([*args, "--seeds", "55"])
+    err = capsys.readouterr().err
+    assert "logged runs matches --tasks / --seeds" in err and "logged nothing yet" in err
 
 
 def test_seeds_that_are_not_integers_are_a_usage_error_showing_the_form(tmp_path, capsys):
@@ -315,7 +320,7 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
 def test_several_run_folders_make_one_table(runs: Path, tmp_path: Path):
     out = tmp_path / "results.md"
     text = report.main([str(runs), str(runs / "small"), "--out", str(out)])
-    pca = "| PCA | – | 773 (621, 1069) | **10** (1 seed) | 179 (168, 191) | **222** (1 seed) |"
+    pca = "| PCA | – | 773 (621, 1069) | **10** (1 seed) | 179 (168, 191) | 222 (1 seed, too short"
     assert pca in text  # the subfolder's WallGap run beside the others
     hsfa = (
         "| hSFA | **69** (52, 82); median 73; IQM 69 [52, 82]; 3 of 3 learned | 69 (52, 82) | "

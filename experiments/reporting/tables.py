@@ -161,8 +161,11 @@ def results_table(runs: Sequence[Run], paper_rows: Sequence[str] = ()) -> list[s
     trained = {
         key: [(int(r.steps[-1]), r.n_envs) for r in members] for key, members in groups.items()
     }
-    best = {
-        env: min((v.mean() for (e, _), v in finals.items() if e == env), default=None)
+    short = {key: _too_short(key[0], v, trained[key]) for key, v in finals.items()}
+    best = {  # a cell of runs too short to tell is never the best
+        env: min(
+            (v.mean() for k, v in finals.items() if k[0] == env and not short[k]), default=None
+        )
         for env in columns
     }
     rows = []
@@ -174,7 +177,8 @@ def results_table(runs: Sequence[Run], paper_rows: Sequence[str] = ()) -> list[s
             if v is None:
                 row.append("not run here" if agent in missing else "–")
             elif len(v) == 1:  # no spread to show
-                row.append(_cell(v[0], None, None, v[0] == best[env]) + " (1 seed)")
+                note = ", too short to tell" if short[(env, agent)] else ""
+                row.append(_cell(v[0], None, None, v[0] == best[env]) + f" (1 seed{note})")
             else:
                 cell = _cell(v.mean(), v.min(), v.max(), v.mean() == best[env])
                 learned = _learned(env, v, trained[(env, agent)])
@@ -193,6 +197,14 @@ def results_table(runs: Sequence[Run], paper_rows: Sequence[str] = ()) -> list[s
     for env in columns:
         header += [env, f"{env}, paper"] if env in TASKS else [env]
     return markdown_table(header, rows)
+
+
+def _too_short(env: str, finals: np.ndarray, trained: Sequence[tuple[int, int]]) -> bool:
+    """Whether every run of a cell is too short to tell (its task's verdict)."""
+    task = TASKS.get(env)
+    return task is not None and all(
+        task.verdict(v, *steps) == "too short" for v, steps in zip(finals, trained, strict=True)
+    )
 
 
 def _learned(env: str, finals: np.ndarray, trained: Sequence[tuple[int, int]]) -> str:
