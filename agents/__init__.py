@@ -60,8 +60,8 @@ from .ppo import (
 from .recipes import (
     RECIPES,
     FittedOptions,
-    HSFAOptions,
     FittedRecipe,
+    HSFAOptions,
     OnlineOptions,
     Options,
     Recipe,

@@ -410,7 +410,8 @@ def write_all_sections(parser: argparse.ArgumentParser, args: argparse.Namespace
     texts = []
     for section in chosen:
         if section.run_folders() is None:
-            print(f"{section.doc} {section.name}: left as is ({', '.join(section.records)} missing)")
+            missing = ", ".join(section.records)
+            print(f"{section.doc} {section.name}: left as is ({missing} missing)")
             continue
         print(f"{section.doc} {section.name}: {section.command}")
         section_args = parser.parse_args(section.argv())
