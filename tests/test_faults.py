@@ -767,8 +767,14 @@ def _command(tmp_path, *argv):
     env = {**os.environ, "TMPDIR": str(tmp_path)}  # where multiprocessing's pymp-* would be
     return subprocess.Popen(
         [sys.executable, "-m", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, env=env, cwd=tmp_path,
+        text=True, env=env, cwd=tmp_path, preexec_fn=_as_from_a_terminal,
     )  # fmt: skip
+
+
+def _as_from_a_terminal():
+    """Ctrl-C as a terminal delivers it: a test run started in the background (``make test
+    &``, some CI runners) ignores SIGINT, and its children would inherit that."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.mark.parametrize(
