@@ -44,6 +44,7 @@ from experiments.analysis.decoding import (
     decode_position,
     feature_slowness,
     heading_feature_r2,
+    leading_components,
     reconstruct_heading,
     split_index,
 )
@@ -82,6 +83,8 @@ def heading_by_layer(
     features, which shows at which stage of the hierarchy heading information is lost. The
     outputs are kept in float32 (layer 1 of 80,000 frames: 1.7 GB), so the top layer's row
     agrees with the features' own read-out to about 1e-7 degrees.
+    A layer with more values than the fitting rows determine (a small test set) is read
+    through its leading principal components instead (``"principal_components"``: how many).
     Returns one ``{"layer", "n_values", "mean_error_deg", "median_error_deg"}`` per layer.
     """
     frames = test_set.observations
@@ -94,12 +97,16 @@ def heading_by_layer(
                 outputs.append(np.empty((len(frames), y.shape[1]), np.float32))
             outputs[i][start : start + len(y)] = y
     rows = []
+    cut = split_index(len(frames), fit_fraction)
     for i, values in enumerate(outputs, 1):
+        row: dict[str, Any] = {"layer": i, "n_values": values.shape[1]}
+        if values.shape[1] > cut - 2:  # more values than the fitting rows determine
+            values = leading_components(values, cut, cut - 2)
+            row["principal_components"] = values.shape[1]
         heading = reconstruct_heading(values, test_set.headings, fit_fraction)
         rows.append(
             {
-                "layer": i,
-                "n_values": values.shape[1],
+                **row,
                 "mean_error_deg": heading.mean_error_deg,
                 "median_error_deg": heading.median_error_deg,
             }
@@ -309,9 +316,11 @@ def print_summary(summary: dict[str, Any]) -> None:
         f"(heading explains {summary['heading_feature']['r2']:.0%} of its variance)"
     )
     for row in summary.get("heading_by_layer", ()):
+        pcs = row.get("principal_components")
+        through = f" (their {pcs} leading principal components)" if pcs else ""
         print(
-            f"  heading, layer {row['layer']}  from its {row['n_values']} outputs: mean "
-            f"{row['mean_error_deg']:.2f} deg, median {row['median_error_deg']:.2f} deg"
+            f"  heading, layer {row['layer']}  from its {row['n_values']} outputs{through}: "
+            f"mean {row['mean_error_deg']:.2f} deg, median {row['median_error_deg']:.2f} deg"
         )
 
 

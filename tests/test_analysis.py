@@ -334,6 +334,15 @@ def test_per_layer_heading_of_an_hsfa_ends_in_the_features_read_out(tmp_path, ca
     assert rows[-1]["mean_error_deg"] == pytest.approx(summary["heading"]["mean_error_deg"])
     assert rows[0]["mean_error_deg"] < 20  # the layer-1 outputs carry the heading pattern
     assert "heading, layer 1  from its 120 outputs" in capsys.readouterr().out
+    # on 200 frames layer 1's 120 values outnumber the 100 fitting rows: read through its PCs
+    few = analysis.main(["--extractor", "hsfa", *argv, "--out", str(tmp_path / "few"),
+                         "--per-layer", "--frames", "200"])  # fmt: skip
+    first, top = few["heading_by_layer"]
+    assert first["principal_components"] == 98 and "principal_components" not in top
+    assert first["mean_error_deg"] < 30
+    assert "from its 120 outputs (their 98 leading principal components)" in (
+        capsys.readouterr().out
+    )
 
     with pytest.raises(SystemExit):
         analysis.main(["--extractor", "pca", *argv, "--out", str(tmp_path / "p"), "--per-layer"])

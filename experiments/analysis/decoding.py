@@ -37,6 +37,7 @@ __all__ = [
     "feature_slowness",
     "fewest_frames",
     "heading_feature_r2",
+    "leading_components",
     "reconstruct_heading",
     "split_index",
 ]
@@ -69,6 +70,18 @@ def fewest_frames(n_features: int, k: int = KNN_NEIGHBORS) -> int:
     """The fewest test frames the read-outs of ``n_features`` features take: their fitting
     half needs more rows than a linear read-out has coefficients (F + 1), and k neighbours."""
     return 2 * max(n_features + 2, k, 2)
+
+
+def leading_components(values: np.ndarray, fit_rows: int, n: int) -> np.ndarray:
+    """(T, D) values projected on the ``n`` leading principal directions of their first
+    ``fit_rows`` rows (centred on those rows' mean): (T, min(n, D, fit_rows)), for a read-out
+    of a layer with more values than its fitting rows determine. An SVD of the fitting rows,
+    so D may be large."""
+    fit = torch.as_tensor(values[:fit_rows], dtype=torch.float64)
+    mean = fit.mean(0)
+    _, _, vh = torch.linalg.svd(fit - mean, full_matrices=False)
+    directions = vh[: min(n, vh.shape[0])]
+    return ((torch.as_tensor(values, dtype=torch.float64) - mean) @ directions.T).numpy()
 
 
 def _check_fit_rows(cut: int, n_features: int, k: int | None) -> None:

@@ -32,6 +32,7 @@ from experiments.reporting.records import (
     AnalysisSummary,
     Evaluation,
     FinetuneComparison,
+    LayerReadout,
     StudyRecord,
 )
 from experiments.reporting.seed_statistics import improvement_table, iqm_text
@@ -560,7 +561,7 @@ def representations_section(
             by_layer.append(
                 [layout, features]
                 + [
-                    f"{r.mean_error_deg:.1f} / {r.median_error_deg:.1f} ({r.n_values:,})"
+                    f"{r.mean_error_deg:.1f} / {r.median_error_deg:.1f} ({_layer_values(r)})"
                     for r in s.heading_by_layer
                 ]
             )
@@ -644,6 +645,12 @@ def _readout_cells(s: AnalysisSummary) -> list[str]:
         f"{p.mean_error_constant:.2f}",
         f"{s.whitened_slowness:.4f}" if s.whitened_slowness is not None else "–",
     ]
+
+
+def _layer_values(readout: LayerReadout) -> str:
+    """A layer's values, and the principal components it was read through, if any."""
+    pcs = readout.extra.get("principal_components")
+    return f"{readout.n_values:,}" + (f" -> {pcs:,} PCs" if pcs else "")
 
 
 def _per_layer_table(by_layer: list[list[str]]) -> list[str]:
