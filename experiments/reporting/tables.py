@@ -38,6 +38,7 @@ from experiments.reporting.records import (
 from experiments.reporting.seed_statistics import improvement_table, iqm_text
 from experiments.runs.files import DEFAULT_ROLLOUT, EPISODE_SCHEME, TAG, Run
 from experiments.study.plan import SCALES
+from torch_sfa.finetune import HELD_OUT
 
 __all__ = [
     "Analysis",
@@ -711,17 +712,22 @@ def finetune_section(rows: Sequence[FinetuneComparison], command: str) -> str:
             f"({result.get('stopped', '?')})",
         ])  # fmt: skip
     machines = sorted({f"{r.machine}, {r.threads} torch thread(s)" for r in rows})
+    shares = sorted({(r.frames, r.extra.get("held_out", HELD_OUT)) for r in rows})
+    wider = [f"{share:.0%} of {frames:,}" for frames, share in shares if share != HELD_OUT]
+    held_out = f"{HELD_OUT:.0%}" + (
+        f" ({', '.join(wider)} frames: the least that leaves both parts enough)" if wider else ""
+    )
     return "\n".join([
         "<!-- written by experiments.report; edits inside the markers are lost -->",
         "### Fine-tuned against closed-form hSFA, by layout and data size",
         "",
         f"Written by `{command}`.",
         "",
-        "Each row: the paper's hSFA fitted in closed form on the first 90 % of the training "
-        "frames, then fine-tuned end to end with `HSFA.finetune`'s defaults (the last 10 % held "
-        "out), both scored on the layout's test set: whitened slowness (lower is slower) and "
-        "the mean heading error of the paper's linear read-out. Fine-tuning ran on "
-        + "; ".join(machines) + ".",
+        "Each row: the paper's hSFA fitted in closed form on the training frames but a "
+        f"held-out tail of {held_out}, then fine-tuned end to end with `HSFA.finetune`'s "
+        "defaults, which score that tail for early stopping; both scored on the layout's test "
+        "set: whitened slowness (lower is slower) and the mean heading error of the paper's "
+        "linear read-out. Fine-tuning ran on " + "; ".join(machines) + ".",
         "",
         *markdown_table(_FINETUNE_HEADER, lines),
     ])  # fmt: skip
