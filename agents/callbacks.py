@@ -52,7 +52,8 @@ class StoppedNow(KeyboardInterrupt):
 
 
 class GracefulStop:
-    """While active (``with stop:``), the first SIGINT or SIGTERM asks training to stop.
+    """While active (``with stop:``), the first SIGINT, SIGTERM or SIGHUP (the terminal
+    closed) asks training to stop.
 
     The request is kept in :attr:`requested` (the signal's name) and announced on stderr;
     :class:`AtomicCheckpoint` then writes a checkpoint at the next environment step and ends
@@ -68,7 +69,8 @@ class GracefulStop:
     def __enter__(self) -> GracefulStop:
         self.requested = None
         self._previous = {
-            s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)
+            s: signal.signal(s, self._handle)
+            for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
         }
         return self
 

@@ -80,6 +80,11 @@ def _parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpar
             break
     if args.out.exists() and not args.overwrite:
         parser.error(f"{args.out} exists; pass --overwrite to replace it")
+    if args.out.is_file():
+        try:  # an immutable file cannot be replaced, though its folder is writable
+            open(args.out, "ab").close()
+        except OSError as err:
+            parser.error(f"{args.out} cannot be replaced ({err.strerror}); choose another --out")
     if args.steps < 1:
         parser.error(f"--steps must be positive, got {args.steps}")
     if not 0 <= args.seed < 2**32:

@@ -144,6 +144,9 @@ def top_view(
         column 0 at the smallest x, and ``extent = (min_x, max_x, min_z, max_z)`` of the
         pixel edges, the ``extent`` argument of ``plt.imshow`` (origin "upper").
     """
+    for name, size in (("width", width), ("height", height)):
+        if size is not None and (isinstance(size, bool) or not isinstance(size, int) or size < 1):
+            raise ValueError(f"{name} must be a whole number of pixels >= 1, got {size!r}")
     with _env_from(env, seed) as world:
         if height is None:
             min_x, max_x, min_z, max_z = _extent(world, 1, 1, margin)

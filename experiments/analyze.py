@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -463,7 +464,17 @@ def _reduced_features(
     extra: dict[str, Any] = {}
     if network not in FITTED:
         extra["raw_features"] = features.shape[1]
-        features, ratio = reduce_by_pca(features, fit_rows)
+        with warnings.catch_warnings(record=True) as caught:  # PCA's words: said in ours below
+            warnings.simplefilter("always")
+            features, ratio = reduce_by_pca(features, fit_rows)
+        if caught:
+            print(
+                f"warning: the CNN's {extra['raw_features']} features vary in fewer than "
+                f"{features.shape[1]} directions on the {fit_rows} fitting frames (untrained or "
+                "dead units, or too few frames): the flat principal components read out as "
+                "noise; a trained agent or more --frames helps",
+                file=sys.stderr,
+            )
         extra["pca_explained_variance_ratio"] = [round(float(r), 5) for r in ratio]
     elif hasattr(model, "pca"):  # an ImagePCA: its own components' shares
         ratio = model.pca.explained_variance_ratio.double().cpu().numpy()

@@ -31,6 +31,7 @@ import torch
 from envs.dataset import read_dataset
 from experiments.cli.interrupts import run_command
 from experiments.cli.machine import cpu_model
+from experiments.cli.options import positive_int
 from experiments.registry import PAPER_FRAMES
 from torch_sfa import HSFA, delta_values
 
@@ -132,12 +133,16 @@ def memory_run(path: Path | None, frames: int, env_id: str) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+        prog="python -m experiments.bench_hsfa",
+        description=__doc__,
+        formatter_class=argparse.RawTextHelpFormatter,
     )
     parser.add_argument("--data", type=Path, help="collected .npz (default: collect frames now)")
     parser.add_argument("--env", default="MiniWorld-StarMaze-v0", help="env to collect from")
-    parser.add_argument("--fit-frames", type=int, default=2000, help="frames both fits use")
-    parser.add_argument("--test-frames", type=int, default=1500, help="held-out frames")
+    parser.add_argument(
+        "--fit-frames", type=positive_int, default=2000, help="frames both fits use"
+    )
+    parser.add_argument("--test-frames", type=positive_int, default=1500, help="held-out frames")
     parser.add_argument(
         "--memory-frames",
         type=int,
@@ -145,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="frames of the peak-memory fit (0: skip)",
     )
     parser.add_argument(
-        "--rounds", type=int, default=5, help="interleaved rounds of the transform timings"
+        "--rounds", type=positive_int, default=5, help="interleaved rounds of the transform timings"
     )
     parser.add_argument("--skip-sksfa", action="store_true", help="torch_sfa and NatureCNN only")
     parser.add_argument(
@@ -159,7 +164,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.data is not None and not args.data.is_file():
+        parser.error(
+            f"--data {args.data}: no such file (an envs.collect .npz; leave --data out to "
+            "collect frames now)"
+        )
     if args._memory:
         memory_run(args.data, args.memory_frames, args.env)
         return

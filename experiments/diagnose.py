@@ -72,15 +72,20 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             f"{holder.get('host', '?')}): diagnose it when it ends, or evaluate its latest "
             f"checkpoint with python -m experiments.evaluate {args.run} --checkpoint"
         )
+    if not run.settings.is_file():
+        parser.error(f"{args.run} holds no run.json: name a run folder of experiments.train")
     try:
         settings, curve = run.read_settings(), run.read_curve()
     except ValueError as err:
         parser.error(f"{args.run} is not a finished training run: {err}")
     task = TASKS.get(short_name(settings["env"]))
-    final = curve["values"][-1] if curve["values"] else float("nan")
+    final = curve["values"][-1] if curve["values"] else None
     steps = curve.get("trained_steps") or (curve["steps"][-1] if curve["steps"] else 0)
     n_envs = int(settings.get("n_envs") or 1)
-    verdict = task.verdict(final, steps, n_envs) if task and curve["values"] else "unknown"
+    if final is None:  # no episode has ended: nothing to judge by
+        verdict = "too short"
+    else:
+        verdict = task.verdict(final, steps, n_envs) if task else "unknown"
     print(
         f"{run.root}: {short_name(settings['env'])}, {settings['extractor']}, seed "
         f"{settings['seed']}, {settings.get('rollout', '')}, {curve['trained_steps']:,} steps"
@@ -88,7 +93,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     limits = (
         f" (learned <= {task.learned_at:g}, collapsed >= {task.collapsed_at:g})" if task else ""
     )
-    print(f"final training mean episode length {final:,.1f}: {verdict}{limits}")
+    if final is None:
+        print(f"no training episode ended in its {steps:,} steps: too short to tell")
+    else:
+        print(f"final training mean episode length {final:,.1f}: {verdict}{limits}")
     _print_curves(curve)
     report: dict[str, Any] = {"final": final, "verdict": verdict}
     playback = None
@@ -112,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 f"cannot write the plot {path} ({err}); pass --plot elsewhere or --no-plot"
             )
         print(f"plot: {path}")
-    if verdict != "learned" and task is not None:
+    if verdict not in ("learned", "too short") and task is not None:
         print(_advice(run, verdict))
     return report
 

@@ -31,6 +31,7 @@ from experiments.cli.interrupts import run_command
 from experiments.cli.options import (
     non_negative_int,
     output_file,
+    output_folder,
     positive_int,
     random_seed,
     torch_device,
@@ -97,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--random-cache",
-        type=Path,
+        type=output_folder,
         default=RANDOM_CACHE,
         help=f"folder of the random policy's kept episode lengths (default {RANDOM_CACHE})",
     )

@@ -37,6 +37,7 @@ import argparse
 import itertools
 import json
 import math
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -96,6 +97,13 @@ def score(
     position = decode_position(features, test_set.positions, k=knn_neighbors)
     deltas = delta_values(torch.from_numpy(features), torch.from_numpy(test_set.episode_starts))
     _, _, whitened = feature_slowness(features, test_set.episode_starts)
+    if position.r2_linear < -1:  # worse than guessing the mean by far
+        print(
+            f"warning: the linear position read-out gives R^2 {position.r2_linear:.3g} on the "
+            "evaluation half: the features there lie far outside the fitting half's range "
+            "(a fit on few frames extrapolates); more training or test frames help",
+            file=sys.stderr,
+        )
     return {
         "heading_mean_error_deg": heading.mean_error_deg,
         "heading_median_error_deg": heading.median_error_deg,
@@ -155,6 +163,11 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         parser.error(f"--turn-weight values must be positive numbers, got {args.turn_weight}")
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.test.resolve() == args.train.resolve():
+        parser.error(
+            f"--test {args.test} is the training file: score on frames the fit has not seen "
+            "(collect a test set with another --seed)"
+        )
     try:
         test_set = read_dataset(args.test, args.test_frames)
         train = read_dataset(args.train)

@@ -318,7 +318,7 @@ def _read_runs(
     """The runs to table (one per task, agent and seed; cut at ``--at-steps``) and a line
     for each run left out."""
     least = max(args.min_steps, args.at_steps or 0)
-    runs, skipped, present, unlogged = [], [], [], []
+    runs, skipped, present, unlogged, longest = [], [], [], [], 0
     for root in args.runs:
         try:
             found, passed_over = find_runs(root, args.tag, args.extractors)
@@ -335,6 +335,7 @@ def _read_runs(
                 runs.append(run if args.at_steps is None else up_to(run, args.at_steps))
             else:
                 skipped.append(f"{run.path}: at step {int(run.steps[-1]):,} of {least:,}")
+                longest = max(longest, int(run.steps[-1]))
     if present and not runs and not skipped:
         tasks = ", ".join(sorted({r.env for r in present}))
         seeds = ", ".join(map(str, sorted({r.seed for r in present})))
@@ -342,6 +343,11 @@ def _read_runs(
         parser.error(
             f"none of the {len(present)} logged runs matches --tasks / --seeds; they have "
             f"tasks {tasks} and seeds {seeds}{more}"
+        )
+    if skipped and not runs:
+        flag = "--at-steps" if (args.at_steps or 0) > args.min_steps else "--min-steps"
+        parser.error(
+            f"no run reaches {flag} {least:,} (the longest has {longest:,} steps): lower {flag}"
         )
     skipped += unlogged
     runs, repeated = tables.distinct_seeds(runs)

@@ -215,7 +215,7 @@ def test_image_pca_round_trip_and_pixel_scaling(frames, tmp_path):
     assert torch.equal(pca(chw), pca.pca((chw.float() / 255.0).flatten(1)))
 
 
-def test_train_resumes_the_step_count_and_the_logs(hsfa_file, tmp_path):
+def test_train_resumes_the_step_count_and_the_logs(hsfa_file, tmp_path, capsys):
     args = [
         "--env",
         ENV,
@@ -255,7 +255,9 @@ def test_train_resumes_the_step_count_and_the_logs(hsfa_file, tmp_path):
     stopped = tmp_path / "stopped"
     shutil.copytree(run.tensorboard, stopped / "tb")
     args[args.index("--run-dir") + 1] = str(stopped)
+    capsys.readouterr()
     again = train.main([*args, "--steps", "256", "--resume"])
+    assert "nothing to resume in" in capsys.readouterr().out  # said, not silent
     logs = EventAccumulator(str(again.tensorboard)).Reload()
     assert [e.step for e in logs.Scalars("time/fps")] == [128, 256]
 
@@ -408,7 +410,7 @@ def test_bad_arguments_fail_with_a_clear_message(hsfa_file, tmp_path, capsys):
 
     with pytest.raises(SystemExit):
         train.main(["--env", ENV, "--model", str(tmp_path / "missing.pt"), *base])
-    assert "no fitted hsfa model" in capsys.readouterr().err
+    assert "missing.pt does not exist: fit it with" in capsys.readouterr().err
 
     # an hSFA fitted on 20 x 20 frames cannot read 60 x 80 observations
     small = HSFA((3, 20, 20), [LayerConfig(8, field=(10, 10), stride=(10, 10)), LayerConfig(4)])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -439,7 +440,8 @@ def test_hsfa_variants_fit_each_turn_weight_once(tmp_path, monkeypatch):
     scores = dict.fromkeys((*keys, "position_r2_linear", "position_r2_knn"), 0.0)
     monkeypatch.setattr(hsfa_variants, "score", lambda features, test: scores)
     walk, out = str(tmp_path / "walk.npz"), tmp_path / "variants.json"
-    argv = ["--train", walk, "--test", walk, "--out", str(out), "--turn-weight", "1", "0.1"]
+    test = shutil.copy(walk, tmp_path / "test.npz")  # another file: the same frames will do
+    argv = ["--train", walk, "--test", str(test), "--out", str(out), "--turn-weight", "1", "0.1"]
     hsfa_variants.main(argv)
     assert fitted[0] is None  # weight 1: the paper's fit
     expected = turn_weights(data["actions"], 0.1, data["episode_starts"])
@@ -499,13 +501,14 @@ def test_hsfa_variants_finetune_fits_on_the_first_90_percent_and_scores_both(tmp
         lambda f, test: {**dict.fromkeys(keys, 0.0), "test_whitened_slowness": next(n_scores)},
     )
     walk, out = str(tmp_path / "walk.npz"), tmp_path / "variants.json"
-    argv = ["--train", walk, "--test", walk, "--out", str(out), "--frames", "30",
+    test = shutil.copy(walk, tmp_path / "test.npz")  # another file: the same frames will do
+    argv = ["--train", walk, "--test", str(test), "--out", str(out), "--frames", "30",
             "--components", "4", "--finetune", "--max-minutes", "2"]  # fmt: skip
     hsfa_variants.main(argv)
     assert calls == [("fit", 27), ("finetune", 30, 120.0)]  # held out: the last 3 of 30
     (row,) = json.loads(out.read_text())
     assert row["finetune"] is True and row["frames"] == 30 and row["held_out"] == 0.1
-    assert row["test"] == walk and row["test_frames"] == t and "fit_seconds" in row
+    assert row["test"] == str(test) and row["test_frames"] == t and "fit_seconds" in row
     assert FinetuneComparison.read_all(out)[0].finetuned == row["finetuned"]  # as report reads it
     assert row["closed_form"]["test_whitened_slowness"] == 0
     assert row["finetuned"]["test_whitened_slowness"] == 1

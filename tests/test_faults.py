@@ -232,6 +232,8 @@ BAD_LIBRARY_CALLS = [
     ("HSFA int64", lambda: _hsfa_on(torch.zeros(2, 1, 10, 10).long()), TypeError, "uint8"),
     ("HSFA NaN", lambda: _hsfa_on(torch.full((2, 1, 10, 10), _NAN)), ValueError, "NaN or inf"),
     ("align NaN", lambda: _align_with_a_nan(), ValueError, "target features hold NaN"),
+    ("PCA ratio unfitted", lambda: _pca(4, 2).explained_variance_ratio, RuntimeError, "not fit"),
+    ("top view 0 wide", lambda: _top_view(width=0), ValueError, "width must be a whole number"),
     ("CartPole floor", lambda: _floor_of("CartPole-v1"), ValueError, "not a Miniworld env"),
 ]  # fmt: skip
 
@@ -242,6 +244,12 @@ def _align_with_a_nan():
     target = _SIGNAL.clone()
     target[3, 2] = _NAN
     return orthogonal_alignment(_SIGNAL, target)
+
+
+def _top_view(**size):
+    import envs
+
+    return envs.top_view("MiniWorld-StarMaze-v0", **size)
 
 
 def _floor_of(env_id):
@@ -541,7 +549,7 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.fit_pca", ["--data", "walk.npz", "--components", "99", "--out", "m.pt"], "PCA o"),
     ("experiments.train", ["--extractor", "nope"], "invalid choice: 'nope'"),
     ("experiments.train", ["--n-envs", "3"], "does not divide the rollout"),
-    ("experiments.train", ["--extractor", "hsfa", "--model", "missing.pt"], "no fitted hsfa"),
+    ("experiments.train", ["--extractor", "hsfa", "--model", "missing.pt"], "missing.pt does not"),
     ("experiments.train", ["--extractor", "hsfa", "--model", "text.npz"], "not a readable torch"),
     ("experiments.train", ["--env", "Nope-v0", "--extractor", "naturecnn"], "unknown env 'Nope"),
     ("experiments.train", ["--device", "cuda:x"], "is not a torch device"),
@@ -604,12 +612,22 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.report", ["typedruns", "--analyses", "nowhere"], "--analyses nowhere: no such"),
     ("experiments.report", ["--variants", "text.npz"], "text.npz: not JSON"),
     ("experiments.report", ["--all"], "are not here: run it in the project's root"),
+    ("experiments.evaluate", ["old.pt"], "old.pt is not a Stable-Baselines3 agent (.zip)"),
+    ("experiments.evaluate", ["emptyrun", "--random-cache", "old.pt"], "old.pt is a file; name"),
+    ("experiments.diagnose", ["emptyrun", "--episodes", "0"], "holds no run.json: name a run"),
+    ("experiments.bench_hsfa", ["--data", "nothere.npz"], "--data nothere.npz: no such file"),
+    ("experiments.bench_hsfa", ["--rounds", "0"], "must be at least 1, got 0"),
     ("experiments.reproduce", ["--logs", "text.npz", "--dry-run"], "text.npz is a file; name a"),
     ("experiments.reproduce", ["--extractors", "hsfa,hsfa", "--dry-run"], "hsfa named twice"),
     (
         "experiments.hsfa_variants",
-        ["--train", "walk.npz", "--test", "walk.npz", "--out", "v.json"],
+        ["--train", "walk.npz", "--test", "walk_test.npz", "--out", "v.json"],
         "gives 50 test frames, too few for the read-outs of 32 features",
+    ),  # fmt: skip
+    (
+        "experiments.hsfa_variants",
+        ["--train", "walk.npz", "--test", "./walk.npz", "--out", "v.json"],
+        "is the training file: score on frames the fit has not seen",
     ),  # fmt: skip
     (
         "experiments.analyze",
@@ -628,6 +646,7 @@ def bad_files(tmp_path, monkeypatch):
     starts = np.eye(1, 50, dtype=bool)[0]
     np.savez(tmp_path / "walk.npz", observations=frames, episode_starts=starts,
              positions=np.zeros((50, 2)), headings=np.zeros(50))  # fmt: skip
+    shutil.copy(tmp_path / "walk.npz", tmp_path / "walk_test.npz")
     (tmp_path / "old.pt").write_bytes(b"an earlier fit")
     (tmp_path / "old.gif").write_bytes(b"an earlier video")
     (tmp_path / "old.png").write_bytes(b"an earlier plot")
@@ -779,7 +798,11 @@ def _as_from_a_terminal():
 
 @pytest.mark.parametrize(
     ("sig", "code", "says"),
-    [(signal.SIGINT, 130, "interrupted (Ctrl-C)"), (signal.SIGTERM, 143, "stopped by SIGTERM")],
+    [
+        (signal.SIGINT, 130, "interrupted (Ctrl-C)"),
+        (signal.SIGTERM, 143, "stopped by SIGTERM"),
+        (signal.SIGHUP, 129, "stopped by SIGHUP"),
+    ],
 )
 def test_a_command_interrupted_while_it_works_says_so_in_one_line(tmp_path, sig, code, says):
     argv = ["experiments.baselines", "--env", "MiniWorld-StarMazeArm-v0", "--episodes", "1000"]
@@ -818,3 +841,16 @@ def test_sigterm_during_a_command_s_imports_is_one_line_too(tmp_path):
     assert proc.returncode == 143 and "Traceback" not in err, err
     assert "stopped by SIGTERM" in err
     assert not list(tmp_path.glob("pymp-*"))
+
+
+def test_an_atomic_folder_gets_the_mode_mkdir_would_give(tmp_path):
+    from experiments.runs.files import atomic_folder
+
+    umask = os.umask(0o022)
+    try:
+        with atomic_folder(tmp_path / "out") as folder:
+            (folder / "summary.json").write_text("{}")
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "out" / "summary.json").is_file()
+    assert (tmp_path / "out").stat().st_mode & 0o777 == 0o755  # not mkdtemp's 0700

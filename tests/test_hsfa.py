@@ -167,6 +167,9 @@ def test_load_rejects_other_files(tmp_path, fitted):
     torch.save({"weights": torch.zeros(3)}, other)
     with pytest.raises(ValueError, match="not a torch-sfa/HSFA file"):
         HSFA.load(other)
+    torch.save(torch.nn.Linear(2, 2), other)  # a whole module, pickled
+    with pytest.raises(ValueError, match="holds pickled Python objects .* model.save"):
+        HSFA.load(other)
     newer = tmp_path / "newer.pt"
     fitted.save(newer)
     payload = torch.load(newer, weights_only=True)

@@ -329,10 +329,15 @@ def test_several_run_folders_make_one_table(runs: Path, tmp_path: Path):
     assert hsfa in text
 
 
-def test_runs_short_of_the_study_length_are_listed_not_averaged(runs: Path, tmp_path: Path):
+def test_runs_short_of_the_study_length_are_listed_not_averaged(runs: Path, tmp_path, capsys):
     text = report.main([str(runs), "--out", str(tmp_path / "r.md"), "--min-steps", "1000"])
     assert "my-pca-run: at step 640 of 1,000" in text
     assert "| FourColoredRooms | PCA | 16x8 | 7 |" not in text
+    for flag in ("--min-steps", "--at-steps"):  # no run is that long: the flag is named
+        with pytest.raises(SystemExit):
+            report.main([str(runs), "--out", str(tmp_path / "r.md"), flag, "100000"])
+        err = capsys.readouterr().err
+        assert f"no run reaches {flag} 100,000 (the longest has 1,920 steps): lower {flag}" in err
 
 
 def test_a_run_kept_as_its_records_is_read_like_its_logs(runs: Path, tmp_path: Path):

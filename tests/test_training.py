@@ -174,6 +174,10 @@ def test_a_stop_request_checkpoints_at_the_next_step_and_a_second_signal_stops_a
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(0.01)
     assert signal.getsignal(signal.SIGINT) is before
+    with stop:  # a closed terminal (SIGHUP) stops training as SIGTERM does
+        os.kill(os.getpid(), signal.SIGHUP)
+        time.sleep(0.01)
+        assert stop.requested == "SIGHUP"
 
 
 def _children(pid: int) -> list[int]:

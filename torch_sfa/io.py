@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -123,6 +124,12 @@ def load_model(
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch.load fails in many ways on damaged or foreign files
+        if isinstance(err, pickle.UnpicklingError) and "Unsupported global" in str(err):
+            raise ModelFileError(  # a file of arbitrary Python objects, which it refuses
+                f"{path} holds pickled Python objects (torch.save of a whole module?), not a "
+                f"{kind} file: load it with the code that wrote it, and save models with "
+                "model.save(path)"
+            ) from None
         reason = str(err).strip().splitlines()[0] if str(err).strip() else ""
         raise ModelFileError(
             f"{path} is not a readable torch-sfa model file ({type(err).__name__}: {reason}); "

@@ -66,6 +66,8 @@ class PrincipalComponents(FittedModule):
     @property
     def explained_variance_ratio(self) -> Tensor:
         """(n_components,) fraction of the total variance each component explains."""
+        if not self.is_fitted:
+            raise NotFittedError("PrincipalComponents is not fitted: call fit() first")
         return self.explained_variance / self.total_variance.float()
 
     def _chunks(self, x: Any):

@@ -1,4 +1,4 @@
-"""Ctrl-C and SIGTERM in the commands: one line on stderr, exit status 130 or 143 (no
+"""Ctrl-C, SIGTERM and SIGHUP in the commands: one line on stderr, exit 130, 143 or 129 (no
 OpenGL: one line, 1; a closed output pipe: quietly, 1).
 
 ``python -m experiments.<command>`` imports this package before the command's module, and
@@ -25,11 +25,16 @@ __all__ = ["Terminated", "install", "run_command"]
 
 
 class Terminated(BaseException):  # noqa: N818  (like KeyboardInterrupt, not an Error)
-    """The process got SIGTERM (raised where the main thread was)."""
+    """The process got SIGTERM or SIGHUP (raised where the main thread was); ``signum``
+    says which."""
+
+    def __init__(self, signum: int = signal.SIGTERM) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
 
 
 def _terminate(signum: int, frame: Any) -> None:
-    raise Terminated
+    raise Terminated(signum)
 
 
 def _starting_command() -> str:
@@ -61,6 +66,7 @@ def run_command(main: Callable[[list[str]], Any], prog: str) -> None:
     for signum, handler in (
         (signal.SIGINT, signal.default_int_handler),
         (signal.SIGTERM, _terminate),
+        (signal.SIGHUP, _terminate),  # the terminal closed: as SIGTERM
     ):
         if signal.getsignal(signum) in (
             _stop_while_starting,
@@ -73,9 +79,10 @@ def run_command(main: Callable[[list[str]], Any], prog: str) -> None:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted (Ctrl-C); nothing more was written", file=sys.stderr)
         sys.exit(130)
-    except Terminated:
-        print(f"{prog}: stopped by SIGTERM; nothing more was written", file=sys.stderr)
-        sys.exit(143)
+    except Terminated as stop:
+        name = signal.Signals(stop.signum).name
+        print(f"{prog}: stopped by {name}; nothing more was written", file=sys.stderr)
+        sys.exit(128 + stop.signum)
     except BrokenPipeError:  # `| head` closed the output: nothing left to say
         try:  # Python would otherwise fail again flushing stdout at exit
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -262,7 +262,7 @@ def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
     """The SB3 zip that ``target`` (a run directory or a zip) names, and the run it is in.
 
     A run directory gives its latest model (final or checkpoint). Raises FileNotFoundError
-    naming what is missing.
+    naming what is missing, ValueError for a file that is not a zip.
     """
     run = RunFiles(target if target.is_dir() else target.parent)
     if target.is_dir():
@@ -278,6 +278,11 @@ def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
             raise FileNotFoundError(f"{target} holds no model.zip or checkpoint.zip")
         return model, run
     if target.is_file():
+        if not zipfile.is_zipfile(target):
+            raise ValueError(
+                f"{target} is not a Stable-Baselines3 agent (.zip): name a run folder or the "
+                "model.zip / checkpoint.zip that experiments.train wrote"
+            )
         return target, run
     raise FileNotFoundError(f"no run directory or SB3 model file at {target}")
 
@@ -494,6 +499,9 @@ def atomic_folder(out: Path) -> Iterator[Path]:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)  # as mkdir makes folders, not mkdtemp's private 0700
     try:
         yield tmp
     except BaseException:

@@ -288,10 +288,13 @@ def _check_model(config: TrainConfig) -> None:
             f"model {model} is a folder: name the .pt file fit_{config.extractor} wrote"
         )
     if not model.is_file() and not config.resume:
+        fit = f"`python -m experiments.fit_{config.extractor} --data DATA.npz --out {model}`"
+        if config._model_given:
+            raise TrainingError(f"the model file {model} does not exist: fit it with {fit}")
+        make = f" (or `make {model}`)" if model.name.startswith("starmaze_") else ""
         raise TrainingError(
-            f"no fitted {config.extractor} model at {model}: fit one with "
-            f"`python -m experiments.fit_{config.extractor} --data DATA.npz --out {model}` "
-            f"(`make {model}` for StarMaze) or pass --model"
+            f"no fitted {config.extractor} model at {model}, the default for {config.env}: "
+            f"fit it with {fit}{make}, or name another model file (options['model'], --model)"
         )
 
 
@@ -305,6 +308,8 @@ def _train(config: TrainConfig, run: RunFiles) -> RunFiles:
     model_file = config.model
     if config.resume and latest is None and model_file is not None and not model_file.is_file():
         raise TrainingError(f"nothing to resume in {run.root}, and no fitted model at {model_file}")
+    if config.resume and latest is None:
+        print(f"nothing to resume in {run.root} (no checkpoint): starting a new run", flush=True)
     try:
         _resolve_rollout_defaults(config, run.read_settings().get("ppo", {}) if resuming else None)
         if resuming:
