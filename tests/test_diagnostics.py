@@ -146,7 +146,7 @@ def test_diagnose_gives_the_verdict_curves_behaviour_and_saturation(trained, tmp
     assert report["verdict"] == "too short" == TASKS["StarMazeArm"].verdict(final, 4096, 16)
     assert f"final training mean episode length {final:,.1f}: {report['verdict']}" in out
     assert "policy entropy" in out and "features at the clip bound" in out
-    assert "docs/reliability.md" in out
+    assert "docs/reliability.md" not in out  # too short to tell: no advice on learning
     assert sum(report["agent"]["actions"].values()) == pytest.approx(1.0, abs=1e-3)
     assert 0 <= report["features"]["agent_frames"] <= 1 and "fit_data" in report["features"]
     assert plot.stat().st_size > 10_000
