@@ -214,8 +214,9 @@ def read_dataset(
 _ROW_SHAPES = {"positions": (2,), "headings": (), "episode_starts": (), "actions": ()}
 
 
-def _check_shapes(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Raise ValueError naming the first field whose shape or length is not a data file's."""
+def _check_shapes(path: Path, arrays: dict[str, np.ndarray], fix: str = "") -> None:
+    """Raise ValueError naming the first field whose shape or length is not a data file's,
+    and ``fix`` (by default what to do with a file that was read)."""
     observations = arrays.get("observations")
     if observations is not None and (observations.ndim != 4 or observations.dtype != np.uint8):
         raise ValueError(
@@ -228,12 +229,13 @@ def _check_shapes(path: Path, arrays: dict[str, np.ndarray]) -> None:
             expected = "(T, " + ", ".join(map(str, row)) + ")" if row else "(T,)"
             raise ValueError(
                 f"{path}: expected {expected} {name}, got shape {value.shape}; "
-                "it is not a data file of envs.collect"
+                f"{fix or 'it is not a data file of envs.collect'}"
             )
     lengths = {name: len(value) for name, value in arrays.items()}
     if len(set(lengths.values())) > 1:
         raise ValueError(
-            f"{path}: its fields differ in length ({lengths}); it is damaged: collect it again"
+            f"{path}: its fields differ in length ({lengths}); "
+            f"{fix or 'it is damaged: collect it again'}"
         )
 
 
@@ -264,6 +266,8 @@ def write_dataset(
         raise FileExistsError(f"{path} exists; pass overwrite=True (--overwrite) to replace it")
     if not 0 <= compresslevel <= 9:
         raise ValueError(f"compresslevel must be in 0..9, got {compresslevel}")
+    fields = {k: np.asanyarray(v) for k, v in arrays.items() if k in FIELDS}
+    _check_shapes(path, fields, "nothing was written")
     path.parent.mkdir(parents=True, exist_ok=True)
     # A hidden name next to the target, so that the rename stays on one file system.
     tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")

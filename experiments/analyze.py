@@ -279,6 +279,13 @@ def build_parser() -> argparse.ArgumentParser:
 def _resolve_env(args: argparse.Namespace, data_env: str | None, run_env: str | None) -> str | None:
     """--env, else the layout of the data file (its env_id, else its name), else the run's."""
     if args.env is not None:
+        given, recorded = layout_of(args.env), layout_of(data_env)
+        if given is not None and recorded is not None and given != recorded:
+            print(
+                f"warning: --env {args.env} is not the layout {args.data} was collected in "
+                f"({data_env}): positions are drawn on {args.env}'s floor",
+                file=sys.stderr,
+            )
         return args.env
     layout = layout_of(data_env, args.data.name, run_env)
     return None if layout is None else layout.env_id

@@ -193,6 +193,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             )
         if run is not None:
             replace = args.overwrite or settings.get("transfer", False)  # nothing is written
+            if not settings.get("transfer") and run.evaluation.is_file():
+                try:  # an immutable file cannot be replaced, though its folder is writable
+                    open(run.evaluation, "ab").close()
+                except OSError as err:
+                    raise ValueError(
+                        f"{run.evaluation} cannot be replaced ({err.strerror}); make it "
+                        "writable or copy the run"
+                    ) from None
             claim = _claim(run, replace, args.checkpoint)
             if args.target.is_dir() and claim is None:  # in training: its checkpoint
                 model_path = run.checkpoint
@@ -312,6 +320,12 @@ def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:
         n_envs = int(run.read_settings().get("n_envs") or 1)
     except ValueError:
         n_envs = 1
+    if not run.final.is_file():  # its checkpoint was evaluated: the run has not ended
+        return (
+            f"UNFINISHED: {run.root} stopped at step {steps:,}, before its end (no model.zip); "
+            f"the evaluation {evaluated:.1f} is of that checkpoint. Continue it: its train "
+            "command with --resume"
+        )
     verdict = task.verdict(values[-1], steps, n_envs)
     mean, low, high = PAPER_TABLE["hsfa"][task.name]
     line = (

@@ -167,6 +167,10 @@ def test_evaluate_ends_with_whether_the_run_learned(tmp_path, final, verdict):
     run.root.mkdir()
     run.curve.write_text(json.dumps({"steps": [128, 256], "values": [1500.0, final]}))
     assert run_verdict(run, "MiniWorld-StarMazeArm-v0", 61.0).startswith(
+        f"UNFINISHED: {run.root} stopped at step 256"
+    )  # its checkpoint: no model.zip yet
+    run.final.write_bytes(b"")
+    assert run_verdict(run, "MiniWorld-StarMazeArm-v0", 61.0).startswith(
         "TOO SHORT TO TELL: 256 steps in 1 environment(s), fewer than one episode's limit (1,500)"
     )  # the mean of the episodes that ended early
     run.curve.write_text(json.dumps({"steps": [128, 1536], "values": [1500.0, final]}))

@@ -232,6 +232,7 @@ BAD_LIBRARY_CALLS = [
     ("HSFA int64", lambda: _hsfa_on(torch.zeros(2, 1, 10, 10).long()), TypeError, "uint8"),
     ("HSFA NaN", lambda: _hsfa_on(torch.full((2, 1, 10, 10), _NAN)), ValueError, "NaN or inf"),
     ("align NaN", lambda: _align_with_a_nan(), ValueError, "target features hold NaN"),
+    ("expand numpy", lambda: QuadraticExpansion(3)(np.ones((2, 3))), TypeError, "as_tensor"),
     ("PCA ratio unfitted", lambda: _pca(4, 2).explained_variance_ratio, RuntimeError, "not fit"),
     ("top view 0 wide", lambda: _top_view(width=0), ValueError, "width must be a whole number"),
     ("CartPole floor", lambda: _floor_of("CartPole-v1"), ValueError, "not a Miniworld env"),
@@ -617,6 +618,8 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.diagnose", ["emptyrun", "--episodes", "0"], "holds no run.json: name a run"),
     ("experiments.bench_hsfa", ["--data", "nothere.npz"], "--data nothere.npz: no such file"),
     ("experiments.bench_hsfa", ["--rounds", "0"], "must be at least 1, got 0"),
+    ("experiments.train", ["--feature-scale", "0"], "must be a positive finite number, got 0"),
+    ("experiments.evaluate", ["pca.pt"], "pca.pt is not a Stable-Baselines3 agent (.zip)"),
     ("experiments.reproduce", ["--logs", "text.npz", "--dry-run"], "text.npz is a file; name a"),
     ("experiments.reproduce", ["--extractors", "hsfa,hsfa", "--dry-run"], "hsfa named twice"),
     (
@@ -647,6 +650,7 @@ def bad_files(tmp_path, monkeypatch):
     np.savez(tmp_path / "walk.npz", observations=frames, episode_starts=starts,
              positions=np.zeros((50, 2)), headings=np.zeros(50))  # fmt: skip
     shutil.copy(tmp_path / "walk.npz", tmp_path / "walk_test.npz")
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "pca.pt")  # a zip, not an agent
     (tmp_path / "old.pt").write_bytes(b"an earlier fit")
     (tmp_path / "old.gif").write_bytes(b"an earlier video")
     (tmp_path / "old.png").write_bytes(b"an earlier plot")
@@ -854,3 +858,20 @@ def test_an_atomic_folder_gets_the_mode_mkdir_would_give(tmp_path):
         os.umask(umask)
     assert (tmp_path / "out" / "summary.json").is_file()
     assert (tmp_path / "out").stat().st_mode & 0o777 == 0o755  # not mkdtemp's 0700
+
+
+def test_odd_inputs_are_taken_or_named_in_the_caller_s_terms(tmp_path, recwarn):
+    from envs.dataset import write_dataset
+
+    signal = torch.randn(300, 3).cumsum(0).requires_grad_(True)  # a tensor that tracks grads
+    SlowFeatureAnalysis(3, 2).fit(signal)
+    assert not [w for w in recwarn if "requires_grad" in str(w.message)]
+    model = _tiny_fitted_hsfa()
+    frames = torch.rand(400, 1, 10, 10)
+    with pytest.raises(ValueError, match="every frame is marked as an episode start"):
+        model.finetune(frames, torch.ones(400, dtype=torch.bool), held_out=0.45, progress=False)
+    arrays = {"observations": np.zeros((30, 6, 8, 3), np.uint8), "headings": np.zeros(29),
+              "positions": np.zeros((30, 2)), "episode_starts": np.zeros(30, bool)}  # fmt: skip
+    with pytest.raises(ValueError, match="differ in length .* nothing was written"):
+        write_dataset(tmp_path / "walk.npz", arrays)
+    assert not (tmp_path / "walk.npz").exists()

@@ -176,6 +176,12 @@ def test_fitted_recipes_fit_and_apply_their_model():
         (dict(rollout=(2, 0)), "rollout must be an agents.Rollout, e.g. Rollout(16, 2)"),
         (dict(resume="no"), "resume must be True or False, got 'no'"),
         (dict(checkpoint_every=None), "checkpoint_every must be a whole number, got None"),
+        (dict(seed=np.int64(-2)), "seed must be in 0 .. 2**32 - 1, got -2"),  # numpy: a count
+        *(
+            [(dict(device="cuda"), "this machine has no CUDA device")]
+            if not torch.cuda.is_available()
+            else []
+        ),
     ],
 )
 def test_a_training_config_out_of_range_is_refused_before_anything_is_written(

@@ -49,7 +49,12 @@ class QuadraticExpansion(nn.Module):
             self.register_buffer(f"index{k}", index.reshape(-1, k), persistent=False)
 
     def forward(self, x: Tensor) -> Tensor:
-        if x.shape[-1] != self.in_features:
+        if not isinstance(x, Tensor):
+            raise TypeError(
+                f"QuadraticExpansion expects a torch.Tensor, got {type(x).__name__}; pass "
+                "torch.as_tensor(x)"
+            )
+        if x.ndim == 0 or x.shape[-1] != self.in_features:
             raise ValueError(f"expected {self.in_features} features, got {x.shape[-1]}")
         n = self.in_features
         if self.degree == 2 and x[..., 0].numel() > 4096:

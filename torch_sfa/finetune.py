@@ -307,6 +307,11 @@ class _FinetuneRun:
 
     def __init__(self, model: HSFA, video: _Video, cut: int, batch_pairs: int) -> None:
         self.train_pairs = video.transitions(0, cut)
+        if len(self.train_pairs) == 0:
+            raise ValueError(
+                "the training part has no transitions: every frame is marked as an episode "
+                "start; pass episode_starts True only at the first frame of each episode"
+            )
         if len(self.train_pairs) < batch_pairs:
             raise ValueError(
                 f"the training part has {len(self.train_pairs)} transitions, fewer than "

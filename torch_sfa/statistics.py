@@ -97,7 +97,7 @@ class SlownessStatistics:
         t = x.shape[0]
         if t == 0:
             return
-        x = x.reshape(t, -1, self.dim)
+        x = x.detach().reshape(t, -1, self.dim)  # statistics: no gradient flows through them
         if self.n_positions is None:
             self.n_positions = x.shape[1]
         elif x.shape[1] != self.n_positions:

@@ -278,13 +278,22 @@ def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
             raise FileNotFoundError(f"{target} holds no model.zip or checkpoint.zip")
         return model, run
     if target.is_file():
-        if not zipfile.is_zipfile(target):
+        if not _is_sb3_zip(target):
             raise ValueError(
                 f"{target} is not a Stable-Baselines3 agent (.zip): name a run folder or the "
                 "model.zip / checkpoint.zip that experiments.train wrote"
             )
         return target, run
     raise FileNotFoundError(f"no run directory or SB3 model file at {target}")
+
+
+def _is_sb3_zip(path: Path) -> bool:
+    """Whether ``path`` is a zip holding SB3's ``data`` member (a torch .pt is a zip too)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return "data" in archive.namelist()
+    except (zipfile.BadZipFile, OSError):
+        return False
 
 
 def load_agent(path: Path, cls: Any = None, algorithm: str | None = None, **kwargs: Any) -> Any:
@@ -514,6 +523,9 @@ def atomic_folder(out: Path) -> Iterator[Path]:
     os.replace(tmp, out)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+        if old.exists():  # e.g. an immutable file in the earlier output
+            left = f"warning: the earlier {out} could not be removed: it is in {old}"
+            print(left, file=sys.stderr)
 
 
 def default_run_dir(env_id: str, extractor: str, seed: int, root: Path = Path("runs")) -> Path:

@@ -19,8 +19,10 @@ once the checkpoint is written. ``python -m experiments.train`` is its command l
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
+import shlex
 import shutil
 import time
 import warnings
@@ -55,6 +57,7 @@ from agents import (
     seed_envs,
     signals_held,
 )
+from experiments.cli.options import torch_device
 from experiments.registry import LAYOUTS, TASKS, default_model_path, recipe
 from experiments.runs.files import (
     ClaimedError,
@@ -221,8 +224,11 @@ def _checked(config: TrainConfig) -> TrainConfig:
         )
     try:
         torch.device("cpu" if config.device == "auto" else config.device)  # auto: SB3's choice
+        torch_device(str(config.device))  # one this machine has: no silent CPU fallback
     except (RuntimeError, TypeError):
         raise TrainingError(f"device {config.device!r} is not a torch device, e.g. cpu") from None
+    except argparse.ArgumentTypeError as err:
+        raise TrainingError(f"device: {err}".replace("--device ", "device=")) from None
     try:
         kind = config.recipe
         options = config.options
@@ -256,6 +262,8 @@ def _check_numbers(config: TrainConfig) -> None:
             raise TrainingError(f"{name} must be a whole number, got {value!r}")
         if value is not None and value < 1:
             raise TrainingError(f"{name} must be at least 1, got {value}")
+    if isinstance(config.seed, np.integer):
+        config.seed = int(config.seed)
     if isinstance(config.seed, bool) or not isinstance(config.seed, int):
         raise TrainingError(f"seed must be a whole number, got {config.seed!r}")
     if not 0 <= config.seed < 2**32:
@@ -605,4 +613,5 @@ def _print_summary(run: RunFiles, model: PPO, steps: int, seconds: float) -> Non
         print(f"mean episode length over the last {len(lengths)} episodes: {np.mean(lengths):.1f}")
     loads = f"{type(model).__name__}.load it"
     print(f"final agent: {run.final}  ({loads}; it acts on raw observations)")
-    print(f"TensorBoard logs: {run.tensorboard}  (view: tensorboard --logdir {run.tensorboard})")
+    logs = shlex.quote(str(run.tensorboard))
+    print(f"TensorBoard logs: {run.tensorboard}  (view: tensorboard --logdir {logs})")
