@@ -195,7 +195,11 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
         print(f"study done; results: {scale.report}")
     else:  # --only left the report out
         report = next(step for step in whole if step.key == "report")
-        print(f"steps done; to update {scale.report}: python -m {shlex.join(report.args)}")
+        print(
+            f"steps done; --only left the report out: once every step it reads has run "
+            f"(python -m experiments.reproduce --scale {scale.name} without --only), update "
+            f"{scale.report} with python -m {shlex.join(report.args)}"
+        )
     return results
 
 

@@ -868,6 +868,8 @@ def test_odd_inputs_are_taken_or_named_in_the_caller_s_terms(tmp_path, recwarn):
     assert not [w for w in recwarn if "requires_grad" in str(w.message)]
     model = _tiny_fitted_hsfa()
     frames = torch.rand(400, 1, 10, 10)
+    with pytest.raises(ValueError, match="fitted on non-negative inputs .* scaled to \\[-1, 1\\]"):
+        model(torch.rand(2, 1, 10, 10) * 2 - 1)  # frames normalised to [-1, 1]
     with pytest.raises(ValueError, match="every frame is marked as an episode start"):
         model.finetune(frames, torch.ones(400, dtype=torch.bool), held_out=0.45, progress=False)
     arrays = {"observations": np.zeros((30, 6, 8, 3), np.uint8), "headings": np.zeros(29),

@@ -343,7 +343,8 @@ def test_a_study_run_without_its_report_step_says_how_to_write_the_results(
     monkeypatch.setattr(reproduce, "execute", lambda steps, **kw: [])
     reproduce.main(["--scale", "smoke", "--only", "collect/*"])
     out = capsys.readouterr().out.splitlines()[-1]
-    assert out.startswith("steps done; to update reports/smoke/results.md: python -m ")
+    assert out.startswith("steps done; --only left the report out: once every step it reads")
+    assert "update reports/smoke/results.md with python -m " in out
     assert "experiments.report runs/smoke --out reports/smoke/results.md" in out
     reproduce.main(["--scale", "smoke", "--only", "report"])
     assert capsys.readouterr().out.splitlines()[-1] == (

@@ -82,6 +82,7 @@ class HSFA(nn.Module):
         #: the largest absolute network input (pixels after uint8 scaling) seen in fitting;
         #: float input far beyond it is refused (None: not recorded, nothing is checked)
         self.input_max: float | None = None
+        self.input_min: float | None = None  # the fitting frames' smallest value
         self._scale_checked = False
         #: what :meth:`finetune` did (saved with the model), None for a closed-form fit
         self.finetune_result: FinetuneResult | None = None
@@ -134,6 +135,7 @@ class HSFA(nn.Module):
             "noise_std": self.noise_std,
             "clip": self.clip,
             "input_max": self.input_max,
+            "input_min": self.input_min,
             "finetuned": None if self.finetune_result is None else asdict(self.finetune_result),
         }
 
@@ -149,6 +151,10 @@ class HSFA(nn.Module):
         if input_max is not None and not (isinstance(input_max, (int, float)) and input_max > 0):
             raise ValueError(f"input_max must be a positive number, got {input_max!r}")
         model.input_max = None if input_max is None else float(input_max)
+        input_min = config.get("input_min")  # files written before it was recorded lack it
+        if input_min is not None and not isinstance(input_min, (int, float)):
+            raise ValueError(f"input_min must be a number, got {input_min!r}")
+        model.input_min = None if input_min is None else float(input_min)
         finetuned = config.get("finetuned")
         if finetuned is not None:  # fields a later version may add are left out
             known = {f.name for f in fields(FinetuneResult)}
@@ -252,10 +258,17 @@ class HSFA(nn.Module):
     def _check_scale(self, x: Tensor) -> None:
         if torch.compiler.is_compiling():
             return
-        peak = float(x.detach().abs().amax()) if x.numel() else 0.0
+        low, high = torch.aminmax(x.detach()) if x.numel() else (x.new_zeros(()),) * 2
+        peak, low = max(float(high), -float(low)), float(low)
         self._scale_checked = True
         if not math.isfinite(peak):
             check_finite(x, "the frames", unit="frame", fix="clean them")
+        if self.input_min is not None and self.input_min >= 0 and low < -self.input_max / 100:
+            raise ValueError(
+                f"this hSFA was fitted on non-negative inputs (0 to {self.input_max:.4g}) but got "
+                f"values down to {low:.4g}: pass the frames as they were fitted (uint8, or "
+                "floats in [0, 1]), not centred or scaled to [-1, 1]"
+            )
         if 0 < peak < self.input_max / 100:  # e.g. pixels divided by 255 twice
             raise ValueError(
                 f"this hSFA was fitted on inputs up to {self.input_max:.4g} but got floats up "
@@ -325,7 +338,7 @@ class HSFA(nn.Module):
         total = None if source.n_frames is None else source.n_frames * n_passes
         was_training = self.training
         self.eval()
-        peak = [0.0]  # the largest absolute input, read in the first pass
+        peak = [0.0, math.inf]  # the largest absolute and the smallest input (first pass)
         with tqdm(total=total, unit="frame", disable=not progress, desc="hSFA fit") as bar:
             for i, layer in enumerate(self.layers):
                 where = f"layer {i + 1}/{len(self.layers)}"
@@ -353,7 +366,7 @@ class HSFA(nn.Module):
                     bar.set_description(f"hSFA {where} output")
                     source = self._cache_outputs(source, layer, bar)
         self.train(was_training)
-        self.input_max, self._scale_checked = peak[0], False
+        self.input_max, self.input_min, self._scale_checked = peak[0], peak[1], False
         self.finetune_result = None  # a fresh closed-form fit
         return self
 
@@ -418,7 +431,9 @@ class HSFA(nn.Module):
         stats = SlownessStatistics(dim)
         for chunk in source:
             if peak is not None:
-                peak[0] = max(peak[0], float(chunk.x.abs().amax()))
+                low, high = torch.aminmax(chunk.x)
+                peak[0] = max(peak[0], float(high), -float(low))
+                peak[1] = min(peak[1], float(low))
             stats.update(transform(chunk.x), chunk.episode_starts, chunk.sample_weights)
             bar.update(chunk.x.shape[0])
         return stats
