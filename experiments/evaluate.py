@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
         "view beside the top view with its path",
     )
     parser.add_argument(
-        "--video-episodes", type=positive_int, default=1, help="episodes in --video (default 1)"
+        "--video-episodes", type=positive_int, default=None, help="episodes in --video (default 1)"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--device", type=torch_device, default="auto")
@@ -177,6 +177,8 @@ def _feature_wrap(
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.video is None and args.video_episodes is not None:
+        parser.error("--video-episodes is for --video: name the video file too")
     if args.video is not None:
         try:
             check_video_format(args.video)
@@ -217,7 +219,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     try:
         summary = _evaluate_and_record(args, agent, model_path, settings, run, wrap)
         if args.video is not None:
-            seeds = range(args.seed, args.seed + min(args.video_episodes, args.episodes))
+            seeds = range(args.seed, args.seed + min(args.video_episodes or 1, args.episodes))
             frames = record_episodes(agent, settings["env"], seeds, wrap, args.deterministic)
             written = write_video(frames, args.video)
             print(f"video of {len(seeds)} episode(s), {len(frames)} frames: {written}")

@@ -107,6 +107,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error(f"--turn-weight must be a positive number, got {args.turn_weight}")
     if args.init is not None and not args.finetune:
         parser.error("--init starts the fine-tuning from a saved fit: pass --finetune too")
+    tuning = [f"--{k.replace('_', '-')}" for k in ("held_out", "lr", "max_steps", "max_minutes")
+              if getattr(args, k) != parser.get_default(k)]  # fmt: skip
+    if tuning and not args.finetune:
+        parser.error(f"{', '.join(tuning)}: options of the fine-tuning, for --finetune only")
     if args.finetune and args.turn_weight is not None:
         parser.error("--turn-weight weights the closed-form fit only; fine-tuning ignores it")
     if args.threads:

@@ -233,6 +233,7 @@ BAD_LIBRARY_CALLS = [
     ("HSFA NaN", lambda: _hsfa_on(torch.full((2, 1, 10, 10), _NAN)), ValueError, "NaN or inf"),
     ("align NaN", lambda: _align_with_a_nan(), ValueError, "target features hold NaN"),
     ("expand numpy", lambda: QuadraticExpansion(3)(np.ones((2, 3))), TypeError, "as_tensor"),
+    ("fields of 3-D", lambda: _patches(torch.zeros(1, 10, 10)), ValueError, r"\(N, C, H, W\) ten"),
     ("PCA ratio unfitted", lambda: _pca(4, 2).explained_variance_ratio, RuntimeError, "not fit"),
     ("top view 0 wide", lambda: _top_view(width=0), ValueError, "width must be a whole number"),
     ("CartPole floor", lambda: _floor_of("CartPole-v1"), ValueError, "not a Miniworld env"),
@@ -245,6 +246,12 @@ def _align_with_a_nan():
     target = _SIGNAL.clone()
     target[3, 2] = _NAN
     return orthogonal_alignment(_SIGNAL, target)
+
+
+def _patches(x):
+    from torch_sfa.receptive_field import receptive_field
+
+    return receptive_field(x, (5, 5), (5, 5))
 
 
 def _top_view(**size):
@@ -619,6 +626,8 @@ BAD_COMMANDS = [  # (command, arguments, what the one-line error says)
     ("experiments.bench_hsfa", ["--data", "nothere.npz"], "--data nothere.npz: no such file"),
     ("experiments.bench_hsfa", ["--rounds", "0"], "must be at least 1, got 0"),
     ("experiments.train", ["--feature-scale", "0"], "must be a positive finite number, got 0"),
+    ("experiments.fit_hsfa", ["--data", "walk.npz", "--out", "m.pt", "--lr", "1e-3"], "for --fin"),
+    ("experiments.evaluate", ["emptyrun", "--video-episodes", "2"], "is for --video: name"),
     ("experiments.evaluate", ["pca.pt"], "pca.pt is not a Stable-Baselines3 agent (.zip)"),
     ("experiments.reproduce", ["--logs", "text.npz", "--dry-run"], "text.npz is a file; name a"),
     ("experiments.reproduce", ["--extractors", "hsfa,hsfa", "--dry-run"], "hsfa named twice"),
@@ -866,6 +875,11 @@ def test_odd_inputs_are_taken_or_named_in_the_caller_s_terms(tmp_path, recwarn):
     signal = torch.randn(300, 3).cumsum(0).requires_grad_(True)  # a tensor that tracks grads
     SlowFeatureAnalysis(3, 2).fit(signal)
     assert not [w for w in recwarn if "requires_grad" in str(w.message)]
+    from torch_sfa import paired_slowness, whitened_slowness
+
+    y = np.random.default_rng(0).normal(size=(200, 3)).cumsum(0)  # numpy arrays work as tensors
+    assert whitened_slowness(y) == pytest.approx(whitened_slowness(torch.from_numpy(y)))
+    assert float(paired_slowness(y[:-1], y[1:])) > 0
     model = _tiny_fitted_hsfa()
     frames = torch.rand(400, 1, 10, 10)
     with pytest.raises(ValueError, match="fitted on non-negative inputs .* scaled to \\[-1, 1\\]"):

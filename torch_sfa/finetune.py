@@ -79,6 +79,17 @@ def check_split(model: HSFA, n_frames: int, held_out: float = HELD_OUT) -> int:
     return cut
 
 
+def _float_outputs(y: Any, name: str) -> Tensor:
+    """``y`` as a float tensor (numpy arrays and lists are taken as they are)."""
+    try:
+        y = torch.as_tensor(y)
+    except (TypeError, ValueError, RuntimeError):
+        raise TypeError(f"{name} must be a float tensor or array, got {type(y).__name__}") from None
+    if not y.is_floating_point():
+        raise TypeError(f"{name} must hold floats, got {y.dtype}")
+    return y
+
+
 def paired_slowness(y0: Tensor, y1: Tensor, ridge: float = 1e-6) -> Tensor:
     """Mean delta value of whitened outputs from B transition pairs: ``trace(C^-1 C_dot) / F``.
 
@@ -89,6 +100,7 @@ def paired_slowness(y0: Tensor, y1: Tensor, ridge: float = 1e-6) -> Tensor:
     Shape:
         y0, y1: (B, F) outputs at times t and t + 1 -> scalar.
     """
+    y0, y1 = _float_outputs(y0, "y0"), _float_outputs(y1, "y1")
     if y0.ndim != 2 or y0.shape != y1.shape:
         raise ValueError(
             f"y0 and y1 must be (B, F) outputs of the same B transition pairs, got shapes "
@@ -110,6 +122,9 @@ def whitened_slowness(y: Tensor, episode_starts: Tensor | None = None) -> float:
     The measure of a set of features that does not depend on their scale, order or mixing;
     differences ending at an episode start are left out.
     """
+    y = _float_outputs(y, "y")
+    if y.ndim != 2:
+        raise ValueError(f"y must be (T, F) outputs, got shape {tuple(y.shape)}")
     n, f = y.shape
     if n <= 2 * f:
         raise ValueError(

@@ -40,6 +40,9 @@ def receptive_field(
         ``channels_last`` as (field_h, field_w, C), which copies channels-last maps in
         contiguous runs.
     """
+    if not isinstance(x, Tensor) or x.ndim != 4:
+        shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
+        raise ValueError(f"receptive_field expects an (N, C, H, W) tensor, got {shape}")
     # Tensor.unfold makes strided views (one copy at the end); it is several times faster on
     # CPU than nn.functional.unfold's im2col followed by the transpose to (N, L, D)
     patches = x.unfold(2, field[0], stride[0]).unfold(3, field[1], stride[1])

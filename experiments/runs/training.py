@@ -233,7 +233,8 @@ def _checked(config: TrainConfig) -> TrainConfig:
         kind = config.recipe
         options = config.options
         if not isinstance(options, Options):
-            options = kind.options(**_with_default_model(config, dict(options)))
+            plain = {k: v.item() if isinstance(v, np.generic) else v for k, v in options.items()}
+            options = kind.options(**_with_default_model(config, plain))
         kind.check_training(options, config.steps, config.rollout.n_envs)
         kind.algorithm_class(config.algorithm)  # a kind and algorithm that do not combine
         config.algorithm.check(advantage_floor=config.advantage_floor)
@@ -254,6 +255,9 @@ def _checked(config: TrainConfig) -> TrainConfig:
 
 def _check_numbers(config: TrainConfig) -> None:
     """TrainingError naming a count, seed or PPO setting out of its range."""
+    for name in ("steps", "checkpoint_every", "threads", "seed"):  # numpy counts are counts
+        if isinstance(getattr(config, name), np.integer):
+            setattr(config, name, int(getattr(config, name)))
     for name in ("steps", "checkpoint_every", "threads"):
         value = getattr(config, name)
         if value is None and name != "threads":  # threads None: the rollout's choice
@@ -262,8 +266,6 @@ def _check_numbers(config: TrainConfig) -> None:
             raise TrainingError(f"{name} must be a whole number, got {value!r}")
         if value is not None and value < 1:
             raise TrainingError(f"{name} must be at least 1, got {value}")
-    if isinstance(config.seed, np.integer):
-        config.seed = int(config.seed)
     if isinstance(config.seed, bool) or not isinstance(config.seed, int):
         raise TrainingError(f"seed must be a whole number, got {config.seed!r}")
     if not 0 <= config.seed < 2**32:
