@@ -149,7 +149,16 @@ class OnlineOptions(Options):
     align: bool = True
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "refit_at", tuple(int(s) for s in self.refit_at))
+        refits = self.refit_at
+        if isinstance(refits, (int, np.integer)) and not isinstance(refits, bool):
+            refits = (refits,)  # one fit
+        try:
+            refits = tuple(int(s) for s in refits)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"refit_at is a sequence of step counts, e.g. (10_000, 20_000); got {refits!r}"
+            ) from None
+        object.__setattr__(self, "refit_at", refits)
 
     def record(self) -> dict[str, Any]:
         return {"online": super().record()}

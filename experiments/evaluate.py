@@ -21,6 +21,7 @@ back.
 from __future__ import annotations
 
 import argparse
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -127,6 +128,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_writable(run: RunFiles) -> None:
+    """ValueError, before any episode, when the run folder cannot take evaluation.json."""
+    try:
+        tempfile.TemporaryFile(dir=run.root).close()
+    except OSError as err:
+        raise ValueError(
+            f"{run.root} cannot take new files ({err.strerror}): make it writable, or copy the "
+            "run and evaluate the copy"
+        ) from None
+
+
 def _claim(run: RunFiles, overwrite: bool, checkpoint: bool) -> Claim | None:
     """The run's claim, held while it is evaluated so that no training changes its agent
     meanwhile (None: a training holds it and ``checkpoint`` allows that). ValueError for an
@@ -195,6 +207,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             )
         if run is not None:
             replace = args.overwrite or settings.get("transfer", False)  # nothing is written
+            if not settings.get("transfer"):
+                _check_writable(run)
             if not settings.get("transfer") and run.evaluation.is_file():
                 try:  # an immutable file cannot be replaced, though its folder is writable
                     open(run.evaluation, "ab").close()

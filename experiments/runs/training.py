@@ -24,6 +24,7 @@ import dataclasses
 import os
 import shlex
 import shutil
+import tempfile
 import time
 import warnings
 from collections.abc import Callable, Mapping
@@ -308,6 +309,21 @@ def _check_model(config: TrainConfig) -> None:
         )
 
 
+def _check_replaceable(run: RunFiles) -> None:
+    """TrainingError before any step when the run folder or its checkpoint cannot be written
+    (e.g. made immutable): the steps trained would be lost at the first checkpoint."""
+    try:
+        if run.root.is_dir():
+            tempfile.TemporaryFile(dir=run.root).close()
+        if run.checkpoint.is_file():
+            open(run.checkpoint, "ab").close()
+    except OSError as err:
+        raise TrainingError(
+            f"{err.filename or run.root} cannot be written ({err.strerror}): make the run "
+            "folder writable, or train into another --run-dir"
+        ) from None
+
+
 def _train(config: TrainConfig, run: RunFiles) -> RunFiles:
     latest = run.training_state()
     resuming = config.resume and latest is not None
@@ -320,6 +336,7 @@ def _train(config: TrainConfig, run: RunFiles) -> RunFiles:
         raise TrainingError(f"nothing to resume in {run.root}, and no fitted model at {model_file}")
     if config.resume and latest is None:
         print(f"nothing to resume in {run.root} (no checkpoint): starting a new run", flush=True)
+    _check_replaceable(run)
     try:
         _resolve_rollout_defaults(config, run.read_settings().get("ppo", {}) if resuming else None)
         if resuming:
