@@ -219,6 +219,10 @@ class Recipe:
         if unknown:
             has = f"its options: {', '.join(names)}" if names else "it has no options"
             raise ValueError(f"the {self.name} extractor takes no {', '.join(unknown)} ({has})")
+        for field in dataclasses.fields(self.options_class):  # switches: True or False only
+            value = values.get(field.name, field.default)
+            if isinstance(field.default, bool) and not isinstance(value, bool):
+                raise ValueError(f"{field.name} must be True or False, got {value!r}")
         options = self.options_class(**values)
         self.check(options)
         return options

@@ -162,6 +162,8 @@ def test_fitted_recipes_fit_and_apply_their_model():
     with pytest.raises(ValueError, match="needs a fitted model"):
         agents.RECIPES["hsfa"].options()
     assert agents.RECIPES["hsfa-online"].options(refit_at=4096).refit_at == (4096,)  # one fit
+    with pytest.raises(ValueError, match="precompute_features must be True or False, got 'yes'"):
+        agents.RECIPES["pca"].options(model="pca.pt", precompute_features="yes")
     with pytest.raises(ValueError, match="refit_at is a sequence of step counts"):
         agents.RECIPES["hsfa-online"].options(refit_at="soon")
 
