@@ -21,7 +21,6 @@ back.
 from __future__ import annotations
 
 import argparse
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -46,6 +45,7 @@ from experiments.runs.files import (
     Claim,
     ClaimedError,
     RunFiles,
+    check_writable,
     claim_run,
     load_run_agent,
     resolve_agent,
@@ -131,10 +131,10 @@ def build_parser() -> argparse.ArgumentParser:
 def _check_writable(run: RunFiles) -> None:
     """ValueError, before any episode, when the run folder cannot take evaluation.json."""
     try:
-        tempfile.TemporaryFile(dir=run.root).close()
+        check_writable(run.root, run.evaluation)
     except OSError as err:
         raise ValueError(
-            f"{run.root} cannot take new files ({err.strerror}): make it writable, or copy the "
+            f"{err.filename} cannot be written ({err.strerror}): make it writable, or copy the "
             "run and evaluate the copy"
         ) from None
 
@@ -209,14 +209,6 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             replace = args.overwrite or settings.get("transfer", False)  # nothing is written
             if not settings.get("transfer"):
                 _check_writable(run)
-            if not settings.get("transfer") and run.evaluation.is_file():
-                try:  # an immutable file cannot be replaced, though its folder is writable
-                    open(run.evaluation, "ab").close()
-                except OSError as err:
-                    raise ValueError(
-                        f"{run.evaluation} cannot be replaced ({err.strerror}); make it "
-                        "writable or copy the run"
-                    ) from None
             claim = _claim(run, replace, args.checkpoint)
             if args.target.is_dir() and claim is None:  # in training: its checkpoint
                 model_path = run.checkpoint

@@ -895,17 +895,15 @@ def test_odd_inputs_are_taken_or_named_in_the_caller_s_terms(tmp_path, recwarn):
 
 def test_a_run_folder_that_cannot_be_written_is_refused_before_any_step(tmp_path, monkeypatch):
     import errno
-    import tempfile
 
-    from experiments.runs import training
+    from experiments.runs import files, training
     from experiments.runs.training import TrainConfig, TrainingError
 
     def refused(*args, **kwargs):
         raise OSError(errno.EPERM, "Operation not permitted", str(tmp_path / "r"))
 
     (tmp_path / "r").mkdir()
-    monkeypatch.setattr(training.tempfile, "TemporaryFile", refused)
+    monkeypatch.setattr(files.tempfile, "TemporaryFile", refused)
     config = TrainConfig(extractor="naturecnn", steps=128, run_dir=tmp_path / "r", resume=True)
     with pytest.raises(TrainingError, match="cannot be written .* another --run-dir"):
         training.train(config)
-    monkeypatch.setattr(training.tempfile, "TemporaryFile", tempfile.TemporaryFile)

@@ -46,6 +46,7 @@ __all__ = [
     "SEQUENTIAL_SCHEME",
     "TAG",
     "analysis_summary",
+    "check_writable",
     "Run",
     "RunFiles",
     "default_run_dir",
@@ -285,6 +286,18 @@ def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
             )
         return target, run
     raise FileNotFoundError(f"no run directory or SB3 model file at {target}")
+
+
+def check_writable(folder: Path, *files: Path) -> None:
+    """OSError naming the path unless ``folder`` takes new files and each of ``files`` that
+    exists can be replaced (an immutable file cannot, though its folder is writable)."""
+    try:
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError as err:
+        raise OSError(err.errno, err.strerror, str(folder)) from None
+    for path in files:
+        if path.is_file():
+            open(path, "ab").close()
 
 
 def _is_sb3_zip(path: Path) -> bool:

@@ -24,7 +24,6 @@ import dataclasses
 import os
 import shlex
 import shutil
-import tempfile
 import time
 import warnings
 from collections.abc import Callable, Mapping
@@ -63,6 +62,7 @@ from experiments.registry import LAYOUTS, TASKS, default_model_path, recipe
 from experiments.runs.files import (
     ClaimedError,
     RunFiles,
+    check_writable,
     claim_run,
     default_run_dir,
     load_agent,
@@ -312,14 +312,13 @@ def _check_model(config: TrainConfig) -> None:
 def _check_replaceable(run: RunFiles) -> None:
     """TrainingError before any step when the run folder or its checkpoint cannot be written
     (e.g. made immutable): the steps trained would be lost at the first checkpoint."""
+    if not run.root.is_dir():
+        return
     try:
-        if run.root.is_dir():
-            tempfile.TemporaryFile(dir=run.root).close()
-        if run.checkpoint.is_file():
-            open(run.checkpoint, "ab").close()
+        check_writable(run.root, run.checkpoint)
     except OSError as err:
         raise TrainingError(
-            f"{err.filename or run.root} cannot be written ({err.strerror}): make the run "
+            f"{err.filename} cannot be written ({err.strerror}): make the run "
             "folder writable, or train into another --run-dir"
         ) from None
 
