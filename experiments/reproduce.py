@@ -38,6 +38,7 @@ import argparse
 import dataclasses
 import os
 import shlex
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -174,14 +175,16 @@ def main(argv: Sequence[str] | None = None) -> list[StepResult]:
             )
     except (ClusterUnreachableError, ClaimedError) as err:
         parser.error(str(err))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
+        signum = getattr(stop, "signum", signal.SIGINT)
+        name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
         print(
-            "study stopped (Ctrl-C or SIGTERM): its steps were stopped too; rerun the same "
+            f"study stopped ({name}): its steps were stopped too; rerun the same "
             "command to continue (finished steps are kept, training resumes from its "
             "checkpoint)",
             file=sys.stderr,
         )
-        sys.exit(130)
+        sys.exit(128 + signum)  # 130 for Ctrl-C, 143 for SIGTERM, as the other commands
     failed = [r for r in results if not r.ok]
     if failed:
         lines = [f"  {r.key}: {r.status} ({r.log})" for r in failed]

@@ -163,7 +163,7 @@ def _add_rollout_arguments(group: argparse._ArgumentGroup) -> None:
     group.add_argument(
         "--workers",
         type=positive_int,
-        default=default.workers,
+        default=None,
         help=f"processes that render (and compute frozen features) with --vec-env workers "
         f"(default {default.workers})",
     )
@@ -280,10 +280,17 @@ def _rollout(args: argparse.Namespace) -> tuple[Rollout, str]:
             "of the two"
         )
     n_envs = 1 if args.paper_exact else (Rollout().n_envs if args.n_envs is None else args.n_envs)
+    in_process = "--paper-exact" if args.paper_exact else "--n-envs 1" if n_envs == 1 else None
+    if args.workers is not None and (in_process or args.vec_env != "workers"):
+        raise ValueError(
+            f"--workers is for --vec-env workers, but {in_process or f'--vec-env {args.vec_env}'} "
+            "runs no worker processes of its own: drop --workers"
+        )
     if n_envs == 1:  # one environment x 128 steps is the paper's own setting, in this process
         return Rollout.paper_exact(), "dummy"
+    workers = Rollout().workers if args.workers is None else args.workers
     try:
-        return Rollout(n_envs, args.workers if args.vec_env == "workers" else 0), args.vec_env
+        return Rollout(n_envs, workers if args.vec_env == "workers" else 0), args.vec_env
     except ValueError as err:
         raise ValueError(f"--n-envs: {err}") from None
 

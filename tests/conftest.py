@@ -3,6 +3,8 @@ and an image PCA fitted on them."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,13 @@ from envs.walk import collect
 from torch_sfa import HSFA, LayerConfig
 
 ENV = "MiniWorld-StarMazeArm-v0"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _sb3_default_logs(tmp_path_factory) -> None:
+    """SB3's ``learn`` without a logger of its own makes an empty /tmp/SB3-<time> folder per
+    call; the tests' go into pytest's temporary folder (their subprocesses inherit it)."""
+    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3_logs"))
 
 
 @pytest.fixture(scope="session")

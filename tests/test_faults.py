@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -907,3 +908,26 @@ def test_a_run_folder_that_cannot_be_written_is_refused_before_any_step(tmp_path
     config = TrainConfig(extractor="naturecnn", steps=128, run_dir=tmp_path / "r", resume=True)
     with pytest.raises(TrainingError, match="cannot be written .* another --run-dir"):
         training.train(config)
+
+
+def test_resuming_from_a_damaged_checkpoint_names_the_checkpoint_and_the_fix(tmp_path, monkeypatch):
+    from experiments.runs import training
+    from experiments.runs.files import RunFiles
+    from experiments.runs.training import TrainConfig, TrainingError
+
+    config = TrainConfig(extractor="naturecnn", steps=128, run_dir=tmp_path / "r", resume=True)
+    run = RunFiles(config.run_dir)
+    run.root.mkdir()
+    checked = training._checked(config)
+    training._resolve_rollout_defaults(checked, None)
+    run.write_settings(training._settings(checked))  # what the training wrote
+    run.checkpoint.write_bytes(b"")  # e.g. a disk that filled while it was copied back
+    closed = []
+    opened = SimpleNamespace(close=lambda: closed.append(1))
+    monkeypatch.setattr(training, "_open_env", lambda *args: opened)
+    with pytest.raises(TrainingError) as err:
+        training.train(config)
+    message = str(err.value)
+    assert "checkpoint.zip cannot be resumed" in message and "(0 bytes)" in message
+    assert "another --run-dir" in message and "pass a run folder" not in message
+    assert closed == [1]

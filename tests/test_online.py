@@ -347,6 +347,11 @@ def test_online_and_slowness_options_are_checked(tmp_path, capsys):
         with pytest.raises(SystemExit):
             train.main([*extra, *base])
         assert message in capsys.readouterr().err, extra
+    # refused once the environment is open: the run folder keeps no monitor files
+    with pytest.raises(SystemExit):
+        train.main(["--extractor", "hsfa-online", "--refit-at", "100", "--paper-exact", *base])
+    assert "comes before the 801 frames the hSFA needs" in capsys.readouterr().err
+    assert not (tmp_path / "r" / "monitor").exists()
 
 
 def _small_hsfa(shape: tuple[int, int, int]) -> HSFA:

@@ -487,8 +487,9 @@ def test_sigterm_stops_a_study_as_ctrl_c_does_and_its_steps_with_it(tmp_path):
 
     before = signal.getsignal(signal.SIGTERM)
     threading.Thread(target=stop_when_running, daemon=True).start()
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(executor.StudyStopped) as stopped:  # a KeyboardInterrupt
         executor.execute(steps, cpus=1, cwd=tmp_path, log_dir=Path("logs"))
+    assert stopped.value.signum == signal.SIGTERM  # reproduce exits 143 for it
     assert time.monotonic() - began < 50
     assert signal.getsignal(signal.SIGTERM) is before  # as it was before
     for _ in range(100):  # the step went with the study

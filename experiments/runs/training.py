@@ -491,13 +491,19 @@ def _check_resumable(config: TrainConfig, run: RunFiles) -> None:
 
 
 def _resume(config: TrainConfig, run: RunFiles, env: VecEnv) -> PPO:
-    model = load_agent(
-        run.training_state(),
-        cls=config.agent_class,
-        algorithm=config.algo,
-        env=env,
-        device=config.device,
-    )
+    state = run.training_state()
+    try:
+        model = load_agent(
+            state, cls=config.agent_class, algorithm=config.algo, env=env, device=config.device
+        )
+    except ValueError as err:
+        if "is not a Stable-Baselines3" not in str(err):
+            raise  # another algorithm's agent: its own message names the fix
+        raise ValueError(
+            f"{state} cannot be resumed: it is not a readable training checkpoint "
+            f"({state.stat().st_size} bytes). Restore it from a copy, or train afresh into "
+            "another --run-dir"
+        ) from None
     config.recipe.restore(env, run.root, model.num_timesteps)
     return model
 
@@ -546,6 +552,7 @@ def _open_env(config: TrainConfig, run: RunFiles, resuming: bool) -> VecEnv:
     path, its features come from the run's checked copy of its model."""
     checked = resuming and config.recipe.fitted and config.recipe.precomputed(config.options)
     feature_model = run.checked_feature_model() if checked else None
+    new_monitor = not run.monitor.exists()
     env = make_env(
         config.env,
         config.rollout.n_envs,
@@ -558,9 +565,15 @@ def _open_env(config: TrainConfig, run: RunFiles, resuming: bool) -> VecEnv:
     )
     # an online hSFA's fits may use the cores of the worker processes, which wait meanwhile
     fit_threads = max(config.threads or 1, config.rollout.workers)
-    return config.recipe.wrap_env(
-        env, config.options, device=config.device, fit_threads=fit_threads
-    )
+    try:
+        return config.recipe.wrap_env(
+            env, config.options, device=config.device, fit_threads=fit_threads
+        )
+    except BaseException:  # refused (e.g. a first refit too early): leave no monitor files
+        env.close()
+        if new_monitor:
+            shutil.rmtree(run.monitor, ignore_errors=True)
+        raise
 
 
 def _new_agent(config: TrainConfig, run: RunFiles, env: VecEnv) -> PPO:

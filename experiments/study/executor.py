@@ -36,6 +36,7 @@ __all__ = [
     "ClusterUnreachableError",
     "StepResult",
     "StudyLog",
+    "StudyStopped",
     "check_address",
     "execute",
 ]
@@ -43,6 +44,14 @@ __all__ = [
 
 class ClusterUnreachableError(ConnectionError):
     """No Ray cluster answers at the given address."""
+
+
+class StudyStopped(KeyboardInterrupt):
+    """The study got SIGTERM (stopped as by Ctrl-C); ``signum`` says which signal."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"the study got {signal.Signals(signum).name}")
+        self.signum = signum
 
 
 @dataclass(frozen=True)
@@ -291,8 +300,14 @@ def execute(
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.getsignal(signal.SIGTERM)
     ray = _init_ray(address, cpus)
+    got: list[int] = []
+
+    def interrupt(signum: int, frame: Any) -> None:
+        got.append(signum)
+        raise StudyStopped(signum)
+
     if main_thread:  # SIGTERM stops the study as Ctrl-C does (instead of Ray's handler)
-        signal.signal(signal.SIGTERM, _interrupt)
+        signal.signal(signal.SIGTERM, interrupt)
     try:
         nodes, cpu_nodes, gpu_nodes = _node_cpus(ray)
         total_cpus = int(sum(cpu_nodes))
@@ -301,6 +316,10 @@ def execute(
             record.start(total_cpus, len(nodes))
         results = _collect(ray, refs, todo, total_cpus, report, record)
         return [results[s.key] for s in todo]
+    except KeyboardInterrupt as stop:  # Ray re-raises a signal in its wait as its own
+        if got and not isinstance(stop, StudyStopped):
+            raise StudyStopped(got[-1]) from None
+        raise
     finally:
         ray.shutdown()
         if main_thread:
@@ -404,7 +423,3 @@ def _result_line(key: str, result: StepResult, progress: str) -> str:
             f"rerun the study to continue it (its output: {result.log or '-'})"
         )
     return f"{progress} not run: {key} ({result.command})"
-
-
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"the study got {signal.Signals(signum).name}")
