@@ -103,7 +103,8 @@ class WorkerVecEnv(VecEnv):
         wrap: a picklable ``VecEnv -> VecEnv`` applied in each worker, e.g.
             ``functools.partial(FeatureVecEnv, extractor_class=HSFAExtractor, model=path)``.
         start_method: multiprocessing start method; "forkserver" (the default where
-            available) gives each worker a fresh interpreter that shares no OpenGL state.
+            available) forks each worker from a server process that has imported this
+            module (torch, SB3) but no OpenGL, so that workers share no OpenGL state.
 
     Raises:
         WorkerDiedError: from any call after a worker has ended; the message names it.
@@ -124,6 +125,10 @@ class WorkerVecEnv(VecEnv):
         if start_method is None:
             start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
         ctx = mp.get_context(start_method)
+        if start_method == "forkserver":  # once its server runs, a later call changes nothing
+            # the server imports torch and SB3 (this module; no OpenGL) once, and each worker
+            # forked from it starts with them: a second WorkerVecEnv starts in half the time
+            ctx.set_forkserver_preload(["__main__", __name__])
         self.remotes: list[Connection] = []
         self.processes: list[mp.process.BaseProcess] = []
         self.closed = False

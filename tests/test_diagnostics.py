@@ -80,9 +80,16 @@ def test_a_seed_replays_its_curve_and_weights_and_curve_json_keeps_the_diagnosti
     entropy = diagnostics["train/entropy_loss"]["values"]
     assert all(-np.log(3) - 1e-4 <= v < 0 for v in entropy)  # -entropy of 3 actions
 
-    # another seed: another curve
-    other = json.loads(_run(hsfa_file, tmp_path / "other", seed=1).curve.read_text())
-    assert other["diagnostics"] != curves[0]["diagnostics"]
+    # another seed: other diagnostics from the first updates on (4 updates suffice)
+    other = json.loads(_run(hsfa_file, tmp_path / "other", 1, ["--steps", "512"]).curve.read_text())
+    first = {tag: d["values"][:4] for tag, d in curves[0]["diagnostics"].items()}
+    assert len(other["diagnostics"]["diagnostics/action_0"]["values"]) == 4
+    assert {tag: d["values"] for tag, d in other["diagnostics"].items()} != first
+    for i in range(3):
+        assert (
+            other["diagnostics"][f"diagnostics/action_{i}"]["values"]
+            != first[f"diagnostics/action_{i}"]
+        )
 
 
 def test_feature_scale_ent_coef_and_advantage_norm_are_recorded_and_kept_on_resume(

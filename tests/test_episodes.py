@@ -37,9 +37,15 @@ def test_the_episodes_do_not_depend_on_how_many_environments_play_them(agent):
     one = _play(agent, seeds, n_envs=1)
     # two environments in two worker processes: environment 0 plays seeds 7 and 1000
     two = _play(agent, seeds, n_envs=2, workers=2)
-    assert one[0].tolist() == two[0].tolist() and one[1].tolist() == two[1].tolist()
-    assert one[1].sum() == one[0].sum()  # every step of every counted episode, no more
-    assert len(set(one[0].tolist())) > 1  # the episodes differ: the seeds reached them
+    assert one.lengths.tolist() == two.lengths.tolist()
+    assert one.counts.tolist() == two.counts.tolist()
+    assert one.counts.sum() == one.lengths.sum()  # every step of every counted episode, no more
+    assert len(set(one.lengths.tolist())) > 1  # the episodes differ: the seeds reached them
+    # where each ended: the same whichever environment played it, and not where it began
+    np.testing.assert_array_equal(one.end_positions, two.end_positions)
+    starts = [gym.make(ENV).reset(seed=seed)[1]["pos"] for seed in seeds]
+    assert not np.allclose(one.end_positions, starts)
+    assert one.summary(["l", "r", "f"])["end_positions"] == np.round(one.end_positions, 3).tolist()
 
 
 def test_actions_are_drawn_by_their_probabilities_or_the_most_likely():
@@ -51,12 +57,13 @@ def test_actions_are_drawn_by_their_probabilities_or_the_most_likely():
 
 
 def test_other_seeds_give_other_episodes(agent):
-    assert _play(agent, [7, 8], 2)[0].tolist() != _play(agent, [17, 18], 2)[0].tolist()
+    assert _play(agent, [7, 8], 2).lengths.tolist() != _play(agent, [17, 18], 2).lengths.tolist()
 
 
 def test_the_random_policy_plays_the_episodes_of_envs_baselines():
     seeds = [8, 5]
-    lengths, counts = _play(None, seeds, n_envs=2)
+    played = _play(None, seeds, n_envs=2)
+    lengths, counts = played.lengths, played.counts
     assert lengths.tolist() == random_episode_lengths(ENV, seeds).tolist()
     assert counts.sum() == lengths.sum() and (abs(counts / counts.sum() - 1 / 3) < 0.1).all()
 
@@ -97,9 +104,9 @@ def test_the_cache_file_is_rewritten_when_damaged(tmp_path):
 def test_a_constant_episode_length_counts_every_step():
     seeds = [3, 4]
     env = episode_env("MiniWorld-WallGapEmpty-v0", seeds, n_envs=2, workers=0)  # no target
-    lengths, counts = play_episodes(None, env, seeds)
+    played = play_episodes(None, env, seeds)
     env.close()
-    assert lengths.tolist() == [300, 300] and counts.sum() == 600
+    assert played.lengths.tolist() == [300, 300] and played.counts.sum() == 600
 
 
 def test_bad_sizes_are_refused():

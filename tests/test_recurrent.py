@@ -130,10 +130,10 @@ def test_an_lstm_agent_s_episodes_do_not_depend_on_how_many_environments_play_th
     monkeypatch.setattr(RecurrentStepper, "probabilities", spy)
     played = [play_episodes(lstm_agent, countdowns(seeds, n, tmp_path), seeds) for n in (1, 3)]
     assert sum(starts) == 2 * len(seeds)  # each episode's first step, once
-    (one, counts_one), (three, counts_three) = played
-    assert one.tolist() == three.tolist() == [2 + s % 3 for s in seeds]
+    one, three = played
+    assert one.lengths.tolist() == three.lengths.tolist() == [2 + s % 3 for s in seeds]
     # the actions too: each episode starts afresh, wherever and after whichever it is played
-    assert counts_one.tolist() == counts_three.tolist()
+    assert one.counts.tolist() == three.counts.tolist()
 
 
 def _short_episodes(monkeypatch, steps: int = 12) -> None:

@@ -239,7 +239,7 @@ def test_study_lock_takes_over_the_claim_of_a_dead_process(tmp_path):
 
 @pytest.mark.xdist_group("ray")
 def test_a_failed_step_stops_only_what_needs_it(two_nodes, tmp_path, capsys):
-    fails = ["experiments.reproduce", "--scale", "nope"]  # exits 2 at once
+    fails = ["json.tool", "--nope"]  # exits 2 at once
     works = ["json.tool", "--help"]
     steps = [
         study.Step("a", "fails", fails, None, 1),
@@ -258,11 +258,9 @@ def test_a_failed_step_stops_only_what_needs_it(two_nodes, tmp_path, capsys):
     out = capsys.readouterr().out
     assert (
         "FAILED: a (exit 2); its output: " in out
-        and "invalid choice: 'nope'" in (tmp_path / "logs" / "a.log").read_text()
+        and "unrecognized arguments: --nope" in (tmp_path / "logs" / "a.log").read_text()
     )
-    assert (
-        f"rerun it with: cd {tmp_path} && " in out and "experiments.reproduce --scale nope" in out
-    )
+    assert f"rerun it with: cd {tmp_path} && " in out and "-m json.tool --nope" in out
     assert "not run: b (needs a)" in out
 
 
@@ -285,14 +283,14 @@ def test_a_step_stopped_after_saving_its_progress_is_stopped_not_failed(tmp_path
 @pytest.mark.slow
 @pytest.mark.xdist_group("ray")
 def test_a_tiny_study_runs_on_a_two_node_cluster(two_nodes, tmp_path, monkeypatch, capsys):
-    # the smoke scale cut to one fitted and one CNN agent of 256 steps: every kind of step
-    # (collect, fit, analysis of a fit and of the best agent, train, evaluate, report) runs;
-    # test_commands parses every step of every full scale
+    # the smoke scale cut to one fitted agent of 256 steps: every kind of step (collect, fit,
+    # analysis, train, evaluate, report) runs; test_commands parses every step of every full
+    # scale, and test_naturecnn_analysis_uses_the_best_run plans the analysis of an agent
     tiny = replace(
         study.SCALES["smoke"],
         train_steps={"StarMazeArm": 256},
-        extractors=("hsfa", "naturecnn"),
-        reduced="test: 1,000 frames, 256 PPO steps, hSFA and NatureCNN",
+        extractors=("hsfa",),
+        reduced="test: 1,000 frames, 256 PPO steps, hSFA",
     )
     monkeypatch.setitem(study.SCALES, "smoke", tiny)
     monkeypatch.chdir(tmp_path)
@@ -304,7 +302,7 @@ def test_a_tiny_study_runs_on_a_two_node_cluster(two_nodes, tmp_path, monkeypatc
     assert len({r.node_id for r in results}) == 2  # both nodes ran steps
     assert f"[{len(steps)}/{len(steps)} done" in out and "left]" in out
     report = Path("reports/smoke/results.md").read_text()
-    assert "StarMazeArm" in report and "hSFA" in report and "NatureCNN" in report
+    assert "StarMazeArm" in report and "hSFA" in report
     assert all(s.done for s in study.plan(tiny) if not s.always)
     assert Path("logs/smoke/train_StarMazeArm_hsfa_s0.log").is_file()
 

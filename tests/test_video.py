@@ -34,7 +34,7 @@ def test_a_frame_shows_the_view_enlarged_beside_the_top_view_and_the_agent():
 def test_recorded_episodes_are_the_evaluation_s_episodes(agent, tmp_path):
     seeds = [7]
     env = episode_env(ENV, seeds, n_envs=1, workers=0)
-    (length,), _ = play_episodes(agent, env, seeds)
+    (length,) = play_episodes(agent, env, seeds).lengths
     env.close()
     frames = video.record_episodes(agent, ENV, seeds)
     assert len(frames) == length + 1  # the reset's frame and one a step

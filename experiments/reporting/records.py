@@ -138,6 +138,8 @@ class PolicyEpisodes:
     actions: dict[str, float] | None = None
     #: every episode's length (None: not recorded)
     lengths: list[int] | None = None
+    #: where each episode ended, [x, z] (None: not recorded, or an environment without "pos")
+    end_positions: list[list[float]] | None = None
 
 
 @dataclass(frozen=True, kw_only=True)

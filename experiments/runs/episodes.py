@@ -11,7 +11,7 @@ on its seed and the policy only: the lengths, and their mean, are the same whate
 and whichever environment plays which episode. ::
 
     env = episode_env("MiniWorld-StarMazeArm-v0", seeds=range(1000, 1100), n_envs=16)
-    lengths, counts = play_episodes(agent, env, range(1000, 1100))
+    played = play_episodes(agent, env, range(1000, 1100))  # .lengths, .counts, .end_positions
 
 The random policy's lengths for an (environment, seeds) pair never change, so
 :func:`random_baseline` keeps them in a small file per pair and reads them back.
@@ -158,7 +158,7 @@ def play_episodes(
     seeds: Sequence[int],
     deterministic: bool = False,
     progress: bool = False,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> Episodes:
     """Play the episodes of ``seeds`` in ``env`` (from :func:`episode_env` with the same seeds).
 
     Args:
@@ -169,13 +169,15 @@ def play_episodes(
         deterministic: take each step's most likely action instead of sampling it.
 
     Returns:
-        The episodes' lengths, shape (len(seeds),), in the order of ``seeds``, and how often
-        each action was taken over their steps, shape (n_actions,).
+        The episodes in the order of ``seeds``: their lengths (len(seeds),), how often each
+        action was taken over their steps (n_actions,), and where the agent was when each
+        ended, (len(seeds), 2) x and z (None if the environment's ``info`` has no "pos").
     """
     n, n_actions, total = env.num_envs, int(env.action_space.n), len(seeds)
     episode = np.arange(n)  # the episode that each environment plays (total: none counted)
     rngs = [action_rng(int(seeds[i])) for i in episode]
     lengths, steps = np.zeros(total, np.int64), np.zeros(n, np.int64)
+    ends = np.full((total, 2), np.nan)
     finished = 0
     counts = np.zeros(n_actions, np.int64)
     stepper = None if agent is None else algorithm_of(agent).stepper(agent, n)
@@ -201,6 +203,7 @@ def play_episodes(
             for j in np.flatnonzero(dones):
                 if active[j]:
                     lengths[episode[j]] = steps[j]
+                    ends[episode[j]] = infos[j].get("pos", np.nan)  # the step's, before a reset
                     finished += 1
                     bar.update()
                 following = infos[j]["next_episode"]
@@ -208,25 +211,29 @@ def play_episodes(
                 if following >= 0:
                     rngs[j] = action_rng(int(seeds[following]))
             steps[dones] = 0
-    return lengths, counts
+    return Episodes(lengths, counts, None if np.isnan(ends).all() else ends)
 
 
 @dataclass(frozen=True)
 class Episodes:
-    """Episode lengths of one policy with the share of each action it took."""
+    """One policy's episodes: their lengths (n,), how often it took each action
+    (n_actions,), and where each ended, (n, 2) x and z (None: not known)."""
 
     lengths: np.ndarray
     counts: np.ndarray
+    end_positions: np.ndarray | None = None
 
     def summary(self, action_names: Sequence[str]) -> dict[str, Any]:
-        """evaluation.json's entry: mean, min, max, action shares and the lengths."""
+        """evaluation.json's entry: mean, min, max, action shares, lengths and end positions."""
         shares = self.counts / max(1, int(self.counts.sum()))
+        ends = None if self.end_positions is None else np.round(self.end_positions, 3).tolist()
         return {
             "mean": float(self.lengths.mean()),
             "min": int(self.lengths.min()),
             "max": int(self.lengths.max()),
             "actions": dict(zip(action_names, np.round(shares, 4).tolist(), strict=True)),
             "lengths": self.lengths.tolist(),
+            "end_positions": ends,
         }
 
 
@@ -252,7 +259,11 @@ def _cached_episodes(saved: dict, expected: dict[str, Any]) -> Episodes | None:
         return None
     if lengths.min() < 1 or counts.min() < 0 or counts.sum() != lengths.sum():
         return None
-    return Episodes(lengths, counts)
+    ends = saved.get("end_positions")
+    ends = None if ends is None else np.asarray(ends, float)
+    if ends is not None and ends.shape != (lengths.size, 2):
+        return None
+    return Episodes(lengths, counts, ends)
 
 
 def random_baseline(
@@ -283,12 +294,12 @@ def random_baseline(
     seeds = range(seed, seed + episodes)
     env = episode_env(env_id, seeds, n_envs, workers)
     try:
-        result = Episodes(*play_episodes(None, env, seeds))
+        result = play_episodes(None, env, seeds)
     finally:
         env.close()
     if path is not None:
         record = {"env": env_id, "seed": seed, "episodes": episodes, "envs_version": version}
-        record |= {k: v.tolist() for k, v in asdict(result).items()}
+        record |= {k: None if v is None else v.tolist() for k, v in asdict(result).items()}
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             with atomic_path(path) as tmp:
@@ -313,6 +324,6 @@ def evaluate(
     episode i seeded by ``seeds[i]``; ``wrap`` converts the observations (in the workers)."""
     env: VecEnv = episode_env(env_id, seeds, n_envs, workers, wrap)
     try:
-        return Episodes(*play_episodes(agent, env, seeds, deterministic, progress))
+        return play_episodes(agent, env, seeds, deterministic, progress)
     finally:
         env.close()
