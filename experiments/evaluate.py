@@ -25,6 +25,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from agents import HPARAM_METRICS, algorithm_of
 from envs.base import ACTION_NAMES
 from experiments.cli.interrupts import run_command
@@ -52,7 +54,7 @@ from experiments.runs.files import (
 )
 from experiments.runs.vec_env import task_ids
 
-__all__ = ["RANDOM_CACHE", "main"]
+__all__ = ["RANDOM_CACHE", "main", "run_verdict", "stuck_line"]
 
 #: where the random policy's episode lengths are kept, per environment and seeds
 RANDOM_CACHE = Path("data/random_baselines")
@@ -278,6 +280,9 @@ def _evaluate_and_record(
         **entries,
     )
     _print_table(entries, policy)
+    stuck = stuck_line(entries["agent"], env_id)
+    if stuck:
+        print(stuck)
     if run is not None and not settings.get("transfer"):
         record.write(run.evaluation)
         _log_evaluation(run, record)
@@ -309,6 +314,22 @@ def _log_evaluation(run: RunFiles, record: Evaluation) -> None:
 
     with SummaryWriter(str(run.tensorboard)) as writer:
         writer.add_scalar(HPARAM_METRICS[1], record.agent.mean, record.agent_steps)
+
+
+def stuck_line(episodes: PolicyEpisodes, env_id: str) -> str:
+    """How many of the agent's episodes that ran to the task's limit ended in the room (a
+    StarMaze arm, a WallGap half) they began in; "" if none ran to it or it is not recorded."""
+    task = TASKS.get(short_name(env_id))
+    if task is None or episodes.lengths is None or episodes.ended_in_start_room is None:
+        return ""
+    failed = np.asarray(episodes.lengths) >= task.episode_limit
+    if not failed.any():
+        return ""
+    stayed = int(np.asarray(episodes.ended_in_start_room)[failed].sum())
+    return (
+        f"{failed.sum()} of {failed.size} episodes ran to the {task.episode_limit}-step limit; "
+        f"{stayed} of them ended in the room they began in"
+    )
 
 
 def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:

@@ -116,6 +116,19 @@ def test_empty_variants_have_no_box_and_run_to_the_limit(make, env_id):
         assert truncated == (t == limit)
 
 
+def test_an_episode_end_says_whether_the_agent_is_in_the_room_it_began_in(make):
+    env = make("MiniWorld-WallGapEmpty-v0")  # begins in the upper half (z > 0)
+    for moved in (False, True):
+        env.reset(seed=3)
+        for _ in range(299):
+            _, _, _, _, info = env.step(0)  # turning on the spot
+            assert "ended_in_start_room" not in info  # the episode goes on
+        if moved:  # through the gap into the lower half
+            env.unwrapped.agent.pos = np.array([0.0, 0.0, -4.0])
+        _, _, _, truncated, info = env.step(0)
+        assert truncated and info["ended_in_start_room"] is (not moved)
+
+
 def test_several_envs_in_one_process_render_their_own_world(make):
     maze, rooms = make("MiniWorld-StarMaze-v0"), make("MiniWorld-FourColoredRoomsEmpty-v0")
     maze_obs, _ = maze.reset(seed=0)

@@ -43,6 +43,7 @@ def test_the_episodes_do_not_depend_on_how_many_environments_play_them(agent):
     assert len(set(one.lengths.tolist())) > 1  # the episodes differ: the seeds reached them
     # where each ended: the same whichever environment played it, and not where it began
     np.testing.assert_array_equal(one.end_positions, two.end_positions)
+    assert one.ended_in_start_room.tolist() == two.ended_in_start_room.tolist()
     starts = [gym.make(ENV).reset(seed=seed)[1]["pos"] for seed in seeds]
     assert not np.allclose(one.end_positions, starts)
     assert one.summary(["l", "r", "f"])["end_positions"] == np.round(one.end_positions, 3).tolist()
@@ -147,3 +148,15 @@ def test_an_environment_with_no_episode_left_parks(tmp_path):
     for _ in range(5):
         assert env.step(0)[0] is obs  # parked: its last observation, no step, no reset
     assert inner.steps == 6 and inner.resets == [11, 12]
+
+
+def test_the_evaluation_counts_episodes_at_the_limit_that_ended_where_they_began():
+    from experiments.evaluate import stuck_line
+    from experiments.reporting.records import PolicyEpisodes
+
+    episodes = PolicyEpisodes(mean=216.7, lengths=[300, 50, 300], ended_in_start_room=[1, 0, 0])
+    assert stuck_line(episodes, "MiniWorld-WallGap-v0") == (
+        "2 of 3 episodes ran to the 300-step limit; 1 of them ended in the room they began in"
+    )
+    assert stuck_line(episodes, "MiniWorld-StarMazeArm-v0") == ""  # none at its 1500 steps
+    assert stuck_line(PolicyEpisodes(mean=300.0, lengths=[300]), "MiniWorld-WallGap-v0") == ""

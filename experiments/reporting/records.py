@@ -140,6 +140,8 @@ class PolicyEpisodes:
     lengths: list[int] | None = None
     #: where each episode ended, [x, z] (None: not recorded, or an environment without "pos")
     end_positions: list[list[float]] | None = None
+    #: whether each episode ended in the room it began in (None: not recorded)
+    ended_in_start_room: list[bool] | None = None
 
 
 @dataclass(frozen=True, kw_only=True)

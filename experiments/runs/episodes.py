@@ -178,6 +178,7 @@ def play_episodes(
     rngs = [action_rng(int(seeds[i])) for i in episode]
     lengths, steps = np.zeros(total, np.int64), np.zeros(n, np.int64)
     ends = np.full((total, 2), np.nan)
+    same_room = np.zeros(total, bool)
     finished = 0
     counts = np.zeros(n_actions, np.int64)
     stepper = None if agent is None else algorithm_of(agent).stepper(agent, n)
@@ -204,6 +205,7 @@ def play_episodes(
                 if active[j]:
                     lengths[episode[j]] = steps[j]
                     ends[episode[j]] = infos[j].get("pos", np.nan)  # the step's, before a reset
+                    same_room[episode[j]] = infos[j].get("ended_in_start_room", False)
                     finished += 1
                     bar.update()
                 following = infos[j]["next_episode"]
@@ -211,22 +213,27 @@ def play_episodes(
                 if following >= 0:
                     rngs[j] = action_rng(int(seeds[following]))
             steps[dones] = 0
-    return Episodes(lengths, counts, None if np.isnan(ends).all() else ends)
+    if np.isnan(ends).all():  # an environment without ground truth
+        return Episodes(lengths, counts)
+    return Episodes(lengths, counts, ends, same_room)
 
 
 @dataclass(frozen=True)
 class Episodes:
     """One policy's episodes: their lengths (n,), how often it took each action
-    (n_actions,), and where each ended, (n, 2) x and z (None: not known)."""
+    (n_actions,), where each ended, (n, 2) x and z, and whether in the room it began in, (n,)
+    (None: not known)."""
 
     lengths: np.ndarray
     counts: np.ndarray
     end_positions: np.ndarray | None = None
+    ended_in_start_room: np.ndarray | None = None
 
     def summary(self, action_names: Sequence[str]) -> dict[str, Any]:
         """evaluation.json's entry: mean, min, max, action shares, lengths and end positions."""
         shares = self.counts / max(1, int(self.counts.sum()))
         ends = None if self.end_positions is None else np.round(self.end_positions, 3).tolist()
+        same = self.ended_in_start_room
         return {
             "mean": float(self.lengths.mean()),
             "min": int(self.lengths.min()),
@@ -234,6 +241,7 @@ class Episodes:
             "actions": dict(zip(action_names, np.round(shares, 4).tolist(), strict=True)),
             "lengths": self.lengths.tolist(),
             "end_positions": ends,
+            "ended_in_start_room": None if same is None else same.tolist(),
         }
 
 
@@ -259,11 +267,14 @@ def _cached_episodes(saved: dict, expected: dict[str, Any]) -> Episodes | None:
         return None
     if lengths.min() < 1 or counts.min() < 0 or counts.sum() != lengths.sum():
         return None
-    ends = saved.get("end_positions")
+    ends, same = saved.get("end_positions"), saved.get("ended_in_start_room")
     ends = None if ends is None else np.asarray(ends, float)
+    same = None if same is None else np.asarray(same, bool)
     if ends is not None and ends.shape != (lengths.size, 2):
         return None
-    return Episodes(lengths, counts, ends)
+    if same is not None and same.shape != lengths.shape:
+        return None
+    return Episodes(lengths, counts, ends, same)
 
 
 def random_baseline(
