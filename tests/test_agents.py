@@ -273,7 +273,7 @@ def test_vectorised_training_then_evaluation_beside_random(
     run = train.main(
         [
             "--env",
-            ENV,
+            "MiniWorld-FourColoredRooms-v0",  # episodes of at most 250 steps: a quick evaluation
             "--extractor",
             "hsfa",
             "--model",
@@ -297,7 +297,7 @@ def test_vectorised_training_then_evaluation_beside_random(
     out = capsys.readouterr().out
     assert "agent (stochastic)" in out and "random" in out
     for key in ("agent", "random"):
-        assert 1 <= summary[key]["min"] <= summary[key]["mean"] <= summary[key]["max"] <= 1500
+        assert 1 <= summary[key]["min"] <= summary[key]["mean"] <= summary[key]["max"] <= 250
         assert list(summary[key]["actions"]) == ["turn left", "turn right", "move forward"]
     assert "move forward" in out and (run.root / "evaluation.json").is_file()
     assert summary["scheme"] == "seeded-episodes" and summary["n_envs"] == 1

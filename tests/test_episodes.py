@@ -16,8 +16,8 @@ from experiments.runs.episodes import episode_env, play_episodes, random_baselin
 ENV = "MiniWorld-StarMazeArm-v0"
 
 
-def _play(agent, seeds, n_envs, workers=0, deterministic=False):
-    env = episode_env(ENV, seeds, n_envs=n_envs, workers=workers)
+def _play(agent, seeds, n_envs, workers=0, deterministic=False, env_id=ENV):
+    env = episode_env(env_id, seeds, n_envs=n_envs, workers=workers)
     try:
         return play_episodes(agent, env, seeds, deterministic=deterministic)
     finally:
@@ -44,7 +44,9 @@ def test_the_episodes_do_not_depend_on_how_many_environments_play_them(agent):
     # where each ended: the same whichever environment played it, and not where it began
     np.testing.assert_array_equal(one.end_positions, two.end_positions)
     assert one.ended_in_start_room.tolist() == two.ended_in_start_room.tolist()
-    starts = [gym.make(ENV).reset(seed=seed)[1]["pos"] for seed in seeds]
+    env = gym.make(ENV)
+    starts = [env.reset(seed=seed)[1]["pos"] for seed in seeds]
+    env.close()
     assert not np.allclose(one.end_positions, starts)
     assert one.summary(["l", "r", "f"])["end_positions"] == np.round(one.end_positions, 3).tolist()
 
@@ -58,7 +60,9 @@ def test_actions_are_drawn_by_their_probabilities_or_the_most_likely():
 
 
 def test_other_seeds_give_other_episodes(agent):
-    assert _play(agent, [7, 8], 2).lengths.tolist() != _play(agent, [17, 18], 2).lengths.tolist()
+    fcr = "MiniWorld-FourColoredRooms-v0"  # episodes of at most 250 steps
+    ends = [_play(agent, seeds, 2, env_id=fcr).end_positions for seeds in ([7, 8], [17, 18])]
+    assert not np.allclose(*ends)
 
 
 def test_the_random_policy_plays_the_episodes_of_envs_baselines():

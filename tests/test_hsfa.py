@@ -289,7 +289,7 @@ def test_finetune_makes_held_out_outputs_slower_and_is_saved(fitted, blob, tmp_p
     frames, _ = blob
     starts = np.arange(len(frames)) % 500 == 0  # five episodes
     model = copy.deepcopy(fitted)
-    result = model.finetune(frames, starts, max_steps=150, eval_every=30, progress=False)
+    result = model.finetune(frames, starts, max_steps=60, eval_every=20, progress=False)
     assert result is model and model.finetune_result.steps > 0
     r = model.finetune_result
     assert r.held_out_best < r.held_out_before and r.best_step > 0

@@ -81,8 +81,10 @@ def toy(monkeypatch):
 
 def test_a_new_kind_trains_resumes_and_evaluates_through_the_commands(toy, tmp_path):
     run_dir = tmp_path / "toy_run"
-    base = ["--extractor", "toy", "--n-envs", "2", "--vec-env", "dummy", "--run-dir",
-            str(run_dir), "--checkpoint-every", "128", "--no-progress"]  # fmt: skip
+    # FourColoredRooms: an untrained agent's evaluation episodes end at 250 steps, not 1500
+    base = ["--extractor", "toy", "--env", "MiniWorld-FourColoredRooms-v0", "--n-envs", "2",
+            "--vec-env", "dummy", "--run-dir", str(run_dir), "--checkpoint-every", "128",
+            "--no-progress"]  # fmt: skip
     CountRollouts.rollouts = 0
     run = train.main([*base, "--steps", "256"])
     assert CountRollouts.rollouts == 2  # its own callback: 256 steps, 128 per rollout
