@@ -358,7 +358,9 @@ def test_a_killed_training_step_resumes_and_finished_steps_stay(
     # the study's kill and resume, once, on its cheapest training: PCA features, 1024 steps
     monkeypatch.chdir(tmp_path)
     smoke = {s.key: s for s in study.plan(study.SCALES["smoke"])}
-    collect = smoke["collect/starmaze/test"]
+    Path("in.json").write_text("{}")  # a finished step: a quick one that writes its output
+    collect = study.Step("copy", "copy in.json", ["json.tool", "in.json", "out.json"],
+                         Path("out.json"), 1)  # fmt: skip
     train = smoke["train/StarMazeArm/pca/s0"]
     args = train.module_args()
     model = Path(args[args.index("--model") + 1])
@@ -381,7 +383,7 @@ def test_a_killed_training_step_resumes_and_finished_steps_stay(
     assert 0 < stopped_at < 1024
 
     again = executor.execute([collect, train], **on)
-    assert [r.key for r in again] == [train.key] and again[0].ok  # the collection was kept
+    assert [r.key for r in again] == [train.key] and again[0].ok  # the finished step was kept
     assert collect.output.stat().st_mtime_ns == made
     log = Path(again[0].log).read_text()
     assert "resuming runs/smoke/StarMazeArm_pca_s0 at step" in log
