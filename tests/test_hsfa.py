@@ -269,7 +269,9 @@ def test_folded_weights_follow_training_freezing_and_loading(fitted, blob):
 def test_compiled_forward_has_no_graph_break_and_matches_eager(fitted, blob):
     frames, _ = blob
     x = torch.from_numpy(frames[:8]).permute(0, 3, 1, 2)
-    compiled = torch.compile(fitted, fullgraph=True)  # a graph break raises
+    # dynamo's trace and AOTAutograd's, without inductor's C++ build (seconds, not tens):
+    # a graph break raises
+    compiled = torch.compile(fitted, fullgraph=True, backend="aot_eager")
     with torch.no_grad():
         eager = fitted(x)
         try:

@@ -320,7 +320,7 @@ def test_online_hsfa_training_refits_on_schedule_and_resumes_between_refits(tmp_
     for key, value in hsfa.state_dict().items():
         torch.testing.assert_close(carried[key], value, msg=key)
     assert agent.num_timesteps == 1280
-    result = evaluate.main([str(run), "--episodes", "1", "--no-random"])
+    result = evaluate.main([str(run), "--episodes", "1", "--no-random", "--workers", "0"])
     assert result["model"] == str(run / "model.zip") and len(result["agent"]["lengths"]) == 1
     # its features are analysed from the run folder, as an hSFA's, under their own name
     data, _ = collect("MiniWorld-StarMaze-v0", 400, seed=1, progress=False)

@@ -238,30 +238,44 @@ def test_study_lock_takes_over_the_claim_of_a_dead_process(tmp_path):
 
 
 @pytest.mark.xdist_group("ray")
-def test_a_failed_step_stops_only_what_needs_it(two_nodes, tmp_path, capsys):
-    fails = ["json.tool", "--nope"]  # exits 2 at once
-    works = ["json.tool", "--help"]
+def test_a_failed_step_stops_only_what_needs_it_and_sigterm_stops_the_rest(two_nodes, tmp_path):
+    # one local Ray for both: a failure, what needs it and what does not; then SIGTERM, while
+    # the study waits for a step that sleeps, stops the study as Ctrl-C does, that step too
+    fails, works = ["json.tool", "--nope"], ["json.tool", "--help"]  # --nope: exit 2 at once
+    sleeps = ["timeit", "-n", "1", "import time; time.sleep(60)"]
     steps = [
         study.Step("a", "fails", fails, None, 1),
         study.Step("b", "needs a", works, None, 1, needs=("a",)),
         study.Step("c", "independent", works, None, 1),
         study.Step("r", "report", works, None, 1, needs=("b", "c"), despite_failures=True),
+        study.Step("s", "sleeps", sleeps, None, 1),
     ]
+    lines = []
+
+    def report(line: str) -> None:
+        lines.append(line)
+        if " ok: r (" in line:  # the study then waits for "s" alone
+            threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM)).start()
+
     assert two_nodes.address  # another study's cluster: a local study starts its own beside it
-    results = executor.execute(steps, cpus=2, cwd=tmp_path, log_dir=Path("logs"))
-    assert [(r.key, r.status, r.returncode) for r in results] == [
-        ("a", "failed", 2),
-        ("b", "skipped", None),
-        ("c", "ok", 0),
-        ("r", "ok", 0),
-    ]
-    out = capsys.readouterr().out
-    assert (
-        "FAILED: a (exit 2); its output: " in out
-        and "unrecognized arguments: --nope" in (tmp_path / "logs" / "a.log").read_text()
-    )
+    before, began = signal.getsignal(signal.SIGTERM), time.monotonic()
+    with pytest.raises(executor.StudyStopped) as stopped:  # a KeyboardInterrupt
+        executor.execute(steps, cpus=2, cwd=tmp_path, log_dir=Path("logs"), report=report)
+    assert stopped.value.signum == signal.SIGTERM  # reproduce exits 143 for it
+    assert time.monotonic() - began < 50
+    assert signal.getsignal(signal.SIGTERM) is before  # as it was before
+    out = "\n".join(lines)
+    assert "FAILED: a (exit 2); its output: " in out
+    assert "unrecognized arguments: --nope" in (tmp_path / "logs" / "a.log").read_text()
     assert f"rerun it with: cd {tmp_path} && " in out and "-m json.tool --nope" in out
-    assert "not run: b (needs a)" in out
+    assert "not run: b (needs a)" in out and " ok: c (" in out and " ok: r (" in out
+    assert not any(" s (" in line or ": s " in line for line in lines)  # stopped, not ended
+    for _ in range(100):  # the sleeping step went with the study
+        ps = subprocess.run(["pgrep", "-f", "time.sleep\\(60\\)"], capture_output=True)
+        if ps.returncode:
+            break
+        time.sleep(0.1)
+    assert ps.returncode, "the sleeping step outlived the study"
 
 
 def test_a_step_stopped_after_saving_its_progress_is_stopped_not_failed(tmp_path, monkeypatch):
@@ -471,30 +485,3 @@ def test_a_step_whose_worker_dies_gets_sigterm_so_it_can_finish_its_checkpoint(t
             break
         time.sleep(0.05)
     assert (tmp_path / "got").read_text() == "SIGTERM"
-
-
-@pytest.mark.xdist_group("ray")  # a Ray of its own beside the shared cluster
-def test_sigterm_stops_a_study_as_ctrl_c_does_and_its_steps_with_it(tmp_path):
-    sleeps = ["timeit", "-n", "1", "import time; time.sleep(60)"]
-    steps = [study.Step("s", "sleeps", sleeps, None, 1)]
-    began = time.monotonic()
-
-    def stop_when_running():
-        while not (tmp_path / "logs" / "s.log").exists() and time.monotonic() - began < 60:
-            time.sleep(0.1)
-        time.sleep(1)
-        os.kill(os.getpid(), signal.SIGTERM)
-
-    before = signal.getsignal(signal.SIGTERM)
-    threading.Thread(target=stop_when_running, daemon=True).start()
-    with pytest.raises(executor.StudyStopped) as stopped:  # a KeyboardInterrupt
-        executor.execute(steps, cpus=1, cwd=tmp_path, log_dir=Path("logs"))
-    assert stopped.value.signum == signal.SIGTERM  # reproduce exits 143 for it
-    assert time.monotonic() - began < 50
-    assert signal.getsignal(signal.SIGTERM) is before  # as it was before
-    for _ in range(100):  # the step went with the study
-        ps = subprocess.run(["pgrep", "-f", "time.sleep\\(60\\)"], capture_output=True)
-        if ps.returncode:
-            break
-        time.sleep(0.1)
-    assert ps.returncode, "the sleeping step outlived the study"
