@@ -33,9 +33,9 @@ def agent():
 
 
 def test_the_episodes_do_not_depend_on_how_many_environments_play_them(agent):
-    seeds = [7, 8, 1000]
+    seeds = [7, 8, 4]  # episodes of 204, 158 and 247 steps (seed 1000's runs to 1500)
     one = _play(agent, seeds, n_envs=1)
-    # two environments in two worker processes: environment 0 plays seeds 7 and 1000
+    # two environments in two worker processes: environment 0 plays seeds 7 and 4
     two = _play(agent, seeds, n_envs=2, workers=2)
     assert one.lengths.tolist() == two.lengths.tolist()
     assert one.counts.tolist() == two.counts.tolist()

@@ -369,7 +369,7 @@ def test_a_study_run_without_its_report_step_says_how_to_write_the_results(
 def test_a_killed_training_step_resumes_and_finished_steps_stay(
     two_nodes, pca_file, tmp_path, monkeypatch
 ):
-    # the study's kill and resume, once, on its cheapest training: PCA features, 1024 steps
+    # the study's kill and resume, once, on its cheapest training: PCA features, 2048 steps
     monkeypatch.chdir(tmp_path)
     smoke = {s.key: s for s in study.plan(study.SCALES["smoke"])}
     Path("in.json").write_text("{}")  # a finished step: a quick one that writes its output
@@ -380,8 +380,10 @@ def test_a_killed_training_step_resumes_and_finished_steps_stay(
     model = Path(args[args.index("--model") + 1])
     model.parent.mkdir(parents=True)
     shutil.copy(pca_file, model)  # what fit/starmaze/pca would write
-    args[args.index("--steps") + 1] = "1024"
-    train = replace(train, args=[*args, "--checkpoint-every", "256"])
+    args[args.index("--steps") + 1] = "2048"
+    # in this process: no worker start (the workers' own kill tests are in test_training)
+    in_process = ["--n-envs", "2", "--vec-env", "dummy", "--checkpoint-every", "256"]
+    train = replace(train, args=[*args, *in_process])
     run = RunFiles(Path("runs/smoke/StarMazeArm_pca_s0"))
     on = dict(address=two_nodes.address, log_dir=Path("logs"), report=print)
 
@@ -394,7 +396,7 @@ def test_a_killed_training_step_resumes_and_finished_steps_stay(
     assert "experiments.train" in first[1].command and Path(first[1].log).is_file()
     made = collect.output.stat().st_mtime_ns
     stopped_at = int(read_scalars(run.tensorboard, "time/fps")[0][-1])
-    assert 0 < stopped_at < 1024
+    assert 0 < stopped_at < 2048
 
     again = executor.execute([collect, train], **on)
     assert [r.key for r in again] == [train.key] and again[0].ok  # the finished step was kept
@@ -402,7 +404,7 @@ def test_a_killed_training_step_resumes_and_finished_steps_stay(
     log = Path(again[0].log).read_text()
     assert "resuming runs/smoke/StarMazeArm_pca_s0 at step" in log
     steps, _ = read_scalars(run.tensorboard, "time/fps")
-    assert steps[-1] == 1024 and len(steps) == len(set(steps))  # the curve went on
+    assert steps[-1] == 2048 and len(steps) == len(set(steps))  # the curve went on
 
 
 def test_registry_opens_no_gl_context_and_names_what_agents_build():
