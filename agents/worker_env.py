@@ -126,9 +126,11 @@ class WorkerVecEnv(VecEnv):
             start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
         ctx = mp.get_context(start_method)
         if start_method == "forkserver":  # once its server runs, a later call changes nothing
-            # the server imports torch and SB3 (this module; no OpenGL) once, and each worker
-            # forked from it starts with them: a second WorkerVecEnv starts in half the time
-            ctx.set_forkserver_preload(["__main__", __name__])
+            # the server imports torch and SB3 (this module; no OpenGL, and not the caller's
+            # __main__, which may import Miniworld) once, and each worker forked from it
+            # starts with them: a second WorkerVecEnv starts in half the time. This replaces
+            # a preload list set before the first WorkerVecEnv.
+            ctx.set_forkserver_preload([__name__])
         self.remotes: list[Connection] = []
         self.processes: list[mp.process.BaseProcess] = []
         self.closed = False

@@ -8,7 +8,7 @@
   (x, z) as a float64 array of shape (2,), and ``info["heading"]``, its heading in [0, 2 pi)
   (Miniworld's ``agent.dir``: the agent faces the (x, z) direction (cos h, -sin h)); at an
   episode's last step also ``info["ended_in_start_room"]``, whether the agent stands in the
-  room (a StarMaze arm, a WallGap half, the gap's passage) it began in;
+  room (the StarMaze hub or an arm, a WallGap half or the gap's passage) it began in;
 - a per-environment OpenGL display list, so several environments in one process (e.g. a
   vectorised SB3 env) each render their own world (upstream compiles every world into list 1);
 - a layout built once: subclasses add their rooms in ``_gen_rooms`` and place the box, props

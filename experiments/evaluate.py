@@ -317,8 +317,9 @@ def _log_evaluation(run: RunFiles, record: Evaluation) -> None:
 
 
 def stuck_line(episodes: PolicyEpisodes, env_id: str) -> str:
-    """How many of the agent's episodes that ran to the task's limit ended in the room (a
-    StarMaze arm, a WallGap half) they began in; "" if none ran to it or it is not recorded."""
+    """How many of the agent's episodes that ran to the task's limit ended in the room they
+    began in (the StarMaze hub, the upper WallGap half); "" if none ran to it or it is not
+    recorded."""
     task = TASKS.get(short_name(env_id))
     if task is None or episodes.lengths is None or episodes.ended_in_start_room is None:
         return ""

@@ -283,8 +283,8 @@ def _rollout(args: argparse.Namespace) -> tuple[Rollout, str]:
     in_process = "--paper-exact" if args.paper_exact else "--n-envs 1" if n_envs == 1 else None
     if args.workers is not None and (in_process or args.vec_env != "workers"):
         raise ValueError(
-            f"--workers is for --vec-env workers, but {in_process or f'--vec-env {args.vec_env}'} "
-            "runs no worker processes of its own: drop --workers"
+            f"--workers is for --vec-env workers, not for "
+            f"{in_process or f'--vec-env {args.vec_env}'}: drop --workers"
         )
     if n_envs == 1:  # one environment x 128 steps is the paper's own setting, in this process
         return Rollout.paper_exact(), "dummy"

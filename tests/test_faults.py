@@ -928,6 +928,7 @@ def test_resuming_from_a_damaged_checkpoint_names_the_checkpoint_and_the_fix(tmp
     with pytest.raises(TrainingError) as err:
         training.train(config)
     message = str(err.value)
-    assert "checkpoint.zip cannot be resumed" in message and "(0 bytes)" in message
+    assert "checkpoint.zip cannot be resumed: SB3 cannot load it (" in message
+    assert "; 0 bytes)" in message
     assert "another --run-dir" in message and "pass a run folder" not in message
     assert closed == [1]

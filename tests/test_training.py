@@ -275,8 +275,8 @@ def test_training_arguments_that_break_the_schedule_fail_at_once(hsfa_file, tmp_
             "--n-envs",
             "4",
         ): "--paper-exact steps one environment, but --n-envs is 4",
-        ("--vec-env", "dummy", "--workers", "4"): "but --vec-env dummy runs no worker processes",
-        ("--paper-exact", "--workers", "2"): "but --paper-exact runs no worker processes",
+        ("--vec-env", "dummy", "--workers", "4"): "not for --vec-env dummy: drop --workers",
+        ("--paper-exact", "--workers", "2"): "not for --paper-exact: drop --workers",
     }
     for extra, message in cases.items():
         with pytest.raises(SystemExit):

@@ -178,7 +178,7 @@ def play_episodes(
     rngs = [action_rng(int(seeds[i])) for i in episode]
     lengths, steps = np.zeros(total, np.int64), np.zeros(n, np.int64)
     ends = np.full((total, 2), np.nan)
-    same_room = np.zeros(total, bool)
+    same_room = np.full(total, -1, np.int8)  # -1: not reported
     finished = 0
     counts = np.zeros(n_actions, np.int64)
     stepper = None if agent is None else algorithm_of(agent).stepper(agent, n)
@@ -205,7 +205,7 @@ def play_episodes(
                 if active[j]:
                     lengths[episode[j]] = steps[j]
                     ends[episode[j]] = infos[j].get("pos", np.nan)  # the step's, before a reset
-                    same_room[episode[j]] = infos[j].get("ended_in_start_room", False)
+                    same_room[episode[j]] = infos[j].get("ended_in_start_room", -1)
                     finished += 1
                     bar.update()
                 following = infos[j]["next_episode"]
@@ -215,7 +215,7 @@ def play_episodes(
             steps[dones] = 0
     if np.isnan(ends).all():  # an environment without ground truth
         return Episodes(lengths, counts)
-    return Episodes(lengths, counts, ends, same_room)
+    return Episodes(lengths, counts, ends, None if (same_room < 0).any() else same_room == 1)
 
 
 @dataclass(frozen=True)

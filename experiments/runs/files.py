@@ -53,6 +53,7 @@ __all__ = [
     "find_runs",
     "load_agent",
     "load_run_agent",
+    "NotAnAgentError",
     "read_scalars",
     "resolve_agent",
     "training_seconds",
@@ -337,9 +338,10 @@ def load_agent(path: Path, cls: Any = None, algorithm: str | None = None, **kwar
         raise
     except Exception as err:  # SB3 fails with AssertionError, KeyError, BadZipFile, ...
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ValueError(
+        raise NotAnAgentError(
             f"{path} is not a Stable-Baselines3 {expected.title} agent ({reason}); pass a run "
-            "folder or the model.zip / checkpoint.zip that experiments.train wrote"
+            "folder or the model.zip / checkpoint.zip that experiments.train wrote",
+            reason,
         ) from None
 
 
@@ -376,6 +378,14 @@ def _check_curve_points(steps: list, values: list) -> None:
         if not math.isfinite(value):
             raise ValueError(f"values[{i}] (at step {step}) is {value}")
         previous = step
+
+
+class NotAnAgentError(ValueError):
+    """A file that SB3 cannot load as an agent; ``reason`` is SB3's own first line."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 class ClaimedError(RuntimeError):

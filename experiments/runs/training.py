@@ -61,6 +61,7 @@ from experiments.cli.options import torch_device
 from experiments.registry import LAYOUTS, TASKS, default_model_path, recipe
 from experiments.runs.files import (
     ClaimedError,
+    NotAnAgentError,
     RunFiles,
     check_writable,
     claim_run,
@@ -496,12 +497,10 @@ def _resume(config: TrainConfig, run: RunFiles, env: VecEnv) -> PPO:
         model = load_agent(
             state, cls=config.agent_class, algorithm=config.algo, env=env, device=config.device
         )
-    except ValueError as err:
-        if "is not a Stable-Baselines3" not in str(err):
-            raise  # another algorithm's agent: its own message names the fix
+    except NotAnAgentError as err:  # another algorithm's agent has a message of its own
         raise ValueError(
-            f"{state} cannot be resumed: it is not a readable training checkpoint "
-            f"({state.stat().st_size} bytes). Restore it from a copy, or train afresh into "
+            f"{state} cannot be resumed: SB3 cannot load it ({err.reason}; "
+            f"{state.stat().st_size} bytes). Restore it from a copy, or train afresh into "
             "another --run-dir"
         ) from None
     config.recipe.restore(env, run.root, model.num_timesteps)

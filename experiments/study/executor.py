@@ -321,9 +321,9 @@ def execute(
             raise StudyStopped(got[-1]) from None
         raise
     finally:
-        ray.shutdown()
-        if main_thread:
+        if main_thread:  # before the shutdown: a signal during it goes to the old handler
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+        ray.shutdown()
 
 
 def _node_cpus(ray: Any) -> tuple[list[dict], list[float], list[float]]:
