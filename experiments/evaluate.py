@@ -130,17 +130,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _check_writable(run: RunFiles) -> None:
-    """ValueError, before any episode, when the run folder cannot take evaluation.json."""
-    try:
-        check_writable(run.root, run.evaluation)
-    except OSError as err:
-        raise ValueError(
-            f"{err.filename} cannot be written ({err.strerror}): make it writable, or copy the "
-            "run and evaluate the copy"
-        ) from None
-
-
 def _claim(run: RunFiles, overwrite: bool, checkpoint: bool) -> Claim | None:
     """The run's claim, held while it is evaluated so that no training changes its agent
     meanwhile (None: a training holds it and ``checkpoint`` allows that). ValueError for an
@@ -209,8 +198,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             )
         if run is not None:
             replace = args.overwrite or settings.get("transfer", False)  # nothing is written
-            if not settings.get("transfer"):
-                _check_writable(run)
+            if not settings.get("transfer"):  # before any episode
+                fix = "make it writable, or copy the run and evaluate the copy"
+                check_writable(run.root, run.evaluation, fix=fix)
             claim = _claim(run, replace, args.checkpoint)
             if args.target.is_dir() and claim is None:  # in training: its checkpoint
                 model_path = run.checkpoint

@@ -894,7 +894,9 @@ def test_odd_inputs_are_taken_or_named_in_the_caller_s_terms(tmp_path, recwarn):
     assert not (tmp_path / "walk.npz").exists()
 
 
-def test_a_run_folder_that_cannot_be_written_is_refused_before_any_step(tmp_path, monkeypatch):
+def test_a_run_folder_that_cannot_be_written_is_refused_before_any_step(
+    tmp_path, monkeypatch, capsys
+):
     import errno
 
     from experiments.runs import files, training
@@ -908,6 +910,17 @@ def test_a_run_folder_that_cannot_be_written_is_refused_before_any_step(tmp_path
     config = TrainConfig(extractor="naturecnn", steps=128, run_dir=tmp_path / "r", resume=True)
     with pytest.raises(TrainingError, match="cannot be written .* another --run-dir"):
         training.train(config)
+    # and evaluate refuses the run before it plays an episode
+    from experiments import evaluate
+
+    settings = {"env": "MiniWorld-StarMazeArm-v0", "extractor": "naturecnn", "seed": 0}
+    (tmp_path / "r" / "run.json").write_text(json.dumps(settings))
+    (tmp_path / "r" / "model.zip").write_bytes(b"not read")
+    with pytest.raises(SystemExit):
+        evaluate.main([str(tmp_path / "r"), "--episodes", "1", "--no-random"])
+    assert "r cannot be written (Operation not permitted): make it writable, or copy the run" in (
+        capsys.readouterr().err
+    )
 
 
 def test_resuming_from_a_damaged_checkpoint_names_the_checkpoint_and_the_fix(tmp_path, monkeypatch):

@@ -289,16 +289,18 @@ def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
     raise FileNotFoundError(f"no run directory or SB3 model file at {target}")
 
 
-def check_writable(folder: Path, *files: Path) -> None:
-    """OSError naming the path unless ``folder`` takes new files and each of ``files`` that
-    exists can be replaced (an immutable file cannot, though its folder is writable)."""
+def check_writable(folder: Path, *files: Path, fix: str) -> None:
+    """ValueError naming the path and ``fix`` unless ``folder`` takes new files and each of
+    ``files`` that exists can be replaced (an immutable file cannot, though its folder is
+    writable)."""
+    path = folder
     try:
         tempfile.TemporaryFile(dir=folder).close()
+        for path in files:
+            if path.is_file():
+                open(path, "ab").close()
     except OSError as err:
-        raise OSError(err.errno, err.strerror, str(folder)) from None
-    for path in files:
-        if path.is_file():
-            open(path, "ab").close()
+        raise ValueError(f"{path} cannot be written ({err.strerror}): {fix}") from None
 
 
 def _is_sb3_zip(path: Path) -> bool:

@@ -310,20 +310,6 @@ def _check_model(config: TrainConfig) -> None:
         )
 
 
-def _check_replaceable(run: RunFiles) -> None:
-    """TrainingError before any step when the run folder or its checkpoint cannot be written
-    (e.g. made immutable): the steps trained would be lost at the first checkpoint."""
-    if not run.root.is_dir():
-        return
-    try:
-        check_writable(run.root, run.checkpoint)
-    except OSError as err:
-        raise TrainingError(
-            f"{err.filename} cannot be written ({err.strerror}): make the run "
-            "folder writable, or train into another --run-dir"
-        ) from None
-
-
 def _train(config: TrainConfig, run: RunFiles) -> RunFiles:
     latest = run.training_state()
     resuming = config.resume and latest is not None
@@ -336,8 +322,10 @@ def _train(config: TrainConfig, run: RunFiles) -> RunFiles:
         raise TrainingError(f"nothing to resume in {run.root}, and no fitted model at {model_file}")
     if config.resume and latest is None:
         print(f"nothing to resume in {run.root} (no checkpoint): starting a new run", flush=True)
-    _check_replaceable(run)
     try:
+        if run.root.is_dir():  # an immutable folder or checkpoint would lose the steps trained
+            fix = "make the run folder writable, or train into another --run-dir"
+            check_writable(run.root, run.checkpoint, fix=fix)
         _resolve_rollout_defaults(config, run.read_settings().get("ppo", {}) if resuming else None)
         if resuming:
             _check_resumable(config, run)
