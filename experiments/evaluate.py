@@ -25,8 +25,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from agents import HPARAM_METRICS, algorithm_of
 from envs.base import ACTION_NAMES
 from experiments.cli.interrupts import run_command
@@ -311,15 +309,13 @@ def stuck_line(episodes: PolicyEpisodes, env_id: str) -> str:
     began in (the StarMaze hub, the upper WallGap half); "" if none ran to it or it is not
     recorded."""
     task = TASKS.get(short_name(env_id))
-    if task is None or episodes.lengths is None or episodes.ended_in_start_room is None:
+    counts = None if task is None else episodes.at_limit(task.episode_limit)
+    if not counts or not counts[0]:
         return ""
-    failed = np.asarray(episodes.lengths) >= task.episode_limit
-    if not failed.any():
-        return ""
-    stayed = int(np.asarray(episodes.ended_in_start_room)[failed].sum())
+    failed, stayed = counts
     return (
-        f"{failed.sum()} of {failed.size} episodes ran to the {task.episode_limit}-step limit; "
-        f"{stayed} of them ended in the room they began in"
+        f"{failed} of {len(episodes.lengths or ())} episodes ran to the "
+        f"{task.episode_limit}-step limit; {stayed} of them ended in the room they began in"
     )
 
 

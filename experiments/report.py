@@ -121,6 +121,17 @@ def runs_table(runs: Sequence[Run], tag: str = TAG, evaluations: bool = True) ->
     return tables.runs_table(runs, {r.path: run_facts(r) for r in runs}, tag, evaluations)
 
 
+def beside_results(runs: Sequence[Run], facts: dict[Path, RunFacts], readouts: Path | None,
+                   out: Path) -> list[list[str]]:  # fmt: skip
+    """The tables under the results table: each task's layout's read-outs from the analyses
+    in ``readouts`` (None: not asked for), and where failed evaluation episodes ended."""
+    analyses = [] if readouts is None else read_analyses(readouts)
+    return [
+        tables.readouts_lines(runs, analyses, out),
+        tables.limit_episodes_lines(runs, facts),
+    ]
+
+
 def study_records(root: Path) -> list[StudyRecord | ValueError]:
     """The ``study-<scale>.json`` records in ``root`` (``experiments.reproduce``'s), each read
     or the error reading it raised, by file name."""
@@ -225,6 +236,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="name of the marked section the --variants table replaces (default finetune-sizes)",
     )
     parser.add_argument(
+        "--readouts",
+        type=Path,
+        default=None,
+        metavar="FOLDER",
+        help="folder of experiments.analyze outputs: under the results table, each task's "
+        "layout's heading and position read-outs of the fitted models (a table, linked to "
+        "docs/analysis.md), without writing the representations section",
+    )
+    parser.add_argument(
         "--analyses-section",
         default="representations",
         help="name of the marked section the --analyses tables replace (default representations)",
@@ -254,6 +274,12 @@ def _add_selection(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=0,
         help="leave out (and list) runs that have not reached this many steps yet",
+    )
+    parser.add_argument(
+        "--paper-steps",
+        action="store_true",
+        help="leave out (and list) runs that have not reached their task's length in the "
+        "paper (1,000,000 steps on StarMazeArm, 2,000,000 on the others) yet",
     )
     parser.add_argument(
         "--extractors",
@@ -308,8 +334,9 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         parser.error(f"unknown task(s) {', '.join(unknown)}; choose from {', '.join(TASKS)}")
     if args.at_steps is not None and args.at_steps < 1:
         parser.error(f"--at-steps must be positive, got {args.at_steps}")
-    if args.analyses is not None and not args.analyses.is_dir():
-        parser.error(f"--analyses {args.analyses}: no such folder (experiments.analyze --out's)")
+    for flag, folder in (("--analyses", args.analyses), ("--readouts", args.readouts)):
+        if folder is not None and not folder.is_dir():
+            parser.error(f"{flag} {folder}: no such folder (experiments.analyze --out's)")
 
 
 def _read_runs(
@@ -331,10 +358,11 @@ def _read_runs(
                 args.seeds is not None and run.seed not in args.seeds
             ):
                 continue
-            if int(run.steps[-1]) >= least:
+            wanted = max(least, _paper_steps(run) if args.paper_steps else 0)
+            if int(run.steps[-1]) >= wanted:
                 runs.append(run if args.at_steps is None else up_to(run, args.at_steps))
             else:
-                skipped.append(f"{run.path}: at step {int(run.steps[-1]):,} of {least:,}")
+                skipped.append(f"{run.path}: at step {int(run.steps[-1]):,} of {wanted:,}")
                 longest = max(longest, int(run.steps[-1]))
     if present and not runs and not skipped:
         tasks = ", ".join(sorted({r.env for r in present}))
@@ -345,6 +373,11 @@ def _read_runs(
             f"tasks {tasks} and seeds {seeds}{more}"
         )
     if skipped and not runs:
+        if args.paper_steps:
+            parser.error(
+                f"no run has reached its task's length in the paper yet (the longest has "
+                f"{longest:,} steps): leave out --paper-steps to table them as they are"
+            )
         flag = "--at-steps" if (args.at_steps or 0) > args.min_steps else "--min-steps"
         parser.error(
             f"no run reaches {flag} {least:,} (the longest has {longest:,} steps): lower {flag}"
@@ -379,10 +412,12 @@ def _runs_sections(
     figure = img_dir / f"{prefix}aggregate.png"
     drawn = aggregate_figure(figure, cells, agent_name) if len(cells) > 1 else None
     stats = statistics_lines(runs, drawn, csv, args.out)
+    facts = {r.path: run_facts(r) for r in runs}
+    evaluated = args.at_steps is None  # runs cut short: their evaluations are of others
     section = results_section(
         runs, skipped, curves, args.out, args.tag, args.section, notes, args.at_steps, stats,
-        args.paper_rows or (), runs_table(runs, args.tag, evaluations=args.at_steps is None),
-        command,
+        args.paper_rows or (), tables.runs_table(runs, facts, args.tag, evaluated), command,
+        beside_results(runs, facts if evaluated else {}, args.readouts, args.out),
     )  # fmt: skip
     text = replace_section(text, args.section, section)
     return replace_section(text, PAPER_SECTION, paper_section()), curves
@@ -439,6 +474,11 @@ def _variants_section(args: argparse.Namespace, command: str) -> str:
             raise ValueError(f"{path} holds no experiments.hsfa_variants --finetune row")
         rows += found
     return tables.finetune_section(rows, command)
+
+
+def _paper_steps(run: Run) -> int:
+    """The steps the paper trained ``run``'s task for (0: a task outside its table)."""
+    return TASKS[run.env].paper_steps if run.env in TASKS else 0
 
 
 def _report(parser: argparse.ArgumentParser, args: argparse.Namespace, command: str) -> str:

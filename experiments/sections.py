@@ -98,6 +98,24 @@ DOC_SECTIONS: tuple[DocSection, ...] = (
     ),  # fmt: skip
     DocSection("reliability", "docs/results.md", ("runs/reliability",)),
     DocSection("starmaze-random", "docs/results.md", ("runs/starmaze_random",)),
+    DocSection(
+        "paper-fast",
+        "docs/results.md",
+        ("runs/paper_fast",),
+        (
+            "--readouts",
+            "reports",
+            "--extractors",
+            "hsfa,naturecnn,customcnn,pca",
+            "--tasks",
+            "StarMazeArm,StarMazeRandom,WallGap,FourColoredRooms",
+            "--seeds",
+            "0,1,2",
+            "--paper-steps",
+            "--paper-rows",
+            "hsfa,naturecnn,customcnn,pca",
+        ),
+    ),  # fmt: skip
     DocSection("schedule", "docs/results.md", ("runs/schedule",)),
     DocSection("finetuned", "docs/results.md", ("runs/finetuned",)),
     DocSection(

@@ -44,9 +44,9 @@ def _every_option(tmp: Path) -> list[tuple[object, dict[str, object]]]:
         (commands.evaluate, dict(target=tmp / "run", episodes=7, seed=11, random=False,
                                  overwrite=True, device="cpu", progress=False)),
         (commands.report, dict(runs=[tmp / "r1", tmp / "r2"], out=tmp / "out.md",
-                               analyses=tmp / "an", section="s", extractors=["hsfa", "pca"],
-                               tasks=["WallGap"], seeds=[0, 2], min_steps=9,
-                               paper_rows=["naturecnn"])),
+                               analyses=tmp / "an", readouts=tmp / "ro", section="s",
+                               extractors=["hsfa", "pca"], tasks=["WallGap"], seeds=[0, 2],
+                               min_steps=9, paper_steps=True, paper_rows=["naturecnn"])),
     ]  # fmt: skip
     for extractor in FITTED:
         calls.append(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -526,3 +527,69 @@ def test_the_finetune_table_from_hsfa_variants_rows(tmp_path: Path):
     results.write_text(json.dumps([{"frames": 5}]))
     with pytest.raises(SystemExit):
         report.main(["--variants", str(results), "--out", str(out)])
+
+
+def _summary(layout: str, extractor: str, error: float, r2: float, **more) -> dict:
+    position = {"r2_linear": r2, "r2_knn": 0.9, "mean_error_linear": 2.0}
+    position |= {"mean_error_knn": 0.8, "mean_error_constant": 4.0}
+    heading = {"mean_error_deg": error, "median_error_deg": error / 2}
+    return (
+        {"extractor": extractor, "layout": layout, "frames": 100}
+        | {
+            "heading": heading,
+            "position": position,
+        }
+        | more
+    )
+
+
+def test_readouts_and_failed_episodes_go_beside_the_table(runs: Path, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the project's root: docs/analysis.md beside docs/results.md
+    analyses = tmp_path / "reports"
+    for name, summary in {
+        "starmaze_hsfa": _summary("starmaze", "hsfa", 31.0, 0.35),
+        "starmaze_pca": _summary("starmaze", "pca", 38.0, -0.01),
+        "wallgap_hsfa": _summary("wallgap", "hsfa", 25.2, 0.387),
+        "wallgap_hsfa_tuned": _summary("wallgap", "hsfa", 1.0, 1.0, finetuned="100 steps"),
+        "wallgap_naturecnn": _summary("wallgap", "naturecnn", 76.0, 0.0, agent_steps=100),
+    }.items():
+        (analyses / name).mkdir(parents=True)
+        (analyses / name / "summary.json").write_text(json.dumps(summary))
+    # WallGap's limit is 300 steps: seed 0 has 3 episodes at it (2 where they began), seed 1 one
+    for seed, lengths, same in [(0, [300, 120, 300, 300], [1, 0, 1, 0]), (1, [300, 80], [1, 1])]:
+        agent = {"mean": float(np.mean(lengths)), "lengths": lengths}
+        agent["ended_in_start_room"] = [bool(s) for s in same]
+        record = {"episodes": len(lengths), "agent": agent}
+        (runs / f"WallGap_hsfa_s{seed}" / "evaluation.json").write_text(json.dumps(record))
+    out = tmp_path / "docs" / "results.md"
+    text = report.main([str(runs), "--out", str(out), "--readouts", str(analyses)])
+    lines = text.splitlines()
+    header = lines.index(
+        "| task | layout | hSFA heading error (deg) | PCA heading error (deg) | hSFA position "
+        "R² | PCA position R² |"
+    )
+    assert lines[header + 2 : header + 6] == [  # an agent's or a fine-tuned model's: not shown
+        "| StarMazeArm | StarMaze | 31.0 | 38.0 | 0.350 | -0.010 |",
+        "| WallGap | WallGap | 25.2 | – | 0.387 | – |",
+        "| FourColoredRooms | FourColoredRooms | – | – | – | – |",
+        "",
+    ]
+    assert "[analysis.md](analysis.md#what-the-features-encode-on-each-layout)" in text
+    assert "| WallGap | hSFA | 2 | 6 | 4 | 3 (75%) | s0: 2 of 3, s1: 1 of 1 |" in text
+    assert "<!-- representations:start -->" not in text  # --readouts writes no such section
+    assert text.index("#### What the features encode") < text.index("#### Statistics over seeds")
+
+
+def test_paper_steps_tables_each_task_once_it_has_the_papers_length(
+    runs: Path, tmp_path, monkeypatch, capsys
+):
+    out = str(tmp_path / "r.md")
+    with pytest.raises(SystemExit):  # every fixture run is far shorter than the paper's
+        report.main([str(runs), "--out", out, "--paper-steps"])
+    assert "no run has reached its task's length in the paper yet" in capsys.readouterr().err
+    short = dataclasses.replace(report.TASKS["StarMazeArm"], paper_steps=1_000)
+    monkeypatch.setitem(report.TASKS, "StarMazeArm", short)
+    text = report.main([str(runs), "--out", out, "--paper-steps"])
+    assert "| hSFA | **69** (52, 82)" in text
+    assert "WallGap_hsfa_s4: at step 1,920 of 2,000,000" in text
+    assert "| agent | StarMazeArm | StarMazeArm, paper |" in text  # the others wait

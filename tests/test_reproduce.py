@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -153,8 +154,17 @@ def test_paper_fast_trains_every_task_at_its_length_and_extractors_swaps_the_age
         args = step.module_args()
         assert args[args.index("--steps") + 1] == str(TASKS[step.key.split("/")[1]].paper_steps)
     assert steps == []  # a dry run runs nothing
-    report_args = study.plan(study.SCALES["paper-fast"])[-1].module_args()
-    assert report_args[report_args.index("--paper-rows") + 1] == ",".join(PAPER_EXTRACTORS)
+    cnn_only = dataclasses.replace(
+        study.SCALES["paper-fast"], extractors=("naturecnn", "customcnn")
+    )
+    for scale in (study.SCALES["paper-fast"], cnn_only):  # the table keeps every agent's row
+        report_args = study.plan(scale)[-1].module_args()
+        for flag in ("--paper-rows", "--extractors"):
+            assert report_args[report_args.index(flag) + 1] == ",".join(PAPER_EXTRACTORS)
+        # each task's runs once they have the paper's length; the medium scale's report
+        # writes the representations section of docs/results.md, this one its read-outs
+        assert "--paper-steps" in report_args and "--min-steps" not in report_args
+        assert "--analyses" not in report_args and "--readouts" in report_args
     out = capsys.readouterr().out
     assert "train/WallGap/pca/s2" in out and "naturecnn" not in out
     reproduce.main(["--scale", "paper-fast", "--extractors", "naturecnn,customcnn", "--dry-run"])

@@ -143,6 +143,15 @@ class PolicyEpisodes:
     #: whether each episode ended in the room it began in (None: not recorded)
     ended_in_start_room: list[bool] | None = None
 
+    def at_limit(self, limit: int) -> tuple[int, int] | None:
+        """How many episodes ran to ``limit`` steps, and how many of those ended in the room
+        they began in; None where lengths or end rooms are not recorded."""
+        if self.lengths is None or self.ended_in_start_room is None:
+            return None
+        ends = zip(self.lengths, self.ended_in_start_room, strict=True)
+        stayed = [same for length, same in ends if length >= limit]
+        return len(stayed), sum(stayed)
+
 
 @dataclass(frozen=True, kw_only=True)
 class Evaluation:

@@ -45,7 +45,9 @@ __all__ = [
     "RunFacts",
     "agent_name",
     "distinct_seeds",
+    "limit_episodes_lines",
     "paper_section",
+    "readouts_lines",
     "replace_section",
     "representations_section",
     "finetune_section",
@@ -440,6 +442,88 @@ def statistics_lines(runs: Sequence[Run], drawn: Path | None, table: Path, out: 
     return [*lines, "", f"Every run's numbers: [{table.name}]({relative(table, out)})."]
 
 
+#: where the docs show what the features encode on each layout (maps and read-outs)
+ANALYSIS_DOC = Path("docs/analysis.md")
+ANALYSIS_ANCHOR = "what-the-features-encode-on-each-layout"
+
+
+def readouts_lines(runs: Sequence[Run], analyses: Sequence[Analysis], out: Path) -> list[str]:
+    """Beside the results: each task's layout's heading error and position R² (linear
+    read-outs) for the extractors of ``runs`` that ``analyses`` hold a fitted model's summary
+    of, linked to :data:`ANALYSIS_DOC`; [] if none matches."""
+    fitted = {
+        (a.summary.layout, a.summary.extractor): a.summary
+        for a in reversed(analyses)  # the first of a layout and extractor wins
+        if a.summary.agent_steps is None and a.summary.finetuned is None
+    }
+    tasks = [env for env in task_columns(runs) if env in TASKS]
+    extractors = [e for e in EXTRACTORS if e in {r.extractor for r in runs}]
+    shown = [e for e in extractors if any((TASKS[t].layout.name, e) in fitted for t in tasks)]
+    if not shown:
+        return []
+    rows = []
+    for task in tasks:
+        layout = TASKS[task].layout.name
+        found = [fitted.get((layout, e)) for e in shown]
+        rows.append(
+            [task, layout_title(layout)]
+            + ["–" if f is None else f"{f.heading.mean_error_deg:.1f}" for f in found]
+            + ["–" if f is None else f"{f.position.r2_linear:.3f}" for f in found]
+        )
+    header = ["task", "layout"]
+    header += [f"{extractor_title(e)} heading error (deg)" for e in shown]
+    header += [f"{extractor_title(e)} position R²" for e in shown]
+    link = f"{relative(ANALYSIS_DOC, out)}#{ANALYSIS_ANCHOR}"
+    return [
+        "#### What the features encode on each task's layout",
+        "",
+        "Linear read-outs of each fitted model's features on its layout's test set "
+        "(`python -m experiments.analyze`): mean heading error and position R². A task that "
+        "hSFA loses although its features encode as much as the other's is lost for another "
+        f"reason than the representation. Feature maps and the method: [analysis.md]({link}).",
+        "",
+        *markdown_table(header, rows),
+    ]
+
+
+def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> list[str]:
+    """Of each cell's evaluation episodes that ran to the task's limit, how many ended in
+    the room they began in (the StarMaze hub or an arm, a WallGap half, a coloured room),
+    summed over its evaluated seeds; [] if no evaluation records it."""
+    rows = []
+    for (env, agent), members in group(runs).items():
+        if env not in TASKS:
+            continue
+        counts = [
+            (r.seed, saved.agent.at_limit(TASKS[env].episode_limit), saved.episodes)
+            for r in members
+            if isinstance(saved := facts.get(r.path, RunFacts()).evaluation, Evaluation)
+        ]
+        counts = [(seed, c, n) for seed, c, n in counts if c is not None]
+        if not counts:
+            continue
+        failed, stayed = (sum(c[i] for _, c, _ in counts) for i in (0, 1))
+        seeds = ", ".join(f"s{seed}: {c[1]} of {c[0]}" for seed, c, _ in counts)
+        share = f" ({stayed / failed:.0%})" if failed else ""
+        rows.append(
+            [env, agent_name(agent), str(len(counts)), f"{sum(n for *_, n in counts):,}",
+             f"{failed:,}", f"{stayed:,}{share}", seeds]
+        )  # fmt: skip
+    if not rows:
+        return []
+    header = ["task", "agent", "seeds", "episodes", "at the limit", "of those, ended where "
+              "they began", "by seed"]  # fmt: skip
+    return [
+        "#### Where the failed evaluation episodes ended",
+        "",
+        "Evaluation episodes that ran to the task's step limit, and how many of them ended in "
+        "the room they began in (`ended_in_start_room` in `evaluation.json`: the StarMaze hub "
+        "or the arm, the WallGap side of the wall, the coloured room).",
+        "",
+        *markdown_table(header, sorted(rows, key=lambda r: (task_columns(runs).index(r[0]), r[1]))),
+    ]
+
+
 def replace_section(text: str, name: str, body: str) -> str:
     """``text`` with the lines between ``<!-- name:start -->`` and ``<!-- name:end -->``
     replaced by ``body``; the marked section is appended when the markers are missing.
@@ -470,11 +554,13 @@ def results_section(
     paper_rows: Sequence[str] = (),
     runs_lines: Sequence[str] = (),
     command: str = "python -m experiments.report",
+    beside: Sequence[Sequence[str]] = (),
 ) -> str:
-    """The section of a study's table: the paper's table for ``runs`` with its notes, the
-    statistics (``statistics``), the runs table (``runs_lines``, :func:`runs_table`), the runs
-    left out (``skipped``) and the curve plots (``curves``), for a document at ``out``;
-    ``command`` is the command line that wrote it."""
+    """The section of a study's table: the paper's table for ``runs`` with its notes and
+    the lines that go beside it (``beside``: :func:`readouts_lines`,
+    :func:`limit_episodes_lines`), the statistics (``statistics``), the runs table
+    (``runs_lines``, :func:`runs_table`), the runs left out (``skipped``) and the curve plots
+    (``curves``), for a document at ``out``; ``command`` is the command line that wrote it."""
     when = "at the end of training" if at_steps is None else f"after {at_steps:,} steps"
     lines = [
         "<!-- written by experiments.report; edits inside the markers are lost -->",
@@ -496,6 +582,7 @@ def results_section(
         "",
         *results_table(runs, paper_rows),
         "",
+        *[line for part in beside if part for line in (*part, "")],
         *statistics,
         *([""] if statistics else []),
         "#### Runs",

@@ -155,24 +155,29 @@ def report(
     runs: Sequence[Path],
     out: Path,
     analyses: Path | None = None,
+    readouts: Path | None = None,
     section: str | None = None,
     extractors: Sequence[str] | None = None,
     tasks: Sequence[str] | None = None,
     seeds: Sequence[int] | None = None,
     min_steps: int | None = None,
+    paper_steps: bool = False,
     paper_rows: Sequence[str] | None = None,
 ) -> list[str]:
     """``experiments.report``: the results table of the runs under ``runs`` (and the
-    representations of ``analyses``) into the marked ``section`` of ``out``."""
+    representations of ``analyses``, or beside the table the read-outs of ``readouts``)
+    into the marked ``section`` of ``out``."""
     return [
         "experiments.report",
         *map(str, runs),
         *("--out", str(out)),
         *_option("--analyses", analyses),
+        *_option("--readouts", readouts),
         *_option("--section", section),
         *_joined("--extractors", extractors),
         *_joined("--tasks", tasks),
         *_joined("--seeds", seeds),
         *_option("--min-steps", min_steps),
+        *(["--paper-steps"] if paper_steps else []),
         *_joined("--paper-rows", paper_rows),
     ]

@@ -85,6 +85,9 @@ class Scale:
         section: the marked section of ``report`` that its table goes into.
         paper_rows: extractors whose rows the table shows even where the study trains none
             ("not run here" beside the paper's cells).
+        representations: whether its report writes the analyses' representations section
+            into ``report`` (False: another scale's report writes that section there; this
+            one shows each task's layout's read-outs beside its results instead).
     """
 
     name: str
@@ -101,9 +104,21 @@ class Scale:
     extractors: tuple[str, ...] = PAPER_EXTRACTORS
     section: str = "results-table"
     paper_rows: tuple[str, ...] = ()
+    representations: bool = True
 
     def path(self, kind: str, name: str) -> Path:
         return Path(kind) / self.data_dir / name if self.data_dir else Path(kind) / name
+
+    @property
+    def paper_length(self) -> bool:
+        """Whether it trains every task for as many steps as the paper did."""
+        return all(self.train_steps[t] == TASKS[t].paper_steps for t in self.tasks)
+
+    @property
+    def reported(self) -> tuple[str, ...]:
+        """The extractors its report tables: ``paper_rows`` and then ``extractors``, so a
+        study of some of them (``--extractors``) rewrites the table with every row."""
+        return tuple(dict.fromkeys((*self.paper_rows, *self.extractors)))
 
     @property
     def layouts(self) -> tuple[str, ...]:
@@ -184,6 +199,7 @@ SCALES = {
         extractors=("hsfa", "pca"),
         section="paper-fast",
         paper_rows=PAPER_EXTRACTORS,
+        representations=False,  # the medium scale's report writes them into docs/results.md
     ),
     # the paper: 80,000 frames; 1M steps on StarMazeArm, 2M on the others; 5 seeds
     "paper": Scale(
@@ -504,12 +520,14 @@ def _report_step(scale: Scale, needs: tuple[str, ...]) -> Step:
         commands.report(
             runs=[scale.runs],
             out=scale.report,
-            analyses=scale.path("reports", ""),
+            analyses=scale.path("reports", "") if scale.representations else None,
+            readouts=None if scale.representations else scale.path("reports", ""),
             section=scale.section,
-            extractors=scale.extractors,
+            extractors=scale.reported,
             tasks=scale.tasks,
             seeds=scale.seeds,
-            min_steps=min(scale.train_steps.values()),
+            min_steps=None if scale.paper_length else min(scale.train_steps.values()),
+            paper_steps=scale.paper_length,
             paper_rows=scale.paper_rows or None,
         ),
         scale.report,
