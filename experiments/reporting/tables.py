@@ -490,29 +490,28 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
     """Of each cell's evaluation episodes that ran to the task's limit, how many ended in
     the room they began in (the StarMaze hub or an arm, a WallGap half, a coloured room),
     summed over its evaluated seeds; [] if no evaluation records it."""
-    rows = []
-    for (env, agent), members in group(runs).items():
-        if env not in TASKS:
-            continue
+    columns, agents, rows = task_columns(runs), agent_rows(runs), []
+    for (env, agent), members in sorted(
+        group(runs).items(), key=lambda item: (columns.index(item[0][0]), agents.index(item[0][1]))
+    ):
+        saved = [(r.seed, facts.get(r.path, RunFacts()).evaluation) for r in members]
         counts = [
-            (r.seed, saved.agent.at_limit(TASKS[env].episode_limit), saved.episodes)
-            for r in members
-            if isinstance(saved := facts.get(r.path, RunFacts()).evaluation, Evaluation)
+            (seed, e.episodes, *found)
+            for seed, e in saved
+            if env in TASKS and isinstance(e, Evaluation)
+            if (found := e.agent.at_limit(TASKS[env].episode_limit)) is not None
         ]
-        counts = [(seed, c, n) for seed, c, n in counts if c is not None]
         if not counts:
             continue
-        failed, stayed = (sum(c[i] for _, c, _ in counts) for i in (0, 1))
-        seeds = ", ".join(f"s{seed}: {c[1]} of {c[0]}" for seed, c, _ in counts)
+        episodes, failed, stayed = (sum(c[i] for c in counts) for i in (1, 2, 3))
         share = f" ({stayed / failed:.0%})" if failed else ""
-        rows.append(
-            [env, agent_name(agent), str(len(counts)), f"{sum(n for *_, n in counts):,}",
-             f"{failed:,}", f"{stayed:,}{share}", seeds]
-        )  # fmt: skip
+        by_seed = [f"s{seed}: {s} of {f}" if f else f"s{seed}: none" for seed, _, f, s in counts]
+        rows.append([env, agent_name(agent), str(len(counts)), f"{episodes:,}", f"{failed:,}",
+                     f"{stayed:,}{share}", ", ".join(by_seed)])  # fmt: skip
     if not rows:
         return []
-    header = ["task", "agent", "seeds", "episodes", "at the limit", "of those, ended where "
-              "they began", "by seed"]  # fmt: skip
+    header = ["task", "agent", "seeds", "episodes", "at the limit",
+              "of those, ended where they began", "by seed"]  # fmt: skip
     return [
         "#### Where the failed evaluation episodes ended",
         "",
@@ -520,7 +519,7 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
         "the room they began in (`ended_in_start_room` in `evaluation.json`: the StarMaze hub "
         "or the arm, the WallGap side of the wall, the coloured room).",
         "",
-        *markdown_table(header, sorted(rows, key=lambda r: (task_columns(runs).index(r[0]), r[1]))),
+        *markdown_table(header, rows),
     ]
 
 
