@@ -341,7 +341,9 @@ def test_evaluation_neither_replaces_an_evaluation_nor_takes_a_checkpoint_for_fi
 
     agent = PPO.load(run.final)
     spaces_only = _Spaces(agent.observation_space, agent.action_space)
-    PPO("CnnPolicy", DummyVecEnv([lambda: spaces_only]), n_steps=8).save(run.final)
+    other = PPO("CnnPolicy", DummyVecEnv([lambda: spaces_only]), n_steps=8)
+    other.num_timesteps = agent.num_timesteps  # as far on as the checkpoint: the one evaluated
+    other.save(run.final)
     with pytest.raises(SystemExit):
         evaluate.main([*one, "--overwrite"])
     assert "NatureCNN features extractor, but its run.json records the hsfa" in (

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -945,3 +946,24 @@ def test_resuming_from_a_damaged_checkpoint_names_the_checkpoint_and_the_fix(tmp
     assert "; 0 bytes)" in message
     assert "another --run-dir" in message and "pass a run folder" not in message
     assert closed == [1]
+
+
+def test_the_latest_model_is_the_agent_trained_furthest_whatever_the_files_times(tmp_path):
+    import zipfile
+
+    from experiments.runs.files import RunFiles
+
+    def agent(path: Path, steps: int, mtime: float) -> None:
+        with zipfile.ZipFile(path, "w") as zf:
+            zf.writestr("data", json.dumps({"num_timesteps": steps}))
+        os.utime(path, (mtime, mtime))
+
+    run = RunFiles(tmp_path)
+    agent(run.final, 1_000, 2e9)  # copied without its times: looks newer than the checkpoint
+    agent(run.checkpoint, 2_000, 1e9)  # the run extended past its first --steps
+    assert run.latest_model() == run.checkpoint
+    agent(run.checkpoint, 1_000, 3e9)  # the checkpoint written at the end: the same agent
+    assert run.latest_model() == run.final
+    run.final.write_bytes(b"")  # unreadable: the newer file, whose loading names the fault
+    os.utime(run.final, (4e9, 4e9))
+    assert run.latest_model() == run.final

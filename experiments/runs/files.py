@@ -56,6 +56,7 @@ __all__ = [
     "NotAnAgentError",
     "read_scalars",
     "resolve_agent",
+    "saved_steps",
     "training_seconds",
     "writing",
     "rollout_label",
@@ -153,22 +154,25 @@ class RunFiles:
         return self.checkpoint if self.checkpoint.is_file() else self.latest_model()
 
     def latest_model(self) -> Path | None:
-        """The most recently written of the final model and the checkpoint, or None.
+        """Of the final model and the checkpoint, the agent trained further (the steps that
+        each file records; the final model on a tie), or None. Where a file's steps cannot be
+        read, the more recently written one (loading it then says what is wrong).
 
-        (After a run is extended with a larger --steps, its checkpoints are newer than the
-        previous final model.)
+        (After a run is extended with a larger --steps, its checkpoints are further on than
+        the previous final model; copying a run without its files' times changes nothing.)
         """
         saved = [p for p in (self.final, self.checkpoint) if p.is_file()]
-        return max(saved, key=lambda p: p.stat().st_mtime_ns, default=None)
+        steps = [saved_steps(p) for p in saved]
+        if None in steps:
+            return max(saved, key=lambda p: p.stat().st_mtime_ns, default=None)
+        return max(saved, key=lambda p: (steps[saved.index(p)], p == self.final), default=None)
 
     def trained_steps(self) -> int:
         """Environment steps the final agent was trained for; without a readable agent, the
         steps its curve.json records (0 without either)."""
-        try:
-            with zipfile.ZipFile(self.final) as zf:
-                return int(json.loads(zf.read("data")).get("num_timesteps", 0))
-        except (OSError, KeyError, ValueError, zipfile.BadZipFile):
-            pass
+        steps = saved_steps(self.final)
+        if steps is not None:
+            return steps
         try:
             return int(self.read_curve()["trained_steps"])
         except (ValueError, KeyError, TypeError):
@@ -258,6 +262,16 @@ SETTING_TYPES: dict[str, type] = {
     "ppo": dict,
     "precompute_features": bool,
 }
+
+
+def saved_steps(agent: Path) -> int | None:
+    """The environment steps an SB3 zip's agent was trained for (its ``num_timesteps``);
+    None if the file is missing or not a readable SB3 zip."""
+    try:
+        with zipfile.ZipFile(agent) as zf:
+            return int(json.loads(zf.read("data")).get("num_timesteps", 0))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
 
 
 def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
