@@ -310,12 +310,11 @@ def stuck_line(episodes: PolicyEpisodes, env_id: str) -> str:
     recorded."""
     task = TASKS.get(short_name(env_id))
     counts = None if task is None else episodes.at_limit(task.episode_limit)
-    if not counts or not counts[0]:
+    if counts is None or not counts.failed:
         return ""
-    failed, stayed = counts
     return (
-        f"{failed} of {len(episodes.lengths or ())} episodes ran to the "
-        f"{task.episode_limit}-step limit; {stayed} of them ended in the room they began in"
+        f"{counts.failed} of {counts.episodes} episodes ran to the {task.episode_limit}-step "
+        f"limit; {counts.stayed} of them ended in the room they began in"
     )
 
 

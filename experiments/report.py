@@ -126,6 +126,8 @@ def beside_results(runs: Sequence[Run], facts: dict[Path, RunFacts], readouts: P
     """The tables under the results table: each task's layout's read-outs from the analyses
     in ``readouts`` (None: not asked for), and where failed evaluation episodes ended."""
     analyses = [] if readouts is None else read_analyses(readouts)
+    if readouts is not None and not analyses:
+        raise ValueError(f"--readouts {readouts}: no experiments.analyze summary.json in it")
     return [
         tables.readouts_lines(runs, analyses, out),
         tables.limit_episodes_lines(runs, facts),
@@ -236,15 +238,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="name of the marked section the --variants table replaces (default finetune-sizes)",
     )
     parser.add_argument(
-        "--readouts",
-        type=Path,
-        default=None,
-        metavar="FOLDER",
-        help="folder of experiments.analyze outputs: under the results table, each task's "
-        "layout's heading and position read-outs of the fitted models (a table, linked to "
-        "docs/analysis.md), without writing the representations section",
-    )
-    parser.add_argument(
         "--analyses-section",
         default="representations",
         help="name of the marked section the --analyses tables replace (default representations)",
@@ -275,11 +268,21 @@ def _add_selection(parser: argparse.ArgumentParser) -> None:
         default=0,
         help="leave out (and list) runs that have not reached this many steps yet",
     )
+    lengths = ", ".join(f"{t.paper_steps:,} on {name}" for name, t in TASKS.items())
     parser.add_argument(
         "--paper-steps",
         action="store_true",
-        help="leave out (and list) runs that have not reached their task's length in the "
-        "paper (1,000,000 steps on StarMazeArm, 2,000,000 on the others) yet",
+        help=f"leave out (and list) runs that have not reached their task's length in the "
+        f"paper ({lengths}) yet",
+    )
+    parser.add_argument(
+        "--readouts",
+        type=Path,
+        default=None,
+        metavar="FOLDER",
+        help="folder of experiments.analyze outputs: under the results table, each task's "
+        "layout's heading and position read-outs of the fitted models (a table, linked to "
+        "docs/analysis.md), without writing the representations section",
     )
     parser.add_argument(
         "--extractors",
@@ -436,7 +439,7 @@ def main(argv: Sequence[str] | None = None) -> str:
 
 def write_all_sections(parser: argparse.ArgumentParser, args: argparse.Namespace) -> str:
     """Every section of :data:`DOC_SECTIONS` whose records are here, rewritten from them."""
-    if args.runs or args.analyses is not None or args.variants:
+    if args.runs or args.analyses is not None or args.readouts is not None or args.variants:
         parser.error("--all writes the sections from their own records: name no folders")
     chosen = [s for s in DOC_SECTIONS if args.section in (None, s.name)]
     if not chosen:

@@ -17,6 +17,7 @@ been.
 from __future__ import annotations
 
 import re
+import shlex
 from pathlib import Path
 
 import pytest
@@ -202,3 +203,26 @@ def test_the_generated_sections_are_what_their_records_give(tmp_path, monkeypatc
     stale = [n for n in sorted(kept) if (tmp_path / "docs" / n).read_text()
              != (ROOT / "docs" / n).read_text()]  # fmt: skip
     assert stale == [], f"regenerate them: python -m experiments.report --all ({stale})"
+
+
+def test_the_paper_fast_section_is_written_as_its_study_writes_it(tmp_path):
+    """The docs' paper-fast section and the study's report step (experiments.reproduce
+    --scale paper-fast) table the same runs with the same options."""
+    from experiments import report
+    from experiments.sections import DOC_SECTIONS
+    from experiments.study.plan import SCALES, plan
+
+    section = next(s for s in DOC_SECTIONS if s.name == "paper-fast")
+    parser = report.build_parser()
+    docs = vars(parser.parse_args(shlex.split(section.command)[3:]))  # after "python -m x"
+    step = plan(SCALES["paper-fast"])[-1].module_args()[1:]
+    study = vars(parser.parse_args(step))
+    assert {**docs, "out": None, "section": "paper-fast"} == {**study, "out": None}
+
+
+def test_the_results_link_to_a_heading_of_the_analysis_page():
+    from experiments.reporting.tables import ANALYSIS_ANCHOR, ANALYSIS_DOC
+
+    headings = re.findall(r"^#+ (.+)$", (ROOT / ANALYSIS_DOC).read_text(), re.MULTILINE)
+    anchors = {re.sub(r"[^\w\- ]", "", h.lower()).replace(" ", "-") for h in headings}
+    assert ANALYSIS_ANCHOR in anchors

@@ -951,7 +951,7 @@ def test_resuming_from_a_damaged_checkpoint_names_the_checkpoint_and_the_fix(tmp
 def test_the_latest_model_is_the_agent_trained_furthest_whatever_the_files_times(tmp_path):
     import zipfile
 
-    from experiments.runs.files import RunFiles
+    from experiments.runs.files import RunFiles, saved_steps
 
     def agent(path: Path, steps: int, mtime: float) -> None:
         with zipfile.ZipFile(path, "w") as zf:
@@ -967,3 +967,10 @@ def test_the_latest_model_is_the_agent_trained_furthest_whatever_the_files_times
     run.final.write_bytes(b"")  # unreadable: the newer file, whose loading names the fault
     os.utime(run.final, (4e9, 4e9))
     assert run.latest_model() == run.final
+    with zipfile.ZipFile(run.checkpoint, "w") as zf:  # no step count an agent would have
+        zf.writestr("data", json.dumps({"num_timesteps": None}))
+    assert saved_steps(run.checkpoint) is None and saved_steps(run.root / "none.zip") is None
+    run.checkpoint.unlink()
+    assert run.latest_model() == run.final
+    run.final.unlink()
+    assert run.latest_model() is None

@@ -543,23 +543,32 @@ def _summary(layout: str, extractor: str, error: float, r2: float, **more) -> di
     )
 
 
-def test_readouts_and_failed_episodes_go_beside_the_table(runs: Path, tmp_path, monkeypatch):
+def test_readouts_and_failed_episodes_go_beside_the_table(
+    runs: Path, tmp_path, monkeypatch, capsys
+):
     monkeypatch.chdir(tmp_path)  # the project's root: docs/analysis.md beside docs/results.md
     analyses = tmp_path / "reports"
     for name, summary in {
         "starmaze_hsfa": _summary("starmaze", "hsfa", 31.0, 0.35),
         "starmaze_pca": _summary("starmaze", "pca", 38.0, -0.01),
         "wallgap_hsfa": _summary("wallgap", "hsfa", 25.2, 0.387),
-        "wallgap_hsfa_tuned": _summary("wallgap", "hsfa", 1.0, 1.0, finetuned="100 steps"),
+        "wallgap_a_tuned": _summary("wallgap", "hsfa", 1.0, 1.0, finetuned="100 steps", frames=200),
+        "wallgap_b_fewer": _summary("wallgap", "hsfa", 2.0, 1.0, frames=50),
         "wallgap_naturecnn": _summary("wallgap", "naturecnn", 76.0, 0.0, agent_steps=100),
     }.items():
         (analyses / name).mkdir(parents=True)
         (analyses / name / "summary.json").write_text(json.dumps(summary))
-    # WallGap's limit is 300 steps: seed 0 has 3 episodes at it (2 where they began), seed 1 one
-    for seed, lengths, same in [(0, [300, 120, 300, 300], [1, 0, 1, 0]), (1, [300, 80], [1, 1])]:
+    # WallGap's limit is 300 steps: seed 0 has 3 episodes at it (2 where they began), seed 1
+    # one; seed 2 records no end rooms, seed 3 lists that disagree: neither is counted
+    for seed, lengths, same in [
+        (0, [300, 120, 300, 300], [1, 0, 1, 0]),
+        (1, [300, 80], [1, 1]),
+        (2, [300], None),
+        (3, [300, 300], [1]),
+    ]:
         agent = {"mean": float(np.mean(lengths)), "lengths": lengths}
-        agent["ended_in_start_room"] = [bool(s) for s in same]
-        record = {"episodes": len(lengths), "agent": agent}
+        agent["ended_in_start_room"] = None if same is None else [bool(s) for s in same]
+        record = {"episodes": 100, "agent": agent}  # counted: the episodes recorded
         (runs / f"WallGap_hsfa_s{seed}" / "evaluation.json").write_text(json.dumps(record))
     out = tmp_path / "docs" / "results.md"
     text = report.main([str(runs), "--out", str(out), "--readouts", str(analyses)])
@@ -575,9 +584,18 @@ def test_readouts_and_failed_episodes_go_beside_the_table(runs: Path, tmp_path, 
         "",
     ]
     assert "[analysis.md](analysis.md#what-the-features-encode-on-each-layout)" in text
+    elsewhere = report.main([str(runs), "--out", "reports/r.md", "--readouts", str(analyses)])
+    assert "[analysis.md](../docs/analysis.md#what-the-features-encode-on-each-layout)" in elsewhere
     assert "| WallGap | hSFA | 2 | 6 | 4 | 3 (75%) | s0: 2 of 3, s1: 1 of 1 |" in text
     assert "<!-- representations:start -->" not in text  # --readouts writes no such section
     assert text.index("#### What the features encode") < text.index("#### Statistics over seeds")
+    at = report.main([str(runs), "--out", str(out), "--at-steps", "1000"])
+    assert "#### Where the failed" not in at  # cut-short runs: their evaluations are of others
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(SystemExit):
+        report.main([str(runs), "--out", str(out), "--readouts", str(empty)])
+    assert f"--readouts {empty}: no experiments.analyze summary.json" in capsys.readouterr().err
 
 
 def test_paper_steps_tables_each_task_once_it_has_the_papers_length(

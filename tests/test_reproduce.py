@@ -165,6 +165,8 @@ def test_paper_fast_trains_every_task_at_its_length_and_extractors_swaps_the_age
         # writes the representations section of docs/results.md, this one its read-outs
         assert "--paper-steps" in report_args and "--min-steps" not in report_args
         assert "--analyses" not in report_args and "--readouts" in report_args
+    paper = study.plan(study.SCALES["paper"])[-1].module_args()  # it owns the representations
+    assert "--paper-steps" in paper and "--analyses" in paper and "--readouts" not in paper
     out = capsys.readouterr().out
     assert "train/WallGap/pca/s2" in out and "naturecnn" not in out
     reproduce.main(["--scale", "paper-fast", "--extractors", "naturecnn,customcnn", "--dry-run"])

@@ -27,13 +27,14 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 from experiments.runs.files import SEQUENTIAL_SCHEME
 from torch_sfa.io import atomic_path
 
 __all__ = [
     "AnalysisSummary",
+    "AtLimit",
     "Evaluation",
     "FinetuneComparison",
     "HeadingReadout",
@@ -143,14 +144,25 @@ class PolicyEpisodes:
     #: whether each episode ended in the room it began in (None: not recorded)
     ended_in_start_room: list[bool] | None = None
 
-    def at_limit(self, limit: int) -> tuple[int, int] | None:
-        """How many episodes ran to ``limit`` steps, and how many of those ended in the room
-        they began in; None where lengths or end rooms are not recorded."""
-        if self.lengths is None or self.ended_in_start_room is None:
+    def at_limit(self, limit: int) -> AtLimit | None:
+        """Of the recorded episodes, how many lasted ``limit`` steps (ran to the limit: an
+        episode that found the target on its very last step counts too), and how many of
+        those ended in the room they began in; None where lengths or end rooms are not
+        recorded, or their lists disagree in length."""
+        lengths, same = self.lengths, self.ended_in_start_room
+        if lengths is None or same is None or len(lengths) != len(same):
             return None
-        ends = zip(self.lengths, self.ended_in_start_room, strict=True)
-        stayed = [same for length, same in ends if length >= limit]
-        return len(stayed), sum(stayed)
+        stayed = [room for length, room in zip(lengths, same, strict=True) if length >= limit]
+        return AtLimit(len(lengths), len(stayed), sum(map(bool, stayed)))
+
+
+class AtLimit(NamedTuple):
+    """:meth:`PolicyEpisodes.at_limit`: episodes recorded, those that ran to the limit, and
+    those of them that ended in the room they began in."""
+
+    episodes: int
+    failed: int
+    stayed: int
 
 
 @dataclass(frozen=True, kw_only=True)

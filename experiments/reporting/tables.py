@@ -12,6 +12,7 @@ the functions here turn what it read into markdown lines or sections, and
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -442,20 +443,21 @@ def statistics_lines(runs: Sequence[Run], drawn: Path | None, table: Path, out: 
     return [*lines, "", f"Every run's numbers: [{table.name}]({relative(table, out)})."]
 
 
-#: where the docs show what the features encode on each layout (maps and read-outs)
+#: where the docs show what the features encode on each layout (maps and read-outs), in
+#: the project's root (the report's working folder)
 ANALYSIS_DOC = Path("docs/analysis.md")
-ANALYSIS_ANCHOR = "what-the-features-encode-on-each-layout"
+ANALYSIS_ANCHOR = "what-the-features-encode-on-each-layout"  # its heading's GitHub anchor
 
 
 def readouts_lines(runs: Sequence[Run], analyses: Sequence[Analysis], out: Path) -> list[str]:
     """Beside the results: each task's layout's heading error and position R² (linear
     read-outs) for the extractors of ``runs`` that ``analyses`` hold a fitted model's summary
-    of, linked to :data:`ANALYSIS_DOC`; [] if none matches."""
-    fitted = {
-        (a.summary.layout, a.summary.extractor): a.summary
-        for a in reversed(analyses)  # the first of a layout and extractor wins
-        if a.summary.agent_steps is None and a.summary.finetuned is None
-    }
+    of (of a layout's several, the one of most test frames), linked to :data:`ANALYSIS_DOC`;
+    [] if none matches."""
+    fitted: dict[tuple[str | None, str], AnalysisSummary] = {}
+    for a in sorted(analyses, key=lambda a: a.summary.frames):  # the most frames win
+        if a.summary.agent_steps is None and a.summary.finetuned is None:
+            fitted[(a.summary.layout, a.summary.extractor)] = a.summary
     tasks = [env for env in task_columns(runs) if env in TASKS]
     extractors = [e for e in EXTRACTORS if e in {r.extractor for r in runs}]
     shown = [e for e in extractors if any((TASKS[t].layout.name, e) in fitted for t in tasks)]
@@ -463,24 +465,24 @@ def readouts_lines(runs: Sequence[Run], analyses: Sequence[Analysis], out: Path)
         return []
     rows = []
     for task in tasks:
-        layout = TASKS[task].layout.name
-        found = [fitted.get((layout, e)) for e in shown]
+        found = [fitted.get((TASKS[task].layout.name, e)) for e in shown]
         rows.append(
-            [task, layout_title(layout)]
+            [task, layout_title(TASKS[task].layout.name)]
             + ["–" if f is None else f"{f.heading.mean_error_deg:.1f}" for f in found]
             + ["–" if f is None else f"{f.position.r2_linear:.3f}" for f in found]
         )
     header = ["task", "layout"]
     header += [f"{extractor_title(e)} heading error (deg)" for e in shown]
     header += [f"{extractor_title(e)} position R²" for e in shown]
-    link = f"{relative(ANALYSIS_DOC, out)}#{ANALYSIS_ANCHOR}"
+    link = Path(os.path.relpath(ANALYSIS_DOC.resolve(), out.resolve().parent)).as_posix()
     return [
         "#### What the features encode on each task's layout",
         "",
         "Linear read-outs of each fitted model's features on its layout's test set "
         "(`python -m experiments.analyze`): mean heading error and position R². A task that "
         "hSFA loses although its features encode as much as the other's is lost for another "
-        f"reason than the representation. Feature maps and the method: [analysis.md]({link}).",
+        f"reason than the representation. Feature maps and the method: "
+        f"[analysis.md]({link}#{ANALYSIS_ANCHOR}).",
         "",
         *markdown_table(header, rows),
     ]
@@ -496,16 +498,17 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
     ):
         saved = [(r.seed, facts.get(r.path, RunFacts()).evaluation) for r in members]
         counts = [
-            (seed, e.episodes, *found)
+            (seed, found)
             for seed, e in saved
             if env in TASKS and isinstance(e, Evaluation)
             if (found := e.agent.at_limit(TASKS[env].episode_limit)) is not None
         ]
         if not counts:
             continue
-        episodes, failed, stayed = (sum(c[i] for c in counts) for i in (1, 2, 3))
+        episodes, failed, stayed = (sum(c[i] for _, c in counts) for i in range(3))
         share = f" ({stayed / failed:.0%})" if failed else ""
-        by_seed = [f"s{seed}: {s} of {f}" if f else f"s{seed}: none" for seed, _, f, s in counts]
+        by_seed = [f"s{seed}: {c.stayed} of {c.failed}" if c.failed else f"s{seed}: none"
+                   for seed, c in counts]  # fmt: skip
         rows.append([env, agent_name(agent), str(len(counts)), f"{episodes:,}", f"{failed:,}",
                      f"{stayed:,}{share}", ", ".join(by_seed)])  # fmt: skip
     if not rows:

@@ -269,9 +269,10 @@ def saved_steps(agent: Path) -> int | None:
     None if the file is missing or not a readable SB3 zip."""
     try:
         with zipfile.ZipFile(agent) as zf:
-            return int(json.loads(zf.read("data")).get("num_timesteps", 0))
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
-        return None
+            steps = json.loads(zf.read("data")).get("num_timesteps", 0)
+        return int(steps)
+    except (OSError, KeyError, ValueError, TypeError, AttributeError, zipfile.BadZipFile):
+        return None  # AttributeError: "data" not an object; TypeError: no whole number
 
 
 def resolve_agent(target: Path) -> tuple[Path, RunFiles]:
