@@ -252,9 +252,19 @@ def test_study_lock_takes_over_the_claim_of_a_dead_process(tmp_path):
 @pytest.mark.xdist_group("ray")
 def test_a_failed_step_stops_only_what_needs_it_and_sigterm_stops_the_rest(two_nodes, tmp_path):
     # one local Ray for both: a failure, what needs it and what does not; then SIGTERM, while
-    # the study waits for a step that sleeps, stops the study as Ctrl-C does, that step too
+    # the study waits for a step that sleeps, stops the study as Ctrl-C does, and that step
+    # after it has saved its progress, as a training saves a checkpoint
     fails, works = ["json.tool", "--nope"], ["json.tool", "--help"]  # --nope: exit 2 at once
-    sleeps = ["timeit", "-n", "1", "import time; time.sleep(60)"]
+    (tmp_path / "saver.py").write_text(
+        "import pathlib, signal, sys, time\n"
+        "def stop(signum, frame):\n"
+        "    time.sleep(2)  # a training's last update and checkpoint\n"
+        "    pathlib.Path('saved').write_text(signal.Signals(signum).name)\n"
+        "    sys.exit(75)\n"
+        "signal.signal(signal.SIGTERM, stop)\n"
+        "time.sleep(60)\n"
+    )
+    sleeps = ["saver"]
     steps = [
         study.Step("a", "fails", fails, None, 1),
         study.Step("b", "needs a", works, None, 1, needs=("a",)),
@@ -271,8 +281,13 @@ def test_a_failed_step_stops_only_what_needs_it_and_sigterm_stops_the_rest(two_n
 
     assert two_nodes.address  # another study's cluster: a local study starts its own beside it
     before, began = signal.getsignal(signal.SIGTERM), time.monotonic()
-    with pytest.raises(executor.StudyStopped) as stopped:  # a KeyboardInterrupt
-        executor.execute(steps, cpus=2, cwd=tmp_path, log_dir=Path("logs"), report=report)
+    interrupt = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as `nohup ... &` starts it
+    try:
+        with pytest.raises(executor.StudyStopped) as stopped:  # a KeyboardInterrupt
+            executor.execute(steps, cpus=2, cwd=tmp_path, log_dir=Path("logs"), report=report)
+    finally:
+        signal.signal(signal.SIGINT, interrupt)
+    assert (tmp_path / "saved").read_text() == "SIGTERM"  # it saved, and then the study ended
     assert stopped.value.signum == signal.SIGTERM  # reproduce exits 143 for it
     assert time.monotonic() - began < 50
     assert signal.getsignal(signal.SIGTERM) is before  # as it was before
@@ -281,23 +296,16 @@ def test_a_failed_step_stops_only_what_needs_it_and_sigterm_stops_the_rest(two_n
     assert "unrecognized arguments: --nope" in (tmp_path / "logs" / "a.log").read_text()
     assert f"rerun it with: cd {tmp_path} && " in out and "-m json.tool --nope" in out
     assert "not run: b (needs a)" in out and " ok: c (" in out and " ok: r (" in out
+    assert "stopping: 1 step(s) to stop" in out
     assert not any(" s (" in line or ": s " in line for line in lines)  # stopped, not ended
-    for _ in range(100):  # the sleeping step went with the study
-        ps = subprocess.run(["pgrep", "-f", "time.sleep\\(60\\)"], capture_output=True)
-        if ps.returncode:
-            break
-        time.sleep(0.1)
+    ps = subprocess.run(["pgrep", "-f", "-m saver"], capture_output=True)
     assert ps.returncode, "the sleeping step outlived the study"
 
 
 def test_a_step_stopped_after_saving_its_progress_is_stopped_not_failed(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # run_step enters the study's folder
     exits = iter([os.EX_TEMPFAIL, 1])  # a training's exit on SIGTERM; any other error
-    monkeypatch.setattr(
-        executor.subprocess,
-        "run",
-        lambda argv, **kw: subprocess.CompletedProcess(argv, next(exits)),
-    )
+    monkeypatch.setattr(executor, "_run_until_stopped", lambda *args: next(exits))
     step = study.Step("t", "a training", ["json.tool", "--help"], None, 1)
     stopped = executor.run_step(step, str(tmp_path), "logs", False, 1)
     assert (stopped.status, stopped.returncode, stopped.ok) == ("stopped", os.EX_TEMPFAIL, False)

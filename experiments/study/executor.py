@@ -116,6 +116,7 @@ def run_step(
     if failed and not step.despite_failures:
         return StepResult(step.key, "skipped", log=str(log), command=f"needs {', '.join(failed)}")
     began = time.perf_counter()
+    _interruptible()
     try:
         os.chdir(cwd)  # a Ray worker starts elsewhere; relative paths are the study's
         log.parent.mkdir(parents=True, exist_ok=True)
@@ -135,7 +136,7 @@ def run_step(
             out.write(f"$ {command}\n".encode())
             out.flush()
             argv = [sys.executable, "-c", _LAUNCH, str(os.getpid()), *args]
-            done = subprocess.run(argv, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT)
+            code = _run_until_stopped(argv, cwd, env, out)
     except Exception as err:
         with contextlib.suppress(OSError):
             with open(log, "a") as out:
@@ -144,7 +145,6 @@ def run_step(
             step.key, "failed", None, time.perf_counter() - began, str(log),
             f"(no command: {type(err).__name__}: {err})", socket.gethostname(), _ray_node_id(),
         )  # fmt: skip
-    code = done.returncode
     return StepResult(
         step.key,
         "ok" if code == 0 else "stopped" if code == os.EX_TEMPFAIL else "failed",
@@ -155,6 +155,52 @@ def run_step(
         socket.gethostname(),
         _ray_node_id(),
     )
+
+
+#: seconds a stopped step's command has to save its progress after SIGTERM (a training's
+#: next update and its checkpoint) before it is killed
+STOP_GRACE_S = 120.0
+
+
+def _interruptible() -> None:
+    """Let SIGINT raise KeyboardInterrupt here, as Ray's cancel of a running task needs: a
+    study started in the background (``nohup ... &``) passes its workers SIGINT ignored."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def _run_until_stopped(argv: list[str], cwd: str, env: dict[str, str], out: Any) -> int:
+    """Run ``argv`` with its output to ``out``; its exit status. Interrupted (Ray's cancel
+    of a stopping study, Ctrl-C), it sends the command SIGTERM and gives it
+    :data:`STOP_GRACE_S` to save its progress before killing it, then re-raises."""
+    child = subprocess.Popen(argv, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        while True:  # short waits: an interrupt is raised between them
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                return child.wait(timeout=1.0)
+    except BaseException:
+        child.terminate()
+        try:
+            child.wait(timeout=STOP_GRACE_S)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+        raise
+
+
+def _stop_steps(ray: Any, refs: Sequence[Any], report: Callable[[str], None]) -> None:
+    """Cancel the steps still waiting or running, and wait while the running commands save
+    their progress (a training checkpoints): Ray kills a worker's processes outright when it
+    shuts down. A second signal ends the wait."""
+    running = [ref for ref in refs if not ray.wait([ref], timeout=0)[0]]
+    if not running:
+        return
+    report(f"stopping: {len(running)} step(s) to stop; trainings save a checkpoint first")
+    for ref in running:
+        with contextlib.suppress(Exception):
+            ray.cancel(ref, force=False)
+    with contextlib.suppress(Exception):
+        ray.wait(running, num_returns=len(running), timeout=STOP_GRACE_S + 10)
 
 
 def _ray_node_id() -> str:
@@ -308,6 +354,7 @@ def execute(
 
     if main_thread:  # SIGTERM stops the study as Ctrl-C does (instead of Ray's handler)
         signal.signal(signal.SIGTERM, interrupt)
+    refs: dict[str, Any] = {}
     try:
         nodes, cpu_nodes, gpu_nodes = _node_cpus(ray)
         total_cpus = int(sum(cpu_nodes))
@@ -317,6 +364,7 @@ def execute(
         results = _collect(ray, refs, todo, total_cpus, report, record)
         return [results[s.key] for s in todo]
     except KeyboardInterrupt as stop:  # Ray re-raises a signal in its wait as its own
+        _stop_steps(ray, list(refs.values()), report)
         if got and not isinstance(stop, StudyStopped):
             raise StudyStopped(got[-1]) from None
         raise
