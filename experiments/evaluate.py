@@ -36,7 +36,7 @@ from experiments.cli.options import (
     random_seed,
     torch_device,
 )
-from experiments.registry import PAPER_TABLE, TASKS, recipe, short_name
+from experiments.registry import PAPER_TABLE, TASKS, extractor_title, recipe, short_name
 from experiments.reporting.records import Evaluation, PolicyEpisodes
 from experiments.reporting.video import FORMATS, check_video_format, record_episodes, write_video
 from experiments.runs.episodes import evaluate, random_baseline
@@ -320,8 +320,9 @@ def stuck_line(episodes: PolicyEpisodes, env_id: str) -> str:
 
 def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:
     """Whether the run learned its task (its final training mean, by the task's thresholds),
-    its evaluation beside the paper's hSFA cell, and for a run that did not learn, the command
-    that says why; "" for a task outside the paper's table or a run without its curve."""
+    its evaluation beside the paper's cell of its extractor (of hSFA for one the paper did not
+    train), and for a run that did not learn, the command that says why; "" for a task outside
+    the paper's table or a run without its curve."""
     task = TASKS.get(short_name(env_id))
     try:
         curve = run.read_curve()
@@ -332,9 +333,10 @@ def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:
         return ""
     steps = curve.get("trained_steps") or curve["steps"][-1]
     try:
-        n_envs = int(run.read_settings().get("n_envs") or 1)
+        settings = run.read_settings()
+        n_envs = int(settings.get("n_envs") or 1)
     except ValueError:
-        n_envs = 1
+        settings, n_envs = {}, 1
     if not run.final.is_file():  # its checkpoint was evaluated: the run has not ended
         return (
             f"UNFINISHED: {run.root} stopped at step {steps:,}, before its end (no model.zip); "
@@ -342,10 +344,12 @@ def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:
             "command with --resume"
         )
     verdict = task.verdict(values[-1], steps, n_envs)
-    mean, low, high = PAPER_TABLE["hsfa"][task.name]
+    paper = settings.get("extractor") if settings.get("extractor") in PAPER_TABLE else "hsfa"
+    mean, low, high = PAPER_TABLE[paper][task.name]
     line = (
         f"{verdict.upper()}: final training mean {values[-1]:.1f} (learned <= {task.learned_at:g}),"
-        f" evaluation {evaluated:.1f}; the paper's hSFA: {mean:g} ({low:g} to {high:g})"
+        f" evaluation {evaluated:.1f}; the paper's {extractor_title(paper)}: {mean:g} "
+        f"({low:g} to {high:g})"
     )
     if verdict == "too short":
         return (

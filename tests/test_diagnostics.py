@@ -183,8 +183,12 @@ def test_evaluate_ends_with_whether_the_run_learned(tmp_path, final, verdict):
     run.curve.write_text(json.dumps({"steps": [128, 1536], "values": [1500.0, final]}))
     line = run_verdict(run, "MiniWorld-StarMazeArm-v0", 61.0)
     assert line.startswith(f"{verdict}: final training mean {final:.1f}")
-    assert "the paper's hSFA: 69 (52 to 82)" in line
+    assert "the paper's hSFA: 69 (52 to 82)" in line  # no run.json: hSFA's cell
     assert ("experiments.diagnose" in line) == (verdict != "LEARNED")
+    run.write_settings({"env": "MiniWorld-StarMazeArm-v0", "extractor": "pca", "n_envs": 1})
+    assert "the paper's PCA: 773 (621 to 1069)" in run_verdict(
+        run, "MiniWorld-StarMazeArm-v0", 61.0
+    )
     assert run_verdict(run, "MiniWorld-StarMaze-v0", 61.0) == ""  # not a task of the table
 
 
