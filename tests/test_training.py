@@ -397,3 +397,20 @@ def test_a_signal_during_a_checkpoint_takes_effect_once_both_files_are_written(t
         signal.signal(signal.SIGTERM, previous)
     assert (tmp_path / "state").read_text() == "state"
     assert (tmp_path / "checkpoint.zip").read_text() == "checkpoint"
+
+
+def test_a_new_agent_refused_once_the_environments_are_open_leaves_no_monitor_files(
+    pca_file, tmp_path, monkeypatch, capsys
+):
+    from experiments.runs import training
+
+    def refuse(*args, **kwargs):
+        raise ValueError("these PPO settings are refused")
+
+    monkeypatch.setattr(training, "make_ppo", refuse)
+    run = tmp_path / "run"
+    args = ["--extractor", "pca", "--model", str(pca_file), "--precompute-features"]
+    with pytest.raises(SystemExit):
+        train.main([*args, "--n-envs", "2", "--vec-env", "dummy", "--run-dir", str(run)])
+    assert "these PPO settings are refused" in capsys.readouterr().err
+    assert not (run / "monitor").exists()

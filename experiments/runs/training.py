@@ -329,13 +329,14 @@ def _train(config: TrainConfig, run: RunFiles) -> RunFiles:
         _resolve_rollout_defaults(config, run.read_settings().get("ppo", {}) if resuming else None)
         if resuming:
             _check_resumable(config, run)
-        env = _open_env(config, run, resuming)
+        new_monitor = not run.monitor.exists()
+        env = _open_env(config, run, resuming, new_monitor)
     except (ValueError, FileNotFoundError, TypeError, WorkerDiedError) as err:
         raise TrainingError(str(err)) from None
     try:
         model = _resume(config, run, env) if resuming else _new_agent(config, run, env)
     except (ValueError, FileNotFoundError, TypeError) as err:
-        env.close()
+        _close_refused(env, run, new_monitor)
         raise TrainingError(str(err)) from None
     if model.num_timesteps >= config.steps:
         print(f"{run.root} has {model.num_timesteps} >= {config.steps} steps already")
@@ -534,12 +535,12 @@ def _diagnostics(config: TrainConfig, run: RunFiles, step: int) -> TrainingDiagn
     return TrainingDiagnostics(bound, rewarded)
 
 
-def _open_env(config: TrainConfig, run: RunFiles, resuming: bool) -> VecEnv:
+def _open_env(config: TrainConfig, run: RunFiles, resuming: bool, new_monitor: bool) -> VecEnv:
     """The training environments, wrapped as the extractor needs; resuming a run on the fast
-    path, its features come from the run's checked copy of its model."""
+    path, its features come from the run's checked copy of its model. ``new_monitor``: the
+    run has no monitor files yet (a refusal removes those the environments began)."""
     checked = resuming and config.recipe.fitted and config.recipe.precomputed(config.options)
     feature_model = run.checked_feature_model() if checked else None
-    new_monitor = not run.monitor.exists()
     env = make_env(
         config.env,
         config.rollout.n_envs,
@@ -556,11 +557,17 @@ def _open_env(config: TrainConfig, run: RunFiles, resuming: bool) -> VecEnv:
         return config.recipe.wrap_env(
             env, config.options, device=config.device, fit_threads=fit_threads
         )
-    except BaseException:  # refused (e.g. a first refit too early): leave no monitor files
-        env.close()
-        if new_monitor:
-            shutil.rmtree(run.monitor, ignore_errors=True)
+    except BaseException:  # refused (e.g. a first refit too early)
+        _close_refused(env, run, new_monitor)
         raise
+
+
+def _close_refused(env: VecEnv, run: RunFiles, new_monitor: bool) -> None:
+    """Close the environments of a training refused once they were open, and remove the
+    monitor files they began where the run had none (a resumed run's are kept)."""
+    env.close()
+    if new_monitor:
+        shutil.rmtree(run.monitor, ignore_errors=True)
 
 
 def _new_agent(config: TrainConfig, run: RunFiles, env: VecEnv) -> PPO:
