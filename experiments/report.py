@@ -421,6 +421,7 @@ def _runs_sections(
         runs, skipped, curves, args.out, args.tag, args.section, notes, args.at_steps, stats,
         args.paper_rows or (), tables.runs_table(runs, facts, args.tag, evaluated), command,
         beside_results(runs, facts if evaluated else {}, args.readouts, args.out),
+        args.tasks or (),
     )  # fmt: skip
     text = replace_section(text, args.section, section)
     return replace_section(text, PAPER_SECTION, paper_section()), curves

@@ -611,3 +611,14 @@ def test_paper_steps_tables_each_task_once_it_has_the_papers_length(
     assert "| hSFA | **69** (52, 82)" in text
     assert "WallGap_hsfa_s4: at step 1,920 of 2,000,000" in text
     assert "| agent | StarMazeArm | StarMazeArm, paper |" in text  # the others wait
+
+
+def test_a_task_asked_for_gets_its_column_before_its_runs_have_finished(runs: Path, tmp_path):
+    out = str(tmp_path / "r.md")
+    text = report.main([str(runs), "--out", out, "--tasks", "StarMazeRandom,StarMazeArm"])
+    header = next(line for line in text.splitlines() if line.startswith("| agent |"))
+    assert header == (
+        "| agent | StarMazeArm | StarMazeArm, paper | StarMazeRandom | StarMazeRandom, paper |"
+    )  # the paper's order
+    hsfa = next(line for line in text.splitlines() if line.startswith("| hSFA |"))
+    assert hsfa.endswith("| 69 (52, 82) | not run yet | 147 (92, 227) |")

@@ -152,16 +152,21 @@ def markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list
     return lines
 
 
-def results_table(runs: Sequence[Run], paper_rows: Sequence[str] = ()) -> list[str]:
+def results_table(
+    runs: Sequence[Run], paper_rows: Sequence[str] = (), tasks: Sequence[str] = ()
+) -> list[str]:
     """The paper's table for ``runs``: final mean episode length, mean (min, max) over seeds.
 
     Each task's column is followed by the paper's cell for the same agent. The lowest mean
     of each column among the agents is bold, as in the paper. The random and optimal rows are
     the paper's (:data:`PAPER_TABLE`); each of ``paper_rows`` (extractors) without runs gets
-    a row too, "not run here" beside the paper's cells.
+    a row too, "not run here" beside the paper's cells. Each of ``tasks`` (the paper's) that
+    no run has finished yet gets a column too, "not run yet" beside the paper's cells.
     """
     groups = group(runs)
-    columns = task_columns(runs)
+    ran = task_columns(runs)
+    waiting = [t for t in tasks if t in TASKS and t not in ran]
+    columns = [t for t in TASKS if t in ran or t in waiting] + [e for e in ran if e not in TASKS]
     finals = {key: np.array([r.final for r in members]) for key, members in groups.items()}
     trained = {
         key: [(int(r.steps[-1]), r.n_envs) for r in members] for key, members in groups.items()
@@ -180,7 +185,9 @@ def results_table(runs: Sequence[Run], paper_rows: Sequence[str] = ()) -> list[s
         for env in columns:
             v = finals.get((env, agent))
             if v is None:
-                row.append("not run here" if agent in missing else "–")
+                row.append(
+                    "not run here" if agent in missing else "not run yet" if env in waiting else "–"
+                )
             elif len(v) == 1:  # no spread to show
                 note = ", too short to tell" if short[(env, agent)] else ""
                 row.append(_cell(v[0], None, None, v[0] == best[env]) + f" (1 seed{note})")
@@ -557,12 +564,14 @@ def results_section(
     runs_lines: Sequence[str] = (),
     command: str = "python -m experiments.report",
     beside: Sequence[Sequence[str]] = (),
+    tasks: Sequence[str] = (),
 ) -> str:
     """The section of a study's table: the paper's table for ``runs`` with its notes and
     the lines that go beside it (``beside``: :func:`readouts_lines`,
     :func:`limit_episodes_lines`), the statistics (``statistics``), the runs table
     (``runs_lines``, :func:`runs_table`), the runs left out (``skipped``) and the curve plots
-    (``curves``), for a document at ``out``; ``command`` is the command line that wrote it."""
+    (``curves``), for a document at ``out``; ``command`` is the command line that wrote it;
+    ``tasks``: the tasks asked for, a column each even before a run of it has finished."""
     when = "at the end of training" if at_steps is None else f"after {at_steps:,} steps"
     lines = [
         "<!-- written by experiments.report; edits inside the markers are lost -->",
@@ -582,7 +591,7 @@ def results_section(
         "2,000,000 steps.",
         *[line for note in notes for line in ("", note)],
         "",
-        *results_table(runs, paper_rows),
+        *results_table(runs, paper_rows, tasks),
         "",
         *[line for part in beside if part for line in (*part, "")],
         *statistics,
