@@ -36,7 +36,14 @@ from experiments.cli.options import (
     random_seed,
     torch_device,
 )
-from experiments.registry import PAPER_TABLE, TASKS, extractor_title, recipe, short_name
+from experiments.registry import (
+    PAPER_EXTRACTORS,
+    PAPER_TABLE,
+    TASKS,
+    extractor_title,
+    recipe,
+    short_name,
+)
 from experiments.reporting.records import Evaluation, PolicyEpisodes
 from experiments.reporting.video import FORMATS, check_video_format, record_episodes, write_video
 from experiments.runs.episodes import evaluate, random_baseline
@@ -344,7 +351,7 @@ def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:
             "command with --resume"
         )
     verdict = task.verdict(values[-1], steps, n_envs)
-    paper = settings.get("extractor") if settings.get("extractor") in PAPER_TABLE else "hsfa"
+    paper = settings.get("extractor") if settings.get("extractor") in PAPER_EXTRACTORS else "hsfa"
     mean, low, high = PAPER_TABLE[paper][task.name]
     line = (
         f"{verdict.upper()}: final training mean {values[-1]:.1f} (learned <= {task.learned_at:g}),"

@@ -622,3 +622,6 @@ def test_a_task_asked_for_gets_its_column_before_its_runs_have_finished(runs: Pa
     )  # the paper's order
     hsfa = next(line for line in text.splitlines() if line.startswith("| hSFA |"))
     assert hsfa.endswith("| 69 (52, 82) | not run yet | 147 (92, 227) |")
+    text = report.main([str(runs), "--out", out, "--tasks", "StarMazeArm,WallGap"])
+    cnn = next(line for line in text.splitlines() if line.startswith("| NatureCNN |"))
+    assert cnn.endswith("| 415 (270, 592) | not run yet | 266 (233, 300) |")  # hSFA ran it

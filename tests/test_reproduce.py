@@ -296,10 +296,14 @@ def test_a_failed_step_stops_only_what_needs_it_and_sigterm_stops_the_rest(two_n
     assert "unrecognized arguments: --nope" in (tmp_path / "logs" / "a.log").read_text()
     assert f"rerun it with: cd {tmp_path} && " in out and "-m json.tool --nope" in out
     assert "not run: b (needs a)" in out and " ok: c (" in out and " ok: r (" in out
-    assert "stopping: 1 step(s) to stop" in out
+    assert "stopping: 1 step(s) still to run or running" in out
     assert not any(" s (" in line or ": s " in line for line in lines)  # stopped, not ended
-    ps = subprocess.run(["pgrep", "-f", "-m saver"], capture_output=True)
-    assert ps.returncode, "the sleeping step outlived the study"
+    ps = subprocess.run(["pgrep", "-f", "--", "-m saver"], capture_output=True)
+    assert ps.returncode == 1, "the sleeping step outlived the study"  # 1: none found
+    assert (
+        "stopped with the study: SIGTERM sent, and it exited with status 75"
+        in (tmp_path / "logs" / "s.log").read_text()
+    )
 
 
 def test_a_step_stopped_after_saving_its_progress_is_stopped_not_failed(tmp_path, monkeypatch):

@@ -186,7 +186,7 @@ def results_table(
             v = finals.get((env, agent))
             if v is None:
                 row.append(
-                    "not run here" if agent in missing else "not run yet" if env in waiting else "–"
+                    "not run here" if agent in missing else "not run yet" if env in tasks else "–"
                 )
             elif len(v) == 1:  # no spread to show
                 note = ", too short to tell" if short[(env, agent)] else ""

@@ -24,7 +24,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -115,8 +115,13 @@ def run_step(
     failed = [r.key for r in needed if not r.ok]
     if failed and not step.despite_failures:
         return StepResult(step.key, "skipped", log=str(log), command=f"needs {', '.join(failed)}")
+    with _interruptible():
+        return _run_logged(step, cwd, log, gpu, cpus)
+
+
+def _run_logged(step: Step, cwd: str, log: Path, gpu: bool, cpus: int) -> StepResult:
+    """:func:`run_step`'s work once the step is to run: its command, logged to ``log``."""
     began = time.perf_counter()
-    _interruptible()
     try:
         os.chdir(cwd)  # a Ray worker starts elsewhere; relative paths are the study's
         log.parent.mkdir(parents=True, exist_ok=True)
@@ -162,11 +167,19 @@ def run_step(
 STOP_GRACE_S = 120.0
 
 
-def _interruptible() -> None:
-    """Let SIGINT raise KeyboardInterrupt here, as Ray's cancel of a running task needs: a
-    study started in the background (``nohup ... &``) passes its workers SIGINT ignored."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+@contextlib.contextmanager
+def _interruptible() -> Iterator[None]:
+    """Within it SIGINT raises KeyboardInterrupt, as Ray's cancel of a running task needs (a
+    study started in the background, ``nohup ... &``, passes its workers SIGINT ignored);
+    the handler before is restored after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def _run_until_stopped(argv: list[str], cwd: str, env: dict[str, str], out: Any) -> int:
@@ -179,12 +192,17 @@ def _run_until_stopped(argv: list[str], cwd: str, env: dict[str, str], out: Any)
             with contextlib.suppress(subprocess.TimeoutExpired):
                 return child.wait(timeout=1.0)
     except BaseException:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # a repeated cancel: the wait goes on
         child.terminate()
         try:
-            child.wait(timeout=STOP_GRACE_S)
+            code = child.wait(timeout=STOP_GRACE_S)
+            how = f"it exited with status {code}"
         except subprocess.TimeoutExpired:
             child.kill()
             child.wait()
+            how = f"it was killed after {STOP_GRACE_S:.0f} s (its unsaved progress is lost)"
+        out.write(f"stopped with the study: SIGTERM sent, and {how}\n".encode())
         raise
 
 
@@ -195,7 +213,10 @@ def _stop_steps(ray: Any, refs: Sequence[Any], report: Callable[[str], None]) ->
     running = [ref for ref in refs if not ray.wait([ref], timeout=0)[0]]
     if not running:
         return
-    report(f"stopping: {len(running)} step(s) to stop; trainings save a checkpoint first")
+    report(
+        f"stopping: {len(running)} step(s) still to run or running; trainings save a "
+        "checkpoint first (each step's log says how it stopped)"
+    )
     for ref in running:
         with contextlib.suppress(Exception):
             ray.cancel(ref, force=False)
@@ -358,13 +379,14 @@ def execute(
     try:
         nodes, cpu_nodes, gpu_nodes = _node_cpus(ray)
         total_cpus = int(sum(cpu_nodes))
-        refs = _submit(ray, todo, cwd, log_dir, cpu_nodes, gpu_nodes)
+        _submit(ray, todo, cwd, log_dir, cpu_nodes, gpu_nodes, refs)
         if record is not None:
             record.start(total_cpus, len(nodes))
         results = _collect(ray, refs, todo, total_cpus, report, record)
         return [results[s.key] for s in todo]
     except KeyboardInterrupt as stop:  # Ray re-raises a signal in its wait as its own
-        _stop_steps(ray, list(refs.values()), report)
+        with contextlib.suppress(KeyboardInterrupt):  # a second signal ends the wait
+            _stop_steps(ray, list(refs.values()), report)
         if got and not isinstance(stop, StudyStopped):
             raise StudyStopped(got[-1]) from None
         raise
@@ -395,11 +417,11 @@ def _submit(
     log_dir: Path,
     cpu_nodes: list[float],
     gpu_nodes: list[float],
-) -> dict[str, Any]:
-    """Submit one Ray task per step, each given the refs of the steps it needs; returns the
-    refs by step key."""
+    refs: dict[str, Any],
+) -> None:
+    """Submit one Ray task per step, each given the refs of the steps it needs, into ``refs``
+    by step key (as they are submitted: a stop meanwhile cancels those)."""
     task = ray.remote(run_step)
-    refs: dict[str, Any] = {}
     for step in todo:
         gpu = bool(gpu_nodes) and step.gpu
         # a task runs on one node: a step wanting more cores than the largest (GPU) node
@@ -409,7 +431,6 @@ def _submit(
         refs[step.key] = task.options(
             num_cpus=cpus, num_gpus=1 if gpu else 0, name=step.key, max_retries=0
         ).remote(step, str(cwd), str(log_dir), gpu, cpus, *needed)
-    return refs
 
 
 def _collect(
