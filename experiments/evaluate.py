@@ -313,8 +313,7 @@ def _log_evaluation(run: RunFiles, record: Evaluation) -> None:
 
 def stuck_line(episodes: PolicyEpisodes, env_id: str) -> str:
     """How many of the agent's episodes that ran to the task's limit ended in the room they
-    began in (the StarMaze hub, the upper WallGap half); "" if none ran to it or it is not
-    recorded."""
+    began in (:meth:`PolicyEpisodes.at_limit`); "" if none ran to it or it is not recorded."""
     task = TASKS.get(short_name(env_id))
     counts = None if task is None else episodes.at_limit(task.episode_limit)
     if counts is None or not counts.failed:

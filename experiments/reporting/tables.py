@@ -160,13 +160,12 @@ def results_table(
     Each task's column is followed by the paper's cell for the same agent. The lowest mean
     of each column among the agents is bold, as in the paper. The random and optimal rows are
     the paper's (:data:`PAPER_TABLE`); each of ``paper_rows`` (extractors) without runs gets
-    a row too, "not run here" beside the paper's cells. Each of ``tasks`` (the paper's) that
-    no run has finished yet gets a column too, "not run yet" beside the paper's cells.
+    a row too, "not run here" beside the paper's cells. Each of ``tasks`` (the paper's) gets
+    a column even before a run of it has finished: "not run yet" where an agent has none.
     """
     groups = group(runs)
     ran = task_columns(runs)
-    waiting = [t for t in tasks if t in TASKS and t not in ran]
-    columns = [t for t in TASKS if t in ran or t in waiting] + [e for e in ran if e not in TASKS]
+    columns = [t for t in TASKS if t in ran or t in tasks] + [e for e in ran if e not in TASKS]
     finals = {key: np.array([r.final for r in members]) for key, members in groups.items()}
     trained = {
         key: [(int(r.steps[-1]), r.n_envs) for r in members] for key, members in groups.items()
@@ -503,11 +502,13 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
     for (env, agent), members in sorted(
         group(runs).items(), key=lambda item: (columns.index(item[0][0]), agents.index(item[0][1]))
     ):
+        if env not in TASKS:
+            continue
         saved = [(r.seed, facts.get(r.path, RunFacts()).evaluation) for r in members]
         counts = [
             (seed, found)
             for seed, e in saved
-            if env in TASKS and isinstance(e, Evaluation)
+            if isinstance(e, Evaluation)
             if (found := e.agent.at_limit(TASKS[env].episode_limit)) is not None
         ]
         if not counts:

@@ -161,11 +161,11 @@ class RunFiles:
         (After a run is extended with a larger --steps, its checkpoints are further on than
         the previous final model; copying a run without its files' times changes nothing.)
         """
-        saved = [p for p in (self.final, self.checkpoint) if p.is_file()]
-        steps = [saved_steps(p) for p in saved]
-        if None in steps:
-            return max(saved, key=lambda p: p.stat().st_mtime_ns, default=None)
-        return max(saved, key=lambda p: (steps[saved.index(p)], p == self.final), default=None)
+        saved = [(saved_steps(p), p == self.final, p) for p in (self.final, self.checkpoint)]
+        saved = [entry for entry in saved if entry[2].is_file()]
+        if any(steps is None for steps, _, _ in saved):
+            return max((p for *_, p in saved), key=lambda p: p.stat().st_mtime_ns)
+        return max(saved, default=(0, False, None))[2]
 
     def trained_steps(self) -> int:
         """Environment steps the final agent was trained for; without a readable agent, the

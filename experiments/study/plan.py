@@ -183,7 +183,7 @@ SCALES = {
         extractors=(*DATASET_FREE, "hsfa", "naturecnn"),
         section="online",
     ),
-    # every task at the paper's length, on the fast path (hSFA, PCA); 3 seeds: about a day on
+    # every task at the paper's length, on the fast path (hSFA, PCA); 3 seeds: about two days on
     # the project machine; the CNN cells with --extractors naturecnn,customcnn on a cluster
     "paper-fast": Scale(
         "paper-fast",
