@@ -20,7 +20,9 @@ steps in this process, with SB3's normalisation and 0.01. A run directory holds
     tb/               TensorBoard logs: episode length and reward, fps, losses
     curve.json        the episode-length curve and the step count, written at the end: what
                       experiments.report needs when the agent and logs are not kept
-    monitor/          per-episode lengths and rewards (SB3 Monitor csv)
+    monitor/          per-episode lengths and rewards (SB3 Monitor csv); --resume appends,
+                      so a run killed after its last checkpoint keeps the episodes it then
+                      plays again (tb/ and curve.json count each step once)
     feature_model.pt  with --precompute-features: the fitted model the features come from,
                       its SHA-256 in run.json (resume, evaluate, analyze and diagnose refuse
                       another file); hsfa-online: the last online hSFA
