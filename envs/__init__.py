@@ -29,7 +29,7 @@ warnings.filterwarnings(
     "ignore", r".*Overriding environment MiniWorld-WallGap-v0 already in registry", UserWarning
 )
 
-_TOP_VIEWS = ("floor_polygons", "inside_layout", "top_view")
+_TOP_VIEWS = ("floor_polygons", "inside_layout", "room_index", "top_view")
 
 __all__ = ["ENVS", "ENV_IDS", "HEADLESS", "OpenGLUnavailableError", *_TOP_VIEWS]
 

@@ -72,26 +72,27 @@ def floor_polygons(env: gym.Env | str, seed: int = 0) -> list[np.ndarray]:
         return [room.outline[:, [0, 2]].astype(np.float64) for room in world.rooms]
 
 
-def inside_layout(
+def room_index(
     polygons: Sequence[np.ndarray] | gym.Env | str, points: np.ndarray, tol: float = 1e-6
 ) -> np.ndarray:
-    """Which (x, z) points lie on the floor of the layout.
+    """The room each (x, z) point stands in: the index of the first polygon holding it.
 
     Args:
-        polygons: convex (N, 2) polygons as from :func:`floor_polygons`, or an env / id.
+        polygons: convex (N, 2) polygons as from :func:`floor_polygons` (one per Miniworld
+            room, in ``env.rooms`` order), or an env / id.
         points: (P, 2) positions.
         tol: points this close outside an edge still count as inside.
 
     Returns:
-        (P,) bool.
+        (P,) int64, -1 where a point lies on no room's floor.
     """
     if isinstance(polygons, gym.Env | str):
         polygons = floor_polygons(polygons)
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 2:
         raise ValueError(f"points must be (P, 2) (x, z) positions, got shape {points.shape}")
-    inside = np.zeros(len(points), dtype=bool)
-    for poly in polygons:
+    rooms = np.full(len(points), -1, dtype=np.int64)
+    for i, poly in reversed(list(enumerate(polygons))):  # the first polygon holding a point wins
         edges = np.roll(poly, -1, axis=0) - poly  # (N, 2)
         rel = points[:, None, :] - poly[None]  # (P, N, 2)
         cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]  # (P, N)
@@ -99,8 +100,16 @@ def inside_layout(
         twice_area = np.sum(poly[:, 0] * following[:, 1] - following[:, 0] * poly[:, 1])
         orientation = np.sign(twice_area)  # Miniworld lists corners clockwise in (x, z)
         lengths = np.linalg.norm(edges, axis=1)
-        inside |= np.all(orientation * cross >= -tol * lengths, axis=1)
-    return inside
+        rooms[np.all(orientation * cross >= -tol * lengths, axis=1)] = i
+    return rooms
+
+
+def inside_layout(
+    polygons: Sequence[np.ndarray] | gym.Env | str, points: np.ndarray, tol: float = 1e-6
+) -> np.ndarray:
+    """Which (x, z) points lie on the floor of the layout: (P,) bool, for ``polygons`` and
+    ``points`` as :func:`room_index` takes them."""
+    return room_index(polygons, points, tol) >= 0
 
 
 def _extent(world, width: int, height: int, margin: float) -> Extent:

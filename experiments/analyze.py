@@ -17,7 +17,8 @@ view), ``heading_maps.png`` (one feature split into 6 heading sectors), ``headin
 against reconstructed heading), ``delta_values.png``, ``features.npz`` (the features with
 positions and headings) and ``summary.json``. Heading and position are read out by regressions
 fitted on the first half of the test set and scored on the second
-(:mod:`experiments.analysis.decoding`).
+(:mod:`experiments.analysis.decoding`), and so is the room of each frame (the layout's rooms:
+a StarMaze arm or the hub, a WallGap half, a coloured room), by its balanced accuracy.
 For an hSFA, ``--per-layer`` also reads heading from every layer's output (``heading_by_layer``
 in the summary), which shows where in the hierarchy heading information is lost.
 """
@@ -37,12 +38,14 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
+import envs
 from envs.dataset import RandomWalk, read_dataset
 from experiments.analysis.decoding import (
     FIT_FRACTION,
     KNN_NEIGHBORS,
     HeadingReconstruction,
     decode_position,
+    decode_room,
     feature_slowness,
     heading_feature_r2,
     leading_components,
@@ -124,6 +127,7 @@ def analyze(
     heading_feature: int | None = None,
     fit_fraction: float = FIT_FRACTION,
     knn_neighbors: int = KNN_NEIGHBORS,
+    rooms: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """All read-outs and figures of one set of features; returns the summary (no model info).
 
@@ -133,6 +137,8 @@ def analyze(
         name: what the features are, for the figure titles ("hSFA, StarMaze").
         heading_feature: 1-based feature shown split by heading; None picks the feature
             whose variance sin and cos of the heading explain best.
+        rooms: (T,) the layout's room of each frame (``envs.room_index``); None: no room
+            read-out.
     """
     out.mkdir(parents=True, exist_ok=True)
     n_features = features.shape[1]
@@ -144,6 +150,7 @@ def analyze(
         heading_feature = int(np.argmax(r2_heading)) + 1
     elif not 1 <= heading_feature <= n_features:
         raise ValueError(f"heading_feature must be in 1..{n_features}, got {heading_feature}")
+    room = None if rooms is None else _room_readout(features, rooms, fit_fraction, knn_neighbors)
     varies, deltas, whitened = feature_slowness(features, test_set.episode_starts)
     _plot(out, features, test_set, top_view, name, heading_feature, heading, deltas)
     return {
@@ -164,6 +171,7 @@ def analyze(
             "mean_error_constant": position.mean_error_constant,
             "knn_neighbors": position.k,
         },
+        "room": room,
         "heading_feature": {
             "feature": heading_feature,
             "r2": float(r2_heading[heading_feature - 1]),
@@ -178,6 +186,25 @@ def analyze(
             "heading": "heading.png",
             "delta_values": "delta_values.png",
         },
+    }
+
+
+def _room_readout(
+    features: np.ndarray, rooms: np.ndarray, fit_fraction: float, k: int
+) -> dict[str, Any] | None:
+    """summary.json's "room" (None, said, where the test set leaves too few rooms)."""
+    try:
+        room = decode_room(features, rooms, fit_fraction, k)
+    except ValueError as err:
+        print(f"no room read-out: {err}")
+        return None
+    return {
+        "balanced_accuracy_linear": room.balanced_accuracy_linear,
+        "balanced_accuracy_knn": room.balanced_accuracy_knn,
+        "chance": room.chance,
+        "rooms": room.rooms.tolist(),
+        "frames": room.frames.tolist(),
+        "knn_neighbors": room.k,
     }
 
 
@@ -302,6 +329,17 @@ def _top_view(env_id: str | None, positions: np.ndarray) -> figures.TopView:
         return figures.TopView.around(positions)
 
 
+def _rooms(env_id: str | None, positions: np.ndarray) -> np.ndarray | None:
+    """(T,) the room of each position in the layout ``env_id`` (None, said, if unknown)."""
+    if env_id is None:
+        return None
+    try:
+        return envs.room_index(env_id, positions)
+    except Exception as err:  # as the top view: the other read-outs matter more
+        print(f"could not make {env_id} to find its rooms ({err}); no room read-out")
+        return None
+
+
 def print_summary(summary: dict[str, Any]) -> None:
     h, p = summary["heading"], summary["position"]
     d = np.asarray(summary["delta_values"])
@@ -323,6 +361,13 @@ def print_summary(summary: dict[str, Any]) -> None:
         f"  heading maps       feature {summary['heading_feature']['feature']} "
         f"(heading explains {summary['heading_feature']['r2']:.0%} of its variance)"
     )
+    if (r := summary.get("room")) is not None:
+        frames = ", ".join(f"{n:,}" for n in r["frames"])
+        print(
+            f"  room, balanced     logistic {r['balanced_accuracy_linear']:.3f}, "
+            f"{r['knn_neighbors']}-NN {r['balanced_accuracy_knn']:.3f} (chance {r['chance']:.3f}; "
+            f"rooms {r['rooms']} hold {frames} frames)"
+        )
     for row in summary.get("heading_by_layer", ()):
         pcs = row.get("principal_components")
         through = f" (their {pcs} leading principal components)" if pcs else ""
@@ -377,6 +422,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             name,
             heading_feature=args.heading_feature,
             knn_neighbors=args.knn_neighbors,
+            rooms=_rooms(env_id, test_set.positions),
         )
         seconds = {"features": round(computed, 1), "total": round(time.perf_counter() - began, 1)}
         summary = {

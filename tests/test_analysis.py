@@ -15,6 +15,7 @@ from experiments import analyze as analysis
 from experiments.analysis.decoding import (
     angular_error_deg,
     decode_position,
+    decode_room,
     heading_feature_r2,
     reconstruct_heading,
     split_index,
@@ -22,6 +23,7 @@ from experiments.analysis.decoding import (
 from experiments.analysis.features import agent_features_extractor, compute_features, reduce_by_pca
 from experiments.registry import layout_of
 from experiments.reporting.figures import TopView, heading_sectors
+from experiments.reporting.records import AnalysisSummary
 
 
 def _walk(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -110,6 +112,40 @@ def test_position_from_a_linear_code_and_from_noise():
     assert noise.mean_error_linear == pytest.approx(noise.mean_error_constant, rel=0.1)
 
 
+def _halves(positions: np.ndarray) -> np.ndarray:
+    """Rooms of the walk: 0 left of x = 3, 1 right of it (unequal: a WallGap-like split),
+    and -1 (no room) in a strip around the border."""
+    rooms = (positions[:, 0] > 3).astype(np.int64)
+    rooms[np.abs(positions[:, 0] - 3) < 0.1] = -1
+    return rooms
+
+
+def test_room_from_position_features_and_from_noise():
+    _, positions = _walk(4000)
+    rooms = _halves(positions)
+    told = decode_room(positions, rooms)
+    assert told.balanced_accuracy_linear > 0.97 and told.balanced_accuracy_knn > 0.97
+    np.testing.assert_array_equal(told.rooms, [0, 1])
+    assert told.chance == 0.5
+    assert told.frames.sum() == (rooms >= 0).sum()  # the no-room frames are left out
+
+    noise = decode_room(np.random.default_rng(9).normal(size=(4000, 8)), rooms)
+    # balanced: always naming the most visited room scores 0.5, not its share of the frames
+    assert abs(noise.balanced_accuracy_linear - 0.5) < 0.05
+    assert abs(noise.balanced_accuracy_knn - 0.5) < 0.05
+
+
+def test_room_read_out_leaves_out_rooms_seldom_visited_and_needs_two():
+    _, positions = _walk(4000)
+    rooms = _halves(positions)
+    rooms[:3] = 7  # a passage with 3 fitting frames, fewer than the 10 neighbours
+    assert 7 not in decode_room(positions, rooms).rooms
+    with pytest.raises(ValueError, match="at least two rooms"):
+        decode_room(positions, np.zeros(4000, dtype=np.int64))
+    with pytest.raises(ValueError, match="rows but features have"):
+        decode_room(positions, rooms[:-1])
+
+
 def test_knn_reads_a_place_code_that_a_linear_map_cannot():
     # place-cell-like features: Gaussian bumps around random centres
     _, positions = _walk(5000, seed=6)
@@ -183,8 +219,14 @@ def test_analyze_writes_figures_and_a_summary(tmp_path):
     starts = np.zeros(n, dtype=bool)
     starts[::500] = True
     test_set = RandomWalk(np.zeros((n, 1, 1, 3), np.uint8), positions, headings, starts)
-    summary = analysis.analyze(features, test_set, tmp_path, TopView.around(positions), "synthetic")
+    rooms = _halves(positions)
+    summary = analysis.analyze(
+        features, test_set, tmp_path, TopView.around(positions), "synthetic", rooms=rooms
+    )
     assert summary["heading"]["mean_error_deg"] < 1
+    room = AnalysisSummary.from_dict({"extractor": "pca", **summary}).room
+    assert room.balanced_accuracy_linear > 0.95 and room.chance == 0.5
+    assert room.rooms == [0, 1] and sum(room.frames) == (rooms >= 0).sum()
     assert summary["position"]["r2_linear"] > 0.99
     assert summary["heading_feature"]["feature"] in (3, 4)
     assert summary["heading_r2_per_feature"][-1] == 0  # a constant says nothing of heading
@@ -195,6 +237,9 @@ def test_analyze_writes_figures_and_a_summary(tmp_path):
     json.dumps(summary)  # plain data
     for name in summary["figures"].values():
         assert (tmp_path / name).stat().st_size > 1000
+    one_room = analysis.analyze(features, test_set, tmp_path, TopView.around(positions), "s",
+                                rooms=np.zeros(n, dtype=np.int64))  # fmt: skip
+    assert one_room["room"] is None
 
 
 class _ImageEnv(gym.Env):

@@ -159,6 +159,23 @@ def test_starmaze_layout_is_inside_out(make):
     )
 
 
+def test_room_index_names_the_wallgap_halves_and_the_gap(make):
+    env = make("MiniWorld-WallGapEmpty-v0")
+    points = np.array([(0, 4), (0, -4), (0, 0), (5, 0), (10, 4)])
+    np.testing.assert_array_equal(envs.room_index(env, points), [0, 1, 2, -1, -1])
+
+
+def test_room_index_agrees_with_the_room_an_episode_starts_in(make):
+    env = make("MiniWorld-FourColoredRooms-v0")
+    world = env.unwrapped
+    starts = []
+    for seed in range(12):
+        _, info = env.reset(seed=seed)
+        starts.append(envs.room_index(env, info["pos"][None])[0])
+        assert starts[-1] == world._agent_room()
+    assert len(set(starts)) > 1  # the agent is placed in several rooms
+
+
 def test_starmaze_arm_scripted_policy_reaches_the_box(make):
     env = make("MiniWorld-StarMazeArm-v0")
     _, info = env.reset(seed=5)

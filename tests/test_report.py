@@ -548,10 +548,12 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
 ):
     monkeypatch.chdir(tmp_path)  # the project's root: docs/analysis.md beside docs/results.md
     analyses = tmp_path / "reports"
+    room = {"balanced_accuracy_linear": 0.614, "balanced_accuracy_knn": 0.9, "chance": 1 / 3}
+    room |= {"rooms": [0, 1, 2], "frames": [76608, 2402, 990], "knn_neighbors": 10}
     for name, summary in {
         "starmaze_hsfa": _summary("starmaze", "hsfa", 31.0, 0.35),
         "starmaze_pca": _summary("starmaze", "pca", 38.0, -0.01),
-        "wallgap_hsfa": _summary("wallgap", "hsfa", 25.2, 0.387),
+        "wallgap_hsfa": _summary("wallgap", "hsfa", 25.2, 0.387, room=room),
         "wallgap_a_tuned": _summary("wallgap", "hsfa", 1.0, 1.0, finetuned="100 steps", frames=200),
         "wallgap_b_fewer": _summary("wallgap", "hsfa", 2.0, 1.0, frames=50),
         "wallgap_naturecnn": _summary("wallgap", "naturecnn", 76.0, 0.0, agent_steps=100),
@@ -575,12 +577,12 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     lines = text.splitlines()
     header = lines.index(
         "| task | layout | hSFA heading error (deg) | PCA heading error (deg) | hSFA position "
-        "R² | PCA position R² |"
+        "R² | PCA position R² | hSFA room read-out | PCA room read-out | test frames by room |"
     )
     assert lines[header + 2 : header + 6] == [  # an agent's or a fine-tuned model's: not shown
-        "| StarMazeArm | StarMaze | 31.0 | 38.0 | 0.350 | -0.010 |",
-        "| WallGap | WallGap | 25.2 | – | 0.387 | – |",
-        "| FourColoredRooms | FourColoredRooms | – | – | – | – |",
+        "| StarMazeArm | StarMaze | 31.0 | 38.0 | 0.350 | -0.010 | – | – | – |",
+        "| WallGap | WallGap | 25.2 | – | 0.387 | – | 0.61 (0.33) | – | 76,608 / 2,402 / 990 |",
+        "| FourColoredRooms | FourColoredRooms | – | – | – | – | – | – | – |",
         "",
     ]
     assert "[analysis.md](analysis.md#what-the-features-encode-on-each-layout)" in text

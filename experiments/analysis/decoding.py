@@ -9,6 +9,8 @@ fitted on the first part of a time-ordered test set and evaluated on the rest, s
     heading.mean_error_deg, heading.median_error_deg
     position = decode_position(features, positions)      # positions (T, 2)
     position.r2_linear, position.r2_knn, position.mean_error_knn
+    room = decode_room(features, rooms)                  # rooms (T,): the room of each frame
+    room.balanced_accuracy_linear, room.chance
     varies, deltas, whitened = feature_slowness(features, episode_starts)   # how slow they are
 """
 
@@ -18,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from sklearn.linear_model import LinearRegression
+from sklearn.linear_model import LinearRegression, LogisticRegression
 from sklearn.metrics import r2_score
-from sklearn.neighbors import KNeighborsRegressor
+from sklearn.neighbors import KNeighborsClassifier, KNeighborsRegressor
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 from torch import Tensor
@@ -32,8 +34,10 @@ __all__ = [
     "KNN_NEIGHBORS",
     "HeadingReconstruction",
     "PositionDecoding",
+    "RoomDecoding",
     "angular_error_deg",
     "decode_position",
+    "decode_room",
     "feature_slowness",
     "fewest_frames",
     "heading_feature_r2",
@@ -257,6 +261,86 @@ def decode_position(
         k=k,
         n_fit=cut,
     )
+
+
+@dataclass(frozen=True)
+class RoomDecoding:
+    """The room of each frame read out from features, scored on the evaluation part.
+
+    Attributes:
+        balanced_accuracy_linear, balanced_accuracy_knn: the mean over rooms of the share of
+            a room's evaluation frames read out as that room, by logistic regression and by
+            k-nearest neighbours (1 is perfect; ``chance`` for features that say nothing).
+        chance: 1 / the number of rooms scored.
+        rooms: (R,) the rooms scored, in increasing order.
+        frames: (R,) frames of each, fitting and evaluation parts together.
+        k: neighbours of the kNN classifier.
+        n_fit: rows the classifiers were fitted on (of the rooms scored).
+    """
+
+    balanced_accuracy_linear: float
+    balanced_accuracy_knn: float
+    chance: float
+    rooms: np.ndarray
+    frames: np.ndarray
+    k: int
+    n_fit: int
+
+
+def decode_room(
+    features: np.ndarray,
+    rooms: np.ndarray,
+    fit_fraction: float = FIT_FRACTION,
+    k: int = KNN_NEIGHBORS,
+) -> RoomDecoding:
+    """Fit linear (logistic) and kNN room classifiers on the first rows, score the rest.
+
+    Balanced accuracy, because a random walk spends unequal time in the rooms (on WallGap
+    nearly all of it on the side it starts on), so that plain accuracy would reward always
+    naming the most visited room. Frames outside every room (-1) and rooms with fewer than
+    ``k`` fitting frames (such as the short passages Miniworld adds between rooms) are left
+    out of both parts.
+
+    Args:
+        features: (T, F) features of a time-ordered test set.
+        rooms: (T,) the room of each frame (as from ``envs.room_index``).
+        fit_fraction: share of leading rows to fit on.
+        k: neighbours of the kNN classifier.
+
+    Raises:
+        ValueError: as :func:`decode_position`, or fewer than two rooms are left to score.
+    """
+    features, rooms = _check(features, rooms, "rooms")
+    cut = split_index(len(features), fit_fraction)
+    _check_fit_rows(cut, features.shape[1], k)
+    named, counts = np.unique(rooms[:cut][rooms[:cut] >= 0], return_counts=True)
+    scored = named[counts >= k]
+    kept = np.isin(rooms, scored)
+    fit, held = kept[:cut], kept[cut:]
+    if len(scored) < 2 or len(np.unique(rooms[cut:][held])) < 2:
+        raise ValueError(
+            f"rooms {sorted(set(rooms.astype(int).tolist()))} leave fewer than two rooms with "
+            f"{k} fitting frames and evaluation frames: a room read-out needs a test set that "
+            "visits at least two rooms in both parts"
+        )
+    fit_x, fit_y = features[:cut][fit], rooms[:cut][fit].astype(np.int64)
+    eval_x, eval_y = features[cut:][held], rooms[cut:][held].astype(np.int64)
+    logistic = make_pipeline(StandardScaler(), LogisticRegression(max_iter=1000))
+    knn = make_pipeline(StandardScaler(), KNeighborsClassifier(n_neighbors=k))
+    return RoomDecoding(
+        balanced_accuracy_linear=_balanced(eval_y, logistic.fit(fit_x, fit_y).predict(eval_x)),
+        balanced_accuracy_knn=_balanced(eval_y, knn.fit(fit_x, fit_y).predict(eval_x)),
+        chance=1.0 / len(np.unique(eval_y)),
+        rooms=scored,
+        frames=np.array([int((rooms == r).sum()) for r in scored]),
+        k=k,
+        n_fit=int(fit.sum()),
+    )
+
+
+def _balanced(true: np.ndarray, predicted: np.ndarray) -> float:
+    """Mean recall over the rooms of ``true`` (a predicted room absent from it scores 0)."""
+    return float(np.mean([(predicted[true == r] == r).mean() for r in np.unique(true)]))
 
 
 def feature_slowness(

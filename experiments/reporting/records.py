@@ -41,6 +41,7 @@ __all__ = [
     "LayerReadout",
     "PolicyEpisodes",
     "PositionReadout",
+    "RoomReadout",
     "Session",
     "StepOutcome",
     "StudyRecord",
@@ -250,6 +251,21 @@ class PositionReadout:
 
 
 @dataclass(frozen=True, kw_only=True)
+class RoomReadout:
+    """summary.json's "room": the balanced accuracy of the logistic and kNN room read-outs
+    (``experiments.analysis.decoding.decode_room``), the rooms scored and their frames."""
+
+    balanced_accuracy_linear: float
+    balanced_accuracy_knn: float
+    chance: float
+    #: indices in the layout's ``env.rooms``, and the test frames in each
+    rooms: list[int]
+    frames: list[int]
+    knn_neighbors: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
 class LayerReadout:
     """One row of summary.json's "heading_by_layer" (``--per-layer``)."""
 
@@ -280,6 +296,8 @@ class AnalysisSummary:
     n_features: int | None = None
     heading: HeadingReadout
     position: PositionReadout
+    #: the room read-out (None: no layout known, or a summary of before it was made)
+    room: RoomReadout | None = None
     #: features constant on the test set (None: none, or not counted)
     constant_features: int | None = None
     #: trace(C^-1 C_dot) / F of the whitened features (None: not computed)
@@ -295,13 +313,14 @@ class AnalysisSummary:
     extra: dict[str, Any] = field(default_factory=dict)
 
     #: what experiments.analyze writes as null when it has none (other None fields: absent)
-    WRITTEN_NULL: ClassVar[tuple[str, ...]] = ("env", "layout", "whitened_slowness")
+    WRITTEN_NULL: ClassVar[tuple[str, ...]] = ("env", "layout", "room", "whitened_slowness")
 
     @classmethod
     def from_dict(cls, data: Any, where: str = "summary") -> AnalysisSummary:
         nested = {
             "heading": _record(HeadingReadout),
             "position": _record(PositionReadout),
+            "room": _record(RoomReadout),
             "heading_by_layer": _list_of(LayerReadout),
         }
         return _from_dict(cls, data, where, nested)

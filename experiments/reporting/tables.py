@@ -472,26 +472,41 @@ def readouts_lines(runs: Sequence[Run], analyses: Sequence[Analysis], out: Path)
     rows = []
     for task in tasks:
         found = [fitted.get((TASKS[task].layout.name, e)) for e in shown]
+        rooms = next((f.room for f in found if f is not None and f.room is not None), None)
         rows.append(
             [task, layout_title(TASKS[task].layout.name)]
             + ["–" if f is None else f"{f.heading.mean_error_deg:.1f}" for f in found]
             + ["–" if f is None else f"{f.position.r2_linear:.3f}" for f in found]
+            + [_room_cell(f) for f in found]
+            + ["–" if rooms is None else " / ".join(f"{n:,}" for n in rooms.frames)]
         )
     header = ["task", "layout"]
     header += [f"{extractor_title(e)} heading error (deg)" for e in shown]
     header += [f"{extractor_title(e)} position R²" for e in shown]
+    header += [f"{extractor_title(e)} room read-out" for e in shown]
+    header += ["test frames by room"]
     link = Path(os.path.relpath(ANALYSIS_DOC.resolve(), out.resolve().parent)).as_posix()
     return [
         "#### What the features encode on each task's layout",
         "",
         "Linear read-outs of each fitted model's features on its layout's test set "
-        "(`python -m experiments.analyze`): mean heading error and position R². A task that "
-        "hSFA loses although its features encode as much as the other's is lost for another "
-        f"reason than the representation. Feature maps and the method: "
-        f"[analysis.md]({link}#{ANALYSIS_ANCHOR}).",
+        "(`python -m experiments.analyze`): mean heading error, position R², and the room "
+        "read-out's balanced accuracy (a logistic regression's mean share of each room's "
+        "frames named right, with chance, 1 / rooms, in brackets; the rooms in the order of "
+        "`env.rooms`, such as the WallGap half the agent starts in, then the other, then the "
+        "gap; rooms seldom visited left out). A task that hSFA loses although its features "
+        "encode as much as the other's is lost for another reason than the representation. "
+        f"Feature maps and the method: [analysis.md]({link}#{ANALYSIS_ANCHOR}).",
         "",
         *markdown_table(header, rows),
     ]
+
+
+def _room_cell(summary: AnalysisSummary | None) -> str:
+    """A summary's room read-out, "0.93 (0.33)", or a dash where it has none."""
+    if summary is None or summary.room is None:
+        return "–"
+    return f"{summary.room.balanced_accuracy_linear:.2f} ({summary.room.chance:.2f})"
 
 
 def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> list[str]:
