@@ -125,7 +125,7 @@ def test_room_from_position_features_and_from_noise():
     rooms = _halves(positions)
     told = decode_room(positions, rooms)
     assert told.balanced_accuracy_linear > 0.97 and told.balanced_accuracy_knn > 0.97
-    np.testing.assert_array_equal(told.rooms, [0, 1])
+    assert told.rooms.tolist() == [0, 1] and told.rooms.dtype == np.int64
     assert told.chance == 0.5
     assert told.frames.sum() == (rooms >= 0).sum()  # the no-room frames are left out
 

@@ -314,7 +314,7 @@ def decode_room(
     cut = split_index(len(features), fit_fraction)
     _check_fit_rows(cut, features.shape[1], k)
     named, counts = np.unique(rooms[:cut][rooms[:cut] >= 0], return_counts=True)
-    scored = named[counts >= k]
+    scored = named[counts >= k].astype(np.int64)
     kept = np.isin(rooms, scored)
     fit, held = kept[:cut], kept[cut:]
     if len(scored) < 2 or len(np.unique(rooms[cut:][held])) < 2:
