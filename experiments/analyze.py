@@ -202,6 +202,7 @@ def _room_readout(
         "balanced_accuracy_linear": room.balanced_accuracy_linear,
         "balanced_accuracy_knn": room.balanced_accuracy_knn,
         "chance": room.chance,
+        "recall_linear": [None if np.isnan(v) else round(float(v), 4) for v in room.recall_linear],
         "rooms": room.rooms.tolist(),
         "frames": room.frames.tolist(),
         "knn_neighbors": room.k,
@@ -366,7 +367,9 @@ def print_summary(summary: dict[str, Any]) -> None:
         print(
             f"  room, balanced     logistic {r['balanced_accuracy_linear']:.3f}, "
             f"{r['knn_neighbors']}-NN {r['balanced_accuracy_knn']:.3f} (chance {r['chance']:.3f}; "
-            f"rooms {r['rooms']} hold {frames} frames)"
+            f"rooms {r['rooms']} hold {frames} frames)\n"
+            f"  room, by room      logistic names right "
+            + " / ".join("–" if v is None else f"{v:.2f}" for v in r["recall_linear"])
         )
     for row in summary.get("heading_by_layer", ()):
         pcs = row.get("principal_components")

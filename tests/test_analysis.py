@@ -126,7 +126,7 @@ def test_room_from_position_features_and_from_noise():
     told = decode_room(positions, rooms)
     assert told.balanced_accuracy_linear > 0.97 and told.balanced_accuracy_knn > 0.97
     assert told.rooms.tolist() == [0, 1] and told.rooms.dtype == np.int64
-    assert told.chance == 0.5
+    assert told.chance == 0.5 and (told.recall_linear > 0.95).all()
     assert told.frames.sum() == (rooms >= 0).sum()  # the no-room frames are left out
 
     noise = decode_room(np.random.default_rng(9).normal(size=(4000, 8)), rooms)

@@ -278,6 +278,9 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
         }
         if extractor == "naturecnn":
             summary["agent_steps"] = 100096
+        if extractor == "pca":  # a summary with the room read-out
+            room = {"balanced_accuracy_linear": 0.7, "balanced_accuracy_knn": 0.95}
+            summary["room"] = room | {"chance": 1 / 6, "rooms": [*range(6)], "frames": [10] * 6}
         if extractor == "hsfa":  # analysed with --per-layer, fine-tuned
             summary["whitened_slowness"] = 0.25
             summary["finetuned"] = "fine-tuned 100 steps"
@@ -292,10 +295,11 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
     rows = [line for line in rows if "| 40,000 |" in line]  # the per-layer table aside
     assert rows == [
         "| StarMaze | hSFA (fine-tuned) | 40,000 | 31.0 | 15.5 | – | 0.500 | 0.900 | 2.00 | 0.80 "
-        "| 4.00 | 0.2500 |",
-        "| StarMaze | PCA | 40,000 | 34.0 | 17.0 | – | 0.500 | 0.900 | 2.00 | 0.80 | 4.00 | – |",
+        "| 4.00 | – | 0.2500 |",
+        "| StarMaze | PCA | 40,000 | 34.0 | 17.0 | – | 0.500 | 0.900 | 2.00 | 0.80 | 4.00 "
+        "| 0.70 / 0.95 (0.17) | – |",
         "| StarMaze | NatureCNN (agent of 100,096 steps) | 40,000 | 60.0 | 30.0 | – | 0.500 "
-        "| 0.900 | 2.00 | 0.80 | 4.00 | – |",
+        "| 0.900 | 2.00 | 0.80 | 4.00 | – | – |",
     ]
     assert (out.parent / "img" / "starmaze_hsfa_feature_maps.png").read_bytes() == b"\x89PNG fake"
     assert "](img/starmaze_hsfa_feature_maps.png)" in text
@@ -549,7 +553,7 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     monkeypatch.chdir(tmp_path)  # the project's root: docs/analysis.md beside docs/results.md
     analyses = tmp_path / "reports"
     room = {"balanced_accuracy_linear": 0.614, "balanced_accuracy_knn": 0.9, "chance": 1 / 3}
-    room |= {"rooms": [0, 1, 2], "frames": [76608, 2402, 990], "knn_neighbors": 10}
+    room |= {"rooms": [0, 1, 2], "frames": [76608, 2402, 990], "recall_linear": [1, 0.11, None]}
     for name, summary in {
         "starmaze_hsfa": _summary("starmaze", "hsfa", 31.0, 0.35),
         "starmaze_pca": _summary("starmaze", "pca", 38.0, -0.01),
@@ -581,7 +585,8 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     )
     assert lines[header + 2 : header + 6] == [  # an agent's or a fine-tuned model's: not shown
         "| StarMazeArm | StarMaze | 31.0 | 38.0 | 0.350 | -0.010 | – | – | – |",
-        "| WallGap | WallGap | 25.2 | – | 0.387 | – | 0.61 (0.33) | – | 76,608 / 2,402 / 990 |",
+        "| WallGap | WallGap | 25.2 | – | 0.387 | – | 0.61 (0.33): 1.00 / 0.11 / – | – "
+        "| 76,608 / 2,402 / 990 |",
         "| FourColoredRooms | FourColoredRooms | – | – | – | – | – | – | – |",
         "",
     ]

@@ -272,6 +272,8 @@ class RoomDecoding:
             a room's evaluation frames read out as that room, by logistic regression and by
             k-nearest neighbours (1 is perfect; ``chance`` for features that say nothing).
         chance: 1 / the number of rooms scored.
+        recall_linear: (R,) the share of each room's evaluation frames the logistic
+            regression names right (NaN for a room without evaluation frames).
         rooms: (R,) the rooms scored, in increasing order.
         frames: (R,) frames of each, fitting and evaluation parts together.
         k: neighbours of the kNN classifier.
@@ -281,6 +283,7 @@ class RoomDecoding:
     balanced_accuracy_linear: float
     balanced_accuracy_knn: float
     chance: float
+    recall_linear: np.ndarray
     rooms: np.ndarray
     frames: np.ndarray
     k: int
@@ -327,10 +330,17 @@ def decode_room(
     eval_x, eval_y = features[cut:][held], rooms[cut:][held].astype(np.int64)
     logistic = make_pipeline(StandardScaler(), LogisticRegression(max_iter=1000))
     knn = make_pipeline(StandardScaler(), KNeighborsClassifier(n_neighbors=k))
+    named_linear = logistic.fit(fit_x, fit_y).predict(eval_x)
     return RoomDecoding(
-        balanced_accuracy_linear=_balanced(eval_y, logistic.fit(fit_x, fit_y).predict(eval_x)),
+        balanced_accuracy_linear=_balanced(eval_y, named_linear),
         balanced_accuracy_knn=_balanced(eval_y, knn.fit(fit_x, fit_y).predict(eval_x)),
         chance=1.0 / len(np.unique(eval_y)),
+        recall_linear=np.array(
+            [
+                (named_linear[eval_y == r] == r).mean() if (eval_y == r).any() else np.nan
+                for r in scored
+            ]  # fmt: skip
+        ),
         rooms=scored,
         frames=np.array([int((rooms == r).sum()) for r in scored]),
         k=k,

@@ -261,6 +261,9 @@ class RoomReadout:
     #: indices in the layout's ``env.rooms``, and the test frames in each
     rooms: list[int]
     frames: list[int]
+    #: the share of each room's frames the logistic regression names right (None: a room
+    #: without evaluation frames; the list None: a summary of before it was recorded)
+    recall_linear: list[float | None] | None = None
     knn_neighbors: int | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 

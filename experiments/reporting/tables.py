@@ -492,10 +492,11 @@ def readouts_lines(runs: Sequence[Run], analyses: Sequence[Analysis], out: Path)
         "Linear read-outs of each fitted model's features on its layout's test set "
         "(`python -m experiments.analyze`): mean heading error, position R², and the room "
         "read-out's balanced accuracy (a logistic regression's mean share of each room's "
-        "frames named right, with chance, 1 / rooms, in brackets; the rooms in the order of "
-        "`env.rooms`, such as the WallGap half the agent starts in, then the other, then the "
-        "gap; rooms seldom visited left out). A task that hSFA loses although its features "
-        "encode as much as the other's is lost for another reason than the representation. "
+        "frames named right, with chance, 1 / rooms, in brackets), then that share room by "
+        "room, in the order of `env.rooms` (on WallGap the half the agent starts in, the "
+        "other, the gap; rooms seldom visited left out). A task that hSFA loses although "
+        "its features encode as much as the other's is lost for another reason than the "
+        "representation. "
         f"Feature maps and the method: [analysis.md]({link}#{ANALYSIS_ANCHOR}).",
         "",
         *markdown_table(header, rows),
@@ -503,10 +504,15 @@ def readouts_lines(runs: Sequence[Run], analyses: Sequence[Analysis], out: Path)
 
 
 def _room_cell(summary: AnalysisSummary | None) -> str:
-    """A summary's room read-out, "0.93 (0.33)", or a dash where it has none."""
+    """A summary's room read-out, its balanced accuracy with chance and the share of each
+    room's frames named right, "0.47 (0.33): 1.00 / 0.11 / 0.31"; a dash where it has none."""
     if summary is None or summary.room is None:
         return "–"
-    return f"{summary.room.balanced_accuracy_linear:.2f} ({summary.room.chance:.2f})"
+    room = summary.room
+    cell = f"{room.balanced_accuracy_linear:.2f} ({room.chance:.2f})"
+    if room.recall_linear is None:
+        return cell
+    return cell + ": " + " / ".join("–" if v is None else f"{v:.2f}" for v in room.recall_linear)
 
 
 def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> list[str]:
@@ -645,6 +651,7 @@ _READOUT_HEADER = [
     "error, linear",
     "error, kNN",
     "error, guessing the mean",
+    "room, logistic / kNN (chance)",
     "whitened slowness",
 ]
 
@@ -654,6 +661,8 @@ _READOUTS_INTRO = (
     "and cos (mean, median absolute error), and a k-nearest-neighbour regressor instead "
     "(how much heading information a linear read-out leaves unused). Position: R² and mean "
     "error in world units of a linear map and of kNN, beside guessing the mean position. "
+    "Room: the balanced accuracy of a logistic regression and of kNN naming the layout's "
+    "room of each frame, beside chance (1 / rooms). "
     "Whitened slowness: the mean delta value of the features once whitened together on "
     "the test set, trace(C^-1 C_dot) / F (lower is slower; independent of scale and "
     "mixing), over the features that are not constant on it."
@@ -758,6 +767,10 @@ def _readout_cells(s: AnalysisSummary) -> list[str]:
         f"{p.mean_error_linear:.2f}",
         f"{p.mean_error_knn:.2f}",
         f"{p.mean_error_constant:.2f}",
+        "–"
+        if s.room is None
+        else f"{s.room.balanced_accuracy_linear:.2f} / {s.room.balanced_accuracy_knn:.2f} "
+        f"({s.room.chance:.2f})",
         f"{s.whitened_slowness:.4f}" if s.whitened_slowness is not None else "–",
     ]
 
