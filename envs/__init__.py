@@ -31,7 +31,7 @@ warnings.filterwarnings(
 
 _TOP_VIEWS = ("floor_polygons", "inside_layout", "room_index", "top_view")
 
-__all__ = ["ENVS", "ENV_IDS", "HEADLESS", "OpenGLUnavailableError", *_TOP_VIEWS]
+__all__ = ["ENVS", "ENV_IDS", "HEADLESS", "OpenGLUnavailableError", "box_views", *_TOP_VIEWS]
 
 
 def __getattr__(name: str) -> Any:
@@ -40,4 +40,9 @@ def __getattr__(name: str) -> Any:
         from envs import topview
 
         return getattr(topview, name)
+    if name == "box_views":
+        import envs.base  # noqa: F401
+        from envs.boxes import box_views
+
+        return box_views
     raise AttributeError(f"module 'envs' has no attribute {name!r}")

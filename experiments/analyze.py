@@ -44,6 +44,7 @@ from experiments.analysis.decoding import (
     FIT_FRACTION,
     KNN_NEIGHBORS,
     HeadingReconstruction,
+    box_sensitivity,
     decode_position,
     decode_room,
     feature_slowness,
@@ -61,7 +62,7 @@ from experiments.analysis.features import (
 )
 from experiments.cli.interrupts import run_command
 from experiments.cli.options import non_negative_int, output_folder, positive_int, torch_device
-from experiments.registry import EXTRACTORS, FITTED, layout_of
+from experiments.registry import EXTRACTORS, FITTED, TASKS, Layout, layout_of
 from experiments.reporting import figures
 from experiments.reporting.records import AnalysisSummary
 from experiments.runs.files import RunFiles, analysis_summary, atomic_folder, writing
@@ -70,6 +71,7 @@ from torch_sfa import HSFA
 __all__ = ["analyze", "heading_by_layer", "main"]
 
 N_MAPPED = 6  # features drawn over the top view
+BOX_VIEWS = 200  # --box-views' default
 
 
 @torch.no_grad()
@@ -128,6 +130,7 @@ def analyze(
     fit_fraction: float = FIT_FRACTION,
     knn_neighbors: int = KNN_NEIGHBORS,
     rooms: np.ndarray | None = None,
+    box_views: tuple[str, np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """All read-outs and figures of one set of features; returns the summary (no model info).
 
@@ -139,6 +142,9 @@ def analyze(
             whose variance sin and cos of the heading explain best.
         rooms: (T,) the layout's room of each frame (``envs.room_index``); None: no room
             read-out.
+        box_views: ``(task, with_box, without)``: (N, F) features of ``envs.box_views``' N
+            views of ``task``'s box and of the same poses without it; None: the box's effect
+            is not measured.
     """
     out.mkdir(parents=True, exist_ok=True)
     n_features = features.shape[1]
@@ -172,6 +178,7 @@ def analyze(
             "knn_neighbors": position.k,
         },
         "room": room,
+        "box": None if box_views is None else _box_readout(*box_views),
         "heading_feature": {
             "feature": heading_feature,
             "r2": float(r2_heading[heading_feature - 1]),
@@ -206,6 +213,18 @@ def _room_readout(
         "rooms": room.rooms.tolist(),
         "frames": room.frames.tolist(),
         "knn_neighbors": room.k,
+    }
+
+
+def _box_readout(task: str, with_box: np.ndarray, without: np.ndarray) -> dict[str, Any]:
+    """summary.json's "box"."""
+    box = box_sensitivity(with_box, without)
+    return {
+        "task": task,
+        "views": box.views,
+        "change": box.change,
+        "pose_change": box.pose_change,
+        "ratio": box.ratio,
     }
 
 
@@ -293,6 +312,13 @@ def build_parser() -> argparse.ArgumentParser:
         "the hierarchy loses it (a minute or two more for 80,000 frames)",
     )
     parser.add_argument(
+        "--box-views",
+        type=non_negative_int,
+        default=BOX_VIEWS,
+        help="views of the layout's first task's red box, each also rendered without it, to "
+        "measure how far the box moves the features (0: none)",
+    )
+    parser.add_argument(
         "--batch-size", type=positive_int, default=512, help="frames per forward pass"
     )
     parser.add_argument(
@@ -341,6 +367,26 @@ def _rooms(env_id: str | None, positions: np.ndarray) -> np.ndarray | None:
         return None
 
 
+def _box_features(
+    extract: Extract, layout: Layout | None, args: argparse.Namespace
+) -> tuple[str, np.ndarray, np.ndarray] | None:
+    """``(task, with_box, without)``: the features of ``--box-views`` views of the box in the
+    layout's first task, and of the same poses without it (None: no layout, or no views)."""
+    task = next((t for t in TASKS.values() if layout is not None and t.layout == layout), None)
+    if task is None or args.box_views == 0:
+        return None
+    try:
+        views = envs.box_views(task.env_id, args.box_views)
+    except Exception as err:  # as the top view: the other read-outs matter more
+        print(f"could not render {task.env_id}'s box ({err}); its effect is not measured")
+        return None
+    features = [
+        compute_features(extract, v, args.batch_size, args.device, desc=f"box views, {part}")
+        for v, part in zip(views, ("with", "without"), strict=True)
+    ]
+    return task.env_id, *features
+
+
 def print_summary(summary: dict[str, Any]) -> None:
     h, p = summary["heading"], summary["position"]
     d = np.asarray(summary["delta_values"])
@@ -362,6 +408,12 @@ def print_summary(summary: dict[str, Any]) -> None:
         f"  heading maps       feature {summary['heading_feature']['feature']} "
         f"(heading explains {summary['heading_feature']['r2']:.0%} of its variance)"
     )
+    if (b := summary.get("box")) is not None:
+        print(
+            f"  box in view        moves the features {b['change']:.3f} (mean, {b['views']} "
+            f"views of {b['task']}), another view {b['pose_change']:.3f}: "
+            f"{b['ratio']:.2f} times as far"
+        )
     if (r := summary.get("room")) is not None:
         frames = ", ".join(f"{n:,}" for n in r["frames"])
         print(
@@ -426,6 +478,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             heading_feature=args.heading_feature,
             knn_neighbors=args.knn_neighbors,
             rooms=_rooms(env_id, test_set.positions),
+            box_views=_box_features(extract, layout, args),
         )
         seconds = {"features": round(computed, 1), "total": round(time.perf_counter() - began, 1)}
         summary = {

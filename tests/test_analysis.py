@@ -14,6 +14,7 @@ from envs.dataset import RandomWalk, read_dataset
 from experiments import analyze as analysis
 from experiments.analysis.decoding import (
     angular_error_deg,
+    box_sensitivity,
     decode_position,
     decode_room,
     heading_feature_r2,
@@ -146,6 +147,18 @@ def test_room_read_out_leaves_out_rooms_seldom_visited_and_needs_two():
         decode_room(positions, rooms[:-1])
 
 
+def test_box_sensitivity_measures_the_box_against_another_view():
+    rng = np.random.default_rng(16)
+    without = rng.normal(size=(50, 8))  # views 4 apart on average (sqrt(2 * 8))
+    blind = box_sensitivity(without.copy(), without)
+    assert blind.change == 0 and blind.ratio == 0 and blind.views == 50
+    assert blind.pose_change == pytest.approx(4.0, rel=0.2)
+    dazzled = box_sensitivity(without + 12.0 / np.sqrt(8), without)  # moved 12 by the box
+    assert dazzled.change == pytest.approx(12.0) and dazzled.ratio == pytest.approx(3.0, rel=0.2)
+    with pytest.raises(ValueError, match="same shape"):
+        box_sensitivity(without[:, :4], without)
+
+
 def test_knn_reads_a_place_code_that_a_linear_map_cannot():
     # place-cell-like features: Gaussian bumps around random centres
     _, positions = _walk(5000, seed=6)
@@ -220,9 +233,11 @@ def test_analyze_writes_figures_and_a_summary(tmp_path):
     starts[::500] = True
     test_set = RandomWalk(np.zeros((n, 1, 1, 3), np.uint8), positions, headings, starts)
     rooms = _halves(positions)
-    summary = analysis.analyze(
-        features, test_set, tmp_path, TopView.around(positions), "synthetic", rooms=rooms
-    )
+    views = rng.normal(size=(20, features.shape[1]))
+    box = ("MiniWorld-X-v0", views + 1.0, views)
+    top = TopView.around(positions)
+    summary = analysis.analyze(features, test_set, tmp_path, top, "s", rooms=rooms, box_views=box)
+    assert summary["box"]["change"] == pytest.approx(np.sqrt(features.shape[1]))
     assert summary["heading"]["mean_error_deg"] < 1
     room = AnalysisSummary.from_dict({"extractor": "pca", **summary}).room
     assert room.balanced_accuracy_linear > 0.95 and room.chance == 0.5

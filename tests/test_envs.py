@@ -469,3 +469,17 @@ print("ok", len(envs.ENV_IDS))
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split()[-2:] == ["ok", "7"]
+
+
+def test_box_views_show_the_box_and_the_same_pose_without_it():
+    with_box, without = envs.box_views("MiniWorld-WallGap-v0", views=3, seed=4)
+    assert with_box.shape == without.shape == (3, 60, 80, 3) and with_box.dtype == np.uint8
+
+    def red(frames):
+        return ((frames[..., 0] > 150) & (frames[..., 1] < 80)).mean(axis=(1, 2))
+
+    assert (red(with_box) > 0.005).all() and (red(without) < 0.001).all()
+    # the rest of the view is the same pose: most pixels agree
+    assert ((with_box == without).all(-1).mean(axis=(1, 2)) > 0.5).all()
+    with pytest.raises(ValueError, match="places no box"):
+        envs.box_views("MiniWorld-WallGapEmpty-v0", views=1)

@@ -281,6 +281,8 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
         if extractor == "pca":  # a summary with the room read-out
             room = {"balanced_accuracy_linear": 0.7, "balanced_accuracy_knn": 0.95}
             summary["room"] = room | {"chance": 1 / 6, "rooms": [*range(6)], "frames": [10] * 6}
+            box = {"task": "MiniWorld-StarMazeArm-v0", "views": 200, "change": 4.5}
+            summary["box"] = box | {"pose_change": 10.0, "ratio": 0.45}
         if extractor == "hsfa":  # analysed with --per-layer, fine-tuned
             summary["whitened_slowness"] = 0.25
             summary["finetuned"] = "fine-tuned 100 steps"
@@ -295,11 +297,11 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
     rows = [line for line in rows if "| 40,000 |" in line]  # the per-layer table aside
     assert rows == [
         "| StarMaze | hSFA (fine-tuned) | 40,000 | 31.0 | 15.5 | – | 0.500 | 0.900 | 2.00 | 0.80 "
-        "| 4.00 | – | 0.2500 |",
+        "| 4.00 | – | – | 0.2500 |",
         "| StarMaze | PCA | 40,000 | 34.0 | 17.0 | – | 0.500 | 0.900 | 2.00 | 0.80 | 4.00 "
-        "| 0.70 / 0.95 (0.17) | – |",
+        "| 0.70 / 0.95 (0.17) | 0.45 | – |",
         "| StarMaze | NatureCNN (agent of 100,096 steps) | 40,000 | 60.0 | 30.0 | – | 0.500 "
-        "| 0.900 | 2.00 | 0.80 | 4.00 | – | – |",
+        "| 0.900 | 2.00 | 0.80 | 4.00 | – | – | – |",
     ]
     assert (out.parent / "img" / "starmaze_hsfa_feature_maps.png").read_bytes() == b"\x89PNG fake"
     assert "](img/starmaze_hsfa_feature_maps.png)" in text
@@ -554,10 +556,12 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     analyses = tmp_path / "reports"
     room = {"balanced_accuracy_linear": 0.614, "balanced_accuracy_knn": 0.9, "chance": 1 / 3}
     room |= {"rooms": [0, 1, 2], "frames": [76608, 2402, 990], "recall_linear": [1, 0.11, None]}
+    box = {"task": "MiniWorld-WallGap-v0", "views": 200, "change": 17.5, "pose_change": 7.35}
+    box["ratio"] = 2.381
     for name, summary in {
         "starmaze_hsfa": _summary("starmaze", "hsfa", 31.0, 0.35),
         "starmaze_pca": _summary("starmaze", "pca", 38.0, -0.01),
-        "wallgap_hsfa": _summary("wallgap", "hsfa", 25.2, 0.387, room=room),
+        "wallgap_hsfa": _summary("wallgap", "hsfa", 25.2, 0.387, room=room, box=box),
         "wallgap_a_tuned": _summary("wallgap", "hsfa", 1.0, 1.0, finetuned="100 steps", frames=200),
         "wallgap_b_fewer": _summary("wallgap", "hsfa", 2.0, 1.0, frames=50),
         "wallgap_naturecnn": _summary("wallgap", "naturecnn", 76.0, 0.0, agent_steps=100),
@@ -581,13 +585,14 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     lines = text.splitlines()
     header = lines.index(
         "| task | layout | hSFA heading error (deg) | PCA heading error (deg) | hSFA position "
-        "R² | PCA position R² | hSFA room read-out | PCA room read-out | test frames by room |"
+        "R² | PCA position R² | hSFA room read-out | PCA room read-out | hSFA box in view "
+        "| PCA box in view | test frames by room |"
     )
     assert lines[header + 2 : header + 6] == [  # an agent's or a fine-tuned model's: not shown
-        "| StarMazeArm | StarMaze | 31.0 | 38.0 | 0.350 | -0.010 | – | – | – |",
-        "| WallGap | WallGap | 25.2 | – | 0.387 | – | 0.61 (0.33): 1.00 / 0.11 / – | – "
-        "| 76,608 / 2,402 / 990 |",
-        "| FourColoredRooms | FourColoredRooms | – | – | – | – | – | – | – |",
+        "| StarMazeArm | StarMaze | 31.0 | 38.0 | 0.350 | -0.010 | – | – | – | – | – |",
+        "| WallGap | WallGap | 25.2 | – | 0.387 | – | 0.61 (0.33): 1.00 / 0.11 / – | – | 2.38 "
+        "| – | 76,608 / 2,402 / 990 |",
+        "| FourColoredRooms | FourColoredRooms | – | – | – | – | – | – | – | – | – |",
         "",
     ]
     assert "[analysis.md](analysis.md#what-the-features-encode-on-each-layout)" in text

@@ -11,6 +11,8 @@ fitted on the first part of a time-ordered test set and evaluated on the rest, s
     position.r2_linear, position.r2_knn, position.mean_error_knn
     room = decode_room(features, rooms)                  # rooms (T,): the room of each frame
     room.balanced_accuracy_linear, room.chance
+    box = box_sensitivity(with_box, without)             # features of envs.box_views' pairs
+    box.ratio
     varies, deltas, whitened = feature_slowness(features, episode_starts)   # how slow they are
 """
 
@@ -30,12 +32,14 @@ from torch import Tensor
 from torch_sfa import delta_values, whitened_slowness
 
 __all__ = [
+    "BoxSensitivity",
     "FIT_FRACTION",
     "KNN_NEIGHBORS",
     "HeadingReconstruction",
     "PositionDecoding",
     "RoomDecoding",
     "angular_error_deg",
+    "box_sensitivity",
     "decode_position",
     "decode_room",
     "feature_slowness",
@@ -351,6 +355,43 @@ def decode_room(
 def _balanced(true: np.ndarray, predicted: np.ndarray) -> float:
     """Mean recall over the rooms of ``true`` (a predicted room absent from it scores 0)."""
     return float(np.mean([(predicted[true == r] == r).mean() for r in np.unique(true)]))
+
+
+@dataclass(frozen=True)
+class BoxSensitivity:
+    """How far the red box in view moves the features, against moving to another view.
+
+    Attributes:
+        change: mean distance between the features of a view with the box and of the same
+            pose without it.
+        pose_change: mean distance between the features of two different views without it.
+        ratio: ``change / pose_change``: above 1, the box moves the features further than
+            going elsewhere does.
+        views: the pairs measured.
+    """
+
+    change: float
+    pose_change: float
+    ratio: float
+    views: int
+
+
+def box_sensitivity(with_box: np.ndarray, without: np.ndarray, seed: int = 0) -> BoxSensitivity:
+    """Euclidean distances of (N, F) features of N views with the box from the same N poses
+    without it, beside those between the box-free views in a random cyclic order (each with
+    another: ``seed`` shuffles them)."""
+    with_box, without = _check(with_box, without, "the features without the box")
+    if with_box.shape != without.shape or len(with_box) < 2:
+        raise ValueError(
+            f"need two (N, F) feature arrays of the same shape with N >= 2, got "
+            f"{with_box.shape} and {without.shape}"
+        )
+    order = np.random.default_rng(seed).permutation(len(without))
+    change = float(np.linalg.norm(with_box - without, axis=1).mean())
+    shuffled = without[order]
+    pose_change = float(np.linalg.norm(shuffled - np.roll(shuffled, 1, axis=0), axis=1).mean())
+    ratio = change / pose_change if pose_change > 0 else float("inf")
+    return BoxSensitivity(change, pose_change, ratio, len(with_box))
 
 
 def feature_slowness(

@@ -35,6 +35,7 @@ from torch_sfa.io import atomic_path
 __all__ = [
     "AnalysisSummary",
     "AtLimit",
+    "BoxReadout",
     "Evaluation",
     "FinetuneComparison",
     "HeadingReadout",
@@ -269,6 +270,19 @@ class RoomReadout:
 
 
 @dataclass(frozen=True, kw_only=True)
+class BoxReadout:
+    """summary.json's "box": how far the red box in view moves the features
+    (``experiments.analysis.decoding.box_sensitivity`` on ``envs.box_views`` of ``task``)."""
+
+    task: str
+    views: int
+    change: float
+    pose_change: float
+    ratio: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
 class LayerReadout:
     """One row of summary.json's "heading_by_layer" (``--per-layer``)."""
 
@@ -301,6 +315,8 @@ class AnalysisSummary:
     position: PositionReadout
     #: the room read-out (None: no layout known, or a summary of before it was made)
     room: RoomReadout | None = None
+    #: the box's effect on the features (None: not measured)
+    box: BoxReadout | None = None
     #: features constant on the test set (None: none, or not counted)
     constant_features: int | None = None
     #: trace(C^-1 C_dot) / F of the whitened features (None: not computed)
@@ -316,7 +332,7 @@ class AnalysisSummary:
     extra: dict[str, Any] = field(default_factory=dict)
 
     #: what experiments.analyze writes as null when it has none (other None fields: absent)
-    WRITTEN_NULL: ClassVar[tuple[str, ...]] = ("env", "layout", "room", "whitened_slowness")
+    WRITTEN_NULL: ClassVar[tuple[str, ...]] = ("env", "layout", "room", "box", "whitened_slowness")
 
     @classmethod
     def from_dict(cls, data: Any, where: str = "summary") -> AnalysisSummary:
@@ -324,6 +340,7 @@ class AnalysisSummary:
             "heading": _record(HeadingReadout),
             "position": _record(PositionReadout),
             "room": _record(RoomReadout),
+            "box": _record(BoxReadout),
             "heading_by_layer": _list_of(LayerReadout),
         }
         return _from_dict(cls, data, where, nested)

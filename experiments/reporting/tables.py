@@ -478,12 +478,14 @@ def readouts_lines(runs: Sequence[Run], analyses: Sequence[Analysis], out: Path)
             + ["–" if f is None else f"{f.heading.mean_error_deg:.1f}" for f in found]
             + ["–" if f is None else f"{f.position.r2_linear:.3f}" for f in found]
             + [_room_cell(f) for f in found]
+            + ["–" if f is None or f.box is None else f"{f.box.ratio:.2f}" for f in found]
             + ["–" if rooms is None else " / ".join(f"{n:,}" for n in rooms.frames)]
         )
     header = ["task", "layout"]
     header += [f"{extractor_title(e)} heading error (deg)" for e in shown]
     header += [f"{extractor_title(e)} position R²" for e in shown]
     header += [f"{extractor_title(e)} room read-out" for e in shown]
+    header += [f"{extractor_title(e)} box in view" for e in shown]
     header += ["test frames by room"]
     link = Path(os.path.relpath(ANALYSIS_DOC.resolve(), out.resolve().parent)).as_posix()
     return [
@@ -494,7 +496,10 @@ def readouts_lines(runs: Sequence[Run], analyses: Sequence[Analysis], out: Path)
         "read-out's balanced accuracy (a logistic regression's mean share of each room's "
         "frames named right, with chance, 1 / rooms, in brackets), then that share room by "
         "room, in the order of `env.rooms` (on WallGap the half the agent starts in, the "
-        "other, the gap; rooms seldom visited left out). A task that hSFA loses although "
+        "other, the gap; rooms seldom visited left out). Box in view: how far the task's "
+        "red box, which no fitted model saw in its data, moves the features when it comes "
+        "into view, in units of the move to another view (means over views of the box, "
+        "each beside the same pose without it). A task that hSFA loses although "
         "its features encode as much as the other's is lost for another reason than the "
         "representation. "
         f"Feature maps and the method: [analysis.md]({link}#{ANALYSIS_ANCHOR}).",
@@ -652,6 +657,7 @@ _READOUT_HEADER = [
     "error, kNN",
     "error, guessing the mean",
     "room, logistic / kNN (chance)",
+    "box in view",
     "whitened slowness",
 ]
 
@@ -662,7 +668,9 @@ _READOUTS_INTRO = (
     "(how much heading information a linear read-out leaves unused). Position: R² and mean "
     "error in world units of a linear map and of kNN, beside guessing the mean position. "
     "Room: the balanced accuracy of a logistic regression and of kNN naming the layout's "
-    "room of each frame, beside chance (1 / rooms). "
+    "room of each frame, beside chance (1 / rooms). Box in view: the distance the "
+    "features move when the layout's first task's red box comes into view, over the "
+    "distance to another view's. "
     "Whitened slowness: the mean delta value of the features once whitened together on "
     "the test set, trace(C^-1 C_dot) / F (lower is slower; independent of scale and "
     "mixing), over the features that are not constant on it."
@@ -771,6 +779,7 @@ def _readout_cells(s: AnalysisSummary) -> list[str]:
         if s.room is None
         else f"{s.room.balanced_accuracy_linear:.2f} / {s.room.balanced_accuracy_knn:.2f} "
         f"({s.room.chance:.2f})",
+        "–" if s.box is None else f"{s.box.ratio:.2f}",
         f"{s.whitened_slowness:.4f}" if s.whitened_slowness is not None else "–",
     ]
 
