@@ -10,16 +10,19 @@ it through them::
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 #: distance from the box (world units) the views are taken at
-DISTANCE = (1.5, 4.0)
+DISTANCE = (2.0, 4.0)  # nearer, the 0.8-high box leaves the bottom of the 60-degree view
 #: largest angle (radians) between the view's direction and the box's
 OFF_CENTRE = 0.35
 #: poses tried per episode before the next one
 TRIES = 50
+#: episodes tried per view asked for before giving up
+EPISODES_PER_VIEW = 20
 
 
 def box_views(env_id: str, views: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -34,6 +37,8 @@ def box_views(env_id: str, views: int, seed: int = 0) -> tuple[np.ndarray, np.nd
 
     Raises:
         ValueError: ``views`` < 1, or ``env_id`` places no box (a target-free layout).
+        RuntimeError: no free pose near the box in :data:`EPISODES_PER_VIEW` x ``views``
+            episodes.
     """
     if views < 1:
         raise ValueError(f"views must be at least 1, got {views}")
@@ -43,6 +48,11 @@ def box_views(env_id: str, views: int, seed: int = 0) -> tuple[np.ndarray, np.nd
         with_box, without = [], []
         episode = seed
         while len(with_box) < views:
+            if episode - seed >= EPISODES_PER_VIEW * views:
+                raise RuntimeError(
+                    f"{env_id}: found {len(with_box)} of {views} free poses near the box in "
+                    f"{episode - seed} episodes; its box may lie where the agent cannot stand"
+                )
             env.reset(seed=episode)
             episode += 1
             if world.box is None:
@@ -60,7 +70,7 @@ def box_views(env_id: str, views: int, seed: int = 0) -> tuple[np.ndarray, np.nd
         env.close()
 
 
-def _face_the_box(world, rng: np.random.Generator) -> bool:
+def _face_the_box(world: Any, rng: np.random.Generator) -> bool:
     """Put the agent in view of ``world.box``; False if :data:`TRIES` poses were all blocked."""
     box = world.box
     room = _room_of(world, box.pos)
@@ -77,5 +87,6 @@ def _face_the_box(world, rng: np.random.Generator) -> bool:
     return False
 
 
-def _room_of(world, pos: np.ndarray):
+def _room_of(world: Any, pos: np.ndarray) -> Any:
+    """The Miniworld room whose floor holds ``pos`` (None: none)."""
     return next((r for r in world.rooms if r.point_inside(pos)), None)

@@ -18,7 +18,10 @@ against reconstructed heading), ``delta_values.png``, ``features.npz`` (the feat
 positions and headings) and ``summary.json``. Heading and position are read out by regressions
 fitted on the first half of the test set and scored on the second
 (:mod:`experiments.analysis.decoding`), and so is the room of each frame (the layout's rooms:
-a StarMaze arm or the hub, a WallGap half, a coloured room), by its balanced accuracy.
+a StarMaze arm or the hub, a WallGap half, a coloured room), by its balanced accuracy. For
+hSFA and PCA, ``--box-views`` views of the task's red box, which the models never saw, are
+rendered with and without it: how far the box moves the features, beside how far apart two
+test frames' features lie.
 For an hSFA, ``--per-layer`` also reads heading from every layer's output (``heading_by_layer``
 in the summary), which shows where in the hierarchy heading information is lost.
 """
@@ -72,6 +75,13 @@ __all__ = ["analyze", "heading_by_layer", "main"]
 
 N_MAPPED = 6  # features drawn over the top view
 BOX_VIEWS = 200  # --box-views' default
+#: the figures :func:`analyze` draws, by kind
+FIGURES = {
+    "feature_maps": "feature_maps.png",
+    "heading_maps": "heading_maps.png",
+    "heading": "heading.png",
+    "delta_values": "delta_values.png",
+}
 
 
 @torch.no_grad()
@@ -150,7 +160,6 @@ def analyze(
     n_features = features.shape[1]
     heading = reconstruct_heading(features, test_set.headings, fit_fraction)
     heading_knn = reconstruct_heading(features, test_set.headings, fit_fraction, knn_neighbors)
-    position = decode_position(features, test_set.positions, fit_fraction, knn_neighbors)
     r2_heading = heading_feature_r2(features, test_set.headings)
     if heading_feature is None:
         heading_feature = int(np.argmax(r2_heading)) + 1
@@ -169,16 +178,9 @@ def analyze(
             "knn_mean_error_deg": heading_knn.mean_error_deg,
             "knn_median_error_deg": heading_knn.median_error_deg,
         },
-        "position": {
-            "r2_linear": position.r2_linear,
-            "r2_knn": position.r2_knn,
-            "mean_error_linear": position.mean_error_linear,
-            "mean_error_knn": position.mean_error_knn,
-            "mean_error_constant": position.mean_error_constant,
-            "knn_neighbors": position.k,
-        },
+        "position": _position_readout(features, test_set.positions, fit_fraction, knn_neighbors),
         "room": room,
-        "box": None if box_views is None else _box_readout(*box_views),
+        "box": None if box_views is None else _box_readout(*box_views, features),
         "heading_feature": {
             "feature": heading_feature,
             "r2": float(r2_heading[heading_feature - 1]),
@@ -187,12 +189,22 @@ def analyze(
         "constant_features": int(n_features - varies.sum()),
         "delta_values": [round(float(v), 6) for v in deltas],
         "whitened_slowness": None if whitened is None else round(whitened, 6),
-        "figures": {
-            "feature_maps": "feature_maps.png",
-            "heading_maps": "heading_maps.png",
-            "heading": "heading.png",
-            "delta_values": "delta_values.png",
-        },
+        "figures": dict(FIGURES),
+    }
+
+
+def _position_readout(
+    features: np.ndarray, positions: np.ndarray, fit_fraction: float, k: int
+) -> dict[str, Any]:
+    """summary.json's "position"."""
+    position = decode_position(features, positions, fit_fraction, k)
+    return {
+        "r2_linear": position.r2_linear,
+        "r2_knn": position.r2_knn,
+        "mean_error_linear": position.mean_error_linear,
+        "mean_error_knn": position.mean_error_knn,
+        "mean_error_constant": position.mean_error_constant,
+        "knn_neighbors": position.k,
     }
 
 
@@ -216,15 +228,17 @@ def _room_readout(
     }
 
 
-def _box_readout(task: str, with_box: np.ndarray, without: np.ndarray) -> dict[str, Any]:
-    """summary.json's "box"."""
-    box = box_sensitivity(with_box, without)
+def _box_readout(
+    task: str, with_box: np.ndarray, without: np.ndarray, test_features: np.ndarray
+) -> dict[str, Any]:
+    """summary.json's "box" (its ratio None where the test features are all equal)."""
+    box = box_sensitivity(with_box, without, test_features)
     return {
         "task": task,
         "views": box.views,
         "change": box.change,
-        "pose_change": box.pose_change,
-        "ratio": box.ratio,
+        "test_distance": box.test_distance,
+        "ratio": None if np.isnan(box.ratio) else box.ratio,
     }
 
 
@@ -241,7 +255,7 @@ def _plot(
     """The four figures of :func:`analyze` in ``out``."""
     n_features = features.shape[1]
     figures.plot_feature_maps(
-        out / "feature_maps.png",
+        out / FIGURES["feature_maps"],
         test_set.positions,
         features,
         top_view,
@@ -249,7 +263,7 @@ def _plot(
         N_MAPPED,
     )
     figures.plot_heading_maps(
-        out / "heading_maps.png",
+        out / FIGURES["heading_maps"],
         test_set.positions,
         test_set.headings,
         features[:, heading_feature - 1],
@@ -257,13 +271,13 @@ def _plot(
         f"{name}: feature {heading_feature} by heading sector (green arrow: sector centre)",
     )
     figures.plot_heading_scatter(
-        out / "heading.png",
+        out / FIGURES["heading"],
         heading.true,
         heading.predicted,
         f"{name}: heading from {n_features} features\nmean error "
         f"{heading.mean_error_deg:.1f}\u00b0, median {heading.median_error_deg:.1f}\u00b0",
     )
-    figures.plot_delta_values(out / "delta_values.png", deltas.numpy(), f"{name}: slowness")
+    figures.plot_delta_values(out / FIGURES["delta_values"], deltas.numpy(), f"{name}: slowness")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -302,6 +316,21 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="1-based feature to split by heading (default: the one heading explains best)",
     )
+    _add_readout_options(parser)
+    parser.add_argument(
+        "--batch-size", type=positive_int, default=512, help="frames per forward pass"
+    )
+    parser.add_argument(
+        "--device", type=torch_device, default="cpu", help="torch device for the features"
+    )
+    parser.add_argument(
+        "--threads", type=non_negative_int, default=0, help="torch CPU threads (0: default)"
+    )
+    return parser
+
+
+def _add_readout_options(parser: argparse.ArgumentParser) -> None:
+    """The options of the read-outs beyond the paper's: kNN, per layer, the box."""
     parser.add_argument(
         "--knn-neighbors", type=positive_int, default=KNN_NEIGHBORS, help="k of the kNN decoder"
     )
@@ -315,19 +344,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--box-views",
         type=non_negative_int,
         default=BOX_VIEWS,
-        help="views of the layout's first task's red box, each also rendered without it, to "
-        "measure how far the box moves the features (0: none)",
+        help="hsfa/pca: views of the red box of the layout's first task in "
+        "experiments.registry.TASKS (StarMazeArm, WallGap, FourColoredRooms), each rendered "
+        f"again without the box, to measure how far it moves the features (default {BOX_VIEWS}; "
+        "0: none)",
     )
-    parser.add_argument(
-        "--batch-size", type=positive_int, default=512, help="frames per forward pass"
-    )
-    parser.add_argument(
-        "--device", type=torch_device, default="cpu", help="torch device for the features"
-    )
-    parser.add_argument(
-        "--threads", type=non_negative_int, default=0, help="torch CPU threads (0: default)"
-    )
-    return parser
 
 
 def _resolve_env(args: argparse.Namespace, data_env: str | None, run_env: str | None) -> str | None:
@@ -368,12 +389,13 @@ def _rooms(env_id: str | None, positions: np.ndarray) -> np.ndarray | None:
 
 
 def _box_features(
-    extract: Extract, layout: Layout | None, args: argparse.Namespace
+    extract: Extract, network: str, layout: Layout | None, args: argparse.Namespace
 ) -> tuple[str, np.ndarray, np.ndarray] | None:
     """``(task, with_box, without)``: the features of ``--box-views`` views of the box in the
-    layout's first task, and of the same poses without it (None: no layout, or no views)."""
+    layout's first task, and of the same poses without it (None: no layout, no views, or a
+    CNN, whose features the read-outs see reduced by a PCA of the test set's)."""
     task = next((t for t in TASKS.values() if layout is not None and t.layout == layout), None)
-    if task is None or args.box_views == 0:
+    if task is None or args.box_views == 0 or network not in FITTED:
         return None
     try:
         views = envs.box_views(task.env_id, args.box_views)
@@ -409,13 +431,14 @@ def print_summary(summary: dict[str, Any]) -> None:
         f"(heading explains {summary['heading_feature']['r2']:.0%} of its variance)"
     )
     if (b := summary.get("box")) is not None:
+        ratio = "–" if b["ratio"] is None else f"{b['ratio']:.2f}"
         print(
             f"  box in view        moves the features {b['change']:.3f} (mean, {b['views']} "
-            f"views of {b['task']}), another view {b['pose_change']:.3f}: "
-            f"{b['ratio']:.2f} times as far"
+            f"views of {b['task']}); two test frames lie {b['test_distance']:.3f} apart: "
+            f"{ratio} times as far"
         )
     if (r := summary.get("room")) is not None:
-        frames = ", ".join(f"{n:,}" for n in r["frames"])
+        frames = " / ".join(f"{n:,}" for n in r["frames"])
         print(
             f"  room, balanced     logistic {r['balanced_accuracy_linear']:.3f}, "
             f"{r['knn_neighbors']}-NN {r['balanced_accuracy_knn']:.3f} (chance {r['chance']:.3f}; "
@@ -478,7 +501,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             heading_feature=args.heading_feature,
             knn_neighbors=args.knn_neighbors,
             rooms=_rooms(env_id, test_set.positions),
-            box_views=_box_features(extract, layout, args),
+            box_views=_box_features(extract, network, layout, args),
         )
         seconds = {"features": round(computed, 1), "total": round(time.perf_counter() - began, 1)}
         summary = {

@@ -140,23 +140,29 @@ def test_room_read_out_leaves_out_rooms_seldom_visited_and_needs_two():
     _, positions = _walk(4000)
     rooms = _halves(positions)
     rooms[:3] = 7  # a passage with 3 fitting frames, fewer than the 10 neighbours
-    assert 7 not in decode_room(positions, rooms).rooms
-    with pytest.raises(ValueError, match="at least two rooms"):
+    rooms[100:150] = 8  # a room with fitting frames only
+    rooms[-50:] = 9  # one with evaluation frames only
+    room = decode_room(positions, rooms)
+    assert room.rooms.tolist() == [0, 1] and room.chance == 0.5
+    assert len(room.recall_linear) == 2 and room.frames.sum() == np.isin(rooms, [0, 1]).sum()
+    with pytest.raises(ValueError, match=r"fitting part has room 0: 2,000, its evaluation"):
         decode_room(positions, np.zeros(4000, dtype=np.int64))
     with pytest.raises(ValueError, match="rows but features have"):
         decode_room(positions, rooms[:-1])
 
 
-def test_box_sensitivity_measures_the_box_against_another_view():
+def test_box_sensitivity_measures_the_box_against_the_test_sets_spread():
     rng = np.random.default_rng(16)
-    without = rng.normal(size=(50, 8))  # views 4 apart on average (sqrt(2 * 8))
-    blind = box_sensitivity(without.copy(), without)
+    test = rng.normal(size=(500, 8))  # two frames lie 4 apart on average (sqrt(2 * 8))
+    without = test[:50]
+    blind = box_sensitivity(without.copy(), without, test)
     assert blind.change == 0 and blind.ratio == 0 and blind.views == 50
-    assert blind.pose_change == pytest.approx(4.0, rel=0.2)
-    dazzled = box_sensitivity(without + 12.0 / np.sqrt(8), without)  # moved 12 by the box
-    assert dazzled.change == pytest.approx(12.0) and dazzled.ratio == pytest.approx(3.0, rel=0.2)
-    with pytest.raises(ValueError, match="same shape"):
-        box_sensitivity(without[:, :4], without)
+    assert blind.test_distance == pytest.approx(4.0, rel=0.1)
+    dazzled = box_sensitivity(without + 12.0 / np.sqrt(8), without, test)  # moved 12 by the box
+    assert dazzled.change == pytest.approx(12.0) and dazzled.ratio == pytest.approx(3.0, rel=0.1)
+    assert np.isnan(box_sensitivity(without, without, np.ones((5, 8))).ratio)  # no spread
+    with pytest.raises(ValueError, match="test features"):
+        box_sensitivity(without, without, test[:, :4])
 
 
 def test_knn_reads_a_place_code_that_a_linear_map_cannot():

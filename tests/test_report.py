@@ -282,7 +282,7 @@ def test_representations_section_from_analysis_summaries(runs: Path, tmp_path: P
             room = {"balanced_accuracy_linear": 0.7, "balanced_accuracy_knn": 0.95}
             summary["room"] = room | {"chance": 1 / 6, "rooms": [*range(6)], "frames": [10] * 6}
             box = {"task": "MiniWorld-StarMazeArm-v0", "views": 200, "change": 4.5}
-            summary["box"] = box | {"pose_change": 10.0, "ratio": 0.45}
+            summary["box"] = box | {"test_distance": 10.0, "ratio": 0.45}
         if extractor == "hsfa":  # analysed with --per-layer, fine-tuned
             summary["whitened_slowness"] = 0.25
             summary["finetuned"] = "fine-tuned 100 steps"
@@ -555,8 +555,8 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     monkeypatch.chdir(tmp_path)  # the project's root: docs/analysis.md beside docs/results.md
     analyses = tmp_path / "reports"
     room = {"balanced_accuracy_linear": 0.614, "balanced_accuracy_knn": 0.9, "chance": 1 / 3}
-    room |= {"rooms": [0, 1, 2], "frames": [76608, 2402, 990], "recall_linear": [1, 0.11, None]}
-    box = {"task": "MiniWorld-WallGap-v0", "views": 200, "change": 17.5, "pose_change": 7.35}
+    room |= {"rooms": [0, 2], "frames": [76608, 990], "recall_linear": [1, 0.11]}
+    box = {"task": "MiniWorld-WallGap-v0", "views": 200, "change": 17.5, "test_distance": 7.35}
     box["ratio"] = 2.381
     for name, summary in {
         "starmaze_hsfa": _summary("starmaze", "hsfa", 31.0, 0.35),
@@ -590,8 +590,8 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     )
     assert lines[header + 2 : header + 6] == [  # an agent's or a fine-tuned model's: not shown
         "| StarMazeArm | StarMaze | 31.0 | 38.0 | 0.350 | -0.010 | – | – | – | – | – |",
-        "| WallGap | WallGap | 25.2 | – | 0.387 | – | 0.61 (0.33): 1.00 / 0.11 / – | – | 2.38 "
-        "| – | 76,608 / 2,402 / 990 |",
+        "| WallGap | WallGap | 25.2 | – | 0.387 | – | 0.61 (0.33): 1.00 / 0.11 | – | 2.38 "
+        "| – | 0: 76,608 / 2: 990 |",
         "| FourColoredRooms | FourColoredRooms | – | – | – | – | – | – | – | – | – |",
         "",
     ]

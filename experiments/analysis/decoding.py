@@ -11,7 +11,7 @@ fitted on the first part of a time-ordered test set and evaluated on the rest, s
     position.r2_linear, position.r2_knn, position.mean_error_knn
     room = decode_room(features, rooms)                  # rooms (T,): the room of each frame
     room.balanced_accuracy_linear, room.chance
-    box = box_sensitivity(with_box, without)             # features of envs.box_views' pairs
+    box = box_sensitivity(with_box, without, features)   # envs.box_views' pairs, test set
     box.ratio
     varies, deltas, whitened = feature_slowness(features, episode_starts)   # how slow they are
 """
@@ -277,7 +277,7 @@ class RoomDecoding:
             k-nearest neighbours (1 is perfect; ``chance`` for features that say nothing).
         chance: 1 / the number of rooms scored.
         recall_linear: (R,) the share of each room's evaluation frames the logistic
-            regression names right (NaN for a room without evaluation frames).
+            regression names right.
         rooms: (R,) the rooms scored, in increasing order.
         frames: (R,) frames of each, fitting and evaluation parts together.
         k: neighbours of the kNN classifier.
@@ -305,8 +305,8 @@ def decode_room(
     Balanced accuracy, because a random walk spends unequal time in the rooms (on WallGap
     nearly all of it on the side it starts on), so that plain accuracy would reward always
     naming the most visited room. Frames outside every room (-1) and rooms with fewer than
-    ``k`` fitting frames (such as the short passages Miniworld adds between rooms) are left
-    out of both parts.
+    ``k`` fitting frames (such as the short passages Miniworld adds between rooms) or no
+    evaluation frames are left out of both parts.
 
     Args:
         features: (T, F) features of a time-ordered test set.
@@ -321,14 +321,15 @@ def decode_room(
     cut = split_index(len(features), fit_fraction)
     _check_fit_rows(cut, features.shape[1], k)
     named, counts = np.unique(rooms[:cut][rooms[:cut] >= 0], return_counts=True)
-    scored = named[counts >= k].astype(np.int64)
+    scored = np.intersect1d(named[counts >= k], rooms[cut:]).astype(np.int64)
     kept = np.isin(rooms, scored)
     fit, held = kept[:cut], kept[cut:]
-    if len(scored) < 2 or len(np.unique(rooms[cut:][held])) < 2:
+    if len(scored) < 2:
+        fitting, evaluated = _frames_by_room(rooms[:cut]), _frames_by_room(rooms[cut:])
         raise ValueError(
-            f"rooms {sorted(set(rooms.astype(int).tolist()))} leave fewer than two rooms with "
-            f"{k} fitting frames and evaluation frames: a room read-out needs a test set that "
-            "visits at least two rooms in both parts"
+            f"a room read-out needs two rooms with {k} fitting frames and evaluation frames; "
+            f"the test set's fitting part has {fitting}, its evaluation part {evaluated}: "
+            "collect a longer test set that visits more rooms"
         )
     fit_x, fit_y = features[:cut][fit], rooms[:cut][fit].astype(np.int64)
     eval_x, eval_y = features[cut:][held], rooms[cut:][held].astype(np.int64)
@@ -338,13 +339,8 @@ def decode_room(
     return RoomDecoding(
         balanced_accuracy_linear=_balanced(eval_y, named_linear),
         balanced_accuracy_knn=_balanced(eval_y, knn.fit(fit_x, fit_y).predict(eval_x)),
-        chance=1.0 / len(np.unique(eval_y)),
-        recall_linear=np.array(
-            [
-                (named_linear[eval_y == r] == r).mean() if (eval_y == r).any() else np.nan
-                for r in scored
-            ]  # fmt: skip
-        ),
+        chance=1.0 / len(scored),
+        recall_linear=np.array([(named_linear[eval_y == r] == r).mean() for r in scored]),
         rooms=scored,
         frames=np.array([int((rooms == r).sum()) for r in scored]),
         k=k,
@@ -357,41 +353,60 @@ def _balanced(true: np.ndarray, predicted: np.ndarray) -> float:
     return float(np.mean([(predicted[true == r] == r).mean() for r in np.unique(true)]))
 
 
+def _frames_by_room(rooms: np.ndarray) -> str:
+    """ "room 0: 512, room 1: 3, off the floor: 2" for (T,) rooms (-1: on no room's floor)."""
+    named, counts = np.unique(rooms.astype(np.int64), return_counts=True)
+    described = [
+        f"{'off the floor' if r < 0 else f'room {r}'}: {n:,}"
+        for r, n in zip(named, counts, strict=True)
+    ]
+    return ", ".join(described) or "no frames"
+
+
 @dataclass(frozen=True)
 class BoxSensitivity:
-    """How far the red box in view moves the features, against moving to another view.
+    """How far the red box in view moves the features, against the layout's spread of them.
 
     Attributes:
         change: mean distance between the features of a view with the box and of the same
             pose without it.
-        pose_change: mean distance between the features of two different views without it.
-        ratio: ``change / pose_change``: above 1, the box moves the features further than
-            going elsewhere does.
+        test_distance: mean distance between the features of two frames of the layout's test
+            set drawn at random: how far apart its places and headings lie.
+        ratio: ``change / test_distance`` (NaN when the test set's features are all equal):
+            near 1 or above, the box moves the features as far as going elsewhere does.
         views: the pairs measured.
     """
 
     change: float
-    pose_change: float
+    test_distance: float
     ratio: float
     views: int
 
 
-def box_sensitivity(with_box: np.ndarray, without: np.ndarray, seed: int = 0) -> BoxSensitivity:
-    """Euclidean distances of (N, F) features of N views with the box from the same N poses
-    without it, beside those between the box-free views in a random cyclic order (each with
-    another: ``seed`` shuffles them)."""
+def box_sensitivity(
+    with_box: np.ndarray,
+    without: np.ndarray,
+    test_features: np.ndarray,
+    pairs: int = 10_000,
+    seed: int = 0,
+) -> BoxSensitivity:
+    """Euclidean distances of (N, F) features of N views with the box from those of the same
+    N poses without it, beside those of ``pairs`` random pairs of (T, F) test-set features
+    (drawn with ``seed``)."""
     with_box, without = _check(with_box, without, "the features without the box")
-    if with_box.shape != without.shape or len(with_box) < 2:
+    test_features = np.asarray(test_features, dtype=np.float64)
+    if with_box.shape != without.shape or test_features.shape[1:] != with_box.shape[1:]:
         raise ValueError(
-            f"need two (N, F) feature arrays of the same shape with N >= 2, got "
-            f"{with_box.shape} and {without.shape}"
+            f"need (N, F) features with and without the box and (T, F) test features, got "
+            f"{with_box.shape}, {without.shape} and {test_features.shape}"
         )
-    order = np.random.default_rng(seed).permutation(len(without))
+    if len(test_features) < 2:
+        raise ValueError(f"need at least 2 test frames, got {len(test_features)}")
+    a, b = np.random.default_rng(seed).integers(0, len(test_features), size=(2, pairs))
     change = float(np.linalg.norm(with_box - without, axis=1).mean())
-    shuffled = without[order]
-    pose_change = float(np.linalg.norm(shuffled - np.roll(shuffled, 1, axis=0), axis=1).mean())
-    ratio = change / pose_change if pose_change > 0 else float("inf")
-    return BoxSensitivity(change, pose_change, ratio, len(with_box))
+    spread = float(np.linalg.norm(test_features[a] - test_features[b], axis=1).mean())
+    ratio = change / spread if spread > 0 else float("nan")
+    return BoxSensitivity(change, spread, ratio, len(with_box))
 
 
 def feature_slowness(

@@ -277,8 +277,9 @@ class BoxReadout:
     task: str
     views: int
     change: float
-    pose_change: float
-    ratio: float
+    test_distance: float
+    #: change / test_distance (None: the test set's features are all equal)
+    ratio: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
 

@@ -34,6 +34,7 @@ from experiments.reporting.records import (
     Evaluation,
     FinetuneComparison,
     LayerReadout,
+    RoomReadout,
     StudyRecord,
 )
 from experiments.reporting.seed_statistics import improvement_table, iqm_text
@@ -478,8 +479,8 @@ def readouts_lines(runs: Sequence[Run], analyses: Sequence[Analysis], out: Path)
             + ["–" if f is None else f"{f.heading.mean_error_deg:.1f}" for f in found]
             + ["–" if f is None else f"{f.position.r2_linear:.3f}" for f in found]
             + [_room_cell(f) for f in found]
-            + ["–" if f is None or f.box is None else f"{f.box.ratio:.2f}" for f in found]
-            + ["–" if rooms is None else " / ".join(f"{n:,}" for n in rooms.frames)]
+            + [_box_cell(f) for f in found]
+            + ["–" if rooms is None else _frames_cell(rooms)]
         )
     header = ["task", "layout"]
     header += [f"{extractor_title(e)} heading error (deg)" for e in shown]
@@ -498,14 +499,27 @@ def readouts_lines(runs: Sequence[Run], analyses: Sequence[Analysis], out: Path)
         "room, in the order of `env.rooms` (on WallGap the half the agent starts in, the "
         "other, the gap; rooms seldom visited left out). Box in view: how far the task's "
         "red box, which no fitted model saw in its data, moves the features when it comes "
-        "into view, in units of the move to another view (means over views of the box, "
-        "each beside the same pose without it). A task that hSFA loses although "
+        "into view (the mean over views of the box, each beside the same pose without it), "
+        "in units of the mean distance between two test frames' features. A task that hSFA "
+        "loses although "
         "its features encode as much as the other's is lost for another reason than the "
         "representation. "
         f"Feature maps and the method: [analysis.md]({link}#{ANALYSIS_ANCHOR}).",
         "",
         *markdown_table(header, rows),
     ]
+
+
+def _frames_cell(room: RoomReadout) -> str:
+    """The test frames of each room scored, by its index in ``env.rooms``: "0: 76,608 / ..."."""
+    return " / ".join(f"{r}: {n:,}" for r, n in zip(room.rooms, room.frames, strict=True))
+
+
+def _box_cell(summary: AnalysisSummary | None) -> str:
+    """A summary's box-in-view ratio, "2.42", or a dash where it has none."""
+    if summary is None or summary.box is None or summary.box.ratio is None:
+        return "–"
+    return f"{summary.box.ratio:.2f}"
 
 
 def _room_cell(summary: AnalysisSummary | None) -> str:
@@ -669,8 +683,8 @@ _READOUTS_INTRO = (
     "error in world units of a linear map and of kNN, beside guessing the mean position. "
     "Room: the balanced accuracy of a logistic regression and of kNN naming the layout's "
     "room of each frame, beside chance (1 / rooms). Box in view: the distance the "
-    "features move when the layout's first task's red box comes into view, over the "
-    "distance to another view's. "
+    "features move when the layout's first task's red box comes into view, over the mean "
+    "distance between two test frames' features. "
     "Whitened slowness: the mean delta value of the features once whitened together on "
     "the test set, trace(C^-1 C_dot) / F (lower is slower; independent of scale and "
     "mixing), over the features that are not constant on it."
@@ -779,7 +793,7 @@ def _readout_cells(s: AnalysisSummary) -> list[str]:
         if s.room is None
         else f"{s.room.balanced_accuracy_linear:.2f} / {s.room.balanced_accuracy_knn:.2f} "
         f"({s.room.chance:.2f})",
-        "–" if s.box is None else f"{s.box.ratio:.2f}",
+        _box_cell(s),
         f"{s.whitened_slowness:.4f}" if s.whitened_slowness is not None else "–",
     ]
 
