@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from sklearn.linear_model import LinearRegression, LogisticRegression
-from sklearn.metrics import r2_score
+from sklearn.metrics import r2_score, recall_score
 from sklearn.neighbors import KNeighborsClassifier, KNeighborsRegressor
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
@@ -335,12 +335,14 @@ def decode_room(
     eval_x, eval_y = features[cut:][held], rooms[cut:][held].astype(np.int64)
     logistic = make_pipeline(StandardScaler(), LogisticRegression(max_iter=1000))
     knn = make_pipeline(StandardScaler(), KNeighborsClassifier(n_neighbors=k))
-    named_linear = logistic.fit(fit_x, fit_y).predict(eval_x)
+    recall_linear = _recall(eval_y, logistic.fit(fit_x, fit_y).predict(eval_x), scored)
     return RoomDecoding(
-        balanced_accuracy_linear=_balanced(eval_y, named_linear),
-        balanced_accuracy_knn=_balanced(eval_y, knn.fit(fit_x, fit_y).predict(eval_x)),
+        balanced_accuracy_linear=float(recall_linear.mean()),
+        balanced_accuracy_knn=float(
+            _recall(eval_y, knn.fit(fit_x, fit_y).predict(eval_x), scored).mean()
+        ),
         chance=1.0 / len(scored),
-        recall_linear=np.array([(named_linear[eval_y == r] == r).mean() for r in scored]),
+        recall_linear=recall_linear,
         rooms=scored,
         frames=np.array([int((rooms == r).sum()) for r in scored]),
         k=k,
@@ -348,9 +350,9 @@ def decode_room(
     )
 
 
-def _balanced(true: np.ndarray, predicted: np.ndarray) -> float:
-    """Mean recall over the rooms of ``true`` (a predicted room absent from it scores 0)."""
-    return float(np.mean([(predicted[true == r] == r).mean() for r in np.unique(true)]))
+def _recall(true: np.ndarray, predicted: np.ndarray, rooms: np.ndarray) -> np.ndarray:
+    """(R,) the share of each room's frames named right; its mean is the balanced accuracy."""
+    return recall_score(true, predicted, labels=rooms, average=None, zero_division=0.0)
 
 
 def _frames_by_room(rooms: np.ndarray) -> str:
