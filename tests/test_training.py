@@ -367,6 +367,37 @@ def test_cpu_model_names_the_processor_and_its_vector_extensions(tmp_path):
     assert cpu_model(info).startswith("Intel(R) Xeon(R), AVX-512, ")
 
 
+def test_run_json_records_each_machine_a_run_trained_on_and_the_report_names_them(
+    hsfa_file, tmp_path, monkeypatch
+):
+    from experiments.reporting.tables import machines_note
+    from experiments.runs import training
+    from experiments.runs.files import find_runs
+
+    args = ["--model", str(hsfa_file), "--precompute-features", "--paper-exact", "--no-progress",
+            "--run-dir", str(tmp_path / "StarMazeArm_hsfa_s0")]  # fmt: skip
+    run = train.main([*args, "--steps", "128"])
+    assert run.read_settings()["machines"] == [cpu_model()]
+    monkeypatch.setattr(training, "cpu_model", lambda: "Other CPU, no AVX-512, 2 CPUs")
+    train.main([*args, "--steps", "256", "--resume"])
+    train.main([*args, "--steps", "384", "--resume"])  # the same machine again: listed once
+    machines = [cpu_model(), "Other CPU, no AVX-512, 2 CPUs"]
+    assert run.read_settings()["machines"] == machines
+    # no episode ended in 384 steps: give both runs a kept curve for the report to read
+    shutil.rmtree(run.tensorboard)
+    bare = tmp_path / "WallGap_pca_s1"  # a run from before machines were recorded
+    bare.mkdir()
+    (bare / "run.json").write_text('{"env": "MiniWorld-WallGap-v0", "extractor": "pca", "seed": 1}')
+    for folder in (run.root, bare):
+        (folder / "curve.json").write_text('{"steps": [128], "values": [300.0]}')
+    runs, _ = find_runs(tmp_path)
+    assert [r.machines for r in runs] == [tuple(machines), ()]
+    assert machines_note(runs) == (
+        f" Trained on: {min(machines)} (1 run); {max(machines)} (1 run); not recorded (1 run)."
+    )
+    assert machines_note(runs[1:]) == ""  # none recorded: the docs' prose names the machine
+
+
 def test_a_signal_during_a_checkpoint_takes_effect_once_both_files_are_written(tmp_path):
     class Stop(Exception):
         pass

@@ -13,6 +13,7 @@ the functions here turn what it read into markdown lines or sections, and
 from __future__ import annotations
 
 import os
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -395,8 +396,25 @@ def training_note(runs: Sequence[Run]) -> str:
         f"Training time of {these}: {_hours(sum(known))} summed "
         "(each run's span of TensorBoard logs, resumed sessions added, the pauses between them "
         "left out; a run that shared its machine with others took longer than it would alone)"
-        f"{unknown}."
+        f"{unknown}.{machines_note(runs)}"
     )
+
+
+def machines_note(runs: Sequence[Run]) -> str:
+    """The CPUs the runs trained on, with how many runs each (" Trained on: AMD EPYC 7B13, no
+    AVX-512, 2 CPUs (2 runs); not recorded (10 runs)."); a run that moved counts under each;
+    "" where no run records its machine (runs from before run.json held it)."""
+    counts = Counter(machine for run in runs for machine in run.machines)
+    if not counts:
+        return ""
+    unrecorded = sum(not run.machines for run in runs)
+    parts = [f"{machine} ({_runs(n)})" for machine, n in sorted(counts.items())]
+    parts += [f"not recorded ({_runs(unrecorded)})"] * bool(unrecorded)
+    return f" Trained on: {'; '.join(parts)}."
+
+
+def _runs(n: int) -> str:
+    return f"{n} run{'s' * (n != 1)}"
 
 
 def _duration(seconds: float | None) -> str:

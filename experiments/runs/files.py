@@ -591,6 +591,9 @@ class Run:
             alignment" for an online hSFA, see :func:`variant_label`).
         train_seconds: the time its training took (:func:`training_seconds`), or None when
             neither its logs nor its curve.json hold it.
+        machines: the CPUs it trained on (run.json's ``machines``, as
+            ``experiments.cli.machine.cpu_model`` names them; a resumed run may add one),
+            empty when not recorded.
     """
 
     env: str
@@ -602,6 +605,7 @@ class Run:
     rollout: str = ""
     variant: str = ""
     train_seconds: float | None = None
+    machines: tuple[str, ...] = ()
 
     @property
     def n_envs(self) -> int:
@@ -752,8 +756,9 @@ def _rounded(seconds: float | None) -> float | None:
     return None if seconds is None else round(seconds, 1)
 
 
-def _identify(run_dir: Path) -> tuple[str, str, int, str, str] | None:
-    """(env, extractor, seed, rollout, variant) from run.json, or from the folder's name."""
+def _identify(run_dir: Path) -> tuple[str, str, int, str, str, tuple[str, ...]] | None:
+    """(env, extractor, seed, rollout, variant, machines) from run.json, or from the folder's
+    name."""
     files = RunFiles(run_dir)
     if files.settings.exists():
         saved = files.read_settings()
@@ -763,9 +768,11 @@ def _identify(run_dir: Path) -> tuple[str, str, int, str, str] | None:
                 "restore the file or remove the run"
             )
         env, extractor = short_name(saved["env"]), saved["extractor"]
-        return env, extractor, saved["seed"], rollout_label(saved), variant_label(saved)
+        machines = saved.get("machines")
+        machines = tuple(str(m) for m in machines) if isinstance(machines, list) else ()
+        return env, extractor, saved["seed"], rollout_label(saved), variant_label(saved), machines
     parsed = parse_run_name(run_dir.name)
-    return None if parsed is None else (*parsed, "", "")
+    return None if parsed is None else (*parsed, "", "", ())
 
 
 def _kept_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray, float | None]:
@@ -842,6 +849,8 @@ def find_runs(
         if len(steps) == 0:
             skipped.append(f"{run_dir}: no {tag} logged yet")
             continue
-        env, extractor, seed, rollout, variant = identity
-        runs.append(Run(env, extractor, seed, run_dir, steps, values, rollout, variant, seconds))
+        env, extractor, seed, rollout, variant, machines = identity
+        runs.append(
+            Run(env, extractor, seed, run_dir, steps, values, rollout, variant, seconds, machines)
+        )
     return runs, skipped

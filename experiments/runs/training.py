@@ -57,6 +57,7 @@ from agents import (
     seed_envs,
     signals_held,
 )
+from experiments.cli.machine import cpu_model
 from experiments.cli.options import torch_device
 from experiments.registry import LAYOUTS, TASKS, default_model_path, recipe
 from experiments.runs.files import (
@@ -383,6 +384,7 @@ def _settings(config: TrainConfig) -> dict[str, Any]:
         "optimizer": {"class": "Adam", **ADAM_KWARGS},
         "vec_env": config.vec_env,
         "workers": rollout.workers,
+        "machines": [cpu_model()],
     }
 
 
@@ -493,6 +495,10 @@ def _resume(config: TrainConfig, run: RunFiles, env: VecEnv) -> PPO:
             "another --run-dir"
         ) from None
     config.recipe.restore(env, run.root, model.num_timesteps)
+    settings = run.read_settings()
+    machines = settings.get("machines") if isinstance(settings.get("machines"), list) else []
+    if cpu_model() not in machines:  # its training time is then the sum over these
+        run.write_settings({**settings, "machines": [*machines, cpu_model()]})
     return model
 
 
