@@ -20,6 +20,9 @@ from experiments.runs.files import RunFiles, find_runs, variant_label
 from experiments.runs.vec_env import make_env
 
 ENV = "MiniWorld-StarMazeArm-v0"
+# the trained runs' task: its 250-step limit ends an episode in each of the 16 environments
+# within 4,096 steps, whatever the CPU (on StarMazeArm only a lucky walk reaches the box)
+TASK = "FourColoredRooms"
 
 
 def test_runs_share_no_environment_seed_and_resumed_sessions_draw_new_ones():
@@ -48,7 +51,8 @@ def test_each_environment_resets_with_its_own_seed_in_workers_too():
 
 def _run(hsfa_file, folder, seed=0, extra=()):
     return train.main(
-        ["--model", str(hsfa_file), "--precompute-features", "--steps", "4096", "--seed",
+        ["--env", TASKS[TASK].env_id, "--model", str(hsfa_file), "--precompute-features",
+         "--steps", "4096", "--seed",
          str(seed), "--no-progress", "--run-dir", str(folder), *extra]
     )  # fmt: skip
 
@@ -150,10 +154,11 @@ def test_diagnose_gives_the_verdict_curves_behaviour_and_saturation(trained, tmp
     )  # fmt: skip
     out = capsys.readouterr().out
     final = trained.read_curve()["values"][-1]
-    assert report["verdict"] == "too short" == TASKS["StarMazeArm"].verdict(final, 4096, 16)
+    assert report["verdict"] == TASKS[TASK].verdict(final, 4096, 16) != "too short"
     assert f"final training mean episode length {final:,.1f}: {report['verdict']}" in out
     assert "policy entropy" in out and "features at the clip bound" in out
-    assert "docs/reliability.md" not in out  # too short to tell: no advice on learning
+    # advice on learning for a run that did not learn
+    assert ("docs/reliability.md" in out) == (report["verdict"] != "learned")
     assert sum(report["agent"]["actions"].values()) == pytest.approx(1.0, abs=1e-3)
     assert 0 <= report["features"]["agent_frames"] <= 1 and "fit_data" in report["features"]
     assert plot.stat().st_size > 10_000
@@ -266,4 +271,5 @@ def test_the_runs_table_gives_each_runs_verdict_and_rewarded_episodes(trained):
     kept = trained.read_curve()["diagnostics"]["diagnostics/rewarded_episodes"]["values"]
     final = trained.read_curve()["values"][-1]
     row = next(line for line in report.runs_table(runs) if "| 0 | 4,096 |" in line)
-    assert f"| {final:.1f} | too short | – | {kept[-1]:,.0f} |" in row  # 4,096 steps
+    verdict = TASKS[TASK].verdict(final, 4096, 16)
+    assert f"| {final:.1f} | {verdict} | – | {kept[-1]:,.0f} |" in row
