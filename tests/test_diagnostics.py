@@ -171,6 +171,25 @@ def test_diagnose_gives_the_verdict_curves_behaviour_and_saturation(trained, tmp
     assert "afile is a file, not a folder" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("values", [[61.0], []])
+def test_diagnose_calls_a_run_too_short_to_tell_and_gives_no_advice(values, tmp_path, capsys):
+    # 4,096 steps in 16 environments: none reached StarMazeArm's 1,500-step limit, so the mean
+    # is of the episodes that happened to end early (or of none)
+    run = RunFiles(tmp_path / "run")
+    run.root.mkdir()
+    run.write_settings(
+        {"env": "MiniWorld-StarMazeArm-v0", "extractor": "hsfa", "seed": 0, "n_envs": 16}
+    )
+    run.curve.write_text(json.dumps({"trained_steps": 4096, "steps": [4096][: len(values)],
+                                     "values": values}))  # fmt: skip
+    report = diagnose.main([str(run.root), "--episodes", "0", "--no-plot"])
+    out = capsys.readouterr().out
+    assert report["verdict"] == "too short"
+    assert TASKS["StarMazeArm"].verdict(61.0, 4096, 1) == "learned"  # n_envs counts
+    assert ("no training episode ended in its 4,096 steps" in out) == (not values)
+    assert "docs/reliability.md" not in out  # too short to tell: no advice on learning
+
+
 @pytest.mark.parametrize(
     ("final", "verdict"), [(57.0, "LEARNED"), (400.0, "PARTLY"), (1500.0, "COLLAPSED")]
 )
@@ -272,4 +291,5 @@ def test_the_runs_table_gives_each_runs_verdict_and_rewarded_episodes(trained):
     final = trained.read_curve()["values"][-1]
     row = next(line for line in report.runs_table(runs) if "| 0 | 4,096 |" in line)
     verdict = TASKS[TASK].verdict(final, 4096, 16)
+    assert verdict in ("learned", "partly", "collapsed")  # 16 episodes' limits: long enough
     assert f"| {final:.1f} | {verdict} | – | {kept[-1]:,.0f} |" in row

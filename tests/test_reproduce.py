@@ -138,6 +138,9 @@ def test_a_stopped_training_is_estimated_by_the_steps_it_has_left(tmp_path, monk
     assert stopped.name == f"{fresh.name} (resumes at step 5,000)"
     assert fresh.seconds - stopped.seconds == pytest.approx(5_000 / study.RATES["ppo_hsfa"])
     assert not stopped.done
+    run.checkpoint.write_bytes(b"not a zip")  # unreadable: estimated as a new run
+    damaged = next(s for s in study.plan(scale) if s.key == key)
+    assert (damaged.name, damaged.seconds) == (fresh.name, fresh.seconds)
 
 
 def test_scales_match_the_paper_and_say_what_is_reduced(tmp_path, monkeypatch):

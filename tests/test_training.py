@@ -372,7 +372,7 @@ def test_run_json_records_each_machine_a_run_trained_on_and_the_report_names_the
 ):
     from experiments.reporting.tables import machines_note
     from experiments.runs import training
-    from experiments.runs.files import find_runs
+    from experiments.runs.files import find_runs, recorded_machines
 
     args = ["--model", str(hsfa_file), "--precompute-features", "--paper-exact", "--no-progress",
             "--run-dir", str(tmp_path / "StarMazeArm_hsfa_s0")]  # fmt: skip
@@ -382,6 +382,12 @@ def test_run_json_records_each_machine_a_run_trained_on_and_the_report_names_the
     train.main([*args, "--steps", "256", "--resume"])
     train.main([*args, "--steps", "384", "--resume"])  # the same machine again: listed once
     machines = [cpu_model(), "Other CPU, no AVX-512, 2 CPUs"]
+    assert run.read_settings()["machines"] == machines
+    # a hand-written entry is kept: one name as a string; what is not a name is left out
+    run.write_settings({**run.read_settings(), "machines": [None, cpu_model()]})
+    assert recorded_machines(run.read_settings()) == [cpu_model()]
+    run.write_settings({**run.read_settings(), "machines": cpu_model()})
+    train.main([*args, "--steps", "512", "--resume"])
     assert run.read_settings()["machines"] == machines
     # no episode ended in 384 steps: give both runs a kept curve for the report to read
     shutil.rmtree(run.tensorboard)

@@ -627,6 +627,15 @@ class Run:
         return ", ".join([*parts, *([self.variant] if self.variant else [])])
 
 
+def recorded_machines(settings: dict[str, Any]) -> list[str]:
+    """The CPUs run.json's ``machines`` names (one string or a list of them; anything else
+    in it is not a machine's name and is left out)."""
+    machines = settings.get("machines")
+    if isinstance(machines, str):
+        return [machines]
+    return [m for m in machines if isinstance(m, str)] if isinstance(machines, list) else []
+
+
 def rollout_label(settings: dict[str, Any]) -> str:
     """ "paper-exact" for one environment x 128 steps, else "<n_envs>x<n_steps>" (run.json)."""
     n_envs, n_steps = settings.get("n_envs", 1), settings.get("ppo", {}).get("n_steps", 128)
@@ -768,8 +777,7 @@ def _identify(run_dir: Path) -> tuple[str, str, int, str, str, tuple[str, ...]] 
                 "restore the file or remove the run"
             )
         env, extractor = short_name(saved["env"]), saved["extractor"]
-        machines = saved.get("machines")
-        machines = tuple(str(m) for m in machines) if isinstance(machines, list) else ()
+        machines = tuple(recorded_machines(saved))
         return env, extractor, saved["seed"], rollout_label(saved), variant_label(saved), machines
     parsed = parse_run_name(run_dir.name)
     return None if parsed is None else (*parsed, "", "", ())
@@ -851,6 +859,7 @@ def find_runs(
             continue
         env, extractor, seed, rollout, variant, machines = identity
         runs.append(
-            Run(env, extractor, seed, run_dir, steps, values, rollout, variant, seconds, machines)
-        )
+            Run(env, extractor, seed, run_dir, steps, values, rollout, variant, seconds,
+                machines=machines)
+        )  # fmt: skip
     return runs, skipped

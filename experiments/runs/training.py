@@ -69,6 +69,7 @@ from experiments.runs.files import (
     default_run_dir,
     load_agent,
     read_scalars,
+    recorded_machines,
 )
 from experiments.runs.vec_env import make_env, task_ids
 from torch_sfa.io import atomic_path, file_sha256
@@ -349,6 +350,7 @@ def _train(config: TrainConfig, run: RunFiles) -> RunFiles:
     purge_after = model.num_timesteps if resuming else -1
     if resuming:
         print(f"resuming {run.root} at step {model.num_timesteps}")
+        _record_machine(run)  # where it trains on from here
     start_steps, start = model.num_timesteps, time.perf_counter()
     stopped = _learn(config, run, model, env, resuming, purge_after)
     if stopped is not None:
@@ -495,11 +497,15 @@ def _resume(config: TrainConfig, run: RunFiles, env: VecEnv) -> PPO:
             "another --run-dir"
         ) from None
     config.recipe.restore(env, run.root, model.num_timesteps)
-    settings = run.read_settings()
-    machines = settings.get("machines") if isinstance(settings.get("machines"), list) else []
-    if cpu_model() not in machines:  # its training time is then the sum over these
-        run.write_settings({**settings, "machines": [*machines, cpu_model()]})
     return model
+
+
+def _record_machine(run: RunFiles) -> None:
+    """Add this CPU to run.json's ``machines`` if the run has not trained on it before."""
+    settings = run.read_settings()
+    machines = recorded_machines(settings)
+    if cpu_model() not in machines:
+        run.write_settings({**settings, "machines": [*machines, cpu_model()]})
 
 
 def _logger(run: RunFiles, verbose: bool, purge_after: int) -> Logger:

@@ -474,15 +474,16 @@ def _training_steps(scale: Scale) -> Iterator[Step]:
                 # workers (the online hSFA computes its features and fits there too)
                 threads = 1 if EXTRACTORS[extractor].mlp_policy else TRAIN_CPUS
                 train_key = f"train/{task_name}/{extractor}/s{seed}"
-                checkpoint = RunFiles(run).checkpoint  # a stopped run resumes from it
-                trained = min(saved_steps(checkpoint) or 0, n_steps)
+                files = RunFiles(run)
+                state = files.training_state()  # what a stopped run resumes from
+                trained = max(0, min(saved_steps(state) or 0, n_steps)) if state else 0
                 resumes = f" (resumes at step {trained:,})" if 0 < trained < n_steps else ""
                 yield Step(
                     train_key,
                     f"train PPO + {extractor} on {task_name}, seed {seed}, {n_steps:,} steps"
                     + resumes,
                     args,
-                    RunFiles(run).final,
+                    files.final,
                     (n_steps - trained) / RATES[f"ppo_{extractor}"] + STARTUP_S,
                     needs=(f"fit/{task.layout.name}/{extractor}",) if fitted else (),
                     cpus=TRAIN_CPUS,
