@@ -12,7 +12,6 @@ import subprocess
 import sys
 import threading
 import time
-import zipfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -123,24 +122,6 @@ def test_only_selects_steps_with_what_they_need_and_kept_runs_count_as_trained(
     done = {s.key for s in study.plan(study.SCALES["small"]) if s.done}
     assert {"train/WallGap/hsfa/s0", "evaluate/WallGap/hsfa/s0"} <= done
     assert "train/WallGap/hsfa/s1" not in done
-
-
-def test_a_stopped_training_is_estimated_by_the_steps_it_has_left(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    scale = study.SCALES["small"]
-    key = "train/WallGap/hsfa/s1"
-    fresh = next(s for s in study.plan(scale) if s.key == key)
-    run = RunFiles(Path("runs/small/WallGap_hsfa_s1"))
-    run.root.mkdir(parents=True)
-    with zipfile.ZipFile(run.checkpoint, "w") as zf:  # what saved_steps reads of an SB3 zip
-        zf.writestr("data", json.dumps({"num_timesteps": 5_000}))
-    stopped = next(s for s in study.plan(scale) if s.key == key)
-    assert stopped.name == f"{fresh.name} (resumes at step 5,000)"
-    assert fresh.seconds - stopped.seconds == pytest.approx(5_000 / study.RATES["ppo_hsfa"])
-    assert not stopped.done
-    run.checkpoint.write_bytes(b"not a zip")  # unreadable: estimated as a new run
-    damaged = next(s for s in study.plan(scale) if s.key == key)
-    assert (damaged.name, damaged.seconds) == (fresh.name, fresh.seconds)
 
 
 def test_scales_match_the_paper_and_say_what_is_reduced(tmp_path, monkeypatch):

@@ -449,7 +449,7 @@ def _analysis_steps(scale: Scale) -> Iterator[Step]:
 
 def _training_steps(scale: Scale) -> Iterator[Step]:
     """Each run's training and its evaluation."""
-    from experiments.runs.files import RunFiles, saved_steps  # imports torch: not at import time
+    from experiments.runs.files import RunFiles  # imports torch: not at import time
 
     # seeds outermost: a study stopped part-way has every (task, extractor) cell at least once
     for task_name in scale.tasks:
@@ -474,17 +474,12 @@ def _training_steps(scale: Scale) -> Iterator[Step]:
                 # workers (the online hSFA computes its features and fits there too)
                 threads = 1 if EXTRACTORS[extractor].mlp_policy else TRAIN_CPUS
                 train_key = f"train/{task_name}/{extractor}/s{seed}"
-                files = RunFiles(run)
-                state = files.training_state()  # what a stopped run resumes from
-                trained = max(0, min(saved_steps(state) or 0, n_steps)) if state else 0
-                resumes = f" (resumes at step {trained:,})" if 0 < trained < n_steps else ""
                 yield Step(
                     train_key,
-                    f"train PPO + {extractor} on {task_name}, seed {seed}, {n_steps:,} steps"
-                    + resumes,
+                    f"train PPO + {extractor} on {task_name}, seed {seed}, {n_steps:,} steps",
                     args,
-                    files.final,
-                    (n_steps - trained) / RATES[f"ppo_{extractor}"] + STARTUP_S,
+                    RunFiles(run).final,
+                    n_steps / RATES[f"ppo_{extractor}"] + STARTUP_S,
                     needs=(f"fit/{task.layout.name}/{extractor}",) if fitted else (),
                     cpus=TRAIN_CPUS,
                     threads=threads,
