@@ -8,7 +8,8 @@
   (x, z) as a float64 array of shape (2,), and ``info["heading"]``, its heading in [0, 2 pi)
   (Miniworld's ``agent.dir``: the agent faces the (x, z) direction (cos h, -sin h)); at an
   episode's last step also ``info["ended_in_start_room"]``, whether the agent stands in the
-  room (the StarMaze hub or an arm, a WallGap half or the gap's passage) it began in;
+  room (the StarMaze hub or an arm, a WallGap half or the gap's passage) it began in, and,
+  where there is a box, ``info["box_in_start_room"]``, whether the box stands in that room;
 - a per-environment OpenGL display list, so several environments in one process (e.g. a
   vectorised SB3 env) each render their own world (upstream compiles every world into list 1);
 - a layout built once: subclasses add their rooms in ``_gen_rooms`` and place the box, props
@@ -135,7 +136,7 @@ class NavigationEnv(MiniWorldEnv):
 
     def __init__(self, max_episode_steps: int, **kwargs):
         self.box: Box | None = None
-        self._start_room = -1
+        self._start_room = self._box_room = -1
         self._static_list = 0
         self._static_key: tuple | None = None  # what the display list was compiled from
         self._layout: _Layout | None = None
@@ -156,12 +157,13 @@ class NavigationEnv(MiniWorldEnv):
         if seed is not None and not (isinstance(seed, (int, np.integer)) and seed >= 0):
             raise ValueError(f"seed must be a whole number >= 0 or None, got {seed!r}")
         obs, info = super().reset(seed=seed, options=options)
-        self._start_room = self._agent_room()
+        self._start_room = self._room_of(self.agent.pos)
+        self._box_room = -1 if self.box is None else self._room_of(self.box.pos)
         return obs, {**info, **self.ground_truth()}
 
-    def _agent_room(self) -> int:
-        """The index in ``self.rooms`` of the room the agent stands in (-1: none)."""
-        return next((i for i, r in enumerate(self.rooms) if r.point_inside(self.agent.pos)), -1)
+    def _room_of(self, pos: np.ndarray) -> int:
+        """The index in ``self.rooms`` of the room that holds ``pos`` (x, y, z) (-1: none)."""
+        return next((i for i, r in enumerate(self.rooms) if r.point_inside(pos)), -1)
 
     def step(self, action):
         if not self.action_space.contains(action):
@@ -172,7 +174,9 @@ class NavigationEnv(MiniWorldEnv):
             reward, terminated, truncated = self._reward(), True, False
         info = {**info, **self.ground_truth()}
         if terminated or truncated:  # once an episode, not at every step
-            info["ended_in_start_room"] = self._agent_room() == self._start_room
+            info["ended_in_start_room"] = self._room_of(self.agent.pos) == self._start_room
+            if self.box is not None:
+                info["box_in_start_room"] = self._box_room == self._start_room
         return obs, reward, terminated, truncated, info
 
     # ----- the world: rooms once, entities every reset -----------------------------------------

@@ -313,15 +313,19 @@ def _log_evaluation(run: RunFiles, record: Evaluation) -> None:
 
 def stuck_line(episodes: PolicyEpisodes, env_id: str) -> str:
     """How many of the agent's episodes that ran to the task's limit ended in the room they
-    began in (:meth:`PolicyEpisodes.at_limit`); "" if none ran to it or it is not recorded."""
+    began in, and of those how many with the box elsewhere where that is recorded
+    (:meth:`PolicyEpisodes.at_limit`); "" if none ran to it or it is not recorded."""
     task = TASKS.get(short_name(env_id))
     counts = None if task is None else episodes.at_limit(task.episode_limit)
     if counts is None or not counts.failed:
         return ""
-    return (
+    line = (
         f"{counts.failed} of {counts.episodes} episodes ran to the {task.episode_limit}-step "
         f"limit; {counts.stayed} of them ended in the room they began in"
     )
+    if counts.stayed_away is None:
+        return line
+    return line + f", {counts.stayed_away} of those with the box in another room"
 
 
 def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:

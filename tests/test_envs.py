@@ -127,6 +127,28 @@ def test_an_episode_end_says_whether_the_agent_is_in_the_room_it_began_in(make):
             env.unwrapped.agent.pos = np.array([0.0, 0.0, -4.0])
         _, _, _, truncated, info = env.step(0)
         assert truncated and info["ended_in_start_room"] is (not moved)
+        assert "box_in_start_room" not in info  # no box to be in a room
+
+
+def test_an_episode_end_says_whether_the_box_is_in_the_room_the_agent_began_in(make):
+    env = make("MiniWorld-FourColoredRooms-v0")
+    world, answers = env.unwrapped, []
+    for seed in range(16):
+        _, start = env.reset(seed=seed)
+        box = world.box.pos[[0, 2]]
+        # end the episode in another room: the answer is about the room it began in
+        other = world.rooms[(envs.room_index(env, start["pos"][None])[0] + 1) % 4]
+        world.agent.pos = np.array(
+            [(other.min_x + other.max_x) / 2, 0.0, (other.min_z + other.max_z) / 2]
+        )
+        world.step_count = world.max_episode_steps - 1  # the next step is the last
+        _, _, terminated, truncated, info = env.step(0)  # turning on the spot
+        assert not info["ended_in_start_room"]
+        assert truncated and not terminated
+        rooms = envs.room_index(env, np.stack([start["pos"], box]))
+        assert info["box_in_start_room"] is bool(rooms[0] == rooms[1])
+        answers.append(info["box_in_start_room"])
+    assert True in answers and False in answers  # both happen among 16 random layouts
 
 
 def test_several_envs_in_one_process_render_their_own_world(make):
@@ -172,7 +194,7 @@ def test_room_index_agrees_with_the_room_an_episode_starts_in(make):
     for seed in range(12):
         _, info = env.reset(seed=seed)
         starts.append(envs.room_index(env, info["pos"][None])[0])
-        assert starts[-1] == world._agent_room()
+        assert starts[-1] == world._room_of(world.agent.pos)
     assert len(set(starts)) > 1  # the agent is placed in several rooms
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import gymnasium as gym
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import PPO
 
+import envs
 from envs.baselines import random_episode_lengths
 from experiments.runs import episodes
 from experiments.runs.episodes import episode_env, play_episodes, random_baseline
@@ -45,8 +47,15 @@ def test_the_episodes_do_not_depend_on_how_many_environments_play_them(agent):
     np.testing.assert_array_equal(one.end_positions, two.end_positions)
     assert one.ended_in_start_room.tolist() == two.ended_in_start_room.tolist()
     env = gym.make(ENV)
-    starts = [env.reset(seed=seed)[1]["pos"] for seed in seeds]
+    starts, boxes = [], []
+    for seed in seeds:
+        starts.append(env.reset(seed=seed)[1]["pos"])
+        boxes.append(env.unwrapped.box.pos[[0, 2]])
+    rooms = envs.room_index(env, np.array(starts + boxes))
     env.close()
+    home = rooms[: len(seeds)] == rooms[len(seeds) :]  # the box in the room the agent began in
+    assert one.box_in_start_room.tolist() == two.box_in_start_room.tolist() == home.tolist()
+    assert one.summary(["l", "r", "f"])["box_in_start_room"] == home.tolist()
     assert not np.allclose(one.end_positions, starts)
     assert one.summary(["l", "r", "f"])["end_positions"] == np.round(one.end_positions, 3).tolist()
 
@@ -164,3 +173,7 @@ def test_the_evaluation_counts_episodes_at_the_limit_that_ended_where_they_began
     )
     assert stuck_line(episodes, "MiniWorld-StarMazeArm-v0") == ""  # none at its 1500 steps
     assert stuck_line(PolicyEpisodes(mean=300.0, lengths=[300]), "MiniWorld-WallGap-v0") == ""
+    boxed = dataclasses.replace(episodes, box_in_start_room=[1, 0, 1])  # episode 3 stayed with it
+    assert stuck_line(boxed, "MiniWorld-WallGap-v0").endswith(
+        "1 of them ended in the room they began in, 0 of those with the box in another room"
+    )

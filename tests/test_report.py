@@ -13,6 +13,8 @@ import pytest
 from torch.utils.tensorboard import SummaryWriter
 
 from experiments import report
+from experiments.reporting import tables
+from experiments.reporting.records import PolicyEpisodes
 from experiments.runs.files import Run, RunFiles, claim_run, find_runs, variant_label
 
 # final mean episode lengths per (env, extractor), one per seed, chosen to give known cells
@@ -568,16 +570,18 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     }.items():
         (analyses / name).mkdir(parents=True)
         (analyses / name / "summary.json").write_text(json.dumps(summary))
-    # WallGap's limit is 300 steps: seed 0 has 3 episodes at it (2 where they began), seed 1
-    # one; seed 2 records no end rooms, seed 3 lists that disagree: neither is counted
-    for seed, lengths, same in [
-        (0, [300, 120, 300, 300], [1, 0, 1, 0]),
-        (1, [300, 80], [1, 1]),
-        (2, [300], None),
-        (3, [300, 300], [1]),
+    # WallGap's limit is 300 steps: seed 0 has 3 episodes at it (2 where they began, 1 of
+    # them with the box there too), seed 1 one (where it began, the box elsewhere); seed 2
+    # records no end rooms, seed 3 lists that disagree: neither is counted
+    for seed, lengths, same, home in [
+        (0, [300, 120, 300, 300], [1, 0, 1, 0], [0, 0, 1, 0]),
+        (1, [300, 80], [1, 1], [0, 0]),
+        (2, [300], None, None),
+        (3, [300, 300], [1], None),
     ]:
         agent = {"mean": float(np.mean(lengths)), "lengths": lengths}
         agent["ended_in_start_room"] = None if same is None else [bool(s) for s in same]
+        agent["box_in_start_room"] = None if home is None else [bool(h) for h in home]
         record = {"episodes": 100, "agent": agent}  # counted: the episodes recorded
         (runs / f"WallGap_hsfa_s{seed}" / "evaluation.json").write_text(json.dumps(record))
     out = tmp_path / "docs" / "results.md"
@@ -598,7 +602,10 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     assert "[analysis.md](analysis.md#what-the-features-encode-on-each-layout)" in text
     elsewhere = report.main([str(runs), "--out", "reports/r.md", "--readouts", str(analyses)])
     assert "[analysis.md](../docs/analysis.md#what-the-features-encode-on-each-layout)" in elsewhere
-    assert "| WallGap | hSFA | 2 | 6 | 4 | 3 (75%) | s0: 2 of 3, s1: 1 of 1 |" in text
+    assert (
+        "| WallGap | hSFA | 2 | 6 | 4 | 1 (25%) | 3 (75%) | 2 (50%) | s0: 2 of 3, s1: 1 of 1 |"
+        in text
+    )
     assert "<!-- representations:start -->" not in text  # --readouts writes no such section
     assert text.index("#### What the features encode") < text.index("#### Statistics over seeds")
     at = report.main([str(runs), "--out", str(out), "--at-steps", "1000"])
@@ -608,6 +615,25 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     with pytest.raises(SystemExit):
         report.main([str(runs), "--out", str(out), "--readouts", str(empty)])
     assert f"--readouts {empty}: no experiments.analyze summary.json" in capsys.readouterr().err
+
+
+def test_failed_episodes_count_the_box_room_only_where_every_seed_records_it():
+    boxed = PolicyEpisodes(
+        mean=250.0,
+        lengths=[250, 9, 250],
+        ended_in_start_room=[1, 1, 1],
+        box_in_start_room=[0, 1, 1],
+    )
+    unknown = PolicyEpisodes(mean=250.0, lengths=[250, 250], ended_in_start_room=[0, 1])
+    assert boxed.at_limit(250) == (3, 2, 2, 1, 1)  # the box elsewhere in the first episode
+    assert unknown.at_limit(250) == (2, 2, 1, None, None)
+    cells = tables._limit_cells([(0, boxed.at_limit(250)), (1, unknown.at_limit(250))])
+    assert cells == ["5", "4", "–", "3 (75%)", "–", "s0: 2 of 2, s1: 1 of 2"]
+    assert tables._limit_cells([(0, boxed.at_limit(250))])[2:5] == [
+        "1 (50%)",
+        "2 (100%)",
+        "1 (50%)",
+    ]
 
 
 def test_paper_steps_tables_each_task_once_it_has_the_papers_length(

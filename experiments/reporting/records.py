@@ -145,26 +145,40 @@ class PolicyEpisodes:
     end_positions: list[list[float]] | None = None
     #: whether each episode ended in the room it began in (None: not recorded)
     ended_in_start_room: list[bool] | None = None
+    #: whether the box stood in the room each episode began in (None: not recorded, no box)
+    box_in_start_room: list[bool] | None = None
 
     def at_limit(self, limit: int) -> AtLimit | None:
         """Of the recorded episodes, how many lasted ``limit`` steps (ran to the limit: an
-        episode that found the target on its very last step counts too), and how many of
-        those ended in the room they began in; None where lengths or end rooms are not
-        recorded, or their lists disagree in length."""
-        lengths, same = self.lengths, self.ended_in_start_room
+        episode that found the target on its very last step counts too), how many of those
+        ended in the room they began in, and, where the box's room is recorded, how many had
+        the box in the room they began in and how many stayed there with the box elsewhere;
+        None where lengths or end rooms are not recorded, or their lists disagree in length."""
+        lengths, same, home = self.lengths, self.ended_in_start_room, self.box_in_start_room
         if lengths is None or same is None or len(lengths) != len(same):
             return None
-        stayed = [room for length, room in zip(lengths, same, strict=True) if length >= limit]
-        return AtLimit(len(lengths), len(stayed), sum(map(bool, stayed)))
+        if home is not None and len(home) != len(lengths):
+            home = None
+        failed = [i for i, length in enumerate(lengths) if length >= limit]
+        stayed = sum(bool(same[i]) for i in failed)
+        if home is None:
+            return AtLimit(len(lengths), len(failed), stayed)
+        boxed = sum(bool(home[i]) for i in failed)
+        stayed_away = sum(bool(same[i]) and not home[i] for i in failed)
+        return AtLimit(len(lengths), len(failed), stayed, boxed, stayed_away)
 
 
 class AtLimit(NamedTuple):
-    """:meth:`PolicyEpisodes.at_limit`: episodes recorded, those that ran to the limit, and
-    those of them that ended in the room they began in."""
+    """:meth:`PolicyEpisodes.at_limit`: episodes recorded, those that ran to the limit, those
+    of them that ended in the room they began in, and (None: not recorded) those of them
+    with the box in the room they began in and those that ended there with the box
+    elsewhere."""
 
     episodes: int
     failed: int
     stayed: int
+    boxed: int | None = None
+    stayed_away: int | None = None
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -32,6 +32,7 @@ from experiments.registry import (
 )
 from experiments.reporting.records import (
     AnalysisSummary,
+    AtLimit,
     Evaluation,
     FinetuneComparison,
     LayerReadout,
@@ -553,9 +554,10 @@ def _room_cell(summary: AnalysisSummary | None) -> str:
 
 
 def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> list[str]:
-    """Of each cell's evaluation episodes that ran to the task's limit, how many ended in
-    the room they began in (the StarMaze hub or an arm, a WallGap half, a coloured room),
-    summed over its evaluated seeds; [] if no evaluation records it."""
+    """Of each cell's evaluation episodes that ran to the task's limit, how many had the box
+    in the room they began in, how many ended in that room (the StarMaze hub or an arm, a
+    WallGap half, a coloured room), and how many of those with the box elsewhere: summed over
+    its evaluated seeds; [] if no evaluation records it."""
     columns, agents, rows = task_columns(runs), agent_rows(runs), []
     for (env, agent), members in sorted(
         group(runs).items(), key=lambda item: (columns.index(item[0][0]), agents.index(item[0][1]))
@@ -569,27 +571,42 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
             if isinstance(e, Evaluation)
             if (found := e.agent.at_limit(TASKS[env].episode_limit)) is not None
         ]
-        if not counts:
-            continue
-        episodes, failed, stayed = (sum(c[i] for _, c in counts) for i in range(3))
-        share = f" ({stayed / failed:.0%})" if failed else ""
-        by_seed = [f"s{seed}: {c.stayed} of {c.failed}" if c.failed else f"s{seed}: none"
-                   for seed, c in counts]  # fmt: skip
-        rows.append([env, agent_name(agent), str(len(counts)), f"{episodes:,}", f"{failed:,}",
-                     f"{stayed:,}{share}", ", ".join(by_seed)])  # fmt: skip
+        if counts:
+            rows.append([env, agent_name(agent), str(len(counts)), *_limit_cells(counts)])
     if not rows:
         return []
     header = ["task", "agent", "seeds", "episodes", "at the limit",
-              "of those, ended where they began", "by seed"]  # fmt: skip
+              "of those, box in the room they began in", "of those, ended where they began",
+              "of those, ended where they began, box elsewhere", "by seed"]  # fmt: skip
     return [
         "#### Where the failed evaluation episodes ended",
         "",
-        "Evaluation episodes that ran to the task's step limit, and how many of them ended in "
-        "the room they began in (`ended_in_start_room` in `evaluation.json`: the StarMaze hub "
-        "or the arm, the WallGap side of the wall, the coloured room).",
+        "Evaluation episodes that ran to the task's step limit: how many had the box in the "
+        "room they began in (`box_in_start_room` in `evaluation.json`; a dash: not recorded), "
+        "how many ended in that room (`ended_in_start_room`: the StarMaze hub or the arm, the "
+        "WallGap side of the wall, the coloured room), and how many of those had the box in "
+        "another room: agents that never left to search for it.",
         "",
         *markdown_table(header, rows),
     ]
+
+
+def _limit_cells(counts: Sequence[tuple[int, AtLimit]]) -> list[str]:
+    """The cells of a row of :func:`limit_episodes_lines` from each seed's counts: the
+    episodes, those at the limit, then of those the box at home, stayed, stayed with the box
+    elsewhere (a dash unless every seed records the box's room), and the counts by seed."""
+    episodes, failed, stayed = (sum(c[i] for _, c in counts) for i in range(3))
+
+    def share(n: int) -> str:
+        return f"{n:,} ({n / failed:.0%})" if failed else f"{n:,}"
+
+    boxes = [c.boxed for _, c in counts]
+    recorded = all(n is not None for n in boxes)
+    boxed = share(sum(boxes)) if recorded else "–"
+    away = share(sum(c.stayed_away for _, c in counts)) if recorded else "–"
+    by_seed = [f"s{seed}: {c.stayed} of {c.failed}" if c.failed else f"s{seed}: none"
+               for seed, c in counts]  # fmt: skip
+    return [f"{episodes:,}", f"{failed:,}", boxed, share(stayed), away, ", ".join(by_seed)]
 
 
 def replace_section(text: str, name: str, body: str) -> str:

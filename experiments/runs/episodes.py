@@ -171,14 +171,16 @@ def play_episodes(
     Returns:
         The episodes in the order of ``seeds``: their lengths (len(seeds),), how often each
         action was taken over their steps (n_actions,), and where the agent was when each
-        ended, (len(seeds), 2) x and z (None if the environment's ``info`` has no "pos").
+        ended, (len(seeds), 2) x and z (None if the environment's ``info`` has no "pos"),
+        and each episode's end flags of :data:`END_FLAGS` (None where an episode's last
+        ``info`` lacks one).
     """
     n, n_actions, total = env.num_envs, int(env.action_space.n), len(seeds)
     episode = np.arange(n)  # the episode that each environment plays (total: none counted)
     rngs = [action_rng(int(seeds[i])) for i in episode]
     lengths, steps = np.zeros(total, np.int64), np.zeros(n, np.int64)
     ends = np.full((total, 2), np.nan)
-    same_room = np.full(total, -1, np.int8)  # -1: not reported
+    flags = {name: np.full(total, -1, np.int8) for name in END_FLAGS}  # -1: not reported
     finished = 0
     counts = np.zeros(n_actions, np.int64)
     stepper = None if agent is None else algorithm_of(agent).stepper(agent, n)
@@ -205,7 +207,8 @@ def play_episodes(
                 if active[j]:
                     lengths[episode[j]] = steps[j]
                     ends[episode[j]] = infos[j].get("pos", np.nan)  # the step's, before a reset
-                    same_room[episode[j]] = infos[j].get("ended_in_start_room", -1)
+                    for name, flag in flags.items():
+                        flag[episode[j]] = infos[j].get(name, -1)
                     finished += 1
                     bar.update()
                 following = infos[j]["next_episode"]
@@ -215,25 +218,32 @@ def play_episodes(
             steps[dones] = 0
     if np.isnan(ends).all():  # an environment without ground truth
         return Episodes(lengths, counts)
-    return Episodes(lengths, counts, ends, None if (same_room < 0).any() else same_room == 1)
+    known = {name: None if (flag < 0).any() else flag == 1 for name, flag in flags.items()}
+    return Episodes(lengths, counts, ends, **known)
+
+
+#: what an episode's last ``info`` may say (see ``envs.base``), kept per episode when every
+#: episode's says it
+END_FLAGS = ("ended_in_start_room", "box_in_start_room")
 
 
 @dataclass(frozen=True)
 class Episodes:
     """One policy's episodes: their lengths (n,), how often it took each action
-    (n_actions,), where each ended, (n, 2) x and z, and whether in the room it began in, (n,)
-    (None: not known)."""
+    (n_actions,), where each ended, (n, 2) x and z, whether in the room it began in, (n,),
+    and whether the box stood in that room, (n,) (None: not known)."""
 
     lengths: np.ndarray
     counts: np.ndarray
     end_positions: np.ndarray | None = None
     ended_in_start_room: np.ndarray | None = None
+    box_in_start_room: np.ndarray | None = None
 
     def summary(self, action_names: Sequence[str]) -> dict[str, Any]:
         """evaluation.json's entry: mean, min, max, action shares, lengths and end positions."""
         shares = self.counts / max(1, int(self.counts.sum()))
         ends = None if self.end_positions is None else np.round(self.end_positions, 3).tolist()
-        same = self.ended_in_start_room
+        flags = {name: getattr(self, name) for name in END_FLAGS}
         return {
             "mean": float(self.lengths.mean()),
             "min": int(self.lengths.min()),
@@ -241,7 +251,7 @@ class Episodes:
             "actions": dict(zip(action_names, np.round(shares, 4).tolist(), strict=True)),
             "lengths": self.lengths.tolist(),
             "end_positions": ends,
-            "ended_in_start_room": None if same is None else same.tolist(),
+            **{name: None if flag is None else flag.tolist() for name, flag in flags.items()},
         }
 
 
@@ -267,14 +277,15 @@ def _cached_episodes(saved: dict, expected: dict[str, Any]) -> Episodes | None:
         return None
     if lengths.min() < 1 or counts.min() < 0 or counts.sum() != lengths.sum():
         return None
-    ends, same = saved.get("end_positions"), saved.get("ended_in_start_room")
+    ends = saved.get("end_positions")
     ends = None if ends is None else np.asarray(ends, float)
-    same = None if same is None else np.asarray(same, bool)
+    flags = {name: saved.get(name) for name in END_FLAGS}
+    flags = {name: None if flag is None else np.asarray(flag, bool) for name, flag in flags.items()}
     if ends is not None and ends.shape != (lengths.size, 2):
         return None
-    if same is not None and same.shape != lengths.shape:
+    if any(flag is not None and flag.shape != lengths.shape for flag in flags.values()):
         return None
-    return Episodes(lengths, counts, ends, same)
+    return Episodes(lengths, counts, ends, **flags)
 
 
 def random_baseline(
