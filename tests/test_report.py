@@ -583,6 +583,10 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
         agent["ended_in_start_room"] = None if same is None else [bool(s) for s in same]
         agent["box_in_start_room"] = None if home is None else [bool(h) for h in home]
         record = {"episodes": 100, "agent": agent}  # counted: the episodes recorded
+        if seed < 2:  # the random policy's episodes of the same seeds: the same in each
+            random = {"mean": 227.5, "lengths": [300, 300, 10, 300]}
+            random |= {"ended_in_start_room": [1, 1, 0, 0], "box_in_start_room": [0] * 4}
+            record["random"] = random
         (runs / f"WallGap_hsfa_s{seed}" / "evaluation.json").write_text(json.dumps(record))
     out = tmp_path / "docs" / "results.md"
     text = report.main([str(runs), "--out", str(out), "--readouts", str(analyses)])
@@ -602,10 +606,10 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     assert "[analysis.md](analysis.md#what-the-features-encode-on-each-layout)" in text
     elsewhere = report.main([str(runs), "--out", "reports/r.md", "--readouts", str(analyses)])
     assert "[analysis.md](../docs/analysis.md#what-the-features-encode-on-each-layout)" in elsewhere
-    assert (
-        "| WallGap | hSFA | 2 | 6 | 4 | 1 (25%) | 3 (75%) | 2 (50%) | s0: 2 of 3, s1: 1 of 1 |"
-        in text
-    )
+    hsfa = "| WallGap | hSFA | 2 | 6 | 4 | 1 (25%) | 3 (75%) | 2 (50%) | s0: 2 of 3, s1: 1 of 1 |"
+    random = "| WallGap | Random | – | 4 | 3 | 0 (0%) | 2 (67%) | 2 (67%) | – |"
+    assert lines.index(random) == lines.index(hsfa) + 1  # after the task's agents
+    assert text.count(random) == 1  # once, though two evaluations played it
     assert "<!-- representations:start -->" not in text  # --readouts writes no such section
     assert text.index("#### What the features encode") < text.index("#### Statistics over seeds")
     at = report.main([str(runs), "--out", str(out), "--at-steps", "1000"])

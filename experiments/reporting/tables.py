@@ -557,22 +557,28 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
     """Of each cell's evaluation episodes that ran to the task's limit, how many had the box
     in the room they began in, how many ended in that room (the StarMaze hub or an arm, a
     WallGap half, a coloured room), and how many of those with the box elsewhere: summed over
-    its evaluated seeds; [] if no evaluation records it."""
-    columns, agents, rows = task_columns(runs), agent_rows(runs), []
+    its evaluated seeds, and after a task's agents the same of the random policy where an
+    evaluation of the task played it; [] if no evaluation records it."""
+    columns, agents = task_columns(runs), agent_rows(runs)
+    rows: dict[str, list[list[str]]] = {}  # by task, in column order
+    randoms: dict[str, AtLimit] = {}
     for (env, agent), members in sorted(
         group(runs).items(), key=lambda item: (columns.index(item[0][0]), agents.index(item[0][1]))
     ):
         if env not in TASKS:
             continue
+        limit = TASKS[env].episode_limit
         saved = [(r.seed, facts.get(r.path, RunFacts()).evaluation) for r in members]
-        counts = [
-            (seed, found)
-            for seed, e in saved
-            if isinstance(e, Evaluation)
-            if (found := e.agent.at_limit(TASKS[env].episode_limit)) is not None
-        ]
+        evaluations = [(seed, e) for seed, e in saved if isinstance(e, Evaluation)]
+        counts = [(s, n) for s, e in evaluations if (n := e.agent.at_limit(limit)) is not None]
         if counts:
-            rows.append([env, agent_name(agent), str(len(counts)), *_limit_cells(counts)])
+            cells = [env, agent_name(agent), str(len(counts)), *_limit_cells(counts)]
+            rows.setdefault(env, []).append(cells)
+        for _, e in evaluations:  # the random policy plays every evaluation's same seeds
+            if e.random is not None and (found := e.random.at_limit(limit)) is not None:
+                randoms.setdefault(env, found)
+    for env, found in randoms.items():
+        rows.setdefault(env, []).append(_random_row(env, found))
     if not rows:
         return []
     header = ["task", "agent", "seeds", "episodes", "at the limit",
@@ -585,10 +591,17 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
         "room they began in (`box_in_start_room` in `evaluation.json`; a dash: not recorded), "
         "how many ended in that room (`ended_in_start_room`: the StarMaze hub or the arm, the "
         "WallGap side of the wall, the coloured room), and how many of those had the box in "
-        "another room: agents that never left to search for it.",
+        "another room: agents that never left to search for it. Random: a uniformly random "
+        "policy's episodes from the same start states (`experiments.evaluate` without "
+        "`--no-random`), for how often an agent that does not search stays where it began.",
         "",
-        *markdown_table(header, rows),
+        *markdown_table(header, [row for task in columns for row in rows.get(task, [])]),
     ]
+
+
+def _random_row(env: str, counts: AtLimit) -> list[str]:
+    """A row of :func:`limit_episodes_lines` for the random policy's episodes of ``env``."""
+    return [env, "Random", "–", *_limit_cells([(0, counts)])[:-1], "–"]
 
 
 def _limit_cells(counts: Sequence[tuple[int, AtLimit]]) -> list[str]:
