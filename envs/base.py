@@ -176,7 +176,7 @@ class NavigationEnv(MiniWorldEnv):
         if terminated or truncated:  # once an episode, not at every step
             info["ended_in_start_room"] = self._room_of(self.agent.pos) == self._start_room
             if self.box is not None:
-                info["box_in_start_room"] = self._box_room == self._start_room
+                info["box_in_start_room"] = self._box_room == self._start_room >= 0
         return obs, reward, terminated, truncated, info
 
     # ----- the world: rooms once, entities every reset -----------------------------------------

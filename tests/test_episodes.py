@@ -173,7 +173,7 @@ def test_the_evaluation_counts_episodes_at_the_limit_that_ended_where_they_began
     )
     assert stuck_line(episodes, "MiniWorld-StarMazeArm-v0") == ""  # none at its 1500 steps
     assert stuck_line(PolicyEpisodes(mean=300.0, lengths=[300]), "MiniWorld-WallGap-v0") == ""
-    boxed = dataclasses.replace(episodes, box_in_start_room=[1, 0, 1])  # episode 3 stayed with it
+    boxed = dataclasses.replace(episodes, box_in_start_room=[1, 0, 1])  # the one that stayed had it
     assert stuck_line(boxed, "MiniWorld-WallGap-v0").endswith(
         "1 of them ended in the room they began in, 0 of those with the box in another room"
     )

@@ -14,7 +14,7 @@ from torch.utils.tensorboard import SummaryWriter
 
 from experiments import report
 from experiments.reporting import tables
-from experiments.reporting.records import PolicyEpisodes
+from experiments.reporting.records import Evaluation, PolicyEpisodes
 from experiments.runs.files import Run, RunFiles, claim_run, find_runs, variant_label
 
 # final mean episode lengths per (env, extractor), one per seed, chosen to give known cells
@@ -633,11 +633,26 @@ def test_failed_episodes_count_the_box_room_only_where_every_seed_records_it():
     assert unknown.at_limit(250) == (2, 2, 1, None, None)
     cells = tables._limit_cells([(0, boxed.at_limit(250)), (1, unknown.at_limit(250))])
     assert cells == ["5", "4", "–", "3 (75%)", "–", "s0: 2 of 2, s1: 1 of 2"]
-    assert tables._limit_cells([(0, boxed.at_limit(250))])[2:5] == [
-        "1 (50%)",
-        "2 (100%)",
-        "1 (50%)",
-    ]
+    alone = tables._limit_cells([(0, boxed.at_limit(250))])
+    assert alone[2:5] == ["1 (50%)", "2 (100%)", "1 (50%)"]
+    short = dataclasses.replace(boxed, box_in_start_room=[0, 1])  # a list of another length
+    assert short.at_limit(250) == (3, 2, 2, None, None)
+
+
+def test_the_random_row_is_of_the_start_states_most_evaluations_played():
+    def evaluation(seed: int, random_lengths: list[int] | None) -> Evaluation:
+        agent = PolicyEpisodes(mean=250.0, lengths=[250], ended_in_start_room=[1])
+        random = None
+        if random_lengths is not None:
+            n = len(random_lengths)
+            random = PolicyEpisodes(mean=250.0, lengths=random_lengths, ended_in_start_room=[1] * n)
+        return Evaluation(episodes=1, seed=seed, agent=agent, random=random)
+
+    other, common = evaluation(5, [250, 250, 250]), evaluation(1000, [250, 3])
+    counts = tables._random_counts([other, evaluation(1000, None), common], 250)
+    assert counts == common.random.at_limit(250)  # not the first, whose seeds differ
+    assert tables._random_counts([evaluation(1000, None)], 250) is None
+    assert tables._random_counts([], 250) is None
 
 
 def test_paper_steps_tables_each_task_once_it_has_the_papers_length(

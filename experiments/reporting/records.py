@@ -152,8 +152,9 @@ class PolicyEpisodes:
         """Of the recorded episodes, how many lasted ``limit`` steps (ran to the limit: an
         episode that found the target on its very last step counts too), how many of those
         ended in the room they began in, and, where the box's room is recorded, how many had
-        the box in the room they began in and how many stayed there with the box elsewhere;
-        None where lengths or end rooms are not recorded, or their lists disagree in length."""
+        the box in the room they began in and how many stayed there with the box elsewhere
+        (not counted where the box list's length disagrees); None where lengths or end rooms
+        are not recorded, or their lists disagree in length."""
         lengths, same, home = self.lengths, self.ended_in_start_room, self.box_in_start_room
         if lengths is None or same is None or len(lengths) != len(same):
             return None

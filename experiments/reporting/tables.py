@@ -574,9 +574,9 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
         if counts:
             cells = [env, agent_name(agent), str(len(counts)), *_limit_cells(counts)]
             rows.setdefault(env, []).append(cells)
-        for _, e in evaluations:  # the random policy plays every evaluation's same seeds
-            if e.random is not None and (found := e.random.at_limit(limit)) is not None:
-                randoms.setdefault(env, found)
+        found = _random_counts([e for _, e in evaluations], limit)
+        if found is not None:
+            randoms.setdefault(env, found)
     for env, found in randoms.items():
         rows.setdefault(env, []).append(_random_row(env, found))
     if not rows:
@@ -591,12 +591,30 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
         "room they began in (`box_in_start_room` in `evaluation.json`; a dash: not recorded), "
         "how many ended in that room (`ended_in_start_room`: the StarMaze hub or the arm, the "
         "WallGap side of the wall, the coloured room), and how many of those had the box in "
-        "another room: agents that never left to search for it. Random: a uniformly random "
-        "policy's episodes from the same start states (`experiments.evaluate` without "
-        "`--no-random`), for how often an agent that does not search stays where it began.",
+        "another room (an agent that left and came back counts too). Random: a uniformly "
+        "random policy's episodes from the start states most of the task's evaluations "
+        "played (`experiments.evaluate` without `--no-random`), for how often an agent that "
+        "does not search ends where it began.",
         "",
         *markdown_table(header, [row for task in columns for row in rows.get(task, [])]),
     ]
+
+
+def _random_counts(evaluations: Sequence[Evaluation], limit: int) -> AtLimit | None:
+    """:meth:`PolicyEpisodes.at_limit` of the random policy's episodes of the start states
+    that most of ``evaluations`` played (their first seed, number and scheme); None if no
+    evaluation of those played the random policy."""
+
+    def played(e: Evaluation) -> tuple:
+        return e.seed, e.episodes, e.scheme
+
+    if not evaluations:
+        return None
+    common = Counter(map(played, evaluations)).most_common(1)[0][0]
+    for e in evaluations:
+        if played(e) == common and e.random is not None:
+            return e.random.at_limit(limit)
+    return None
 
 
 def _random_row(env: str, counts: AtLimit) -> list[str]:
@@ -608,7 +626,8 @@ def _limit_cells(counts: Sequence[tuple[int, AtLimit]]) -> list[str]:
     """The cells of a row of :func:`limit_episodes_lines` from each seed's counts: the
     episodes, those at the limit, then of those the box at home, stayed, stayed with the box
     elsewhere (a dash unless every seed records the box's room), and the counts by seed."""
-    episodes, failed, stayed = (sum(c[i] for _, c in counts) for i in range(3))
+    episodes, failed, stayed = (sum(getattr(c, name) for _, c in counts)
+                                for name in ("episodes", "failed", "stayed"))  # fmt: skip
 
     def share(n: int) -> str:
         return f"{n:,} ({n / failed:.0%})" if failed else f"{n:,}"

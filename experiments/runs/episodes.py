@@ -145,6 +145,11 @@ def episode_env(
     return env
 
 
+#: what an episode's last ``info`` may say (see ``envs.base``), kept per episode when every
+#: episode's says it
+END_FLAGS = ("ended_in_start_room", "box_in_start_room")
+
+
 def _act(rng: np.random.Generator, probs: np.ndarray, deterministic: bool) -> int:
     """An action drawn from ``probs`` (n_actions,) by inverse CDF, or the most likely one."""
     if deterministic:
@@ -220,11 +225,6 @@ def play_episodes(
         return Episodes(lengths, counts)
     known = {name: None if (flag < 0).any() else flag == 1 for name, flag in flags.items()}
     return Episodes(lengths, counts, ends, **known)
-
-
-#: what an episode's last ``info`` may say (see ``envs.base``), kept per episode when every
-#: episode's says it
-END_FLAGS = ("ended_in_start_room", "box_in_start_room")
 
 
 @dataclass(frozen=True)
