@@ -9,7 +9,9 @@
   (Miniworld's ``agent.dir``: the agent faces the (x, z) direction (cos h, -sin h)); at an
   episode's last step also ``info["ended_in_start_room"]``, whether the agent stands in the
   room (the StarMaze hub or an arm, a WallGap half or the gap's passage) it began in, and,
-  where there is a box, ``info["box_in_start_room"]``, whether the box stands in that room;
+  where there is a box, ``info["box_in_start_room"]``, whether the box stands in that room,
+  and ``info["box_seen"]``, whether the box came into view at some step (its centre within
+  the camera's horizontal field of view, no wall between);
 - a per-environment OpenGL display list, so several environments in one process (e.g. a
   vectorised SB3 env) each render their own world (upstream compiles every world into list 1);
 - a layout built once: subclasses add their rooms in ``_gen_rooms`` and place the box, props
@@ -99,6 +101,20 @@ class _Layout:
     room_probs: np.ndarray
 
 
+def _crosses(walls: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether the segment ``a`` -> ``b`` (2,) properly crosses one of ``walls`` (n, 2, 2)."""
+
+    def side(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        # the sign of the cross product (q - p) x (r - p): which side of p -> q r lies on
+        return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (
+            r[..., 0] - p[..., 0]
+        )
+
+    start, end = walls[:, 0], walls[:, 1]
+    apart = side(start, end, a) * side(start, end, b) < 0  # a and b on either side of the wall
+    return bool(np.any(apart & (side(a, b, start) * side(a, b, end) < 0)))
+
+
 @contextlib.contextmanager
 def _quiet_multisample_fallback():
     """Drop Miniworld's "Falling back to num_samples=..." prints, keep any other output."""
@@ -137,6 +153,7 @@ class NavigationEnv(MiniWorldEnv):
     def __init__(self, max_episode_steps: int, **kwargs):
         self.box: Box | None = None
         self._start_room = self._box_room = -1
+        self._box_seen = False
         self._static_list = 0
         self._static_key: tuple | None = None  # what the display list was compiled from
         self._layout: _Layout | None = None
@@ -159,11 +176,25 @@ class NavigationEnv(MiniWorldEnv):
         obs, info = super().reset(seed=seed, options=options)
         self._start_room = self._room_of(self.agent.pos)
         self._box_room = -1 if self.box is None else self._room_of(self.box.pos)
+        self._box_seen = self._box_in_view()
         return obs, {**info, **self.ground_truth()}
 
     def _room_of(self, pos: np.ndarray) -> int:
         """The index in ``self.rooms`` of the room that holds ``pos`` (x, y, z) (-1: none)."""
         return next((i for i, r in enumerate(self.rooms) if r.point_inside(pos)), -1)
+
+    def _box_in_view(self) -> bool:
+        """Whether the box's centre lies within the camera's horizontal field of view with no
+        wall between it and the agent."""
+        if self.box is None:
+            return False
+        height, width, _ = self.observation_space.shape
+        half_fov = math.atan(math.tan(math.radians(self.agent.cam_fov_y) / 2) * width / height)
+        eye, box = self.agent.pos[[0, 2]], self.box.pos[[0, 2]]
+        to_box = box - eye
+        if float(to_box @ self.agent.dir_vec[[0, 2]]) < math.cos(half_fov) * np.hypot(*to_box):
+            return False
+        return not _crosses(self.wall_segs[:, :, [0, 2]], eye, box)
 
     def step(self, action):
         if not self.action_space.contains(action):
@@ -173,10 +204,12 @@ class NavigationEnv(MiniWorldEnv):
         if self.box is not None and self.near(self.box):
             reward, terminated, truncated = self._reward(), True, False
         info = {**info, **self.ground_truth()}
+        self._box_seen = self._box_seen or self._box_in_view()
         if terminated or truncated:  # once an episode, not at every step
             info["ended_in_start_room"] = self._room_of(self.agent.pos) == self._start_room
             if self.box is not None:
                 info["box_in_start_room"] = self._box_room == self._start_room >= 0
+                info["box_seen"] = self._box_seen
         return obs, reward, terminated, truncated, info
 
     # ----- the world: rooms once, entities every reset -----------------------------------------

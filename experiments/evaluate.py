@@ -313,8 +313,9 @@ def _log_evaluation(run: RunFiles, record: Evaluation) -> None:
 
 def stuck_line(episodes: PolicyEpisodes, env_id: str) -> str:
     """How many of the agent's episodes that ran to the task's limit ended in the room they
-    began in, and of those how many with the box elsewhere where that is recorded
-    (:meth:`PolicyEpisodes.at_limit`); "" if none ran to it or it is not recorded."""
+    began in, and of those how many with the box elsewhere, and how many saw the box, where
+    that is recorded (:meth:`PolicyEpisodes.at_limit`); "" if none ran to it or it is not
+    recorded."""
     task = TASKS.get(short_name(env_id))
     counts = None if task is None else episodes.at_limit(task.episode_limit)
     if counts is None or not counts.failed:
@@ -323,9 +324,11 @@ def stuck_line(episodes: PolicyEpisodes, env_id: str) -> str:
         f"{counts.failed} of {counts.episodes} episodes ran to the {task.episode_limit}-step "
         f"limit; {counts.stayed} of them ended in the room they began in"
     )
-    if counts.stayed_away is None:
-        return line
-    return line + f", {counts.stayed_away} of those with the box in another room"
+    if counts.stayed_away is not None:
+        line += f", {counts.stayed_away} of those with the box in another room"
+    if counts.saw is not None:
+        line += f"; the box came into view in {counts.saw} of the {counts.failed}"
+    return line
 
 
 def run_verdict(run: RunFiles, env_id: str, evaluated: float) -> str:

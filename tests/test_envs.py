@@ -151,6 +151,44 @@ def test_an_episode_end_says_whether_the_box_is_in_the_room_the_agent_began_in(m
     assert True in answers and False in answers  # both happen among 16 random layouts
 
 
+def test_an_episode_end_says_whether_the_box_came_into_view(make):
+    env = make("MiniWorld-FourColoredRooms-v0")
+    world = env.unwrapped
+
+    def ends_seeing(pos: np.ndarray, facing_box: bool) -> bool:
+        """The flag of an episode whose agent stood only at ``pos``, facing the box or not."""
+        env.reset(seed=0)
+        to_box = world.box.pos - pos
+        world.agent.pos = pos
+        world.agent.dir = np.arctan2(-to_box[2], to_box[0]) + (0.0 if facing_box else np.pi)
+        world._box_seen = world._box_in_view()  # as a reset in that pose would have it
+        world.step_count = world.max_episode_steps - 1
+        _, _, _, truncated, info = env.step(0)  # a 15-degree turn on the spot, the last step
+        assert truncated
+        return info["box_seen"]
+
+    env.reset(seed=0)
+    room = world.rooms[envs.room_index(env, world.box.pos[None, [0, 2]])[0]]
+    corners = [np.array([x, 0.0, z]) for x in (room.min_x + 1, room.max_x - 1)
+               for z in (room.min_z + 1, room.max_z - 1)]  # fmt: skip
+    far = max(corners, key=lambda c: np.linalg.norm(c - world.box.pos))  # in the box's room
+    assert ends_seeing(far, facing_box=True)
+    assert not ends_seeing(far, facing_box=False)
+    assert not ends_seeing(-far, facing_box=True)  # the opposite room: walls between
+    # what the camera shows: where the flag says seen, the box adds pixels to the frame
+    rng, seen = np.random.default_rng(0), 0
+    for seed in range(3):
+        env.reset(seed=seed)
+        for _ in range(60):
+            obs, *_ = env.step(int(rng.integers(3)))
+            if world._box_in_view():
+                world.entities.remove(world.box)
+                assert (world.render_obs() != obs).any()
+                world.entities.append(world.box)
+                seen += 1
+    assert seen > 0
+
+
 def test_several_envs_in_one_process_render_their_own_world(make):
     maze, rooms = make("MiniWorld-StarMaze-v0"), make("MiniWorld-FourColoredRoomsEmpty-v0")
     maze_obs, _ = maze.reset(seed=0)

@@ -56,6 +56,7 @@ def test_the_episodes_do_not_depend_on_how_many_environments_play_them(agent):
     home = rooms[: len(seeds)] == rooms[len(seeds) :]  # the box in the room the agent began in
     assert one.box_in_start_room.tolist() == two.box_in_start_room.tolist() == home.tolist()
     assert one.summary(["l", "r", "f"])["box_in_start_room"] == home.tolist()
+    assert one.box_seen is not None and one.box_seen.tolist() == two.box_seen.tolist()
     assert not np.allclose(one.end_positions, starts)
     assert one.summary(["l", "r", "f"])["end_positions"] == np.round(one.end_positions, 3).tolist()
 
@@ -176,4 +177,8 @@ def test_the_evaluation_counts_episodes_at_the_limit_that_ended_where_they_began
     boxed = dataclasses.replace(episodes, box_in_start_room=[1, 0, 1])  # the one that stayed had it
     assert stuck_line(boxed, "MiniWorld-WallGap-v0").endswith(
         "1 of them ended in the room they began in, 0 of those with the box in another room"
+    )
+    seen = dataclasses.replace(boxed, box_seen=[1, 0, 1])  # both that ran out saw it
+    assert stuck_line(seen, "MiniWorld-WallGap-v0").endswith(
+        "0 of those with the box in another room; the box came into view in 2 of the 2"
     )

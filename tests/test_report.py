@@ -571,21 +571,24 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
         (analyses / name).mkdir(parents=True)
         (analyses / name / "summary.json").write_text(json.dumps(summary))
     # WallGap's limit is 300 steps: seed 0 has 3 episodes at it (2 where they began, 1 of
-    # them with the box there too), seed 1 one (where it began, the box elsewhere); seed 2
-    # records no end rooms, seed 3 lists that disagree: neither is counted
-    for seed, lengths, same, home in [
-        (0, [300, 120, 300, 300], [1, 0, 1, 0], [0, 0, 1, 0]),
-        (1, [300, 80], [1, 1], [0, 0]),
-        (2, [300], None, None),
-        (3, [300, 300], [1], None),
+    # them with the box there too, 1 that saw the box), seed 1 one (where it began, the box
+    # elsewhere, unseen); seed 2 records no end rooms, seed 3 lists that disagree: neither is
+    # counted
+    for seed, lengths, same, home, seen in [
+        (0, [300, 120, 300, 300], [1, 0, 1, 0], [0, 0, 1, 0], [1, 1, 0, 0]),
+        (1, [300, 80], [1, 1], [0, 0], [0, 1]),
+        (2, [300], None, None, None),
+        (3, [300, 300], [1], None, None),
     ]:
         agent = {"mean": float(np.mean(lengths)), "lengths": lengths}
         agent["ended_in_start_room"] = None if same is None else [bool(s) for s in same]
         agent["box_in_start_room"] = None if home is None else [bool(h) for h in home]
+        agent["box_seen"] = None if seen is None else [bool(h) for h in seen]
         record = {"episodes": 100, "agent": agent}  # counted: the episodes recorded
         if seed < 2:  # the random policy's episodes of the same seeds: the same in each
             random = {"mean": 227.5, "lengths": [300, 300, 10, 300]}
             random |= {"ended_in_start_room": [1, 1, 0, 0], "box_in_start_room": [0] * 4}
+            random |= {"box_seen": [1, 0, 1, 1]}
             record["random"] = random
         (runs / f"WallGap_hsfa_s{seed}" / "evaluation.json").write_text(json.dumps(record))
     out = tmp_path / "docs" / "results.md"
@@ -606,8 +609,11 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     assert "[analysis.md](analysis.md#what-the-features-encode-on-each-layout)" in text
     elsewhere = report.main([str(runs), "--out", "reports/r.md", "--readouts", str(analyses)])
     assert "[analysis.md](../docs/analysis.md#what-the-features-encode-on-each-layout)" in elsewhere
-    hsfa = "| WallGap | hSFA | 2 | 6 | 4 | 1 (25%) | 3 (75%) | 2 (50%) | s0: 2 of 3, s1: 1 of 1 |"
-    random = "| WallGap | Random | – | 4 | 3 | 0 (0%) | 2 (67%) | 2 (67%) | – |"
+    hsfa = (
+        "| WallGap | hSFA | 2 | 6 | 4 | 1 (25%) | 1 (25%) | 3 (75%) | 2 (50%) | s0: 2 of 3, "
+        "s1: 1 of 1 |"
+    )
+    random = "| WallGap | Random | – | 4 | 3 | 0 (0%) | 2 (67%) | 2 (67%) | 2 (67%) | – |"
     assert lines.index(random) == lines.index(hsfa) + 1  # after the task's agents
     assert text.count(random) == 1  # once, though two evaluations played it
     assert "<!-- representations:start -->" not in text  # --readouts writes no such section
@@ -621,22 +627,25 @@ def test_readouts_and_failed_episodes_go_beside_the_table(
     assert f"--readouts {empty}: no experiments.analyze summary.json" in capsys.readouterr().err
 
 
-def test_failed_episodes_count_the_box_room_only_where_every_seed_records_it():
+def test_failed_episodes_count_the_box_only_where_every_seed_records_it():
     boxed = PolicyEpisodes(
         mean=250.0,
         lengths=[250, 9, 250],
         ended_in_start_room=[1, 1, 1],
         box_in_start_room=[0, 1, 1],
+        box_seen=[0, 1, 1],  # in the last episode, which did not find it
     )
     unknown = PolicyEpisodes(mean=250.0, lengths=[250, 250], ended_in_start_room=[0, 1])
-    assert boxed.at_limit(250) == (3, 2, 2, 1, 1)  # the box elsewhere in the first episode
-    assert unknown.at_limit(250) == (2, 2, 1, None, None)
+    assert boxed.at_limit(250) == (3, 2, 2, 1, 1, 1)  # the box elsewhere in the first episode
+    assert unknown.at_limit(250) == (2, 2, 1, None, None, None)
     cells = tables._limit_cells([(0, boxed.at_limit(250)), (1, unknown.at_limit(250))])
-    assert cells == ["5", "4", "–", "3 (75%)", "–", "s0: 2 of 2, s1: 1 of 2"]
+    assert cells == ["5", "4", "–", "–", "3 (75%)", "–", "s0: 2 of 2, s1: 1 of 2"]
     alone = tables._limit_cells([(0, boxed.at_limit(250))])
-    assert alone[2:5] == ["1 (50%)", "2 (100%)", "1 (50%)"]
+    assert alone[2:6] == ["1 (50%)", "1 (50%)", "2 (100%)", "1 (50%)"]
     short = dataclasses.replace(boxed, box_in_start_room=[0, 1])  # a list of another length
-    assert short.at_limit(250) == (3, 2, 2, None, None)
+    assert short.at_limit(250) == (3, 2, 2, None, None, 1)
+    unseen = dataclasses.replace(boxed, box_seen=[1])  # a list of another length
+    assert unseen.at_limit(250) == (3, 2, 2, 1, 1, None)
 
 
 def test_the_random_row_is_of_the_start_states_most_evaluations_played():

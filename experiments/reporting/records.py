@@ -147,39 +147,47 @@ class PolicyEpisodes:
     ended_in_start_room: list[bool] | None = None
     #: whether the box stood in the room each episode began in (None: not recorded, no box)
     box_in_start_room: list[bool] | None = None
+    #: whether the box came into view in each episode (None: not recorded, no box)
+    box_seen: list[bool] | None = None
 
     def at_limit(self, limit: int) -> AtLimit | None:
         """Of the recorded episodes, how many lasted ``limit`` steps (ran to the limit: an
         episode that found the target on its very last step counts too), how many of those
         ended in the room they began in, and, where the box's room is recorded, how many had
-        the box in the room they began in and how many stayed there with the box elsewhere
-        (not counted where the box list's length disagrees); None where lengths or end rooms
-        are not recorded, or their lists disagree in length."""
-        lengths, same, home = self.lengths, self.ended_in_start_room, self.box_in_start_room
+        the box in the room they began in and how many stayed there with the box elsewhere,
+        and where that is recorded, how many saw the box (a box list of another length is
+        not counted); None where lengths or end rooms are not recorded, or their lists
+        disagree in length."""
+        lengths, same = self.lengths, self.ended_in_start_room
         if lengths is None or same is None or len(lengths) != len(same):
             return None
-        if home is not None and len(home) != len(lengths):
-            home = None
+
+        def recorded(flags: list[bool] | None) -> list[bool] | None:
+            return None if flags is None or len(flags) != len(lengths) else flags
+
+        home, seen = recorded(self.box_in_start_room), recorded(self.box_seen)
         failed = [i for i, length in enumerate(lengths) if length >= limit]
         stayed = sum(bool(same[i]) for i in failed)
+        saw = None if seen is None else sum(bool(seen[i]) for i in failed)
         if home is None:
-            return AtLimit(len(lengths), len(failed), stayed)
+            return AtLimit(len(lengths), len(failed), stayed, saw=saw)
         boxed = sum(bool(home[i]) for i in failed)
         stayed_away = sum(bool(same[i]) and not home[i] for i in failed)
-        return AtLimit(len(lengths), len(failed), stayed, boxed, stayed_away)
+        return AtLimit(len(lengths), len(failed), stayed, boxed, stayed_away, saw)
 
 
 class AtLimit(NamedTuple):
     """:meth:`PolicyEpisodes.at_limit`: episodes recorded, those that ran to the limit, those
     of them that ended in the room they began in, and (None: not recorded) those of them
-    with the box in the room they began in and those that ended there with the box
-    elsewhere."""
+    with the box in the room they began in, those that ended there with the box elsewhere,
+    and those in which the box came into view."""
 
     episodes: int
     failed: int
     stayed: int
     boxed: int | None = None
     stayed_away: int | None = None
+    saw: int | None = None
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -582,15 +582,18 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
     if not rows:
         return []
     header = ["task", "agent", "seeds", "episodes", "at the limit",
-              "of those, box in the room they began in", "of those, ended where they began",
+              "of those, box in the room they began in", "of those, box came into view",
+              "of those, ended where they began",
               "of those, ended where they began, box elsewhere", "by seed"]  # fmt: skip
     return [
         "#### Where the failed evaluation episodes ended",
         "",
         "Evaluation episodes that ran to the task's step limit: how many had the box in the "
         "room they began in (`box_in_start_room` in `evaluation.json`; a dash: not recorded), "
-        "how many ended in that room (`ended_in_start_room`: the StarMaze hub or the arm, the "
-        "WallGap side of the wall, the coloured room), and how many of those had the box in "
+        "in how many the box came into view at some step (`box_seen`: its centre in the "
+        "camera's field of view, no wall between), how many ended in that room "
+        "(`ended_in_start_room`: the StarMaze hub or the arm, the WallGap side of the wall, "
+        "the coloured room), and how many of those had the box in "
         "another room (an agent that left and came back counts too). Random: a uniformly "
         "random policy's episodes from the start states most of the task's evaluations "
         "played (`experiments.evaluate` without `--no-random`), for how often an agent that "
@@ -624,21 +627,23 @@ def _random_row(env: str, counts: AtLimit) -> list[str]:
 
 def _limit_cells(counts: Sequence[tuple[int, AtLimit]]) -> list[str]:
     """The cells of a row of :func:`limit_episodes_lines` from each seed's counts: the
-    episodes, those at the limit, then of those the box at home, stayed, stayed with the box
-    elsewhere (a dash unless every seed records the box's room), and the counts by seed."""
+    episodes, those at the limit, then of those the box at home, the box seen, stayed, stayed
+    with the box elsewhere (a dash unless every seed records the box's room, or whether it
+    was seen), and the counts by seed."""
     episodes, failed, stayed = (sum(getattr(c, name) for _, c in counts)
                                 for name in ("episodes", "failed", "stayed"))  # fmt: skip
 
     def share(n: int) -> str:
         return f"{n:,} ({n / failed:.0%})" if failed else f"{n:,}"
 
-    boxes = [c.boxed for _, c in counts]
-    recorded = all(n is not None for n in boxes)
-    boxed = share(sum(boxes)) if recorded else "–"
-    away = share(sum(c.stayed_away for _, c in counts)) if recorded else "–"
+    def total(name: str) -> str:
+        numbers = [getattr(c, name) for _, c in counts]
+        return share(sum(numbers)) if all(n is not None for n in numbers) else "–"
+
+    boxed, saw, away = total("boxed"), total("saw"), total("stayed_away")
     by_seed = [f"s{seed}: {c.stayed} of {c.failed}" if c.failed else f"s{seed}: none"
                for seed, c in counts]  # fmt: skip
-    return [f"{episodes:,}", f"{failed:,}", boxed, share(stayed), away, ", ".join(by_seed)]
+    return [f"{episodes:,}", f"{failed:,}", boxed, saw, share(stayed), away, ", ".join(by_seed)]
 
 
 def replace_section(text: str, name: str, body: str) -> str:

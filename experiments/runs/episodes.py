@@ -147,7 +147,7 @@ def episode_env(
 
 #: what an episode's last ``info`` may say (see ``envs.base``), kept per episode when every
 #: episode's says it
-END_FLAGS = ("ended_in_start_room", "box_in_start_room")
+END_FLAGS = ("ended_in_start_room", "box_in_start_room", "box_seen")
 
 
 def _act(rng: np.random.Generator, probs: np.ndarray, deterministic: bool) -> int:
@@ -231,13 +231,15 @@ def play_episodes(
 class Episodes:
     """One policy's episodes: their lengths (n,), how often it took each action
     (n_actions,), where each ended, (n, 2) x and z, whether in the room it began in, (n,),
-    and whether the box stood in that room, (n,) (None: not known)."""
+    whether the box stood in that room, (n,), and whether the box came into view, (n,)
+    (None: not known)."""
 
     lengths: np.ndarray
     counts: np.ndarray
     end_positions: np.ndarray | None = None
     ended_in_start_room: np.ndarray | None = None
     box_in_start_room: np.ndarray | None = None
+    box_seen: np.ndarray | None = None
 
     def summary(self, action_names: Sequence[str]) -> dict[str, Any]:
         """evaluation.json's entry: mean, min, max, action shares, lengths and end positions."""
