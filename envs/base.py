@@ -10,8 +10,8 @@
   episode's last step also ``info["ended_in_start_room"]``, whether the agent stands in the
   room (the StarMaze hub or an arm, a WallGap half or the gap's passage) it began in, and,
   where there is a box, ``info["box_in_start_room"]``, whether the box stands in that room,
-  and ``info["box_seen"]``, whether the box came into view at some step (its centre within
-  the camera's horizontal field of view, no wall between);
+  and ``info["box_seen"]``, whether the box came into view at some step, the last frame
+  included (its centre within the camera's horizontal field of view, no wall between);
 - a per-environment OpenGL display list, so several environments in one process (e.g. a
   vectorised SB3 env) each render their own world (upstream compiles every world into list 1);
 - a layout built once: subclasses add their rooms in ``_gen_rooms`` and place the box, props
@@ -185,7 +185,8 @@ class NavigationEnv(MiniWorldEnv):
 
     def _box_in_view(self) -> bool:
         """Whether the box's centre lies within the camera's horizontal field of view with no
-        wall between it and the agent."""
+        wall between it and the agent (the camera taken at the agent's position, level: not
+        exact under ``domain_rand``, which shifts and tilts it; only walls hide the box)."""
         if self.box is None:
             return False
         height, width, _ = self.observation_space.shape

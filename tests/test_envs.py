@@ -127,7 +127,7 @@ def test_an_episode_end_says_whether_the_agent_is_in_the_room_it_began_in(make):
             env.unwrapped.agent.pos = np.array([0.0, 0.0, -4.0])
         _, _, _, truncated, info = env.step(0)
         assert truncated and info["ended_in_start_room"] is (not moved)
-        assert "box_in_start_room" not in info  # no box to be in a room
+        assert "box_in_start_room" not in info and "box_seen" not in info  # no box
 
 
 def test_an_episode_end_says_whether_the_box_is_in_the_room_the_agent_began_in(make):
@@ -155,38 +155,49 @@ def test_an_episode_end_says_whether_the_box_came_into_view(make):
     env = make("MiniWorld-FourColoredRooms-v0")
     world = env.unwrapped
 
-    def ends_seeing(pos: np.ndarray, facing_box: bool) -> bool:
-        """The flag of an episode whose agent stood only at ``pos``, facing the box or not."""
-        env.reset(seed=0)
-        to_box = world.box.pos - pos
-        world.agent.pos = pos
-        world.agent.dir = np.arctan2(-to_box[2], to_box[0]) + (0.0 if facing_box else np.pi)
-        world._box_seen = world._box_in_view()  # as a reset in that pose would have it
-        world.step_count = world.max_episode_steps - 1
-        _, _, _, truncated, info = env.step(0)  # a 15-degree turn on the spot, the last step
-        assert truncated
-        return info["box_seen"]
+    def begin_out_of_view() -> np.ndarray:
+        """Reset to a start pose without the box in view; a pose in the box's room, 1 from
+        its walls and as far from the box as that allows."""
+        seed = next(s for s in range(100) if env.reset(seed=s) and not world._box_in_view())
+        room = world.rooms[envs.room_index(env, world.box.pos[None, [0, 2]])[0]]
+        corners = [np.array([x, 0.0, z]) for x in (room.min_x + 1, room.max_x - 1)
+                   for z in (room.min_z + 1, room.max_z - 1)]  # fmt: skip
+        assert seed >= 0
+        return max(corners, key=lambda c: np.linalg.norm(c - world.box.pos))
 
-    env.reset(seed=0)
-    room = world.rooms[envs.room_index(env, world.box.pos[None, [0, 2]])[0]]
-    corners = [np.array([x, 0.0, z]) for x in (room.min_x + 1, room.max_x - 1)
-               for z in (room.min_z + 1, room.max_z - 1)]  # fmt: skip
-    far = max(corners, key=lambda c: np.linalg.norm(c - world.box.pos))  # in the box's room
-    assert ends_seeing(far, facing_box=True)
-    assert not ends_seeing(far, facing_box=False)
-    assert not ends_seeing(-far, facing_box=True)  # the opposite room: walls between
-    # what the camera shows: where the flag says seen, the box adds pixels to the frame
-    rng, seen = np.random.default_rng(0), 0
-    for seed in range(3):
-        env.reset(seed=seed)
-        for _ in range(60):
-            obs, *_ = env.step(int(rng.integers(3)))
-            if world._box_in_view():
-                world.entities.remove(world.box)
-                assert (world.render_obs() != obs).any()
-                world.entities.append(world.box)
-                seen += 1
-    assert seen > 0
+    def stand(pos: np.ndarray, off_box: float) -> None:
+        """Stand at ``pos`` turned ``off_box`` radians (left) from facing the box."""
+        to_box = world.box.pos - pos
+        world.agent.pos, world.agent.dir = pos, np.arctan2(-to_box[2], to_box[0]) + off_box
+
+    def last_info(turns: int) -> dict:
+        """The info of the episode's last step, after ``turns`` 15-degree left turns."""
+        world.step_count = world.max_episode_steps - turns
+        for _ in range(turns):
+            *_, truncated, info = env.step(0)
+        assert truncated
+        return info
+
+    stand(begin_out_of_view(), 0.0)  # in view at the first turn, turned away from it after
+    assert last_info(turns=12)["box_seen"]
+    stand(begin_out_of_view(), np.pi)  # a new episode: what the last one saw is not kept
+    assert not last_info(turns=1)["box_seen"]
+    far = begin_out_of_view()
+    stand(-far, 0.0)  # the opposite room: facing the box, walls between
+    assert not last_info(turns=1)["box_seen"]
+    # the field of view's edge, 37.6 degrees from its centre (Miniworld's 60 degrees high,
+    # 80 x 60 pixels): just inside, the box shows; outside by more than the box's own width
+    # (its radius over the distance), it does not, nor is it counted
+    half_fov = math.atan(math.tan(math.radians(30)) * 80 / 60)
+    width = math.atan(world.box.radius / np.linalg.norm(world.box.pos - far))
+    for off_box, seen in ((half_fov - 0.05, True), (half_fov + width + 0.05, False)):
+        for side in (1, -1):
+            stand(far, side * off_box)
+            obs = world.render_obs()
+            world.entities.remove(world.box)
+            assert bool((world.render_obs() != obs).any()) is seen
+            world.entities.append(world.box)
+            assert world._box_in_view() is seen
 
 
 def test_several_envs_in_one_process_render_their_own_world(make):

@@ -57,6 +57,7 @@ def test_the_episodes_do_not_depend_on_how_many_environments_play_them(agent):
     assert one.box_in_start_room.tolist() == two.box_in_start_room.tolist() == home.tolist()
     assert one.summary(["l", "r", "f"])["box_in_start_room"] == home.tolist()
     assert one.box_seen is not None and one.box_seen.tolist() == two.box_seen.tolist()
+    assert one.summary(["l", "r", "f"])["box_seen"] == one.box_seen.tolist()
     assert not np.allclose(one.end_positions, starts)
     assert one.summary(["l", "r", "f"])["end_positions"] == np.round(one.end_positions, 3).tolist()
 

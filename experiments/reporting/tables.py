@@ -555,10 +555,11 @@ def _room_cell(summary: AnalysisSummary | None) -> str:
 
 def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> list[str]:
     """Of each cell's evaluation episodes that ran to the task's limit, how many had the box
-    in the room they began in, how many ended in that room (the StarMaze hub or an arm, a
-    WallGap half, a coloured room), and how many of those with the box elsewhere: summed over
-    its evaluated seeds, and after a task's agents the same of the random policy where an
-    evaluation of the task played it; [] if no evaluation records it."""
+    in the room they began in, in how many it came into view, how many ended in that room
+    (the StarMaze hub or an arm, a WallGap half, a coloured room), and how many of those with
+    the box elsewhere: summed over its evaluated seeds, and after a task's agents the same of
+    the random policy where an evaluation of the task played it; [] if no evaluation records
+    it."""
     columns, agents = task_columns(runs), agent_rows(runs)
     rows: dict[str, list[list[str]]] = {}  # by task, in column order
     randoms: dict[str, AtLimit] = {}
@@ -591,7 +592,8 @@ def limit_episodes_lines(runs: Sequence[Run], facts: dict[Path, RunFacts]) -> li
         "Evaluation episodes that ran to the task's step limit: how many had the box in the "
         "room they began in (`box_in_start_room` in `evaluation.json`; a dash: not recorded), "
         "in how many the box came into view at some step (`box_seen`: its centre in the "
-        "camera's field of view, no wall between), how many ended in that room "
+        "camera's horizontal field of view, no wall between, the last frame included), how "
+        "many ended in that room "
         "(`ended_in_start_room`: the StarMaze hub or the arm, the WallGap side of the wall, "
         "the coloured room), and how many of those had the box in "
         "another room (an agent that left and came back counts too). Random: a uniformly "
